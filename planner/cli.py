@@ -1,0 +1,123 @@
+"""The ``planner`` command: a thin argparse layer over the Python API.
+
+Exit codes: 0 success (feasible / complete), 1 infeasible or incomplete,
+2 malformed input or bad flags, 3 no verified plan could be produced.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+from collections.abc import Callable, Sequence
+
+from . import __version__
+from .check import CheckResult, check
+from .errors import PlannerError
+from .generate import PRESETS, GenerateSettings, generate
+from .scenario import load_scenario, write_scenario
+
+EXIT_OK, EXIT_INFEASIBLE, EXIT_INPUT, EXIT_NO_PLAN = 0, 1, 2, 3
+
+EPILOG = """exit codes:
+  0  success: feasible, or the plan is complete and verified
+  1  infeasible or incomplete (the report says which positioners and why)
+  2  malformed input or bad flags (one-line message, nothing written)
+  3  no verified plan could be produced (nothing written)
+
+units: mm, deg, s"""
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:  # argparse exits 2 already; keep one line
+        self.exit(EXIT_INPUT, f"planner: error: {message}\n")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="planner", description="Trajectory planner for robotic fiber "
+                "positioners (fiberpos-planner).", epilog=EPILOG,
+                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--version", action="version", version=f"fiberpos-planner {__version__}")
+    p.add_argument("-v", "--verbose", action="count", default=0, help="log more (-vv: debug)")
+    p.add_argument("-q", "--quiet", action="store_true", help="print nothing but errors")
+    # The same flags after the subcommand; SUPPRESS keeps the top-level value otherwise.
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument("-v", "--verbose", action="count", default=argparse.SUPPRESS,
+                        help="log more (-vv: debug)")
+    common.add_argument("-q", "--quiet", action="store_true", default=argparse.SUPPRESS,
+                        help="print nothing but errors")
+    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    c = sub.add_parser("check", parents=[common], help="is the target assignment feasible?",
+                       description="Check start poses, reachability of every target within "
+                       "the joint ranges, and end-pose collisions (positioners and fiducials).",
+                       epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+    c.add_argument("scenario", help="scenario file (fiberpos-scenario/1 JSON)")
+    c.add_argument("--json", action="store_true", help="print a JSON document")
+    c.set_defaults(run=_run_check)
+
+    s = sub.add_parser("scenario", help="scenario tools")
+    ssub = s.add_subparsers(dest="scenario_command", required=True, parser_class=_Parser)
+    g = ssub.add_parser("generate", parents=[common], help="generate a hexagonal field with random targets",
+                        description="Generate a round hexagonal field with collision-free "
+                        "start poses and random feasible targets.")
+    g.add_argument("--preset", required=True, choices=sorted(PRESETS),
+                   help="robot model and pitch: " + "; ".join(
+                       f"{k}: {v.description}" for k, v in PRESETS.items()))
+    g.add_argument("--n", type=int, required=True, help="number of positioners")
+    g.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    g.add_argument("--start", choices=("folded", "random"), default="folded",
+                   help="start poses: folded (alpha min, beta max) or random collision-free")
+    g.add_argument("--fill", type=float, default=1.0,
+                   help="fraction of positioners given a target, in (0, 1] (default 1)")
+    g.add_argument("--name", help="scenario name (default PRESET-N-sSEED)")
+    g.add_argument("-o", "--output", required=True, help="file to write (JSON)")
+    g.set_defaults(run=_run_generate)
+    return p
+
+
+def _print_check(result: CheckResult, out: Callable[[str], None]) -> None:
+    verdict = "feasible" if result.feasible else "INFEASIBLE"
+    out(f"{result.name}: {verdict} - {result.n_positioners} positioners, "
+        f"{result.n_targets} targets, {len(result.problems)} problems "
+        f"({result.wall_time_s * 1000:.0f} ms)")
+    for p in result.problems:
+        out(f"  positioner {p.positioner:>6}  {p.kind:<18}  {p.detail}")
+
+
+def _run_check(args: argparse.Namespace) -> int:
+    scenario = load_scenario(args.scenario)
+    result = check(scenario)
+    if args.json:
+        print(json.dumps(result.to_json(), indent=2))
+    elif not args.quiet:
+        _print_check(result, print)
+    return EXIT_OK if result.feasible else EXIT_INFEASIBLE
+
+
+def _run_generate(args: argparse.Namespace) -> int:
+    settings = GenerateSettings(preset=args.preset, n=args.n, seed=args.seed,
+                                start=args.start, fill=args.fill, name=args.name)
+    scenario = generate(settings)
+    write_scenario(scenario, args.output)
+    if not args.quiet:
+        print(f"wrote {args.output}: {scenario.n} positioners, {scenario.targets.m} targets")
+    return EXIT_OK
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    level = logging.WARNING - 10 * args.verbose if not args.quiet else logging.ERROR
+    logging.basicConfig(level=max(level, logging.DEBUG), format="%(levelname)s: %(message)s")
+    try:
+        return args.run(args)
+    except PlannerError as exc:
+        print(f"planner: error: {exc}", file=sys.stderr)
+        return EXIT_INPUT
+    except KeyboardInterrupt:
+        print("planner: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,54 @@
+"""The planner's exceptions: one root, subclasses carrying structured fields.
+
+A user mistake (bad file, bad flag) raises a subclass of :class:`PlannerError`;
+the CLI turns it into a one-line message and a non-zero exit code.
+"""
+from __future__ import annotations
+
+
+class PlannerError(Exception):
+    """Root of every error the planner raises on purpose."""
+
+
+class ScenarioError(PlannerError):
+    """A scenario file that cannot be used as given.
+
+    Fields: ``file`` (path or ``None``), ``path`` (JSON field path such as
+    ``positioners[3].alpha0``), ``positioner_id`` (or ``None``), ``reason``.
+    """
+
+    def __init__(self, reason: str, *, file: str | None = None, path: str = "",
+                 positioner_id: int | None = None) -> None:
+        self.reason = reason
+        self.file = file
+        self.path = path
+        self.positioner_id = positioner_id
+        super().__init__(self._message())
+
+    def _message(self) -> str:
+        where = self.file or "<scenario>"
+        field = f" {self.path}" if self.path else ""
+        who = f" (positioner {self.positioner_id})" if self.positioner_id is not None else ""
+        return f"{where}:{field}{who}: {self.reason}"
+
+
+class SettingsError(PlannerError):
+    """A setting or command-line value out of its allowed range.
+
+    Fields: ``name`` (the setting), ``value``, ``reason``.
+    """
+
+    def __init__(self, name: str, value: object, reason: str) -> None:
+        self.name = name
+        self.value = value
+        self.reason = reason
+        super().__init__(f"{name}={value!r}: {reason}")
+
+
+class OutputError(PlannerError):
+    """An output file or folder that cannot be written. Fields: ``path``, ``reason``."""
+
+    def __init__(self, path: str, reason: str) -> None:
+        self.path = path
+        self.reason = reason
+        super().__init__(f"{path}: {reason}")

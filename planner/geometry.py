@@ -1,0 +1,171 @@
+"""Kinematics and distances, vectorised over positioners (and leading axes).
+
+Joint vectors ``q`` have shape (..., N, 2) in degrees, columns (alpha, beta).
+Positions are mm in the focal-plane frame. The beta arm is the segment
+elbow -> tip, inflated by the positioner's collision buffer (a capsule).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .scenario import RANGE_TOL_DEG, Positioners
+
+DEG = np.pi / 180.0
+#: A target this far (mm) outside the reachable annulus still counts as on its edge.
+REACH_TOL_MM = 1e-6
+#: Squared length (mm^2) below which a segment is treated as a point.
+_DEGENERATE_MM2 = 1e-18
+
+
+def forward_kinematics(pos: Positioners, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Elbow and tip positions (..., N, 2) mm for joints ``q`` (..., N, 2) deg."""
+    q = np.asarray(q, dtype=float)
+    a = (q[..., 0] + pos.alpha_offset) * DEG
+    ab = a + q[..., 1] * DEG
+    elbow = pos.base + pos.l_alpha[:, None] * np.stack([np.cos(a), np.sin(a)], axis=-1)
+    tip = elbow + pos.l_beta[:, None] * np.stack([np.cos(ab), np.sin(ab)], axis=-1)
+    return elbow, tip
+
+
+def tip_jacobian(pos: Positioners, q: np.ndarray) -> np.ndarray:
+    """d(tip)/d(alpha, beta), shape (..., N, 2, 2) in mm/deg: ``J[..., i, xy, joint]``."""
+    q = np.asarray(q, dtype=float)
+    a = (q[..., 0] + pos.alpha_offset) * DEG
+    ab = a + q[..., 1] * DEG
+    la, lb = pos.l_alpha, pos.l_beta
+    dbeta = np.stack([-lb * np.sin(ab), lb * np.cos(ab)], axis=-1) * DEG
+    dalpha = np.stack([-la * np.sin(a), la * np.cos(a)], axis=-1) * DEG + dbeta
+    return np.stack([dalpha, dbeta], axis=-1)
+
+
+def wrap_into_range(angle: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+                    near: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Shift ``angle`` (deg) by a multiple of 360 into ``[lo, hi]``.
+
+    Where several shifts fit, the one closest to ``near`` (default: the range
+    centre) wins. Returns ``(wrapped, ok)``; ``ok`` is False where none fits.
+    """
+    angle = np.asarray(angle, dtype=float)
+    cand = angle[..., None] + 360.0 * np.arange(-2, 3)
+    lo_, hi_ = np.asarray(lo)[..., None], np.asarray(hi)[..., None]
+    valid = (cand >= lo_ - RANGE_TOL_DEG) & (cand <= hi_ + RANGE_TOL_DEG)
+    ref = (np.asarray(lo) + np.asarray(hi)) / 2.0 if near is None else np.asarray(near)
+    cost = np.where(valid, np.abs(cand - np.asarray(ref)[..., None]), np.inf)
+    pick = np.take_along_axis(cand, np.argmin(cost, axis=-1)[..., None], axis=-1)[..., 0]
+    return np.clip(pick, lo, hi), valid.any(axis=-1)
+
+
+@dataclass(frozen=True)
+class IKSolution:
+    """Both inverse-kinematics branches for N tips.
+
+    q (N, 2, 2) deg as ``[i, branch, joint]``: branch 0 has sin(beta) >= 0,
+    branch 1 sin(beta) <= 0; NaN where the branch does not exist.
+    allowed (N, 2): the branch exists and fits the joint ranges.
+    in_annulus (N,): the tip lies within the arm's reach.
+    """
+
+    q: np.ndarray
+    allowed: np.ndarray
+    in_annulus: np.ndarray
+
+    @property
+    def reachable(self) -> np.ndarray:
+        """(N,) bool: at least one branch is allowed."""
+        return self.allowed.any(axis=1)
+
+
+def inverse_kinematics(pos: Positioners, xy: np.ndarray,
+                       near: np.ndarray | None = None) -> IKSolution:
+    """Joint solutions putting each tip on ``xy`` (N, 2) mm.
+
+    ``near`` (N, 2) deg picks, where a joint range admits several 360-degree
+    shifts, the one closest to it (e.g. the start pose).
+    """
+    la, lb = pos.l_alpha, pos.l_beta
+    p = np.asarray(xy, dtype=float) - pos.base
+    r = np.hypot(p[:, 0], p[:, 1])
+    in_annulus = (r >= np.abs(la - lb) - REACH_TOL_MM) & (r <= la + lb + REACH_TOL_MM)
+    cos_b = np.clip((r**2 - la**2 - lb**2) / (2.0 * la * lb), -1.0, 1.0)
+    b0 = np.arccos(cos_b)
+    q = np.empty((pos.n, 2, 2))
+    allowed = np.empty((pos.n, 2), dtype=bool)
+    for branch, b in enumerate((b0, -b0)):
+        a = np.arctan2(p[:, 1], p[:, 0]) - np.arctan2(lb * np.sin(b), la + lb * np.cos(b))
+        alpha_raw = a / DEG - pos.alpha_offset
+        alpha, ok_a = wrap_into_range(alpha_raw, pos.alpha_range[:, 0], pos.alpha_range[:, 1],
+                                      None if near is None else near[:, 0])
+        beta, ok_b = wrap_into_range(b / DEG, pos.beta_range[:, 0], pos.beta_range[:, 1],
+                                     None if near is None else near[:, 1])
+        q[:, branch, 0] = np.where(in_annulus, alpha, np.nan)
+        q[:, branch, 1] = np.where(in_annulus, beta, np.nan)
+        allowed[:, branch] = in_annulus & ok_a & ok_b
+    # At full extension or full fold both branches coincide: keep only one.
+    same = np.isclose(b0, 0.0, atol=1e-12) | np.isclose(b0, np.pi, atol=1e-12)
+    allowed[:, 1] &= ~(same & allowed[:, 0])
+    return IKSolution(q=q, allowed=allowed, in_annulus=in_annulus)
+
+
+def segment_closest(p0: np.ndarray, p1: np.ndarray, q0: np.ndarray,
+                    q1: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Closest points of segments p0-p1 and q0-q1 (arrays (..., 2) mm).
+
+    Returns ``(distance, s, t)``: the distance (...) mm and the parameters in
+    [0, 1] of the closest points ``p0 + s (p1 - p0)`` and ``q0 + t (q1 - q0)``.
+    Degenerate (zero-length) segments are handled as points.
+    """
+    d1, d2, r = p1 - p0, q1 - q0, p0 - q0
+    a = np.einsum("...i,...i", d1, d1)
+    e = np.einsum("...i,...i", d2, d2)
+    f = np.einsum("...i,...i", d2, r)
+    c = np.einsum("...i,...i", d1, r)
+    b = np.einsum("...i,...i", d1, d2)
+    a_ok, e_ok = a > _DEGENERATE_MM2, e > _DEGENERATE_MM2
+    a_safe, e_safe = np.where(a_ok, a, 1.0), np.where(e_ok, e, 1.0)
+    denom = a * e - b * b
+    denom_ok = denom > _DEGENERATE_MM2 * np.maximum(a * e, _DEGENERATE_MM2)
+    s = np.where(denom_ok, np.clip((b * f - c * e) / np.where(denom_ok, denom, 1.0), 0, 1), 0.0)
+    t = (b * s + f) / e_safe
+    s = np.where(t < 0, np.clip(-c / a_safe, 0, 1), np.where(t > 1, np.clip((b - c) / a_safe, 0, 1), s))
+    t = np.clip(t, 0, 1)
+    # Degenerate cases: a point against a segment, or two points.
+    s = np.where(~a_ok, 0.0, np.where(~e_ok, np.clip(-c / a_safe, 0, 1), s))
+    t = np.where(~e_ok, 0.0, np.where(~a_ok, np.clip(f / e_safe, 0, 1), t))
+    gap = (p0 + s[..., None] * d1) - (q0 + t[..., None] * d2)
+    return np.hypot(gap[..., 0], gap[..., 1]), s, t
+
+
+def segment_distance(p0: np.ndarray, p1: np.ndarray, q0: np.ndarray,
+                     q1: np.ndarray) -> np.ndarray:
+    """Distance (...) mm between segments p0-p1 and q0-q1."""
+    return segment_closest(p0, p1, q0, q1)[0]
+
+
+def point_segment_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Distance (...) mm from points ``p`` to segments a-b (arrays (..., 2) mm)."""
+    d = b - a
+    dd = np.einsum("...i,...i", d, d)
+    t = np.clip(np.einsum("...i,...i", p - a, d) / np.where(dd > _DEGENERATE_MM2, dd, 1.0), 0, 1)
+    gap = p - (a + t[..., None] * d)
+    return np.hypot(gap[..., 0], gap[..., 1])
+
+
+def pair_clearance(pos: Positioners, elbow: np.ndarray, tip: np.ndarray,
+                   pairs: np.ndarray) -> np.ndarray:
+    """Capsule clearance (..., P) mm of positioner pairs (P, 2): distance between
+    beta-arm segments minus the two buffers; negative means collision."""
+    i, j = pairs[:, 0], pairs[:, 1]
+    d = segment_distance(elbow[..., i, :], tip[..., i, :], elbow[..., j, :], tip[..., j, :])
+    return d - pos.buffer[i] - pos.buffer[j]
+
+
+def fiducial_clearance(pos: Positioners, elbow: np.ndarray, tip: np.ndarray,
+                       fid_xy: np.ndarray, fid_radius: np.ndarray,
+                       fid_pairs: np.ndarray) -> np.ndarray:
+    """Clearance (..., K) mm between beta arms and fiducials for pairs (K, 2)
+    ``[positioner row, fiducial row]``; negative means collision."""
+    i, k = fid_pairs[:, 0], fid_pairs[:, 1]
+    d = point_segment_distance(fid_xy[k], elbow[..., i, :], tip[..., i, :])
+    return d - pos.buffer[i] - fid_radius[k]

@@ -1,0 +1,51 @@
+"""Shared fixtures: a small valid scenario document to mutate in tests."""
+from __future__ import annotations
+
+import copy
+import json
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+SCENARIOS = ROOT / "scenarios"
+
+ROBOT = {"l_alpha": 8.0, "l_beta": 17.0, "alpha_range": [0.0, 360.0], "beta_range": [0.0, 180.0],
+         "collision_buffer": 2.5, "alpha_vmax": 16.7, "beta_vmax": 22.5,
+         "alpha_amax": 45.0, "beta_amax": 45.0, "alpha_jmax": 180.0, "beta_jmax": 180.0}
+
+
+def three_doc() -> dict:
+    """Three MOONS positioners in a row, 25 mm apart, folded, one target each far
+    from the others (feasible)."""
+    return copy.deepcopy({
+        "format": "fiberpos-scenario/1", "name": "three",
+        "robot": ROBOT,
+        "positioners": [
+            {"id": 10, "x": 0.0, "y": 0.0, "alpha0": 0.0, "beta0": 180.0},
+            {"id": 11, "x": 25.0, "y": 0.0, "alpha0": 0.0, "beta0": 180.0},
+            {"id": 12, "x": 50.0, "y": 0.0, "alpha0": 0.0, "beta0": 180.0},
+        ],
+        "targets": [
+            {"positioner": 10, "x": -10.0, "y": 15.0},
+            {"positioner": 11, "x": 25.0, "y": 20.0, "priority": 2.0},
+            {"positioner": 12, "x": 60.0, "y": -15.0},
+        ],
+        "fiducials": [{"x": 25.0, "y": -40.0, "radius": 1.5}],
+        "parameters": {"lambda1": 1.0, "lambda2": 0.05, "lambda3": 0.03, "D": None, "d": None},
+    })
+
+
+@pytest.fixture
+def doc() -> dict:
+    return three_doc()
+
+
+@pytest.fixture
+def write(tmp_path):
+    """write(doc_or_text, name) -> path of a scenario file in tmp_path."""
+    def _write(content, name: str = "s.json") -> Path:
+        path = tmp_path / name
+        path.write_text(content if isinstance(content, str) else json.dumps(content))
+        return path
+    return _write

@@ -45,3 +45,10 @@ def atomic_write_text(path: str | Path, text: str) -> None:
     """Write ``text`` to ``path`` atomically (UTF-8)."""
     with atomic_open(path) as fh:
         fh.write(text)
+
+
+def atomic_write_json(path: str | Path, obj: object, indent: int | None = 2) -> None:
+    """Write ``obj`` as JSON (no NaN/inf) to ``path`` atomically."""
+    import json
+
+    atomic_write_text(path, json.dumps(obj, indent=indent, allow_nan=False) + "\n")

@@ -12,9 +12,16 @@ import sys
 from collections.abc import Callable, Sequence
 
 from . import __version__
+from pathlib import Path
+
+import numpy as np
+
+from .atomic import atomic_open, atomic_write_json
 from .check import CheckResult, check
+from .fields import ATTRACTIONS, FIELDS, REPULSIONS, FieldSettings
 from .errors import PlannerError
 from .generate import PRESETS, GenerateSettings, generate
+from .rollout import CONTROLS, RolloutSettings, build_rollout, rollout_report, run_rollout
 from .scenario import load_scenario, write_scenario
 
 EXIT_OK, EXIT_INFEASIBLE, EXIT_INPUT, EXIT_NO_PLAN = 0, 1, 2, 3
@@ -55,6 +62,33 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("scenario", help="scenario file (fiberpos-scenario/1 JSON)")
     c.add_argument("--json", action="store_true", help="print a JSON document")
     c.set_defaults(run=_run_check)
+
+    r = sub.add_parser("rollout", parents=[common], help="run an APF/CAPF potential-field rollout",
+                       description="Simulate the potential field (with the priority layer) "
+                       "until every positioner converges or the rollout stalls; write "
+                       "DIR/report.json and DIR/trajectories.npz (times s, q deg).",
+                       epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+    r.add_argument("scenario", help="scenario file (fiberpos-scenario/1 JSON)")
+    r.add_argument("--out", required=True, help="output folder")
+    r.add_argument("--field", choices=FIELDS, default="capf", help="potential field (default capf)")
+    r.add_argument("--repulsion", choices=REPULSIONS, default="capsule",
+                   help="repulsion between beta-arm capsules (default) or fiber tips (the paper's)")
+    r.add_argument("--attraction", choices=ATTRACTIONS, default="joint",
+                   help="attractive term in joint space (default) or tip space (the paper's)")
+    r.add_argument("--control", choices=CONTROLS, default="preconditioned",
+                   help="control law: field preconditioned by the goal metric (default) or "
+                   "the plain joint gradient (the paper's)")
+    for name, unit in (("lambda1", ""), ("lambda2", ""), ("lambda3", ""), ("D", " mm"),
+                       ("d", " mm")):
+        r.add_argument(f"--{name}", type=float, help=f"override the scenario's {name}{unit}")
+    r.add_argument("--dt", type=float, default=RolloutSettings.dt_s, help="time step, s")
+    r.add_argument("--t-max", type=float, default=RolloutSettings.t_max_s,
+                   help="simulated time budget, s")
+    r.add_argument("--tol", type=float, default=RolloutSettings.converge_tol_mm,
+                   help="convergence tolerance on the tip, mm")
+    r.add_argument("--no-priority", action="store_true", help="disable the priority layer")
+    r.add_argument("--json", action="store_true", help="print the report as JSON")
+    r.set_defaults(run=_run_rollout)
 
     s = sub.add_parser("scenario", help="scenario tools")
     ssub = s.add_subparsers(dest="scenario_command", required=True, parser_class=_Parser)
@@ -103,6 +137,31 @@ def _run_generate(args: argparse.Namespace) -> int:
     if not args.quiet:
         print(f"wrote {args.output}: {scenario.n} positioners, {scenario.targets.m} targets")
     return EXIT_OK
+
+
+def _run_rollout(args: argparse.Namespace) -> int:
+    scenario = load_scenario(args.scenario)
+    fs = FieldSettings.from_parameters(
+        scenario.parameters, field=args.field, repulsion=args.repulsion,
+        attraction=args.attraction, lambda1=args.lambda1, lambda2=args.lambda2,
+        lambda3=args.lambda3, D=args.D, d=args.d)
+    st = RolloutSettings(dt_s=args.dt, t_max_s=args.t_max, converge_tol_mm=args.tol,
+                         priority_layer=not args.no_priority, control=args.control)
+    result = run_rollout(build_rollout(scenario, fs, st), st)
+    report = rollout_report(scenario, result)
+    out = Path(args.out)
+    with atomic_open(out / "trajectories.npz", "wb") as fh:
+        np.savez_compressed(fh, times_s=result.times, q_deg=result.q,
+                            positioner_id=scenario.positioners.ids)
+    atomic_write_json(out / "report.json", report)
+    if args.json:
+        print(json.dumps(report, indent=2))
+    elif not args.quiet:
+        print(f"{scenario.name}: {args.field.upper()} rollout {result.status.value}: "
+              f"{result.n_converged}/{result.n_targeted} converged, motion "
+              f"{result.motion_time_s:.1f} s, min clearance {report['min_clearance_mm']:.3f} mm, "
+              f"{result.wall_time_s:.2f} s wall -> {out}")
+    return EXIT_OK if result.n_converged == result.n_targeted else EXIT_INFEASIBLE
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -169,3 +169,24 @@ def fiducial_clearance(pos: Positioners, elbow: np.ndarray, tip: np.ndarray,
     i, k = fid_pairs[:, 0], fid_pairs[:, 1]
     d = point_segment_distance(fid_xy[k], elbow[..., i, :], tip[..., i, :])
     return d - pos.buffer[i] - fid_radius[k]
+
+
+def pair_distance_bounded(elbow: np.ndarray, tip: np.ndarray, pairs: np.ndarray,
+                          cutoff: np.ndarray | float) -> tuple[np.ndarray, np.ndarray]:
+    """Beta-arm segment distances (P,) mm of ``pairs``, exact where they may be
+    below ``cutoff`` (mm, scalar or (P,)), elsewhere a lower bound that is >= cutoff.
+
+    The bound: every point of a segment lies within half its length of its
+    midpoint, so dist >= |m_i - m_j| - h_i - h_j. Returns ``(distance, exact)``.
+    """
+    i, j = pairs[:, 0], pairs[:, 1]
+    mid = 0.5 * (elbow + tip)
+    half = 0.5 * np.hypot(*(tip - elbow).T)
+    gap = mid[i] - mid[j]
+    bound = np.hypot(gap[:, 0], gap[:, 1]) - half[i] - half[j]
+    exact = bound < cutoff
+    dist = np.maximum(bound, 0.0)
+    if exact.any():
+        e = pairs[exact]
+        dist[exact] = segment_distance(elbow[e[:, 0]], tip[e[:, 0]], elbow[e[:, 1]], tip[e[:, 1]])
+    return dist, exact

@@ -80,3 +80,21 @@ def _csr(n: int, pairs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     indptr = np.zeros(n + 1, dtype=np.int64)
     np.add.at(indptr, both[:, 0] + 1, 1)
     return np.cumsum(indptr), both[:, 1].copy()
+
+
+#: A pair is *adjacent* (the paper's neighbourhood: the six nearest on a hexagonal
+#: grid) when its base distance is within this factor of the shorter of the two
+#: positioners' nearest-neighbour distances; the next hex ring is sqrt(3) away.
+ADJACENT_FACTOR = 1.25
+
+
+def adjacent_pairs(pos: Positioners, graph: NeighbourGraph) -> np.ndarray:
+    """(A, 2) rows of ``graph.pairs`` that are adjacent (see :data:`ADJACENT_FACTOR`)."""
+    if not len(graph.pairs):
+        return graph.pairs
+    i, j = graph.pairs[:, 0], graph.pairs[:, 1]
+    gap = np.linalg.norm(pos.base[i] - pos.base[j], axis=1)
+    nearest = np.full(pos.n, np.inf)
+    np.minimum.at(nearest, i, gap)
+    np.minimum.at(nearest, j, gap)
+    return graph.pairs[gap <= ADJACENT_FACTOR * np.minimum(nearest[i], nearest[j])]

@@ -3,8 +3,8 @@
 - The paper's two test batches on the MOONS geometry (random collision-free
   starts, a random feasible target for every positioner, fixed seeds).
 - An SDSS-V field of 500 positioners (folded start, 90 % of robots assigned).
-- Hand-made hard cases: two positioners that must swap sides, and the paper's
-  7-positioner maximum-contention neighbourhood (its Fig. 6).
+- Hand-made hard cases: two positioners that must swap sides, two that meet
+  head-on, and the paper's 7-positioner maximum-contention neighbourhood (Fig. 6).
 """
 from __future__ import annotations
 
@@ -77,6 +77,22 @@ def contention_case() -> Scenario:
                      "the paper's Fig. 6 maximum-contention neighbourhood")
 
 
+def headon_case() -> Scenario:
+    """Two MOONS positioners whose tips start facing each other between their bases
+    and must pass each other head-on: plain APF deadlocks, the priority layer
+    (one yields) resolves it. Picked from a 0.5 mm grid of such configurations
+    (analysis/headon_study.py): of 144, 46 converge under plain APF, 4 need and
+    are resolved by the priority layer (this one and its grid neighbour among
+    them), 94 interlock and defeat both."""
+    base = np.array([[0.0, 0.0], [25.0, 0.0]])
+    pos = positioners_for(PRESETS["moons"], base)
+    gap, y0, depth, ty = 7.0, 1.0, 7.0, -3.0  # mm
+    start_xy = np.array([[12.5 - gap / 2, y0], [12.5 + gap / 2, -y0]])
+    target_xy = np.array([[12.5 + gap / 2 + depth, ty], [12.5 - gap / 2 - depth, -ty]])
+    return hand_made("headon-2", base, _ik(pos, start_xy), target_xy,
+                     "two positioners that meet head-on between their bases")
+
+
 def _ik(pos, xy: np.ndarray) -> np.ndarray:
     ik = inverse_kinematics(pos, xy)
     return np.round(ik.q[np.arange(pos.n), np.argmax(ik.allowed, axis=1)], 6)
@@ -86,7 +102,7 @@ def main() -> int:
     scenarios = [paper_batch(b, n) for b, sizes in BATCHES.items() for n in sizes]
     scenarios.append(generate(GenerateSettings(preset="sdss5", n=500, seed=5, fill=0.9,
                                                name="sdss5-0500")))
-    scenarios += [swap_case(), contention_case()]
+    scenarios += [swap_case(), headon_case(), contention_case()]
     for s in scenarios:
         result = check(s)
         if not result.feasible:

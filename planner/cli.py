@@ -18,13 +18,16 @@ import numpy as np
 
 from .atomic import atomic_open, atomic_write_json
 from .check import CheckResult, check
+from .completeness import DEFAULT_TOLERANCE_MM, CompletenessResult, predict
 from .fields import ATTRACTIONS, FIELDS, REPULSIONS, FieldSettings
 from .errors import PlannerError
 from .generate import PRESETS, GenerateSettings, generate
 from .rollout import CONTROLS, RolloutSettings, build_rollout, rollout_report, run_rollout
-from .scenario import load_scenario, write_scenario
+from .scenario import Scenario, load_scenario, write_scenario
 
 EXIT_OK, EXIT_INFEASIBLE, EXIT_INPUT, EXIT_NO_PLAN = 0, 1, 2, 3
+#: Problems or neighbourhoods listed in a human-readable summary (--json lists all).
+REPORT_LIMIT = 20
 
 EPILOG = """exit codes:
   0  success: feasible, or the plan is complete and verified
@@ -61,6 +64,13 @@ def build_parser() -> argparse.ArgumentParser:
                        epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     c.add_argument("scenario", help="scenario file (fiberpos-scenario/1 JSON)")
     c.add_argument("--json", action="store_true", help="print a JSON document")
+    c.add_argument("--completeness", action="store_true",
+                   help="also predict, from the completeness equation, which neighbourhoods' "
+                   "field equilibria sit off their targets")
+    _field_flags(c)
+    c.add_argument("--tol", type=float, default=DEFAULT_TOLERANCE_MM,
+                   help="predicted displacement above which a neighbourhood is incomplete, mm "
+                   f"(default {DEFAULT_TOLERANCE_MM})")
     c.set_defaults(run=_run_check)
 
     r = sub.add_parser("rollout", parents=[common], help="run an APF/CAPF potential-field rollout",
@@ -70,17 +80,10 @@ def build_parser() -> argparse.ArgumentParser:
                        epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     r.add_argument("scenario", help="scenario file (fiberpos-scenario/1 JSON)")
     r.add_argument("--out", required=True, help="output folder")
-    r.add_argument("--field", choices=FIELDS, default="capf", help="potential field (default capf)")
-    r.add_argument("--repulsion", choices=REPULSIONS, default="capsule",
-                   help="repulsion between beta-arm capsules (default) or fiber tips (the paper's)")
-    r.add_argument("--attraction", choices=ATTRACTIONS, default="joint",
-                   help="attractive term in joint space (default) or tip space (the paper's)")
+    _field_flags(r)
     r.add_argument("--control", choices=CONTROLS, default="preconditioned",
                    help="control law: field preconditioned by the goal metric (default) or "
                    "the plain joint gradient (the paper's)")
-    for name, unit in (("lambda1", ""), ("lambda2", ""), ("lambda3", ""), ("D", " mm"),
-                       ("d", " mm")):
-        r.add_argument(f"--{name}", type=float, help=f"override the scenario's {name}{unit}")
     r.add_argument("--dt", type=float, default=RolloutSettings.dt_s, help="time step, s")
     r.add_argument("--t-max", type=float, default=RolloutSettings.t_max_s,
                    help="simulated time budget, s")
@@ -110,22 +113,64 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _field_flags(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--field", choices=FIELDS, default="capf", help="potential field (default capf)")
+    p.add_argument("--repulsion", choices=REPULSIONS, default="capsule",
+                   help="repulsion between beta-arm capsules (default) or fiber tips (the paper's)")
+    p.add_argument("--attraction", choices=ATTRACTIONS, default="joint",
+                   help="attractive term in joint space (default) or tip space (the paper's)")
+    for name, unit in (("lambda1", ""), ("lambda2", ""), ("lambda3", ""), ("D", " mm"),
+                       ("d", " mm")):
+        p.add_argument(f"--{name}", type=float, help=f"override the scenario's {name}{unit}")
+
+
+def _field_settings(args: argparse.Namespace, scenario: Scenario) -> FieldSettings:
+    return FieldSettings.from_parameters(
+        scenario.parameters, field=args.field, repulsion=args.repulsion,
+        attraction=args.attraction, lambda1=args.lambda1, lambda2=args.lambda2,
+        lambda3=args.lambda3, D=args.D, d=args.d)
+
+
+def _print_completeness(result: CompletenessResult, out: Callable[[str], None]) -> None:
+    bad = result.incomplete
+    verdict = "complete" if result.complete else "INCOMPLETE"
+    out(f"completeness equation: {verdict} predicted - {len(bad)} of "
+        f"{len(result.neighbourhoods)} neighbourhoods above {result.tolerance_mm:g} mm, "
+        f"{len(result.system.active)} repelling target pairs ({result.wall_time_s * 1000:.0f} ms)")
+    for h in bad[:REPORT_LIMIT]:
+        extra = "" if h.stable else ", unstable"
+        out(f"  centre {h.centre:>6}  displacement {h.displacement_mm:.3f} mm "
+            f"(local {h.local_displacement_mm:.3f}){extra}  members {list(h.members)}")
+    if len(bad) > REPORT_LIMIT:
+        out(f"  ... and {len(bad) - REPORT_LIMIT} more (--json lists all)")
+
+
 def _print_check(result: CheckResult, out: Callable[[str], None]) -> None:
     verdict = "feasible" if result.feasible else "INFEASIBLE"
     out(f"{result.name}: {verdict} - {result.n_positioners} positioners, "
         f"{result.n_targets} targets, {len(result.problems)} problems "
         f"({result.wall_time_s * 1000:.0f} ms)")
-    for p in result.problems:
+    for p in result.problems[:REPORT_LIMIT]:
         out(f"  positioner {p.positioner:>6}  {p.kind:<18}  {p.detail}")
+    if len(result.problems) > REPORT_LIMIT:
+        out(f"  ... and {len(result.problems) - REPORT_LIMIT} more (--json lists all)")
 
 
 def _run_check(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario)
     result = check(scenario)
+    doc = result.to_json()
+    prediction = None
+    if args.completeness:
+        fs = _field_settings(args, scenario)
+        prediction = predict(scenario, fs, args.tol, checked=result)
+        doc["completeness"] = prediction.to_json()
     if args.json:
-        print(json.dumps(result.to_json(), indent=2))
+        print(json.dumps(doc, indent=2))
     elif not args.quiet:
         _print_check(result, print)
+        if prediction is not None:
+            _print_completeness(prediction, print)
     return EXIT_OK if result.feasible else EXIT_INFEASIBLE
 
 
@@ -141,10 +186,7 @@ def _run_generate(args: argparse.Namespace) -> int:
 
 def _run_rollout(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario)
-    fs = FieldSettings.from_parameters(
-        scenario.parameters, field=args.field, repulsion=args.repulsion,
-        attraction=args.attraction, lambda1=args.lambda1, lambda2=args.lambda2,
-        lambda3=args.lambda3, D=args.D, d=args.d)
+    fs = _field_settings(args, scenario)
     st = RolloutSettings(dt_s=args.dt, t_max_s=args.t_max, converge_tol_mm=args.tol,
                          priority_layer=not args.no_priority, control=args.control)
     result = run_rollout(build_rollout(scenario, fs, st), st)

@@ -8,6 +8,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import sys
 from collections.abc import Callable, Sequence
 
@@ -24,6 +25,7 @@ from .errors import PlannerError
 from .generate import PRESETS, GenerateSettings, generate
 from .rollout import CONTROLS, RolloutSettings, build_rollout, rollout_report, run_rollout
 from .scenario import Scenario, load_scenario, write_scenario
+from .seek import SeekSettings, seek
 
 EXIT_OK, EXIT_INFEASIBLE, EXIT_INPUT, EXIT_NO_PLAN = 0, 1, 2, 3
 #: Problems or neighbourhoods listed in a human-readable summary (--json lists all).
@@ -92,6 +94,23 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--no-priority", action="store_true", help="disable the priority layer")
     r.add_argument("--json", action="store_true", help="print the report as JSON")
     r.set_defaults(run=_run_rollout)
+
+    k = sub.add_parser("seek", parents=[common], help="seek parameters/assignment predicted complete",
+                       description="Completeness seeking (paper Sec. 5.2): search lambda3, then "
+                       "IK-branch flips and target swaps, until the completeness equation "
+                       "predicts every neighbourhood complete. Writes the modified scenario to "
+                       "FILE and what changed, and why, to FILE with suffix .changes.json. "
+                       "No target is ever dropped.",
+                       epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+    k.add_argument("scenario", help="scenario file (fiberpos-scenario/1 JSON)")
+    k.add_argument("--out", required=True, help="modified scenario to write (JSON)")
+    _field_flags(k)
+    k.add_argument("--lambda3-max", type=float, default=SeekSettings.lambda3_max_fraction,
+                   help="search lambda3 up to this fraction of lambda1 (default 0.5)")
+    k.add_argument("--tol", type=float, default=DEFAULT_TOLERANCE_MM,
+                   help="predicted displacement above which a neighbourhood is incomplete, mm")
+    k.add_argument("--json", action="store_true", help="print the change list as JSON")
+    k.set_defaults(run=_run_seek)
 
     s = sub.add_parser("scenario", help="scenario tools")
     ssub = s.add_subparsers(dest="scenario_command", required=True, parser_class=_Parser)
@@ -206,6 +225,34 @@ def _run_rollout(args: argparse.Namespace) -> int:
     return EXIT_OK if result.n_converged == result.n_targeted else EXIT_INFEASIBLE
 
 
+def _run_seek(args: argparse.Namespace) -> int:
+    scenario = load_scenario(args.scenario)
+    checked = check(scenario)
+    if not checked.feasible:
+        print(f"planner: {scenario.name}: the assignment is infeasible; seeking needs a "
+              "feasible one", file=sys.stderr)
+        _print_check(checked, lambda line: print(line, file=sys.stderr))
+        return EXIT_INFEASIBLE
+    result = seek(scenario, _field_settings(args, scenario),
+                  SeekSettings(lambda3_max_fraction=args.lambda3_max, tolerance_mm=args.tol))
+    out = Path(args.out)
+    write_scenario(result.scenario, out)
+    doc = result.to_json()
+    atomic_write_json(out.with_suffix(".changes.json"), doc)
+    if args.json:
+        print(json.dumps(doc, indent=2))
+    elif not args.quiet:
+        print(f"{scenario.name}: {doc['incomplete_before']} -> {doc['incomplete_after']} "
+              f"neighbourhoods predicted incomplete; lambda3 {result.field_settings.lambda3:g}; "
+              f"{len(result.changes)} changes -> {out}")
+        for c in result.changes[:REPORT_LIMIT]:
+            print(f"  {c.kind:<8} {list(c.positioners)}  {c.reason}")
+        for h in result.after.incomplete[:REPORT_LIMIT]:
+            print(f"  could not fix: centre {h.centre} members {list(h.members)} "
+                  f"displacement {h.displacement_mm:.3f} mm")
+    return EXIT_OK if result.complete else EXIT_INFEASIBLE
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     level = logging.WARNING - 10 * args.verbose if not args.quiet else logging.ERROR
@@ -218,6 +265,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("planner: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # output piped into e.g. `head`: stop quietly
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return EXIT_OK
 
 
 if __name__ == "__main__":  # pragma: no cover

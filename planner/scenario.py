@@ -173,6 +173,20 @@ class Scenario:
     def n(self) -> int:
         return self.positioners.n
 
+    def subset(self, rows: np.ndarray, name: str | None = None) -> Scenario:
+        """The positioners ``rows`` (sorted int array) with their targets; fiducials kept."""
+        rows = np.asarray(rows, dtype=np.int64)
+        new_index = np.full(self.n, -1, dtype=np.int64)
+        new_index[rows] = np.arange(len(rows))
+        keep = new_index[self.targets.index] >= 0
+        t = self.targets
+        targets = Targets(index=new_index[t.index[keep]], xy=t.xy[keep],
+                          priority=t.priority[keep], pose=t.pose[keep])
+        return Scenario(name=name or self.name, robot=self.robot,
+                        positioners=self.positioners.subset(rows), start=self.start[rows],
+                        targets=targets, fiducials=self.fiducials, parameters=self.parameters,
+                        notes=self.notes, source=self.source)
+
     def target_row(self) -> np.ndarray:
         """(N,) int: the target row of each positioner, -1 where it has none."""
         row = np.full(self.n, -1, dtype=np.int64)

@@ -60,11 +60,9 @@ def build_parser() -> argparse.ArgumentParser:
                         help="print nothing but errors")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
-    c = sub.add_parser("check", parents=[common], help="is the target assignment feasible?",
-                       description="Check start poses, reachability of every target within "
-                       "the joint ranges, and end-pose collisions (positioners and fiducials).",
-                       epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
-    c.add_argument("scenario", help="scenario file (fiberpos-scenario/1 JSON)")
+    c = _scenario_command(sub, common, "check", "is the target assignment feasible?",
+                          "Check start poses, reachability of every target within the joint "
+                          "ranges, and end-pose collisions (positioners and fiducials).")
     c.add_argument("--json", action="store_true", help="print a JSON document")
     c.add_argument("--completeness", action="store_true",
                    help="also predict, from the completeness equation, which neighbourhoods' "
@@ -75,12 +73,10 @@ def build_parser() -> argparse.ArgumentParser:
                    f"(default {DEFAULT_TOLERANCE_MM})")
     c.set_defaults(run=_run_check)
 
-    r = sub.add_parser("rollout", parents=[common], help="run an APF/CAPF potential-field rollout",
-                       description="Simulate the potential field (with the priority layer) "
-                       "until every positioner converges or the rollout stalls; write "
-                       "DIR/report.json and DIR/trajectories.npz (times s, q deg).",
-                       epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
-    r.add_argument("scenario", help="scenario file (fiberpos-scenario/1 JSON)")
+    r = _scenario_command(sub, common, "rollout", "run an APF/CAPF potential-field rollout",
+                          "Simulate the potential field (with the priority layer) until every "
+                          "positioner converges or the rollout stalls; write DIR/report.json "
+                          "and DIR/trajectories.npz (times s, q deg).")
     r.add_argument("--out", required=True, help="output folder")
     _field_flags(r)
     r.add_argument("--control", choices=CONTROLS, default="preconditioned",
@@ -95,14 +91,12 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--json", action="store_true", help="print the report as JSON")
     r.set_defaults(run=_run_rollout)
 
-    k = sub.add_parser("seek", parents=[common], help="seek parameters/assignment predicted complete",
-                       description="Completeness seeking (paper Sec. 5.2): search lambda3, then "
-                       "IK-branch flips and target swaps, until the completeness equation "
-                       "predicts every neighbourhood complete. Writes the modified scenario to "
-                       "FILE and what changed, and why, to FILE with suffix .changes.json. "
-                       "No target is ever dropped.",
-                       epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
-    k.add_argument("scenario", help="scenario file (fiberpos-scenario/1 JSON)")
+    k = _scenario_command(sub, common, "seek", "seek parameters/assignment predicted complete",
+                          "Completeness seeking (paper Sec. 5.2): search lambda3, then IK-branch "
+                          "flips and target swaps, until the completeness equation predicts "
+                          "every neighbourhood complete. Writes the modified scenario to FILE "
+                          "and what changed, and why, to FILE with suffix .changes.json. No "
+                          "target is ever dropped.")
     k.add_argument("--out", required=True, help="modified scenario to write (JSON)")
     _field_flags(k)
     k.add_argument("--lambda3-max", type=float, default=SeekSettings.lambda3_max_fraction,
@@ -129,6 +123,15 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--name", help="scenario name (default PRESET-N-sSEED)")
     g.add_argument("-o", "--output", required=True, help="file to write (JSON)")
     g.set_defaults(run=_run_generate)
+    return p
+
+
+def _scenario_command(sub, common: argparse.ArgumentParser, name: str, help_text: str,
+                      description: str) -> argparse.ArgumentParser:
+    """A subcommand whose first argument is a scenario file."""
+    p = sub.add_parser(name, parents=[common], help=help_text, description=description,
+                       epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("scenario", help="scenario file (fiberpos-scenario/1 JSON)")
     return p
 
 

@@ -121,8 +121,8 @@ def plot(rows: list[dict], batch: int, path: Path) -> None:
         ax.set_xlabel("positioners")
         ax.set_ylabel(unit)
         ax.set_title(f"Test batch {batch}: {title}")
-    ax_c.set_ylim(0, 105)
-    ax_c.legend(fontsize=7, loc="lower left")
+    ax_c.set_ylim(0, 130)
+    ax_c.legend(fontsize=7, loc="upper center", ncol=3)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -133,7 +133,17 @@ def main() -> int:
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--t-max", type=float, default=600.0, help="simulated budget per run, s")
+    ap.add_argument("--plot-only", action="store_true",
+                    help="redraw the plots from results/paper_runs.csv")
     args = ap.parse_args()
+    if args.plot_only:
+        with open(OUT / "paper_runs.csv") as fh:
+            rows = [{k: (int(v) if k in ("batch", "n", "converged") else
+                         float(v) if k == "convergence_time_s" else v) for k, v in r.items()}
+                    for r in csv.DictReader(fh)]
+        for b in BATCHES:
+            plot(rows, b, OUT / f"paper_batch{b}.png")
+        return 0
     jobs = [(b, n, field, form, args.t_max) for form in FORMS for field in ("apf", "capf")
             for b, sizes in BATCHES.items() for n in sizes]
     jobs.sort(key=lambda j: -j[1])  # largest first keeps both workers busy

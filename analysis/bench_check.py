@@ -19,11 +19,12 @@ from planner.generate import GenerateSettings
 from planner.neighbours import neighbour_graph
 
 
-def best_of(repeat: int, fn) -> float:
+def best_of(repeat: int, fn, *args, **kwargs) -> float:
+    """Shortest wall time (s) of ``repeat`` calls of fn(*args, **kwargs)."""
     times = []
     for _ in range(repeat):
         t0 = time.perf_counter()
-        fn()
+        fn(*args, **kwargs)
         times.append(time.perf_counter() - t0)
     return min(times)
 
@@ -44,12 +45,13 @@ def main() -> int:
                 scenario = generate(GenerateSettings(preset=preset, n=n, seed=1, start="random"))
                 t_gen = time.perf_counter() - t0
                 write_scenario(scenario, path)
-                t_load = best_of(args.repeat, lambda: load_scenario(path))
+                t_load = best_of(args.repeat, load_scenario, path)
                 s = load_scenario(path)
                 result = check(s)
-                t_check = best_of(args.repeat, lambda: check(s))
-                t_cli = best_of(args.repeat, lambda: subprocess.run(
-                    [sys.executable, "-m", "planner.cli", "check", str(path), "-q"], check=True))
+                t_check = best_of(args.repeat, check, s)
+                t_cli = best_of(args.repeat, subprocess.run,
+                                [sys.executable, "-m", "planner.cli", "check", str(path), "-q"],
+                                check=True)
                 pairs = len(neighbour_graph(s.positioners).pairs)
                 print(f"{preset:<8} {n:>6} {t_gen:>10.3f} {t_load:>8.3f} {t_check:>8.3f} "
                       f"{t_cli:>7.3f} {pairs:>7} {str(result.feasible):>8}", flush=True)

@@ -112,7 +112,7 @@ def plot(rows: list[dict], batch: int, path: Path) -> None:
                  color=colour, label=f"ours: {field.upper()}, {form} form")
     for field, marker in (("apf", "v"), ("capf", "^")):
         conv, times = PAPER[(field, batch)]
-        ax_c.plot(x, [100 * c / n for c, n in zip(conv, sizes)], marker, color="k",
+        ax_c.plot(x, [100 * c / n for c, n in zip(conv, sizes, strict=True)], marker, color="k",
                   ls="none", label=f"paper: {field.upper()}")
         ax_t.plot(x, times, marker, color="k", ls="none", label=f"paper: {field.upper()}")
     for ax, title, unit in ((ax_c, "(a) convergence rate", "converged positioners %"),

@@ -210,14 +210,14 @@ def _pose_problems(scenario: Scenario, graph: NeighbourGraph, q: np.ndarray,
     elbow, tip = forward_kinematics(pos, q)
     problems: list[Problem] = []
     clear = pair_clearance(pos, elbow, tip, graph.pairs)
-    for (i, j), c in zip(graph.pairs[clear < 0], clear[clear < 0]):
+    for (i, j), c in zip(graph.pairs[clear < 0], clear[clear < 0], strict=True):
         for a, b in ((i, j), (j, i)):
             problems.append(Problem(int(ids[a]), "end_collision",
                                     f"{label}: beta arm overlaps positioner {int(ids[b])}'s "
                                     f"by {-c:.3f} mm"))
     if graph.fiducial_pairs.size:
         fc = fiducial_clearance(pos, elbow, tip, fid.xy, fid.radius, graph.fiducial_pairs)
-        for (i, k), c in zip(graph.fiducial_pairs[fc < 0], fc[fc < 0]):
+        for (i, k), c in zip(graph.fiducial_pairs[fc < 0], fc[fc < 0], strict=True):
             problems.append(Problem(int(ids[i]), "fiducial_collision",
                                     f"{label}: beta arm overlaps fiducial {int(k)} at "
                                     f"({fid.xy[k, 0]:.3f}, {fid.xy[k, 1]:.3f}) mm by {-c:.3f} mm"))

@@ -63,7 +63,6 @@ def contention_case() -> Scenario:
     pitch = PRESETS["moons"].pitch
     ang = np.radians(np.arange(6) * 60.0)
     base = np.vstack([[0.0, 0.0], pitch * np.column_stack([np.cos(ang), np.sin(ang)])])
-    pos = positioners_for(PRESETS["moons"], base)
     targets = np.empty((7, 2))
     # Tips sit this far (mm) from the contention point towards their own base:
     # 6.2 mm apart in the triple, 6.0 mm in the pairs (buffers need 5.0 mm).

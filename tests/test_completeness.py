@@ -13,7 +13,7 @@ from planner.cli import main
 from planner.completeness import build_system, predict, solve_system
 from planner.fields import FieldSettings, build_field, evaluate, pair_geometry, repulsion
 from planner.generate import PRESETS, GenerateSettings, generate, positioners_for
-from planner.geometry import forward_kinematics, inverse_kinematics, tip_jacobian
+from planner.geometry import inverse_kinematics, tip_jacobian
 from planner.neighbours import neighbour_graph
 
 from conftest import SCENARIOS

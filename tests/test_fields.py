@@ -74,8 +74,9 @@ def test_cooperative_injection_is_neighbours_gradient_through_own_jacobian(repul
             for joint in range(2):
                 dq = np.zeros_like(q)
                 dq[j, joint] = H
-                coop_part = lambda x: potential(fld, x, i) - potential(apf, x, i)  # noqa: E731
-                grad_q[joint] = (coop_part(q + dq) - coop_part(q - dq)) / (2 * H)
+                plus = potential(fld, q + dq, i) - potential(apf, q + dq, i)
+                minus = potential(fld, q - dq, i) - potential(apf, q - dq, i)
+                grad_q[joint] = (plus - minus) / (2 * H)
             total += np.linalg.solve(jt[j].T, grad_q)  # d/dp_j = J_j^-T d/dtheta_j
         np.testing.assert_allclose(ev.coop[i], jt[i].T @ total, rtol=1e-5, atol=1e-9)
 

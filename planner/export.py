@@ -1,0 +1,134 @@
+"""Command tables (``commands.csv``, interchange v1): write, read, build.
+
+A :class:`CommandTable` holds every positioner's knots as flat arrays sorted by
+positioner then time, with CSR-style offsets (positioners may have different
+knot times). Between two knots a positioner moves linearly in (alpha, beta).
+Writing streams the rows in chunks (no giant in-memory string) to a temporary
+file renamed into place.
+"""
+from __future__ import annotations
+
+import csv
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .atomic import atomic_open
+from .errors import PlannerError
+
+HEADER = ("positioner_id", "t_s", "alpha_deg", "beta_deg")
+#: Decimals written for times and angles (the spec asks for at least 6).
+DECIMALS = 6
+_CHUNK_ROWS = 100_000
+
+
+class CommandTableError(PlannerError):
+    """A command table that cannot be read. Fields: ``file``, ``line``, ``reason``."""
+
+    def __init__(self, file: str, line: int | None, reason: str) -> None:
+        self.file, self.line, self.reason = file, line, reason
+        where = f"{file}:{line}" if line is not None else file
+        super().__init__(f"{where}: {reason}")
+
+
+@dataclass(frozen=True)
+class CommandTable:
+    """ids (N,) positioner ids in table order; offsets (N + 1,): knots of
+    positioner k are rows offsets[k]:offsets[k + 1]; t_s (K,) s; q_deg (K, 2) deg."""
+
+    ids: np.ndarray
+    offsets: np.ndarray
+    t_s: np.ndarray
+    q_deg: np.ndarray
+
+    @property
+    def n(self) -> int:
+        return len(self.ids)
+
+    def knots(self, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """(times (m,), angles (m, 2)) of the k-th positioner of the table."""
+        sl = slice(self.offsets[k], self.offsets[k + 1])
+        return self.t_s[sl], self.q_deg[sl]
+
+    @property
+    def knot_counts(self) -> np.ndarray:
+        return np.diff(self.offsets)
+
+    @property
+    def makespan_s(self) -> float:
+        return float(self.t_s[self.offsets[1:] - 1].max()) if self.n else 0.0
+
+    def with_knot(self, k: int, m: int, q: np.ndarray) -> CommandTable:
+        """A copy with knot m of positioner k moved to q (deg): for tests and repair."""
+        qq = self.q_deg.copy()
+        qq[self.offsets[k] + m] = q
+        return CommandTable(self.ids, self.offsets, self.t_s, qq)
+
+
+def table_from_grid(ids: np.ndarray, times: np.ndarray, q: np.ndarray) -> CommandTable:
+    """A table where every positioner has knots at the common times (T,) s with
+    angles q (T, N, 2) deg."""
+    t_count, n = len(times), len(ids)
+    return CommandTable(ids=np.asarray(ids, dtype=np.int64),
+                        offsets=np.arange(n + 1, dtype=np.int64) * t_count,
+                        t_s=np.tile(np.asarray(times, float), n),
+                        q_deg=np.transpose(q, (1, 0, 2)).reshape(-1, 2).copy())
+
+
+def write_commands(table: CommandTable, path: str | Path) -> None:
+    """Write ``table`` as ``commands.csv`` (sorted by positioner id, then time),
+    streaming :data:`_CHUNK_ROWS` rows at a time."""
+    order = np.argsort(table.ids, kind="stable")
+    counts = table.knot_counts[order]
+    first = np.repeat(table.offsets[order], counts)
+    rows = first + (np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts))
+    pid = np.repeat(table.ids[order], counts)
+    fmt = f"%d,%.{DECIMALS}f,%.{DECIMALS}f,%.{DECIMALS}f"
+    with atomic_open(path) as fh:
+        fh.write(",".join(HEADER) + "\n")
+        for k0 in range(0, len(rows), _CHUNK_ROWS):
+            r = rows[k0:k0 + _CHUNK_ROWS]
+            np.savetxt(fh, np.column_stack([pid[k0:k0 + _CHUNK_ROWS], table.t_s[r],
+                                            table.q_deg[r]]), fmt=fmt)
+
+
+def read_commands(path: str | Path) -> CommandTable:
+    """Read a ``commands.csv``; raises :class:`CommandTableError` naming the line."""
+    file = str(path)
+    try:
+        with open(path, newline="", encoding="utf-8") as fh:
+            header = next(csv.reader([fh.readline()]), [])
+            if tuple(h.strip() for h in header) != HEADER:
+                raise CommandTableError(file, 1, f"expected header {','.join(HEADER)}")
+            data = np.loadtxt(fh, delimiter=",", ndmin=2)
+    except OSError as exc:
+        raise CommandTableError(file, None, f"cannot read file: {exc.strerror or exc}") from exc
+    except ValueError as exc:
+        raise CommandTableError(file, None, f"malformed row: {exc}") from exc
+    if data.size == 0:
+        raise CommandTableError(file, None, "no knots")
+    if data.shape[1] != 4:
+        raise CommandTableError(file, 2, f"expected 4 columns, got {data.shape[1]}")
+    bad = np.flatnonzero(~np.isfinite(data).all(axis=1))
+    if bad.size:
+        raise CommandTableError(file, int(bad[0]) + 2, "non-finite value")
+    pid = data[:, 0]
+    if np.any(pid != np.round(pid)):
+        raise CommandTableError(file, int(np.flatnonzero(pid != np.round(pid))[0]) + 2,
+                                "positioner_id must be an integer")
+    pid = pid.astype(np.int64)
+    step = np.flatnonzero(np.diff(pid) != 0) + 1
+    starts = np.concatenate([[0], step, [len(pid)]])
+    ids = pid[starts[:-1]]
+    if len(np.unique(ids)) != len(ids) or np.any(np.diff(ids) < 0):
+        k = int(np.flatnonzero(np.diff(ids) <= 0)[0]) + 1
+        raise CommandTableError(file, int(starts[k]) + 2,
+                                f"rows of positioner {ids[k]} are not sorted by positioner id")
+    t = data[:, 1]
+    same = np.diff(pid) == 0
+    back = np.flatnonzero(same & (np.diff(t) <= 0))
+    if back.size:
+        raise CommandTableError(file, int(back[0]) + 3,
+                                f"times of positioner {pid[back[0]]} do not increase")
+    return CommandTable(ids=ids, offsets=starts.astype(np.int64), t_s=t, q_deg=data[:, 2:4].copy())

@@ -1,0 +1,100 @@
+"""Time parameterisation with Ruckig (jerk-limited, rest to rest).
+
+- :func:`min_durations` / :func:`lower_bound_s`: each positioner's time-optimal
+  rest-to-rest move under its own velocity, acceleration and jerk limits (the
+  slower of its two joints, each moving alone), and the largest of them: the
+  physical lower bound on any plan's makespan.
+- :func:`synchronous_segment`: a straight joint-space move of many positioners
+  at once, time-parameterised as one Ruckig problem over all their joints with
+  *phase* synchronisation: every joint follows the same normalised profile, so
+  the configuration path is exactly the straight segment (collision checked as a
+  path stays collision-free in time) and all finish together.
+
+Knots are the profile sampled every ``dt_s``; the secant velocities and the
+spec's finite-difference accelerations of samples of a profile are averages of
+its velocity and acceleration, so they stay within the limits used, which are
+the motors' times ``limit_margin`` (room for the file's 6 decimals).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from ruckig import InputParameter, Result, Ruckig, Synchronization, Trajectory
+
+from .errors import PlannerError, SettingsError
+from .scenario import Positioners
+
+
+@dataclass(frozen=True)
+class TimingSettings:
+    """dt_s: knot spacing (s); limit_margin: fraction of each motor limit used."""
+
+    dt_s: float = 0.05
+    limit_margin: float = 0.995
+
+    def __post_init__(self) -> None:
+        if not self.dt_s > 0:
+            raise SettingsError("dt_s", self.dt_s, "must be > 0")
+        if not 0 < self.limit_margin <= 1:
+            raise SettingsError("limit_margin", self.limit_margin, "must be in (0, 1]")
+
+
+class TimingError(PlannerError):
+    """Ruckig could not time-parameterise a move. Fields: ``result``, ``reason``."""
+
+    def __init__(self, result: object, reason: str) -> None:
+        self.result, self.reason = result, reason
+        super().__init__(f"time parameterisation failed ({result}): {reason}")
+
+
+def _solve(pos: Positioners, q0: np.ndarray, q1: np.ndarray, margin: float,
+           sync: Synchronization) -> Trajectory:
+    dofs = 2 * pos.n
+    inp = InputParameter(dofs)
+    inp.current_position = np.asarray(q0, float).ravel().tolist()
+    inp.target_position = np.asarray(q1, float).ravel().tolist()
+    inp.current_velocity = inp.current_acceleration = [0.0] * dofs
+    inp.target_velocity = inp.target_acceleration = [0.0] * dofs
+    inp.max_velocity = (pos.vmax * margin).ravel().tolist()
+    inp.max_acceleration = (pos.amax * margin).ravel().tolist()
+    inp.max_jerk = (pos.jmax * margin).ravel().tolist()
+    inp.synchronization = sync
+    trajectory = Trajectory(dofs)
+    try:
+        result = Ruckig(dofs).calculate(inp, trajectory)
+    except RuntimeError as exc:  # RuckigError derives from RuntimeError
+        raise TimingError("RuckigError", str(exc)) from exc
+    if result != Result.Working:
+        raise TimingError(result, "Ruckig did not return a trajectory")
+    return trajectory
+
+
+def min_durations(pos: Positioners, q0: np.ndarray, q1: np.ndarray) -> np.ndarray:
+    """(N,) s: each positioner's time-optimal rest-to-rest move from q0 to q1
+    (N, 2) deg at its full limits."""
+    tr = _solve(pos, q0, q1, 1.0, Synchronization.No)
+    return np.asarray(tr.independent_min_durations).reshape(pos.n, 2).max(axis=1)
+
+
+def lower_bound_s(pos: Positioners, q0: np.ndarray, q1: np.ndarray) -> float:
+    """The physical lower bound on the makespan: the slowest single move (s)."""
+    return float(min_durations(pos, q0, q1).max(initial=0.0))
+
+
+def synchronous_segment(pos: Positioners, q0: np.ndarray, q1: np.ndarray,
+                        settings: TimingSettings) -> tuple[np.ndarray, np.ndarray]:
+    """Straight joint-space move of every positioner from q0 to q1 (N, 2) deg,
+    phase-synchronised: returns knot times (T,) s from 0 and joints (T, N, 2) deg."""
+    q0, q1 = np.asarray(q0, float), np.asarray(q1, float)
+    if np.allclose(q0, q1, atol=0, rtol=0):
+        return np.array([0.0]), q0[None].copy()
+    tr = _solve(pos, q0, q1, settings.limit_margin, Synchronization.Phase)
+    duration = float(tr.duration)
+    times = np.arange(0.0, duration, settings.dt_s)
+    times = np.append(times[times < duration - 1e-9], duration)
+    q = np.empty((len(times), pos.n, 2))
+    for k, t in enumerate(times):
+        q[k] = np.asarray(tr.at_time(float(t))[0]).reshape(pos.n, 2)
+    q[0], q[-1] = q0, q1  # exact ends
+    return times, q

@@ -1,0 +1,321 @@
+"""Independent verification of a command table, as the motors would run it.
+
+Checks, with the named tolerances of :class:`VerifySettings`, using only the
+scenario and the table (nothing from the optimiser):
+
+- every positioner of the scenario has knots, and no unknown one does;
+- the first knot is at t = 0 and equals the start pose; all last knots share the
+  same time (the makespan);
+- joint ranges at every knot (linear interpolation stays inside a box);
+- segment velocities ``|dq/dt| <= vmax`` and knot accelerations (the spec's
+  finite differences) ``<= amax`` per joint;
+- capsule clearance between every neighbour pair and against fiducials along the
+  linearly interpolated motion, by a *conservative continuous* check: over an
+  interval where the joints move by (d alpha, d beta), no point of a beta arm
+  moves more than ``delta = ((l_alpha + l_beta) |d alpha| + l_beta |d beta|) pi/180``,
+  so a pair's clearance there is at least ``(c0 + c1 - delta_i - delta_j) / 2``.
+  Intervals where that bound is negative are bisected until it is not, or until no
+  joint moves more than ``max_step_deg`` in a piece whose sampled clearances
+  are all >= 0 (then the sampled check of the spec holds), or a sample collides;
+- targets reached: the last knot puts the tip within ``target_tol_mm``.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from .export import CommandTable
+from .geometry import (DEG, forward_kinematics, pair_distance_bounded, point_segment_distance,
+                       segment_distance)
+from .neighbours import neighbour_graph
+from .scenario import Scenario
+
+KINDS = ("missing", "unknown", "start", "timing", "range", "velocity", "acceleration",
+         "collision", "fiducial_collision")
+
+
+@dataclass(frozen=True)
+class VerifySettings:
+    """Tolerances: start_tol_deg for the first knot; time_tol_s for the common
+    end time; limit_rel_tol relative slack on velocity and acceleration limits
+    (for the 6 decimals of the file); max_step_deg joint motion between clearance
+    samples; target_tol_mm (the spec's 0.01 mm)."""
+
+    start_tol_deg: float = 1e-5
+    time_tol_s: float = 1e-6
+    limit_rel_tol: float = 1e-6
+    range_tol_deg: float = 1e-6
+    max_step_deg: float = 0.2
+    target_tol_mm: float = 0.01
+    max_bisections: int = 30
+
+
+@dataclass(frozen=True)
+class Violation:
+    """kind (one of :data:`KINDS`), positioner id (the first of a pair), other (the
+    second positioner or the fiducial index, else None), t_s, value, limit, detail."""
+
+    kind: str
+    positioner: int
+    t_s: float
+    value: float
+    limit: float
+    detail: str
+    other: int | None = None
+
+    def to_json(self) -> dict[str, object]:
+        return {"kind": self.kind, "positioner": self.positioner, "other": self.other,
+                "t_s": round(self.t_s, 6), "value": round(self.value, 6),
+                "limit": round(self.limit, 6), "detail": self.detail}
+
+
+@dataclass(frozen=True)
+class VerifyResult:
+    """ok: no violation. reached (N,) bool per scenario positioner (targets
+    within tolerance; True without target); min_clearance_mm over all pairs and
+    samples; makespan_s; samples: clearance samples evaluated."""
+
+    violations: tuple[Violation, ...]
+    reached: np.ndarray
+    targeted: np.ndarray
+    min_clearance_mm: float
+    makespan_s: float
+    samples: int
+    wall_time_s: float
+
+    @property
+    def ok(self) -> bool:
+        return not self.violations
+
+    def to_json(self, limit: int = 100) -> dict[str, object]:
+        return {"ok": self.ok, "violations": len(self.violations),
+                "first_violations": [v.to_json() for v in self.violations[:limit]],
+                "targets": int(self.targeted.sum()),
+                "reached": int((self.reached & self.targeted).sum()),
+                "min_clearance_mm": round(self.min_clearance_mm, 6),
+                "makespan_s": round(self.makespan_s, 6), "clearance_samples": self.samples,
+                "wall_time_s": round(self.wall_time_s, 6)}
+
+
+def verify(scenario: Scenario, table: CommandTable,
+           settings: VerifySettings | None = None) -> VerifyResult:
+    """Verify ``table`` against ``scenario``."""
+    t0 = time.perf_counter()
+    st = settings or VerifySettings()
+    pos = scenario.positioners
+    v: list[Violation] = []
+    col = _match_ids(scenario, table, v)
+    targeted = np.zeros(scenario.n, dtype=bool)
+    targeted[scenario.targets.index] = True
+    if v:
+        return VerifyResult(tuple(v), np.zeros(scenario.n, bool), targeted, -np.inf, np.nan, 0,
+                            time.perf_counter() - t0)
+    makespan = _check_timing(scenario, table, col, st, v)
+    _check_limits(scenario, table, col, st, v)
+    min_clear, samples = _check_clearance(scenario, table, col, st, v)
+    last = table.q_deg[table.offsets[col + 1] - 1]
+    _, tip = forward_kinematics(pos, last)
+    reached = np.ones(scenario.n, dtype=bool)
+    err = np.linalg.norm(tip[scenario.targets.index] - scenario.targets.xy, axis=1)
+    reached[scenario.targets.index] = err <= st.target_tol_mm
+    v.sort(key=lambda x: (KINDS.index(x.kind), x.t_s, x.positioner))
+    return VerifyResult(tuple(v), reached, targeted, min_clear, makespan, samples,
+                        time.perf_counter() - t0)
+
+
+def _match_ids(scenario: Scenario, table: CommandTable, v: list[Violation]) -> np.ndarray:
+    """col[i]: the table row block of scenario positioner i."""
+    where = {int(pid): k for k, pid in enumerate(table.ids)}
+    col = np.array([where.get(int(pid), -1) for pid in scenario.positioners.ids])
+    for i in np.flatnonzero(col < 0):
+        pid = int(scenario.positioners.ids[i])
+        v.append(Violation("missing", pid, 0.0, 0, 0, "no knots for this positioner"))
+    known = set(int(p) for p in scenario.positioners.ids)
+    for pid in table.ids:
+        if int(pid) not in known:
+            v.append(Violation("unknown", int(pid), 0.0, 0, 0, "not a positioner of the scenario"))
+    return col
+
+
+def _check_timing(scenario: Scenario, table: CommandTable, col: np.ndarray,
+                  st: VerifySettings, v: list[Violation]) -> float:
+    ids = scenario.positioners.ids
+    first, last = table.offsets[col], table.offsets[col + 1] - 1
+    t_first, t_last = table.t_s[first], table.t_s[last]
+    dq = np.abs(table.q_deg[first] - scenario.start).max(axis=1)
+    for i in np.flatnonzero((np.abs(t_first) > st.time_tol_s) | (dq > st.start_tol_deg)):
+        v.append(Violation("start", int(ids[i]), float(t_first[i]), float(dq[i]),
+                           st.start_tol_deg, "first knot is not the start pose at t = 0"))
+    makespan = float(t_last.max())
+    for i in np.flatnonzero(t_last < makespan - st.time_tol_s):
+        v.append(Violation("timing", int(ids[i]), float(t_last[i]), float(t_last[i]), makespan,
+                           "last knot ends before the makespan"))
+    return makespan
+
+
+def _check_limits(scenario: Scenario, table: CommandTable, col: np.ndarray,
+                  st: VerifySettings, v: list[Violation]) -> None:
+    pos = scenario.positioners
+    owner = np.repeat(np.arange(scenario.n), table.knot_counts[col])
+    rows = np.concatenate([np.arange(table.offsets[c], table.offsets[c + 1]) for c in col])
+    t, q = table.t_s[rows], table.q_deg[rows]
+    rng = pos.joint_range[owner]
+    out = (q < rng[:, :, 0] - st.range_tol_deg) | (q > rng[:, :, 1] + st.range_tol_deg)
+    for k in np.flatnonzero(out.any(axis=1))[:1000]:
+        j = int(np.argmax(out[k]))
+        v.append(Violation("range", int(pos.ids[owner[k]]), float(t[k]), float(q[k, j]),
+                           float(rng[k, j, 1] if q[k, j] > rng[k, j, 1] else rng[k, j, 0]),
+                           f"{'alpha' if j == 0 else 'beta'} outside its range"))
+    same = owner[1:] == owner[:-1]
+    dt = np.diff(t)
+    vel = np.diff(q, axis=0) / np.where(same, dt, 1.0)[:, None]
+    vmax = pos.vmax[owner[:-1]] * (1 + st.limit_rel_tol)
+    bad = same[:, None] & (np.abs(vel) > vmax)
+    for k in np.flatnonzero(bad.any(axis=1))[:1000]:
+        j = int(np.argmax(bad[k]))
+        v.append(Violation("velocity", int(pos.ids[owner[k]]), float(t[k]), float(vel[k, j]),
+                           float(pos.vmax[owner[k], j]),
+                           f"{'alpha' if j == 0 else 'beta'} segment velocity deg/s"))
+    both = same[1:] & same[:-1]
+    acc = (vel[1:] - vel[:-1]) / np.where(both, (t[2:] - t[:-2]) / 2, 1.0)[:, None]
+    amax = pos.amax[owner[1:-1]] * (1 + st.limit_rel_tol)
+    bad = both[:, None] & (np.abs(acc) > amax)
+    for k in np.flatnonzero(bad.any(axis=1))[:1000]:
+        j = int(np.argmax(bad[k]))
+        v.append(Violation("acceleration", int(pos.ids[owner[k + 1]]), float(t[k + 1]),
+                           float(acc[k, j]), float(pos.amax[owner[k + 1], j]),
+                           f"{'alpha' if j == 0 else 'beta'} knot acceleration deg/s^2"))
+
+
+def _sample(table: CommandTable, col: np.ndarray, times: np.ndarray) -> np.ndarray:
+    """Joint angles (T, N, 2) of every positioner at ``times``, linear between knots,
+    held at the last knot after it."""
+    out = np.empty((len(times), len(col), 2))
+    for i, c in enumerate(col):
+        tk, qk = table.knots(c)
+        for j in range(2):
+            out[:, i, j] = np.interp(times, tk, qk[:, j])
+    return out
+
+
+def _check_clearance(scenario: Scenario, table: CommandTable, col: np.ndarray,
+                     st: VerifySettings, v: list[Violation]) -> tuple[float, int]:
+    pos, fid = scenario.positioners, scenario.fiducials
+    graph = neighbour_graph(pos, fid)
+    times = np.unique(np.concatenate([table.knots(c)[0] for c in col]))
+    q = _sample(table, col, times)
+    # Radius of motion (mm/deg) per joint: how far an arm point moves per degree.
+    reach = np.stack([pos.l_alpha + pos.l_beta, pos.l_beta], axis=1) * DEG
+    min_clear = np.inf
+    samples = len(times)
+    for kind, pairs in (("collision", graph.pairs), ("fiducial_collision", graph.fiducial_pairs)):
+        if not len(pairs):
+            continue
+        clear = _clearance(scenario, q, pairs, kind)                  # (T, P)
+        min_clear = min(min_clear, float(clear.min()))
+        _report_samples(scenario, clear, times, pairs, kind, v)
+        # Intervals whose conservative bound is negative, with both ends clear.
+        a, b = clear[:-1], clear[1:]
+        delta = _delta(q[:-1], q[1:], reach, pairs, kind)
+        todo = np.argwhere((a >= 0) & (b >= 0) & (a + b < delta))      # (interval, pair)
+        for k, p in todo:
+            lo, hi = _refine(scenario, table, col, pairs[p], kind, times[k], times[k + 1],
+                             reach, st)
+            samples += hi
+            if lo < 0:
+                min_clear = min(min_clear, lo)
+                i, j = pairs[p]
+                v.append(Violation(kind, int(pos.ids[i]), float(times[k]), lo, 0.0,
+                                   "capsules overlap between knots" if kind == "collision"
+                                   else "arm overlaps the fiducial between knots",
+                                   other=int(pos.ids[j]) if kind == "collision" else int(j)))
+    return float(min_clear), samples
+
+
+def _clearance(scenario: Scenario, q: np.ndarray, pairs: np.ndarray, kind: str) -> np.ndarray:
+    pos, fid = scenario.positioners, scenario.fiducials
+    out = np.empty((len(q), len(pairs)))
+    for k0 in range(0, len(q), 64):  # chunks of samples bound memory
+        elbow, tip = forward_kinematics(pos, q[k0:k0 + 64])
+        for s in range(elbow.shape[0]):
+            if kind == "collision":
+                cutoff = pos.buffer[pairs[:, 0]] + pos.buffer[pairs[:, 1]] + 1.0
+                d, _ = pair_distance_bounded(elbow[s], tip[s], pairs, cutoff)
+                out[k0 + s] = d - pos.buffer[pairs[:, 0]] - pos.buffer[pairs[:, 1]]
+            else:
+                i, f = pairs[:, 0], pairs[:, 1]
+                d = point_segment_distance(fid.xy[f], elbow[s, i], tip[s, i])
+                out[k0 + s] = d - pos.buffer[i] - fid.radius[f]
+    return out
+
+
+def _delta(q0: np.ndarray, q1: np.ndarray, reach: np.ndarray, pairs: np.ndarray,
+           kind: str) -> np.ndarray:
+    """(T-1, P) bound on how much a pair's clearance can drop over each interval."""
+    move = np.einsum("tnj,nj->tn", np.abs(q1 - q0), reach)           # mm per positioner
+    if kind == "collision":
+        return move[:, pairs[:, 0]] + move[:, pairs[:, 1]]
+    return move[:, pairs[:, 0]]
+
+
+def _report_samples(scenario: Scenario, clear: np.ndarray, times: np.ndarray, pairs: np.ndarray,
+                    kind: str, v: list[Violation]) -> None:
+    ids = scenario.positioners.ids
+    hit_t, hit_p = np.nonzero(clear < 0)
+    seen: set[int] = set()
+    for k, p in zip(hit_t, hit_p, strict=True):
+        if p in seen:  # one violation per pair: its first
+            continue
+        seen.add(int(p))
+        i, j = pairs[p]
+        v.append(Violation(kind, int(ids[i]), float(times[k]), float(clear[k, p]), 0.0,
+                           "capsules overlap at a knot" if kind == "collision"
+                           else "arm overlaps the fiducial at a knot",
+                           other=int(ids[j]) if kind == "collision" else int(j)))
+
+
+def _pair_at(scenario: Scenario, table: CommandTable, col: np.ndarray, pair: np.ndarray,
+             kind: str, t: float) -> tuple[float, np.ndarray]:
+    """Clearance (mm) of one pair at time t, and the members' joints (m, 2) deg."""
+    pos, fid = scenario.positioners, scenario.fiducials
+    members = pair if kind == "collision" else pair[:1]
+    q = _sample(table, col[members], np.array([t]))[0]
+    elbow, tip = forward_kinematics(pos.subset(members), q)
+    i = members[0]
+    if kind == "collision":
+        d = segment_distance(elbow[0], tip[0], elbow[1], tip[1])
+        return float(d - pos.buffer[pair[0]] - pos.buffer[pair[1]]), q
+    f = pair[1]
+    d = point_segment_distance(fid.xy[f], elbow[0], tip[0])
+    return float(d - pos.buffer[i] - fid.radius[f]), q
+
+
+def _refine(scenario: Scenario, table: CommandTable, col: np.ndarray, pair: np.ndarray,
+            kind: str, ta: float, tb: float, reach: np.ndarray,
+            st: VerifySettings) -> tuple[float, int]:
+    """Bisect [ta, tb] for one pair until every piece is certified by the bound, or
+    its joints move at most max_step_deg with both ends clear; returns (lowest
+    clearance sampled, samples evaluated). Stops at the first sample that collides."""
+    members = pair if kind == "collision" else pair[:1]
+    arm = reach[members]                                          # (m, 2) mm/deg
+    ca, qa = _pair_at(scenario, table, col, pair, kind, ta)
+    cb, qb = _pair_at(scenario, table, col, pair, kind, tb)
+    stack = [(ta, ca, qa, tb, cb, qb, 0)]
+    lowest, samples = min(ca, cb), 2
+    while stack:
+        a, ca, qa, b, cb, qb, depth = stack.pop()
+        step = np.abs(qb - qa)
+        if ca + cb >= float(np.sum(step * arm)) or step.max() <= st.max_step_deg:
+            continue  # certified, or as fine as the spec's sampled check
+        if depth >= st.max_bisections:
+            return min(lowest, -1e-9), samples  # cannot certify: treat as a violation
+        m = 0.5 * (a + b)
+        cm, qm = _pair_at(scenario, table, col, pair, kind, m)
+        samples += 1
+        lowest = min(lowest, cm)
+        if cm < 0:
+            return lowest, samples
+        stack += [(a, ca, qa, m, cm, qm, depth + 1), (m, cm, qm, b, cb, qb, depth + 1)]
+    return lowest, samples

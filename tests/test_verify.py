@@ -1,0 +1,138 @@
+"""Verification catches planted collisions (at a knot and between knots), velocity
+and acceleration violations, a wrong start, a missing positioner; command tables
+round-trip through the CSV format."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from planner import check
+from planner.export import (CommandTable, CommandTableError, read_commands, table_from_grid,
+                            write_commands)
+from planner.scenario import scenario_from_json
+from planner.timing import TimingSettings, synchronous_segment
+from planner.verify import verify
+
+
+@pytest.fixture
+def plan(doc):
+    s = scenario_from_json(doc)
+    t, q = synchronous_segment(s.positioners, s.start, check(s).end_pose, TimingSettings())
+    return s, table_from_grid(s.positioners.ids, t, q)
+
+
+def kinds(result):
+    return {v.kind for v in result.violations}
+
+
+def test_direct_plan_verifies(plan):
+    s, table = plan
+    r = verify(s, table)
+    assert r.ok and r.reached.all() and r.min_clearance_mm > 0
+    assert r.makespan_s == pytest.approx(table.t_s[-1])
+
+
+def test_round_trip_through_csv(plan, tmp_path):
+    s, table = plan
+    write_commands(table, tmp_path / "commands.csv")
+    back = read_commands(tmp_path / "commands.csv")
+    assert back.ids.tolist() == sorted(table.ids.tolist())
+    np.testing.assert_allclose(back.q_deg, table.q_deg, atol=5e-7)
+    np.testing.assert_allclose(back.t_s, table.t_s, atol=5e-7)
+    assert verify(s, back).ok  # the limits hold on the numbers as written
+    text = (tmp_path / "commands.csv").read_text().splitlines()
+    assert text[0] == "positioner_id,t_s,alpha_deg,beta_deg"
+    assert text[1].split(",")[1] == "0.000000"
+
+
+def test_planted_collision_at_a_knot(plan):
+    s, table = plan
+    # Slow everything down 100x so that moving one knot breaks no speed limit...
+    slow = CommandTable(table.ids, table.offsets, table.t_s * 100, table.q_deg)
+    assert verify(s, slow).ok
+    # ...then point 10's arm straight at 11's base for one knot.
+    k = slow.knot_counts[0] // 2
+    q_bad = slow.knots(0)[1][k] * 0 + np.array([0.0, 0.0])  # alpha 0, beta 0: tip at (25, 0)
+    step = np.abs(q_bad - slow.knots(0)[1][k]).max()
+    bad = slow.with_knot(0, k, q_bad)
+    r = verify(s, bad)
+    assert "collision" in kinds(r)
+    hit = next(v for v in r.violations if v.kind == "collision")
+    assert {hit.positioner, hit.other} == {10, 11}
+    assert step / (5 * 100 * 0.05) < s.positioners.vmax[0, 0] or "velocity" in kinds(r)
+
+
+def test_collision_between_knots_is_found():
+    """Two knots only: 10, fully extended, swings alpha 0 -> 90 deg past 11's upright
+    arm; both knots are clear (3 mm and 20 mm), the sweep is not (-3.7 mm midway),
+    so only the continuous check can see it."""
+    import json
+    from conftest import three_doc
+    doc = three_doc()
+    doc["positioners"] = doc["positioners"][:2]
+    doc["targets"] = []
+    doc["fiducials"] = []
+    doc["positioners"][0].update(alpha0=0.0, beta0=0.0)     # 10 points at 11, tip (25, 0)
+    doc["positioners"][1].update(alpha0=90.0, beta0=0.0)    # 11 upright: arm (25, 8)-(25, 25)
+    s = scenario_from_json(json.loads(json.dumps(doc)))
+    start = s.start
+    end = start.copy()
+    end[0] = [90.0, 0.0]  # 10 swings up, sweeping past 11's arm
+    table = table_from_grid(s.positioners.ids, np.array([0.0, 1000.0]), np.stack([start, start]))
+    table = CommandTable(table.ids, table.offsets, np.array([0.0, 1000.0, 0.0, 1000.0]),
+                         np.array([start[0], end[0], start[1], start[1]]))
+    from planner.geometry import forward_kinematics, pair_clearance
+    e, t = forward_kinematics(s.positioners, np.stack([start, end]))
+    assert np.all(pair_clearance(s.positioners, e, t, np.array([[0, 1]])) > 0)  # knots clear
+    r = verify(s, table)
+    assert "collision" in kinds(r)
+    assert any("between knots" in v.detail for v in r.violations)
+
+
+def test_planted_velocity_violation(plan):
+    s, table = plan
+    k = 3
+    q = table.knots(1)[1][k].copy()
+    q[1] += 2.0  # 2 deg in one 0.05 s step: 40 deg/s > 22.5
+    r = verify(s, table.with_knot(1, k, q))
+    vel = [v for v in r.violations if v.kind == "velocity"]
+    assert vel and vel[0].positioner == 11 and abs(vel[0].value) > 22.5
+    assert "acceleration" in kinds(r)
+
+
+def test_wrong_start_missing_and_unknown(plan):
+    s, table = plan
+    r = verify(s, table.with_knot(2, 0, table.knots(2)[1][0] + [1.0, 0.0]))
+    assert "start" in kinds(r)
+    # Drop positioner 12 entirely and rename it 99.
+    ids = table.ids.copy()
+    ids[2] = 99
+    r = verify(s, CommandTable(ids, table.offsets, table.t_s, table.q_deg))
+    assert {"missing", "unknown"} <= kinds(r) and not r.ok
+
+
+def test_unequal_end_times(plan):
+    s, table = plan
+    t = table.t_s.copy()
+    t[table.offsets[1] - 1] += 1.0  # positioner 10 rests one second longer
+    assert "timing" in kinds(verify(s, CommandTable(table.ids, table.offsets, t, table.q_deg)))
+
+
+def test_unreached_target_is_reported_not_violated(plan, doc):
+    s, table = plan
+    doc["targets"][0].update(x=-9.0, y=16.0)  # a different target for 10
+    other = scenario_from_json(doc)
+    r = verify(other, table)
+    assert not r.reached[0] and r.reached[1:].all()
+
+
+@pytest.mark.parametrize("text,line", [("id,t\n1,0\n", 1), ("positioner_id,t_s,alpha_deg,beta_deg\n"
+                                                               "1,0,0,0\n1,0,0,0\n", 3),
+                                         ("positioner_id,t_s,alpha_deg,beta_deg\n2,0,0,0\n"
+                                          "1,0,0,0\n", 3)])
+def test_malformed_tables_rejected(tmp_path, text, line):
+    p = tmp_path / "c.csv"
+    p.write_text(text)
+    with pytest.raises(CommandTableError) as err:
+        read_commands(p)
+    assert err.value.line == line

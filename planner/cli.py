@@ -23,9 +23,13 @@ from .completeness import DEFAULT_TOLERANCE_MM, CompletenessResult, predict
 from .fields import ATTRACTIONS, FIELDS, REPULSIONS, FieldSettings
 from .errors import PlannerError
 from .generate import PRESETS, GenerateSettings, generate
+from .export import read_commands, write_commands
+from .plan import PlanSettings, PlanStatus, plan
 from .rollout import CONTROLS, RolloutSettings, build_rollout, rollout_report, run_rollout
 from .scenario import Scenario, load_scenario, write_scenario
 from .seek import SeekSettings, seek
+from .timing import TimingSettings
+from .verify import verify
 
 EXIT_OK, EXIT_INFEASIBLE, EXIT_INPUT, EXIT_NO_PLAN = 0, 1, 2, 3
 #: Problems or neighbourhoods listed in a human-readable summary (--json lists all).
@@ -62,8 +66,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     c = _scenario_command(sub, common, "check", "is the target assignment feasible?",
                           "Check start poses, reachability of every target within the joint "
-                          "ranges, and end-pose collisions (positioners and fiducials).")
-    c.add_argument("--json", action="store_true", help="print a JSON document")
+                          "ranges, and end-pose collisions (positioners and fiducials).",
+                          _run_check, "the result")
     c.add_argument("--completeness", action="store_true",
                    help="also predict, from the completeness equation, which neighbourhoods' "
                    "field equilibria sit off their targets")
@@ -71,12 +75,12 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--tol", type=float, default=DEFAULT_TOLERANCE_MM,
                    help="predicted displacement above which a neighbourhood is incomplete, mm "
                    f"(default {DEFAULT_TOLERANCE_MM})")
-    c.set_defaults(run=_run_check)
 
     r = _scenario_command(sub, common, "rollout", "run an APF/CAPF potential-field rollout",
                           "Simulate the potential field (with the priority layer) until every "
                           "positioner converges or the rollout stalls; write DIR/report.json "
-                          "and DIR/trajectories.npz (times s, q deg).")
+                          "and DIR/trajectories.npz (times s, q deg).",
+                          _run_rollout, "the report")
     r.add_argument("--out", required=True, help="output folder")
     _field_flags(r)
     r.add_argument("--control", choices=CONTROLS, default="preconditioned",
@@ -88,23 +92,39 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--tol", type=float, default=RolloutSettings.converge_tol_mm,
                    help="convergence tolerance on the tip, mm")
     r.add_argument("--no-priority", action="store_true", help="disable the priority layer")
-    r.add_argument("--json", action="store_true", help="print the report as JSON")
-    r.set_defaults(run=_run_rollout)
 
     k = _scenario_command(sub, common, "seek", "seek parameters/assignment predicted complete",
                           "Completeness seeking (paper Sec. 5.2): search lambda3, then IK-branch "
                           "flips and target swaps, until the completeness equation predicts "
                           "every neighbourhood complete. Writes the modified scenario to FILE "
                           "and what changed, and why, to FILE with suffix .changes.json. No "
-                          "target is ever dropped.")
+                          "target is ever dropped.",
+                          _run_seek, "the change list")
     k.add_argument("--out", required=True, help="modified scenario to write (JSON)")
     _field_flags(k)
     k.add_argument("--lambda3-max", type=float, default=SeekSettings.lambda3_max_fraction,
                    help="search lambda3 up to this fraction of lambda1 (default 0.5)")
     k.add_argument("--tol", type=float, default=DEFAULT_TOLERANCE_MM,
                    help="predicted displacement above which a neighbourhood is incomplete, mm")
-    k.add_argument("--json", action="store_true", help="print the change list as JSON")
-    k.set_defaults(run=_run_seek)
+
+    pl = _scenario_command(sub, common, "plan", "plan, verify and write a command table",
+                           "Plan every positioner's motion from its start to its end pose, "
+                           "verify the command table independently, and only then write "
+                           "DIR/commands.csv and DIR/report.json. Exit 3 (nothing written) "
+                           "when no strategy produces a verified plan.",
+                          _run_plan, "the report")
+    pl.add_argument("--out", required=True, help="output folder")
+    pl.add_argument("--dt", type=float, default=TimingSettings.dt_s,
+                    help=f"knot spacing, s (default {TimingSettings.dt_s})")
+
+    ve = _scenario_command(sub, common, "verify", "verify a command table",
+                           "Check a command table as the motors would run it (linear "
+                           "interpolation between knots): start poses, joint ranges, "
+                           "velocity and finite-difference acceleration limits, capsule "
+                           "clearance along the whole motion (conservative continuous check) "
+                           "and targets reached. Exit 0 verified, 1 violations, 2 malformed.",
+                          _run_verify, "the result")
+    ve.add_argument("commands", help="command table (commands.csv)")
 
     s = sub.add_parser("scenario", help="scenario tools")
     ssub = s.add_subparsers(dest="scenario_command", required=True, parser_class=_Parser)
@@ -127,11 +147,14 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _scenario_command(sub, common: argparse.ArgumentParser, name: str, help_text: str,
-                      description: str) -> argparse.ArgumentParser:
-    """A subcommand whose first argument is a scenario file."""
+                      description: str, run: Callable[[argparse.Namespace], int],
+                      json_what: str) -> argparse.ArgumentParser:
+    """A subcommand whose first argument is a scenario file, with ``--json``."""
     p = sub.add_parser(name, parents=[common], help=help_text, description=description,
                        epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("scenario", help="scenario file (fiberpos-scenario/1 JSON)")
+    p.add_argument("--json", action="store_true", help=f"print {json_what} as JSON")
+    p.set_defaults(run=run)
     return p
 
 
@@ -254,6 +277,51 @@ def _run_seek(args: argparse.Namespace) -> int:
             print(f"  could not fix: centre {h.centre} members {list(h.members)} "
                   f"displacement {h.displacement_mm:.3f} mm")
     return EXIT_OK if result.complete else EXIT_INFEASIBLE
+
+
+def _run_plan(args: argparse.Namespace) -> int:
+    scenario = load_scenario(args.scenario)
+    result = plan(scenario, PlanSettings(timing=TimingSettings(dt_s=args.dt)))
+    report = result.report(scenario)
+    if result.table is None:
+        print(f"planner: {scenario.name}: no verified plan; nothing written", file=sys.stderr)
+        for a in result.attempts:
+            print(f"  {a.strategy}: {a.detail}", file=sys.stderr)
+        if args.json:
+            print(json.dumps(report, indent=2))
+        return EXIT_NO_PLAN
+    out = Path(args.out)
+    write_commands(result.table, out / "commands.csv")
+    atomic_write_json(out / "report.json", report)
+    if args.json:
+        print(json.dumps(report, indent=2))
+    elif not args.quiet:
+        print(f"{scenario.name}: {result.status.value} ({result.strategy}), "
+              f"{report['reached']}/{report['targets']} targets, makespan "
+              f"{report['makespan_s']:.2f} s (bound {report['lower_bound_s']:.2f} s, "
+              f"x{report['makespan_over_bound']}), min clearance "
+              f"{report['min_clearance_mm']:.3f} mm, {result.timings_s['total']:.2f} s -> {out}")
+        for u in result.unreached[:REPORT_LIMIT]:
+            print(f"  unreached {u.positioner}: {u.reason}: {u.detail}")
+    return EXIT_OK if result.status is PlanStatus.COMPLETE else EXIT_INFEASIBLE
+
+
+def _run_verify(args: argparse.Namespace) -> int:
+    scenario = load_scenario(args.scenario)
+    result = verify(scenario, read_commands(args.commands))
+    doc = result.to_json()
+    if args.json:
+        print(json.dumps(doc, indent=2))
+    elif not args.quiet:
+        verdict = "verified" if result.ok else f"FAILED ({len(result.violations)} violations)"
+        print(f"{scenario.name}: {args.commands}: {verdict}; makespan {result.makespan_s:.3f} s, "
+              f"min clearance {result.min_clearance_mm:.3f} mm, targets reached "
+              f"{doc['reached']}/{doc['targets']} ({result.wall_time_s:.2f} s)")
+        for v in result.violations[:REPORT_LIMIT]:
+            other = "" if v.other is None else f" / {v.other}"
+            print(f"  {v.kind:<18} positioner {v.positioner}{other} at t={v.t_s:.3f} s: "
+                  f"{v.detail} ({v.value:.4f}, limit {v.limit:.4f})")
+    return EXIT_OK if result.ok else EXIT_INFEASIBLE
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -1,0 +1,231 @@
+"""``plan(scenario)``: the main job, from a scenario to a verified command table.
+
+Stages (each timed in the result):
+
+1. **check**: end poses (targets; start pose where a positioner has no target, an
+   unreachable one, or loses an end-pose collision to a higher-priority target);
+2. **lower bound**: Ruckig's time-optimal single moves;
+3. **strategies**, each producing a candidate table that is then verified
+   independently (:mod:`planner.verify`). So far one: ``direct``, every
+   positioner on its straight joint-space line under one phase-synchronised
+   Ruckig profile for all (makespan = the slowest move, within the limit margin
+   of the lower bound). It succeeds where straight moves do not interfere;
+   dense fields need path refinement, which is the next strategy to add;
+4. the verified candidate with the smallest makespan wins. If none verifies,
+   there is no plan (and nothing is written by the CLI).
+
+Status: COMPLETE (verified, every feasible target reached), INCOMPLETE (verified,
+some targets unreached, each with a reason), NO_PLAN (no candidate verified).
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from enum import Enum
+
+import numpy as np
+
+from . import __version__
+from .check import CheckResult, check
+from .errors import SettingsError
+from .export import CommandTable, table_from_grid
+from .geometry import forward_kinematics, pair_clearance
+from .neighbours import NeighbourGraph, neighbour_graph
+from .scenario import Scenario
+from .timing import TimingSettings, lower_bound_s, synchronous_segment
+from .verify import VerifyResult, VerifySettings, verify
+
+STRATEGIES = ("direct",)
+
+
+class PlanStatus(str, Enum):
+    COMPLETE = "complete"
+    INCOMPLETE = "incomplete"
+    NO_PLAN = "no_plan"
+
+
+@dataclass(frozen=True)
+class PlanSettings:
+    """timing and verify settings; strategies tried, in order (see :data:`STRATEGIES`)."""
+
+    timing: TimingSettings = field(default_factory=TimingSettings)
+    verify: VerifySettings = field(default_factory=VerifySettings)
+    strategies: tuple[str, ...] = STRATEGIES
+
+    def __post_init__(self) -> None:
+        unknown = [name for name in self.strategies if name not in STRATEGIES]
+        if unknown or not self.strategies:
+            raise SettingsError("strategies", self.strategies,
+                                f"choose from {', '.join(STRATEGIES)}")
+
+
+@dataclass(frozen=True)
+class Unreached:
+    positioner: int
+    reason: str
+    detail: str
+
+    def to_json(self) -> dict[str, object]:
+        return {"positioner": self.positioner, "reason": self.reason, "detail": self.detail}
+
+
+@dataclass(frozen=True)
+class Attempt:
+    """One strategy's outcome: ok (verified), makespan_s, detail, wall_time_s."""
+
+    strategy: str
+    ok: bool
+    makespan_s: float
+    detail: str
+    wall_time_s: float
+
+    def to_json(self) -> dict[str, object]:
+        return {"strategy": self.strategy, "verified": self.ok,
+                "makespan_s": None if np.isnan(self.makespan_s) else round(self.makespan_s, 6),
+                "detail": self.detail, "wall_time_s": round(self.wall_time_s, 6)}
+
+
+@dataclass(frozen=True)
+class PlanResult:
+    status: PlanStatus
+    table: CommandTable | None
+    verification: VerifyResult | None
+    strategy: str | None
+    unreached: tuple[Unreached, ...]
+    targets: int
+    lower_bound_s: float
+    attempts: tuple[Attempt, ...]
+    timings_s: dict[str, float]
+    settings: PlanSettings
+
+    @property
+    def makespan_s(self) -> float:
+        return self.table.makespan_s if self.table is not None else float("nan")
+
+    def report(self, scenario: Scenario, unreached_limit: int = 1000) -> dict[str, object]:
+        """The ``report.json`` document (``fiberpos-report/1``)."""
+        ver = self.verification
+        mk = self.makespan_s
+        return {
+            "format": "fiberpos-report/1", "planner_version": __version__,
+            "scenario": scenario.name, "status": self.status.value,
+            "complete": self.status is PlanStatus.COMPLETE,
+            "targets": self.targets, "reached": self.targets - len(self.unreached),
+            "unreached": [u.to_json() for u in self.unreached[:unreached_limit]],
+            "unreached_count": len(self.unreached), "strategy": self.strategy,
+            "makespan_s": None if np.isnan(mk) else round(mk, 6),
+            "lower_bound_s": round(self.lower_bound_s, 6),
+            "makespan_over_bound": (None if np.isnan(mk) or self.lower_bound_s <= 0
+                                    else round(mk / self.lower_bound_s, 4)),
+            "min_clearance_mm": None if ver is None else round(ver.min_clearance_mm, 6),
+            "knots": None if self.table is None else int(self.table.knot_counts.sum()),
+            "verification": None if ver is None else ver.to_json(limit=20),
+            "attempts": [a.to_json() for a in self.attempts],
+            "timings_s": {k: round(v, 6) for k, v in self.timings_s.items()},
+            "settings": {"dt_s": self.settings.timing.dt_s,
+                         "limit_margin": self.settings.timing.limit_margin,
+                         "strategies": list(self.settings.strategies),
+                         "verify": {k: getattr(self.settings.verify, k)
+                                    for k in self.settings.verify.__dataclass_fields__}},
+        }
+
+
+def resolve_goals(scenario: Scenario, checked: CheckResult,
+                  graph: NeighbourGraph) -> tuple[np.ndarray, list[Unreached]]:
+    """Goal poses (N, 2) deg: the checked end poses, with every problem resolved by
+    leaving positioners at their start pose, each with a reason. An end-pose
+    collision is resolved against the lower-priority target (ties: larger id)."""
+    pos, ids = scenario.positioners, scenario.positioners.ids
+    goal = checked.end_pose.copy()
+    unreached: dict[int, Unreached] = {}
+    for p in checked.problems:
+        if p.kind == "unreachable":
+            unreached[p.positioner] = Unreached(p.positioner, "unreachable", p.detail)
+    priority = np.full(scenario.n, -1.0)
+    priority[scenario.targets.index] = scenario.targets.priority
+    row = {int(pid): i for i, pid in enumerate(ids)}
+    for _ in range(scenario.n):
+        elbow, tip = forward_kinematics(pos, goal)
+        clear = pair_clearance(pos, elbow, tip, graph.pairs)
+        bad = graph.pairs[clear < 0]
+        if not len(bad):
+            break
+        i, j = int(bad[0, 0]), int(bad[0, 1])
+        loser = j if (priority[i], -ids[i]) > (priority[j], -ids[j]) else i
+        other = i if loser == j else j
+        if np.allclose(goal[loser], scenario.start[loser]):
+            loser, other = other, loser  # it is already home: the other one yields
+        goal[loser] = scenario.start[loser]
+        unreached[int(ids[loser])] = Unreached(int(ids[loser]), "end_collision",
+                                               f"end pose collides with positioner "
+                                               f"{int(ids[other])}'s (higher priority)")
+    for p in checked.problems:
+        if p.kind == "fiducial_collision" and "end pose" in p.detail:
+            goal[row[p.positioner]] = scenario.start[row[p.positioner]]
+            unreached[p.positioner] = Unreached(p.positioner, "end_collision", p.detail)
+    has_target = set(int(ids[k]) for k in scenario.targets.index)
+    return goal, sorted((u for u in unreached.values() if u.positioner in has_target),
+                        key=lambda u: u.positioner)
+
+
+def plan(scenario: Scenario, settings: PlanSettings | None = None) -> PlanResult:
+    """Plan ``scenario``; see the module docstring."""
+    st = settings or PlanSettings()
+    timings: dict[str, float] = {}
+    t0 = time.perf_counter()
+    pos = scenario.positioners
+    graph = neighbour_graph(pos, scenario.fiducials)
+    checked = check(scenario, graph)
+    start_problems = [p for p in checked.problems if p.kind == "start_collision"
+                      or (p.kind == "fiducial_collision" and "start pose" in p.detail)]
+    goal, unreached = resolve_goals(scenario, checked, graph)
+    timings["check"] = time.perf_counter() - t0
+    t1 = time.perf_counter()
+    bound = lower_bound_s(pos, scenario.start, goal)
+    timings["lower_bound"] = time.perf_counter() - t1
+    attempts: list[Attempt] = []
+    best: tuple[CommandTable, VerifyResult, str] | None = None
+    if start_problems:
+        attempts.append(Attempt("none", False, float("nan"),
+                                f"start poses collide ({len(start_problems)} problems)", 0.0))
+    for name in ([] if start_problems else st.strategies):
+        ts = time.perf_counter()
+        table, detail = _STRATEGY[name](scenario, graph, goal, st)
+        tv = time.perf_counter()
+        timings[name] = tv - ts
+        if table is None:
+            attempts.append(Attempt(name, False, float("nan"), detail, tv - ts))
+            continue
+        result = verify(scenario, table, st.verify)
+        timings[f"verify_{name}"] = time.perf_counter() - tv
+        ok = result.ok and _goals_reached(scenario, table, goal)
+        attempts.append(Attempt(name, ok, table.makespan_s,
+                                detail if ok else f"{detail}; verification failed: "
+                                f"{len(result.violations)} violations",
+                                time.perf_counter() - ts))
+        if ok and (best is None or table.makespan_s < best[0].makespan_s):
+            best = (table, result, name)
+    timings["total"] = time.perf_counter() - t0
+    if best is None:
+        return PlanResult(PlanStatus.NO_PLAN, None, None, None, tuple(unreached),
+                          scenario.targets.m, bound, tuple(attempts), timings, st)
+    status = PlanStatus.COMPLETE if not unreached else PlanStatus.INCOMPLETE
+    return PlanResult(status, best[0], best[1], best[2], tuple(unreached), scenario.targets.m,
+                      bound, tuple(attempts), timings, st)
+
+
+def _goals_reached(scenario: Scenario, table: CommandTable, goal: np.ndarray) -> bool:
+    last = table.q_deg[table.offsets[1:] - 1]
+    order = np.argsort(table.ids)
+    ids_sorted = table.ids[order]
+    rows = order[np.searchsorted(ids_sorted, scenario.positioners.ids)]
+    return bool(np.allclose(last[rows], goal, atol=1e-6))
+
+
+def _direct(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarray,
+            st: PlanSettings) -> tuple[CommandTable | None, str]:
+    times, q = synchronous_segment(scenario.positioners, scenario.start, goal, st.timing)
+    return table_from_grid(scenario.positioners.ids, times, q), "straight joint-space moves"
+
+
+_STRATEGY = {"direct": _direct}

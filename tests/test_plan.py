@@ -1,0 +1,82 @@
+"""`planner plan` and `planner verify`: verified tables or nothing; reasons for every
+unreached target; the report's fields."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from planner import load_scenario
+from planner.cli import main
+from planner.export import read_commands, write_commands
+from planner.plan import PlanStatus, plan
+from planner.scenario import scenario_from_json
+from planner.verify import verify
+
+from conftest import SCENARIOS
+
+REPORT_KEYS = {"format", "complete", "targets", "reached", "unreached", "makespan_s",
+               "lower_bound_s", "min_clearance_mm", "timings_s", "settings", "planner_version"}
+
+
+@pytest.mark.parametrize("name", ["headon-2", "contention-7"])
+def test_direct_plans_are_complete_verified_and_near_the_bound(name):
+    s = load_scenario(SCENARIOS / f"{name}.json")
+    r = plan(s)
+    assert r.status is PlanStatus.COMPLETE and r.strategy == "direct"
+    assert verify(s, r.table).ok  # again, independently of plan()
+    assert r.lower_bound_s <= r.makespan_s <= 1.01 * r.lower_bound_s
+    assert REPORT_KEYS <= set(r.report(s))
+
+
+def test_unreachable_and_colliding_targets_get_reasons(doc):
+    doc["targets"][2].update(x=80.0, y=0.0)      # 30 mm from 12's base: unreachable
+    doc["targets"][0].update(x=12.5, y=5.0)      # 10 and 11 end on top of each other;
+    doc["targets"][1].update(x=12.5, y=8.0)      # 11 has the higher priority (2.0)
+    s = scenario_from_json(doc)
+    r = plan(s)
+    assert r.status is PlanStatus.INCOMPLETE
+    assert {(u.positioner, u.reason) for u in r.unreached} == {(12, "unreachable"),
+                                                               (10, "end_collision")}
+    rep = r.report(s)
+    assert rep["reached"] == 1 and not rep["complete"]
+    last = r.table.q_deg[r.table.offsets[1:] - 1]
+    np.testing.assert_allclose(last[[0, 2]], s.start[[0, 2]])  # the losers stay home
+
+
+def test_cli_plan_writes_verified_table_and_report(tmp_path):
+    out = tmp_path / "plan"
+    assert main(["plan", str(SCENARIOS / "contention-7.json"), "--out", str(out), "-q"]) == 0
+    report = json.loads((out / "report.json").read_text())
+    assert report["format"] == "fiberpos-report/1" and report["complete"] is True
+    assert main(["verify", str(SCENARIOS / "contention-7.json"), str(out / "commands.csv"),
+                 "-q"]) == 0
+
+
+def test_cli_plan_without_a_verified_plan_writes_nothing(tmp_path, capsys):
+    out = tmp_path / "plan"
+    code = main(["plan", str(SCENARIOS / "moons-batch1-0052.json"), "--out", str(out)])
+    assert code == 3
+    assert not out.exists() or not any(out.iterdir())
+    assert "nothing written" in capsys.readouterr().err
+
+
+def test_cli_verify_catches_a_planted_collision(tmp_path, capsys):
+    s = load_scenario(SCENARIOS / "contention-7.json")
+    table = plan(s).table
+    k = table.knot_counts[0] // 2
+    bad = table.with_knot(0, k, table.knots(1)[1][k] + [180.0, 0.0])  # 0 mimics 1, turned
+    path = tmp_path / "bad.csv"
+    write_commands(bad, path)
+    assert main(["verify", str(SCENARIOS / "contention-7.json"), str(path), "--json"]) == 1
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["ok"] is False and doc["violations"] > 0
+    assert not verify(s, read_commands(path)).ok
+
+
+def test_cli_verify_malformed_table_exits_2(tmp_path, capsys):
+    path = tmp_path / "c.csv"
+    path.write_text("id,t\n")
+    assert main(["verify", str(SCENARIOS / "contention-7.json"), str(path)]) == 2
+    assert "header" in capsys.readouterr().err

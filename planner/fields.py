@@ -50,8 +50,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import SettingsError
-from .geometry import (DEG, forward_kinematics, pair_distance_bounded, segment_closest,
-                       tip_jacobian)
+from .geometry import (DEG, capsule_distance_gradient, forward_kinematics,
+                       pair_distance_bounded, tip_jacobian)
 from .neighbours import NeighbourGraph, adjacent_pairs
 from .scenario import FieldParameters, Positioners
 
@@ -221,15 +221,7 @@ def pair_geometry(field: Field, q: np.ndarray) -> PairGeometry:
     r, exact = pair_distance_bounded(elbow, tip, pairs, field.D)
     act = np.flatnonzero(exact)
     i, j = pairs[act, 0], pairs[act, 1]
-    ra, s, t = segment_closest(elbow[i], tip[i], elbow[j], tip[j])
-    gap = (elbow[i] + s[:, None] * (tip[i] - elbow[i])) - (elbow[j] + t[:, None] * (tip[j] - elbow[j]))
-    n = _unit(gap, ra, pos.base[i] - pos.base[j])
-    je = _elbow_jacobian(pos, q)
-    # Envelope theorem: dr/d(endpoint) = weight * n at the closest points.
-    ji = (1 - s)[:, None, None] * je[i] + s[:, None, None] * jt[i]
-    jj = (1 - t)[:, None, None] * je[j] + t[:, None, None] * jt[j]
-    dr_i[act] = np.einsum("pk,pkj->pj", n, ji)
-    dr_j[act] = -np.einsum("pk,pkj->pj", n, jj)
+    _, dr_i[act], dr_j[act] = capsule_distance_gradient(pos, q[i], q[j], i, j)
     return PairGeometry(r, dr_i, dr_j)
 
 
@@ -237,15 +229,6 @@ def _unit(gap: np.ndarray, r: np.ndarray, fallback: np.ndarray) -> np.ndarray:
     ok = r > 1e-12
     fb = fallback / np.maximum(np.linalg.norm(fallback, axis=1, keepdims=True), 1e-12)
     return np.where(ok[:, None], gap / np.where(ok, r, 1.0)[:, None], fb)
-
-
-def _elbow_jacobian(pos: Positioners, q: np.ndarray) -> np.ndarray:
-    """d(elbow)/d(alpha, beta), (N, 2, 2) mm/deg."""
-    a = (q[:, 0] + pos.alpha_offset) * DEG
-    jac = np.zeros((pos.n, 2, 2))
-    jac[:, 0, 0] = -pos.l_alpha * np.sin(a) * DEG
-    jac[:, 1, 0] = pos.l_alpha * np.cos(a) * DEG
-    return jac
 
 
 def potential(field: Field, q: np.ndarray, i: int) -> float:

@@ -190,3 +190,34 @@ def pair_distance_bounded(elbow: np.ndarray, tip: np.ndarray, pairs: np.ndarray,
         e = pairs[exact]
         dist[exact] = segment_distance(elbow[e[:, 0]], tip[e[:, 0]], elbow[e[:, 1]], tip[e[:, 1]])
     return dist, exact
+
+
+def elbow_jacobian(pos: Positioners, q: np.ndarray) -> np.ndarray:
+    """d(elbow)/d(alpha, beta), shape (..., N, 2, 2) in mm/deg (the beta column is 0)."""
+    q = np.asarray(q, dtype=float)
+    a = (q[..., 0] + pos.alpha_offset) * DEG
+    jac = np.zeros(q.shape[:-1] + (2, 2))
+    jac[..., 0, 0] = -pos.l_alpha * np.sin(a) * DEG
+    jac[..., 1, 0] = pos.l_alpha * np.cos(a) * DEG
+    return jac
+
+
+def capsule_distance_gradient(pos: Positioners, q_i: np.ndarray, q_j: np.ndarray,
+                              rows_i: np.ndarray, rows_j: np.ndarray
+                              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Beta-arm segment distance r (P,) mm between positioner rows_i at joints q_i
+    (P, 2) deg and rows_j at q_j, and dr/dtheta_i, dr/dtheta_j (P, 2) mm/deg
+    (envelope theorem at the closest points; a touching pair gets the direction
+    between the bases)."""
+    pi, pj = pos.subset(rows_i), pos.subset(rows_j)
+    ei, ti = forward_kinematics(pi, q_i)
+    ej, tj = forward_kinematics(pj, q_j)
+    r, s, t = segment_closest(ei, ti, ej, tj)
+    gap = (ei + s[:, None] * (ti - ei)) - (ej + t[:, None] * (tj - ej))
+    fallback = pi.base - pj.base
+    ok = r > 1e-12
+    n = np.where(ok[:, None], gap / np.where(ok, r, 1.0)[:, None],
+                 fallback / np.maximum(np.linalg.norm(fallback, axis=1, keepdims=True), 1e-12))
+    jac_i = (1 - s)[:, None, None] * elbow_jacobian(pi, q_i) + s[:, None, None] * tip_jacobian(pi, q_i)
+    jac_j = (1 - t)[:, None, None] * elbow_jacobian(pj, q_j) + t[:, None, None] * tip_jacobian(pj, q_j)
+    return r, np.einsum("pk,pkj->pj", n, jac_i), -np.einsum("pk,pkj->pj", n, jac_j)

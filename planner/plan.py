@@ -35,7 +35,7 @@ from .scenario import Scenario
 from .timing import TimingSettings, lower_bound_s, synchronous_segment
 from .verify import VerifyResult, VerifySettings, verify
 
-STRATEGIES = ("direct",)
+STRATEGIES = ("direct", "refined")
 
 
 class PlanStatus(str, Enum):
@@ -228,4 +228,58 @@ def _direct(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarray,
     return table_from_grid(scenario.positioners.ids, times, q), "straight joint-space moves"
 
 
-_STRATEGY = {"direct": _direct}
+#: Joint motion (deg) between knots of the refinement's warm start, at most.
+WARM_STEP_DEG = 8.0
+#: Knot counts of the refinement grid, at least / at most.
+MIN_KNOTS, MAX_KNOTS = 40, 400
+
+
+def warm_start(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarray,
+               rollout_t_max_s: float = 60.0) -> np.ndarray:
+    """(K, N, 2) deg: a CAPF rollout towards ``goal`` resampled to K knots (K so that
+    no joint moves more than WARM_STEP_DEG between knots), with every positioner
+    that did not converge drifting smoothly onto its goal over the whole grid."""
+    from .fields import FieldSettings, build_field
+    from .rollout import RolloutProblem, RolloutSettings, run_rollout, time_constant
+
+    fs = FieldSettings.from_parameters(scenario.parameters)
+    rs = RolloutSettings(t_max_s=rollout_t_max_s, give_up_s=15.0)
+    fld = build_field(scenario.positioners, graph, goal, fs)
+    targeted = np.any(np.abs(goal - scenario.start) > 1e-9, axis=1)
+    problem = RolloutProblem(field=fld, start=scenario.start.copy(), targeted=targeted,
+                             priority=np.ones(scenario.n), zone=fld.D,
+                             gain=1.0 / (2.0 * fs.lambda1 * time_constant(fld, rs)))
+    traj = run_rollout(problem, rs).q                                   # (T, N, 2)
+    steps = np.abs(np.diff(traj, axis=0)).max(axis=(1, 2)).sum()
+    k_count = int(np.clip(np.ceil(steps / WARM_STEP_DEG) + 2, MIN_KNOTS, MAX_KNOTS))
+    idx = np.linspace(0, len(traj) - 1, k_count)
+    lo = np.floor(idx).astype(int)
+    hi = np.minimum(lo + 1, len(traj) - 1)
+    w = (idx - lo)[:, None, None]
+    q = (1 - w) * traj[lo] + w * traj[hi]
+    s = np.linspace(0.0, 1.0, k_count)
+    smooth = (3 * s**2 - 2 * s**3)[:, None, None]
+    q = q + smooth * (goal - q[-1])[None]
+    rng = scenario.positioners.joint_range
+    q = np.clip(q, rng[None, :, :, 0], rng[None, :, :, 1])
+    q[0], q[-1] = scenario.start, goal
+    return q
+
+
+def _refined(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarray,
+             st: PlanSettings) -> tuple[CommandTable | None, str]:
+    from .refine import refine, uniform_time
+
+    q0 = warm_start(scenario, graph, goal)
+    result = refine(scenario.positioners, graph, q0)
+    if result.min_clearance_mm < 0:  # (margins not quite met are for verify() to judge)
+        return None, (f"refinement left collisions (min clearance {result.min_clearance_mm:.3f} "
+                      f"mm after {result.iterations} QPs on groups of {list(result.groups)[:10]})")
+    h = uniform_time(scenario.positioners, result.q, st.timing.limit_margin)
+    times = np.arange(len(result.q)) * h
+    return (table_from_grid(scenario.positioners.ids, times, result.q),
+            f"CAPF warm start, {result.iterations} QPs on {len(result.groups)} groups, "
+            f"{len(result.q)} knots")
+
+
+_STRATEGY = {"direct": _direct, "refined": _refined}

@@ -5,10 +5,10 @@
   slower of its two joints, each moving alone), and the largest of them: the
   physical lower bound on any plan's makespan.
 - :func:`synchronous_segment`: a straight joint-space move of many positioners
-  at once, time-parameterised as one Ruckig problem over all their joints with
-  *phase* synchronisation: every joint follows the same normalised profile, so
-  the configuration path is exactly the straight segment (collision checked as a
-  path stays collision-free in time) and all finish together.
+  at once under one common time scaling (a Ruckig profile of the path
+  parameter), so the configuration path is exactly the straight segment
+  (collision-checked as a path, it stays collision-free in time) and all finish
+  together.
 
 Knots are the profile sampled every ``dt_s``; the secant velocities and the
 spec's finite-difference accelerations of samples of a profile are averages of
@@ -84,17 +84,40 @@ def lower_bound_s(pos: Positioners, q0: np.ndarray, q1: np.ndarray) -> float:
 
 def synchronous_segment(pos: Positioners, q0: np.ndarray, q1: np.ndarray,
                         settings: TimingSettings) -> tuple[np.ndarray, np.ndarray]:
-    """Straight joint-space move of every positioner from q0 to q1 (N, 2) deg,
-    phase-synchronised: returns knot times (T,) s from 0 and joints (T, N, 2) deg."""
+    """Straight joint-space move of every positioner from q0 to q1 (N, 2) deg under
+    one common time scaling: returns knot times (T,) s from 0 and joints (T, N, 2).
+
+    The path parameter s in [0, 1] is time-parameterised by Ruckig as one degree
+    of freedom whose limits are the tightest of every joint's, divided by that
+    joint's displacement, so q(t) = q0 + s(t) (q1 - q0) is exactly the straight
+    segment and no joint exceeds its limits. (Ruckig's multi-DOF phase
+    synchronisation was seen to leave the line by ~1 deg when joints' limits
+    differ, so it is not used here.)"""
     q0, q1 = np.asarray(q0, float), np.asarray(q1, float)
-    if np.allclose(q0, q1, atol=0, rtol=0):
+    dq = np.abs(q1 - q0)
+    moving = dq > 1e-12
+    if not moving.any():
         return np.array([0.0]), q0[None].copy()
-    tr = _solve(pos, q0, q1, settings.limit_margin, Synchronization.Phase)
-    duration = float(tr.duration)
+    m = settings.limit_margin
+    inp = InputParameter(1)
+    inp.current_position, inp.target_position = [0.0], [1.0]
+    inp.current_velocity = inp.current_acceleration = [0.0]
+    inp.target_velocity = inp.target_acceleration = [0.0]
+    inp.max_velocity = [float(np.min(pos.vmax[moving] * m / dq[moving]))]
+    inp.max_acceleration = [float(np.min(pos.amax[moving] * m / dq[moving]))]
+    inp.max_jerk = [float(np.min(pos.jmax[moving] * m / dq[moving]))]
+    trajectory = Trajectory(1)
+    try:
+        result = Ruckig(1).calculate(inp, trajectory)
+    except RuntimeError as exc:
+        raise TimingError("RuckigError", str(exc)) from exc
+    if result != Result.Working:
+        raise TimingError(result, "Ruckig did not return a trajectory")
+    duration = float(trajectory.duration)
     times = np.arange(0.0, duration, settings.dt_s)
     times = np.append(times[times < duration - 1e-9], duration)
-    q = np.empty((len(times), pos.n, 2))
-    for k, t in enumerate(times):
-        q[k] = np.asarray(tr.at_time(float(t))[0]).reshape(pos.n, 2)
-    q[0], q[-1] = q0, q1  # exact ends
+    s_t = np.array([trajectory.at_time(float(t))[0][0] for t in times])
+    s_t[0], s_t[-1] = 0.0, 1.0
+    q = q0[None] + s_t[:, None, None] * (q1 - q0)[None]
+    q[0], q[-1] = q0, q1  # exact ends (q0 + 1 (q1 - q0) may differ from q1 in the last bit)
     return times, q

@@ -1,0 +1,265 @@
+"""Refinement: sequential convex programming (OSQP) over knots in time.
+
+The whole field shares one grid of K knots in normalised time. A group of
+positioners is optimised with everyone else fixed as moving obstacles:
+
+    minimise   sum_k |x_(k+1) - 2 x_k + x_(k-1)|^2  +  w |x - x_warm|^2
+    subject to x_0 = start, x_(K-1) = goal, joint ranges, |x_k - x_cur| <= rho,
+               |x_(k+1) - x_k| <= step_max,
+               r(x_cur) + dr . (x - x_cur) >= buffers + margin   at knots and
+               midpoints, for every pair near contact (linearised capsule distance)
+
+solved again around each new iterate until the true clearances (checked at knots
+and midpoints) hold. Time comes afterwards from one uniform scaling of the grid
+for the whole field (:func:`uniform_time`), which keeps the configuration path,
+so what was collision-free as a path stays collision-free in time.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import osqp
+import scipy.sparse as sp
+
+from .errors import SettingsError
+from .geometry import capsule_distance_gradient
+from .neighbours import NeighbourGraph
+from .scenario import Positioners
+
+
+#: Linear penalty (per mm of violated linearised clearance) of the slack variables.
+SLACK_PENALTY = 1e3
+
+
+@dataclass(frozen=True)
+class RefineSettings:
+    """margin_mm: clearance demanded beyond the buffers; near_mm: pairs closer than
+    this (clearance) are constrained; trust_deg: per-iteration trust region;
+    step_max_deg: joint motion allowed between knots; iterations per group."""
+
+    margin_mm: float = 0.2
+    near_mm: float = 3.0
+    trust_deg: float = 15.0
+    step_max_deg: float = 12.0
+    iterations: int = 30
+    warm_weight: float = 1e-3
+    eps: float = 1e-5
+
+    def __post_init__(self) -> None:
+        for name in ("margin_mm", "near_mm", "trust_deg", "step_max_deg", "eps"):
+            if not getattr(self, name) > 0:
+                raise SettingsError(name, getattr(self, name), "must be > 0")
+
+
+@dataclass(frozen=True)
+class RefineResult:
+    """q (K, N, 2) deg: the refined field trajectory; ok: every group converged;
+    groups: sizes; iterations: QPs solved; min_clearance_mm at knots/midpoints."""
+
+    q: np.ndarray
+    ok: bool
+    groups: tuple[int, ...]
+    iterations: int
+    min_clearance_mm: float
+    wall_time_s: float
+
+
+def clearances(pos: Positioners, q: np.ndarray, pairs: np.ndarray) -> np.ndarray:
+    """(2K - 1, P) capsule clearances at the knots and the midpoints between them."""
+    qq = np.empty((2 * len(q) - 1,) + q.shape[1:])
+    qq[0::2], qq[1::2] = q, 0.5 * (q[1:] + q[:-1])
+    i, j = pairs[:, 0], pairs[:, 1]
+    out = np.empty((len(qq), len(pairs)))
+    for k in range(len(qq)):
+        r, _, _ = capsule_distance_gradient(pos, qq[k, i], qq[k, j], i, j)
+        out[k] = r - pos.buffer[i] - pos.buffer[j]
+    return out
+
+
+def _groups(bad_rows: np.ndarray, graph: NeighbourGraph, n: int) -> list[np.ndarray]:
+    """Connected components of the positioners in trouble, through neighbour pairs."""
+    parent = np.arange(n)
+
+    def find(a: int) -> int:
+        while parent[a] != a:
+            parent[a] = parent[parent[a]]
+            a = parent[a]
+        return a
+
+    mark = np.zeros(n, dtype=bool)
+    mark[bad_rows] = True
+    for a, b in graph.pairs:
+        if mark[a] and mark[b]:
+            parent[find(a)] = find(b)
+    roots: dict[int, list[int]] = {}
+    for r in np.flatnonzero(mark):
+        roots.setdefault(find(int(r)), []).append(int(r))
+    return [np.array(v) for v in roots.values()]
+
+
+def refine(pos: Positioners, graph: NeighbourGraph, q_warm: np.ndarray,
+           settings: RefineSettings | None = None) -> RefineResult:
+    """Remove the collisions of the field trajectory q_warm (K, N, 2) deg (its
+    first and last knots are kept) by SCP on each group of colliding positioners."""
+    t0 = time.perf_counter()
+    st = settings or RefineSettings()
+    q = q_warm.copy()
+    pairs = graph.pairs
+    iterations = 0
+    sizes: list[int] = []
+    ok = True
+    clear = clearances(pos, q, pairs)
+    bad = np.unique(pairs[(clear < st.margin_mm * 0.5).any(axis=0)].ravel())
+    for group in _groups(bad, graph, pos.n):
+        sizes.append(len(group))
+        q, its, good = _refine_group(pos, graph, q, group, st)
+        iterations += its
+        ok &= good
+    clear = clearances(pos, q, pairs)
+    return RefineResult(q, ok and bool(clear.min(initial=np.inf) >= 0), tuple(sizes), iterations,
+                        float(clear.min(initial=np.inf)), time.perf_counter() - t0)
+
+
+def _refine_group(pos: Positioners, graph: NeighbourGraph, q: np.ndarray, group: np.ndarray,
+                  st: RefineSettings) -> tuple[np.ndarray, int, bool]:
+    k_count = q.shape[0]
+    g = len(group)
+    local = {int(r): a for a, r in enumerate(group)}
+    in_group = np.zeros(pos.n, dtype=bool)
+    in_group[group] = True
+    pairs = graph.pairs[in_group[graph.pairs[:, 0]] | in_group[graph.pairs[:, 1]]]
+    interior = k_count - 2
+    n_var = interior * g * 2
+
+    def var(k: int, a: int, j: int) -> int:  # knot k in 1..K-2, group member a, joint j
+        return ((k - 1) * g + a) * 2 + j
+
+    p_mat, c_base = _smoothness(k_count, g, q[:, group], st.warm_weight)
+    x_warm = q[1:-1, group].reshape(-1)
+    rng = pos.joint_range[group]                                      # (g, 2, 2)
+    lo_rng = np.tile(rng[:, :, 0].reshape(-1), interior)
+    hi_rng = np.tile(rng[:, :, 1].reshape(-1), interior)
+    step_rows, step_lo, step_hi = _step_rows(k_count, g, q[:, group], st.step_max_deg, var)
+    for it in range(1, st.iterations + 1):
+        x_cur = q[1:-1, group].reshape(-1)
+        c_rows, c_lo = _clearance_rows(pos, q, pairs, local, st, var, n_var)
+        if c_rows is None:
+            return q, it - 1, True
+        # One slack per clearance row (penalised linearly) keeps every QP feasible.
+        n_c = c_rows.shape[0]
+        eye_c = sp.identity(n_c, format="csc")
+        a_mat = sp.vstack([
+            sp.hstack([sp.identity(n_var, format="csc"), sp.csc_matrix((n_var, n_c))]),
+            sp.hstack([step_rows, sp.csc_matrix((step_rows.shape[0], n_c))]),
+            sp.hstack([c_rows, eye_c]),
+            sp.hstack([sp.csc_matrix((n_c, n_var)), eye_c])]).tocsc()
+        lo = np.concatenate([np.maximum(lo_rng, x_cur - st.trust_deg), step_lo, c_lo,
+                             np.zeros(n_c)])
+        hi = np.concatenate([np.minimum(hi_rng, x_cur + st.trust_deg), step_hi,
+                             np.full(2 * n_c, np.inf)])
+        p_all = sp.block_diag([p_mat, sp.csc_matrix((n_c, n_c))]).tocsc()
+        lin = np.concatenate([c_base - 2 * st.warm_weight * x_warm,
+                              np.full(n_c, SLACK_PENALTY)])
+        solver = osqp.OSQP()
+        solver.setup(P=p_all, q=lin, A=a_mat, l=lo, u=hi, eps_abs=st.eps, eps_rel=st.eps,
+                     max_iter=20000, polishing=True, verbose=False)
+        solver.warm_start(x=np.concatenate([x_cur, np.zeros(n_c)]))
+        res = solver.solve(raise_error=False)
+        status = str(res.info.status).lower()
+        if "solved" not in status or "unsolved" in status or res.x is None \
+                or not np.all(np.isfinite(res.x)):
+            return q, it, False
+        q = q.copy()
+        # OSQP meets bounds only to its tolerance: clip into the joint ranges.
+        q[1:-1, group] = np.clip(res.x[:n_var].reshape(interior, g, 2),
+                                 rng[None, :, :, 0], rng[None, :, :, 1])
+    return q, st.iterations, _clearance_rows(pos, q, pairs, local, st, var, n_var)[0] is None
+
+
+def _smoothness(k_count: int, g: int, qg: np.ndarray, w: float) -> tuple[sp.csc_matrix, np.ndarray]:
+    """P (upper triangle) and the linear term of sum |second differences|^2 + w |x|^2
+    over the interior knots, with the fixed first and last knots folded in."""
+    d = sp.diags([1.0, -2.0, 1.0], [0, 1, 2], shape=(k_count - 2, k_count)).tocsc()
+    d_int = d[:, 1:-1]
+    fixed = d[:, [0, -1]]
+    blk = sp.kron(d_int, sp.identity(2 * g))                          # rows: (k, a, j)
+    ends = np.stack([qg[0].reshape(-1), qg[-1].reshape(-1)])          # (2, 2g)
+    const = (fixed @ ends).reshape(-1)                                # (K-2) * 2g
+    p_full = 2.0 * (blk.T @ blk) + 2.0 * w * sp.identity(blk.shape[1])
+    lin = 2.0 * blk.T @ const
+    return sp.triu(p_full).tocsc(), lin
+
+
+def _step_rows(k_count: int, g: int, qg: np.ndarray, step: float, var):
+    """|x_(k+1) - x_k| <= step for k = 0..K-2 (endpoints fixed)."""
+    rows, cols, vals, lo, hi = [], [], [], [], []
+    r = 0
+    for k in range(k_count - 1):
+        for a in range(g):
+            for j in range(2):
+                const = 0.0
+                if k + 1 <= k_count - 2:
+                    rows.append(r), cols.append(var(k + 1, a, j)), vals.append(1.0)
+                else:
+                    const += qg[k + 1, a, j]
+                if k >= 1:
+                    rows.append(r), cols.append(var(k, a, j)), vals.append(-1.0)
+                else:
+                    const -= qg[k, a, j]
+                lo.append(-step - const)
+                hi.append(step - const)
+                r += 1
+    n_var = (k_count - 2) * g * 2
+    return (sp.csc_matrix((vals, (rows, cols)), shape=(r, n_var)), np.array(lo), np.array(hi))
+
+
+def _clearance_rows(pos: Positioners, q: np.ndarray, pairs: np.ndarray, local: dict,
+                    st: RefineSettings, var, n_var: int):
+    """Linearised clearance rows for near pairs at knots and midpoints; None when
+    every true clearance already meets the margin."""
+    k_count = q.shape[0]
+    i, j = pairs[:, 0], pairs[:, 1]
+    rows, cols, vals, lo = [], [], [], []
+    r = 0
+    worst = np.inf
+    for h in range(2 * k_count - 1):
+        k, mid = divmod(h, 2)
+        qk = q[k] if not mid else 0.5 * (q[k] + q[k + 1])
+        dist, dr_i, dr_j = capsule_distance_gradient(pos, qk[i], qk[j], i, j)
+        clear = dist - pos.buffer[i] - pos.buffer[j]
+        worst = min(worst, float(clear.min(initial=np.inf)))
+        need = st.margin_mm
+        for p in np.flatnonzero(clear < st.near_mm):
+            const = dist[p]
+            terms = []
+            for row, grad in ((i[p], dr_i[p]), (j[p], dr_j[p])):
+                a = local.get(int(row))
+                knots = [k] if not mid else [k, k + 1]
+                wgt = 1.0 if not mid else 0.5
+                for kk in knots:
+                    for jj in range(2):
+                        g_val = wgt * grad[jj]
+                        if a is not None and 1 <= kk <= k_count - 2:
+                            terms.append((var(kk, a, jj), g_val))
+                            const -= g_val * q[kk, row, jj]
+            if not terms:
+                continue
+            for c, v in terms:
+                rows.append(r), cols.append(c), vals.append(v)
+            lo.append(pos.buffer[i[p]] + pos.buffer[j[p]] + need - const)
+            r += 1
+    if worst >= 0.5 * st.margin_mm:
+        return None, None
+    return sp.csc_matrix((vals, (rows, cols)), shape=(r, n_var)), np.array(lo)
+
+
+def uniform_time(pos: Positioners, q: np.ndarray, margin: float = 0.995) -> float:
+    """Smallest knot spacing h (s) for which the grid q (K, N, 2) deg moves within
+    every joint's velocity and finite-difference acceleration limits (x margin)."""
+    dq = np.abs(np.diff(q, axis=0))
+    h_v = float(np.max(dq / (pos.vmax * margin), initial=0.0))
+    d2 = np.abs(np.diff(q, n=2, axis=0))
+    h_a = float(np.sqrt(np.max(d2 / (pos.amax * margin), initial=0.0)))
+    return max(h_v, h_a, 1e-3)

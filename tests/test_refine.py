@@ -1,0 +1,53 @@
+"""Refinement: SCP (OSQP) removes the collisions of a colliding warm start; the
+uniform time scaling respects the limits; a dense field plans complete (slow)."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from planner import check, load_scenario
+from planner.export import table_from_grid
+from planner.neighbours import neighbour_graph
+from planner.plan import PlanStatus, plan, resolve_goals
+from planner.refine import clearances, refine, uniform_time
+from planner.verify import verify
+
+from conftest import SCENARIOS
+
+
+def test_refinement_uncrosses_the_swap_case():
+    """The straight joint-space swap drives the two arms through each other; SCP
+    bends it into a verified, collision-free motion."""
+    s = load_scenario(SCENARIOS / "swap-2.json")
+    g = neighbour_graph(s.positioners)
+    goal, _ = resolve_goals(s, check(s, g), g)
+    k = np.linspace(0, 1, 40)[:, None, None]
+    warm = s.start[None] + k * (goal - s.start)[None]
+    assert clearances(s.positioners, warm, g.pairs).min() < 0  # the warm start collides
+    r = refine(s.positioners, g, warm)
+    assert r.min_clearance_mm >= 0 and r.iterations >= 1
+    np.testing.assert_array_equal(r.q[0], s.start)
+    np.testing.assert_allclose(r.q[-1], goal, atol=1e-9)
+    h = uniform_time(s.positioners, r.q)
+    table = table_from_grid(s.positioners.ids, np.arange(len(r.q)) * h, r.q)
+    result = verify(s, table)
+    assert result.ok, result.violations[:3]
+    assert result.reached.all()
+
+
+def test_uniform_time_meets_the_limits():
+    s = load_scenario(SCENARIOS / "contention-7.json")
+    rng = np.random.default_rng(0)
+    q = np.cumsum(rng.normal(0, 2, (30, s.n, 2)), axis=0) + 90.0
+    h = uniform_time(s.positioners, q)
+    v = np.abs(np.diff(q, axis=0)) / h
+    a = np.abs(np.diff(q, n=2, axis=0)) / h**2
+    assert np.all(v <= s.positioners.vmax) and np.all(a <= s.positioners.amax)
+
+
+@pytest.mark.slow
+def test_dense_moons_field_plans_complete():
+    s = load_scenario(SCENARIOS / "moons-batch1-0052.json")
+    r = plan(s)
+    assert r.status is PlanStatus.COMPLETE and r.strategy == "refined"
+    assert verify(s, r.table).ok

@@ -16,6 +16,7 @@ so what was collision-free as a path stays collision-free in time.
 """
 from __future__ import annotations
 
+import logging
 import time
 from dataclasses import dataclass
 
@@ -27,6 +28,8 @@ from .errors import SettingsError
 from .geometry import capsule_distance_gradient
 from .neighbours import NeighbourGraph
 from .scenario import Positioners
+
+log = logging.getLogger(__name__)
 
 
 #: Linear penalty (per mm of violated linearised clearance) of the slack variables.
@@ -45,7 +48,7 @@ class RefineSettings:
     step_max_deg: float = 12.0
     iterations: int = 30
     warm_weight: float = 1e-3
-    eps: float = 1e-5
+    eps: float = 1e-4
 
     def __post_init__(self) -> None:
         for name in ("margin_mm", "near_mm", "trust_deg", "step_max_deg", "eps"):
@@ -142,9 +145,12 @@ def _refine_group(pos: Positioners, graph: NeighbourGraph, q: np.ndarray, group:
     lo_rng = np.tile(rng[:, :, 0].reshape(-1), interior)
     hi_rng = np.tile(rng[:, :, 1].reshape(-1), interior)
     step_rows, step_lo, step_hi = _step_rows(k_count, g, q[:, group], st.step_max_deg, var)
+    best_q, best_worst = q, -np.inf  # SCP with inexact QPs is not monotone: keep the best
     for it in range(1, st.iterations + 1):
         x_cur = q[1:-1, group].reshape(-1)
-        c_rows, c_lo = _clearance_rows(pos, q, pairs, local, st, var, n_var)
+        c_rows, c_lo, worst = _clearance_rows(pos, q, pairs, local, st, var, n_var)
+        if worst > best_worst:
+            best_q, best_worst = q, worst
         if c_rows is None:
             return q, it - 1, True
         # One slack per clearance row (penalised linearly) keeps every QP feasible.
@@ -170,12 +176,18 @@ def _refine_group(pos: Positioners, graph: NeighbourGraph, q: np.ndarray, group:
         status = str(res.info.status).lower()
         if "solved" not in status or "unsolved" in status or res.x is None \
                 or not np.all(np.isfinite(res.x)):
-            return q, it, False
+            log.debug("group of %d: QP %d ended with status %r", g, it, status)
+            return best_q, it, best_worst >= 0
         q = q.copy()
         # OSQP meets bounds only to its tolerance: clip into the joint ranges.
         q[1:-1, group] = np.clip(res.x[:n_var].reshape(interior, g, 2),
                                  rng[None, :, :, 0], rng[None, :, :, 1])
-    return q, st.iterations, _clearance_rows(pos, q, pairs, local, st, var, n_var)[0] is None
+    rows, _, worst = _clearance_rows(pos, q, pairs, local, st, var, n_var)
+    if rows is None:
+        return q, st.iterations, True
+    if worst > best_worst:
+        best_q, best_worst = q, worst
+    return best_q, st.iterations, best_worst >= 0
 
 
 def _smoothness(k_count: int, g: int, qg: np.ndarray, w: float) -> tuple[sp.csc_matrix, np.ndarray]:
@@ -217,8 +229,9 @@ def _step_rows(k_count: int, g: int, qg: np.ndarray, step: float, var):
 
 def _clearance_rows(pos: Positioners, q: np.ndarray, pairs: np.ndarray, local: dict,
                     st: RefineSettings, var, n_var: int):
-    """Linearised clearance rows for near pairs at knots and midpoints; None when
-    every true clearance already meets the margin."""
+    """Linearised clearance rows for near pairs at knots and midpoints, their lower
+    bounds, and the worst true clearance (mm); rows None when every true
+    clearance already meets half the margin."""
     k_count = q.shape[0]
     i, j = pairs[:, 0], pairs[:, 1]
     rows, cols, vals, lo = [], [], [], []
@@ -251,8 +264,8 @@ def _clearance_rows(pos: Positioners, q: np.ndarray, pairs: np.ndarray, local: d
             lo.append(pos.buffer[i[p]] + pos.buffer[j[p]] + need - const)
             r += 1
     if worst >= 0.5 * st.margin_mm:
-        return None, None
-    return sp.csc_matrix((vals, (rows, cols)), shape=(r, n_var)), np.array(lo)
+        return None, None, worst
+    return sp.csc_matrix((vals, (rows, cols)), shape=(r, n_var)), np.array(lo), worst
 
 
 def uniform_time(pos: Positioners, q: np.ndarray, margin: float = 0.995) -> float:

@@ -239,16 +239,12 @@ def warm_start(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarray,
     """(K, N, 2) deg: a CAPF rollout towards ``goal`` resampled to K knots (K so that
     no joint moves more than WARM_STEP_DEG between knots), with every positioner
     that did not converge drifting smoothly onto its goal over the whole grid."""
-    from .fields import FieldSettings, build_field
-    from .rollout import RolloutProblem, RolloutSettings, run_rollout, time_constant
+    from .fields import FieldSettings
+    from .rollout import RolloutSettings, build_rollout, run_rollout
 
     fs = FieldSettings.from_parameters(scenario.parameters)
     rs = RolloutSettings(t_max_s=rollout_t_max_s, give_up_s=15.0)
-    fld = build_field(scenario.positioners, graph, goal, fs)
-    targeted = np.any(np.abs(goal - scenario.start) > 1e-9, axis=1)
-    problem = RolloutProblem(field=fld, start=scenario.start.copy(), targeted=targeted,
-                             priority=np.ones(scenario.n), zone=fld.D,
-                             gain=1.0 / (2.0 * fs.lambda1 * time_constant(fld, rs)))
+    problem = build_rollout(scenario, fs, rs, graph=graph, goal=goal)
     traj = run_rollout(problem, rs).q                                   # (T, N, 2)
     steps = np.abs(np.diff(traj, axis=0)).max(axis=(1, 2)).sum()
     k_count = int(np.clip(np.ceil(steps / WARM_STEP_DEG) + 2, MIN_KNOTS, MAX_KNOTS))

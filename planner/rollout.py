@@ -109,19 +109,25 @@ class RolloutProblem:
 
 def build_rollout(scenario: Scenario, field_settings: FieldSettings,
                   settings: RolloutSettings, checked: CheckResult | None = None,
-                  graph: NeighbourGraph | None = None) -> RolloutProblem:
-    """Goals are the checked end poses' tips (start tips where there is no
-    reachable target)."""
+                  graph: NeighbourGraph | None = None,
+                  goal: np.ndarray | None = None) -> RolloutProblem:
+    """Goals are the checked end poses (start poses where there is no reachable
+    target), or ``goal`` (N, 2) deg when given: then every positioner whose goal
+    differs from its start counts as targeted."""
     pos = scenario.positioners
     graph = graph or neighbour_graph(pos, scenario.fiducials)
-    checked = checked or check(scenario, graph)
-    targeted = np.zeros(scenario.n, dtype=bool)
-    targeted[scenario.targets.index] = True
-    targeted &= checked.reachable
     priority = np.full(scenario.n, NO_TARGET_PRIORITY)
     priority[scenario.targets.index] = scenario.targets.priority
+    if goal is None:
+        checked = checked or check(scenario, graph)
+        goal = checked.end_pose
+        targeted = np.zeros(scenario.n, dtype=bool)
+        targeted[scenario.targets.index] = True
+        targeted &= checked.reachable
+    else:
+        targeted = np.any(np.abs(goal - scenario.start) > 1e-9, axis=1)
     priority[~targeted] = NO_TARGET_PRIORITY
-    fld = build_field(pos, graph, checked.end_pose, field_settings)
+    fld = build_field(pos, graph, goal, field_settings)
     tau = time_constant(fld, settings)
     if settings.control == "gradient":
         gain = joint_gain(pos, field_settings, tau)

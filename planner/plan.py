@@ -35,7 +35,9 @@ from .scenario import Scenario
 from .timing import TimingSettings, lower_bound_s, synchronous_segment
 from .verify import VerifyResult, VerifySettings, verify
 
-STRATEGIES = ("direct", "refined")
+STRATEGIES = ("direct", "refined", "refined-straight")
+#: Later strategies are skipped once a verified plan is within this factor of the bound.
+GOOD_ENOUGH = 1.05
 
 
 class PlanStatus(str, Enum):
@@ -189,6 +191,8 @@ def plan(scenario: Scenario, settings: PlanSettings | None = None) -> PlanResult
         attempts.append(Attempt("none", False, float("nan"),
                                 f"start poses collide ({len(start_problems)} problems)", 0.0))
     for name in ([] if start_problems else st.strategies):
+        if best is not None and best[0].makespan_s <= GOOD_ENOUGH * bound:
+            break
         ts = time.perf_counter()
         table, detail = _STRATEGY[name](scenario, graph, goal, st)
         tv = time.perf_counter()
@@ -230,6 +234,9 @@ def _direct(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarray,
 
 #: Joint motion (deg) between knots of the refinement's warm start, at most.
 WARM_STEP_DEG = 8.0
+#: Joint motion (deg) between knots of the straight-line warm start (a fine grid
+#: gives the SCP room to bend the lines: 8 deg failed where 2 deg succeeded).
+STRAIGHT_STEP_DEG = 2.0
 #: Knot counts of the refinement grid, at least / at most.
 MIN_KNOTS, MAX_KNOTS = 40, 400
 
@@ -262,11 +269,33 @@ def warm_start(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarray,
     return q
 
 
+def straight_start(scenario: Scenario, goal: np.ndarray, k_count: int) -> np.ndarray:
+    """(K, N, 2) deg: every positioner on its straight joint-space line, K knots."""
+    s = np.linspace(0.0, 1.0, k_count)[:, None, None]
+    q = scenario.start[None] + s * (goal - scenario.start)[None]
+    q[-1] = goal
+    return q
+
+
 def _refined(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarray,
              st: PlanSettings) -> tuple[CommandTable | None, str]:
+    return _refine_from(scenario, graph, goal, st, warm_start(scenario, graph, goal),
+                        "CAPF warm start")
+
+
+def _refined_straight(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarray,
+                      st: PlanSettings) -> tuple[CommandTable | None, str]:
+    steps = np.abs(goal - scenario.start).max(initial=0.0)
+    k_count = int(np.clip(np.ceil(steps / STRAIGHT_STEP_DEG) + 2, MIN_KNOTS, MAX_KNOTS))
+    return _refine_from(scenario, graph, goal, st, straight_start(scenario, goal, k_count),
+                        "straight-line warm start")
+
+
+def _refine_from(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarray,
+                 st: PlanSettings, q0: np.ndarray, label: str
+                 ) -> tuple[CommandTable | None, str]:
     from .refine import refine, uniform_time
 
-    q0 = warm_start(scenario, graph, goal)
     result = refine(scenario.positioners, graph, q0)
     if result.min_clearance_mm < 0:  # (margins not quite met are for verify() to judge)
         return None, (f"refinement left collisions (min clearance {result.min_clearance_mm:.3f} "
@@ -274,8 +303,8 @@ def _refined(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarray,
     h = uniform_time(scenario.positioners, result.q, st.timing.limit_margin)
     times = np.arange(len(result.q)) * h
     return (table_from_grid(scenario.positioners.ids, times, result.q),
-            f"CAPF warm start, {result.iterations} QPs on {len(result.groups)} groups, "
+            f"{label}, {result.iterations} QPs on {len(result.groups)} groups, "
             f"{len(result.q)} knots")
 
 
-_STRATEGY = {"direct": _direct, "refined": _refined}
+_STRATEGY = {"direct": _direct, "refined": _refined, "refined-straight": _refined_straight}

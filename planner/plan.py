@@ -294,14 +294,13 @@ def _refined_straight(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarra
 def _refine_from(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarray,
                  st: PlanSettings, q0: np.ndarray, label: str
                  ) -> tuple[CommandTable | None, str]:
-    from .refine import refine, uniform_time
+    from .refine import knot_times, refine
 
     result = refine(scenario.positioners, graph, q0)
     if result.min_clearance_mm < 0:  # (margins not quite met are for verify() to judge)
         return None, (f"refinement left collisions (min clearance {result.min_clearance_mm:.3f} "
                       f"mm after {result.iterations} QPs on groups of {list(result.groups)[:10]})")
-    h = uniform_time(scenario.positioners, result.q, st.timing.limit_margin)
-    times = np.arange(len(result.q)) * h
+    times = knot_times(scenario.positioners, result.q, st.timing.limit_margin)
     return (table_from_grid(scenario.positioners.ids, times, result.q),
             f"{label}, {result.iterations} QPs on {len(result.groups)} groups, "
             f"{len(result.q)} knots")

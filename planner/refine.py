@@ -268,11 +268,29 @@ def _clearance_rows(pos: Positioners, q: np.ndarray, pairs: np.ndarray, local: d
     return sp.csc_matrix((vals, (rows, cols)), shape=(r, n_var)), np.array(lo), worst
 
 
-def uniform_time(pos: Positioners, q: np.ndarray, margin: float = 0.995) -> float:
-    """Smallest knot spacing h (s) for which the grid q (K, N, 2) deg moves within
-    every joint's velocity and finite-difference acceleration limits (x margin)."""
-    dq = np.abs(np.diff(q, axis=0))
-    h_v = float(np.max(dq / (pos.vmax * margin), initial=0.0))
-    d2 = np.abs(np.diff(q, n=2, axis=0))
-    h_a = float(np.sqrt(np.max(d2 / (pos.amax * margin), initial=0.0)))
-    return max(h_v, h_a, 1e-3)
+def knot_times(pos: Positioners, q: np.ndarray, margin: float = 0.995,
+               rounds: int = 1000) -> np.ndarray:
+    """Knot times (K,) s, from 0, for the grid q (K, N, 2) deg shared by every
+    positioner (a common reparameterisation keeps the configuration path), as
+    short as the joints' velocity limits and the spec's finite-difference
+    acceleration limits (x margin) allow: each interval starts velocity-limited;
+    the two intervals next to a knot whose acceleration is too high are stretched
+    by the square root of the excess, until none is (intervals only grow, so
+    velocities only fall)."""
+    vlim, alim = pos.vmax * margin, pos.amax * margin
+    dq = np.diff(q, axis=0)                                            # (K-1, N, 2)
+    h = np.maximum(np.max(np.abs(dq) / vlim, axis=(1, 2), initial=0.0), 1e-3)
+    for _ in range(rounds):
+        v = dq / h[:, None, None]
+        a = (v[1:] - v[:-1]) / ((h[1:] + h[:-1]) / 2)[:, None, None]    # (K-2, N, 2)
+        ratio = np.max(np.abs(a) / alim, axis=(1, 2), initial=0.0)
+        if not np.any(ratio > 1.0):
+            break
+        grow = np.ones_like(h)
+        f = np.sqrt(np.maximum(ratio, 1.0)) * (1.0 + 1e-3)
+        np.maximum.at(grow, np.arange(len(ratio)), f)
+        np.maximum.at(grow, np.arange(1, len(ratio) + 1), f)
+        h *= grow
+    else:
+        raise RuntimeError("knot_times did not converge")  # cannot happen: h only grows
+    return np.concatenate([[0.0], np.cumsum(h)])

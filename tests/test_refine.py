@@ -9,7 +9,7 @@ from planner import check, load_scenario
 from planner.export import table_from_grid
 from planner.neighbours import neighbour_graph
 from planner.plan import PlanStatus, plan, resolve_goals
-from planner.refine import clearances, refine, uniform_time
+from planner.refine import clearances, knot_times, refine
 from planner.verify import verify
 
 from conftest import SCENARIOS
@@ -28,21 +28,28 @@ def test_refinement_uncrosses_the_swap_case():
     assert r.min_clearance_mm >= 0 and r.iterations >= 1
     np.testing.assert_array_equal(r.q[0], s.start)
     np.testing.assert_allclose(r.q[-1], goal, atol=1e-9)
-    h = uniform_time(s.positioners, r.q)
-    table = table_from_grid(s.positioners.ids, np.arange(len(r.q)) * h, r.q)
+    table = table_from_grid(s.positioners.ids, knot_times(s.positioners, r.q), r.q)
     result = verify(s, table)
     assert result.ok, result.violations[:3]
     assert result.reached.all()
 
 
-def test_uniform_time_meets_the_limits():
+def test_knot_times_meet_the_limits_and_beat_uniform_scaling():
     s = load_scenario(SCENARIOS / "contention-7.json")
     rng = np.random.default_rng(0)
-    q = np.cumsum(rng.normal(0, 2, (30, s.n, 2)), axis=0) + 90.0
-    h = uniform_time(s.positioners, q)
-    v = np.abs(np.diff(q, axis=0)) / h
-    a = np.abs(np.diff(q, n=2, axis=0)) / h**2
+    # A path that is gentle except for a few sharp stretches.
+    q = np.cumsum(rng.normal(0, 0.3, (60, s.n, 2)), axis=0) + 90.0
+    q[20:25] += np.linspace(0, 20, 5)[:, None, None]
+    t = knot_times(s.positioners, q)
+    h = np.diff(t)
+    v = np.abs(np.diff(q, axis=0)) / h[:, None, None]
+    a = np.abs(np.diff(v, axis=0)) / ((h[1:] + h[:-1]) / 2)[:, None, None]
     assert np.all(v <= s.positioners.vmax) and np.all(a <= s.positioners.amax)
+    # The uniform grid must satisfy its worst knot everywhere: it is slower.
+    dq = np.abs(np.diff(q, axis=0))
+    h_u = max(np.max(dq / s.positioners.vmax),
+              np.sqrt(np.max(np.abs(np.diff(q, n=2, axis=0)) / s.positioners.amax)))
+    assert t[-1] < 0.8 * h_u * (len(q) - 1)
 
 
 @pytest.mark.slow

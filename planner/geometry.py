@@ -116,6 +116,7 @@ def segment_closest(p0: np.ndarray, p1: np.ndarray, q0: np.ndarray,
     [0, 1] of the closest points ``p0 + s (p1 - p0)`` and ``q0 + t (q1 - q0)``.
     Degenerate (zero-length) segments are handled as points.
     """
+    p0, p1, q0, q1 = np.broadcast_arrays(*(np.asarray(x, dtype=float) for x in (p0, p1, q0, q1)))
     d1, d2, r = p1 - p0, q1 - q0, p0 - q0
     a = np.einsum("...i,...i", d1, d1)
     e = np.einsum("...i,...i", d2, d2)
@@ -134,7 +135,22 @@ def segment_closest(p0: np.ndarray, p1: np.ndarray, q0: np.ndarray,
     s = np.where(~a_ok, 0.0, np.where(~e_ok, np.clip(-c / a_safe, 0, 1), s))
     t = np.where(~e_ok, 0.0, np.where(~a_ok, np.clip(f / e_safe, 0, 1), t))
     gap = (p0 + s[..., None] * d1) - (q0 + t[..., None] * d2)
-    return np.hypot(gap[..., 0], gap[..., 1]), s, t
+    dist = np.hypot(gap[..., 0], gap[..., 1])
+    # Nearly parallel segments: the branch above fixes s = 0 and may miss the true
+    # minimum by ~angle x length. Two non-crossing segments are closest at an
+    # endpoint of one of them, so the endpoint distances make it exact there.
+    near = np.flatnonzero(np.ravel(~denom_ok & a_ok & e_ok))
+    if near.size:
+        fp0, fp1 = p0.reshape(-1, 2)[near], p1.reshape(-1, 2)[near]
+        fq0, fq1 = q0.reshape(-1, 2)[near], q1.reshape(-1, 2)[near]
+        ends = np.minimum.reduce([point_segment_distance(fp0, fq0, fq1),
+                                  point_segment_distance(fp1, fq0, fq1),
+                                  point_segment_distance(fq0, fp0, fp1),
+                                  point_segment_distance(fq1, fp0, fp1)])
+        flat = dist.reshape(-1).copy()
+        flat[near] = np.minimum(flat[near], ends)
+        dist = flat.reshape(dist.shape)
+    return dist, s, t
 
 
 def segment_distance(p0: np.ndarray, p1: np.ndarray, q0: np.ndarray,

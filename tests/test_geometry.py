@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from planner.generate import PRESETS, hex_layout, positioners_for
@@ -102,6 +102,8 @@ points = st.tuples(coords, coords).map(np.array)
 
 @settings(max_examples=300, deadline=None)
 @given(p0=points, p1=points, q0=points, q1=points)
+@example(p0=np.array([0.0, 0.0]), p1=np.array([0.0, 1.0]), q0=np.array([0.0, 6.0]),
+         q1=np.array([5.960464477539063e-08, 0.0]))  # nearly parallel: once 1e-8 mm off
 def test_segment_distance_against_brute_force(p0, p1, q0, q1):
     d = segment_distance(p0, p1, q0, q1)
     brute = _brute_segment_distance(p0, p1, q0, q1)

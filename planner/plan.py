@@ -6,13 +6,14 @@ Stages (each timed in the result):
    unreachable one, or loses an end-pose collision to a higher-priority target);
 2. **lower bound**: Ruckig's time-optimal single moves;
 3. **strategies**, each producing a candidate table that is then verified
-   independently (:mod:`planner.verify`). So far one: ``direct``, every
-   positioner on its straight joint-space line under one phase-synchronised
-   Ruckig profile for all (makespan = the slowest move, within the limit margin
-   of the lower bound). It succeeds where straight moves do not interfere;
-   dense fields need path refinement, which is the next strategy to add;
-4. the verified candidate with the smallest makespan wins. If none verifies,
-   there is no plan (and nothing is written by the CLI).
+   independently (:mod:`planner.verify`): ``direct``, every positioner on its
+   straight joint-space line under one common Ruckig time scaling (makespan
+   within the limit margin of the lower bound), which succeeds where straight
+   moves do not interfere; then SCP refinement (:mod:`planner.refine`) from
+   three warm starts: half CAPF rollout and half straight lines, the rollout,
+   the straight lines;
+4. the first candidate that verifies wins (see :data:`STRATEGIES`). If none
+   verifies, there is no plan (and nothing is written by the CLI).
 
 Status: COMPLETE (verified, every feasible target reached), INCOMPLETE (verified,
 some targets unreached, each with a reason), NO_PLAN (no candidate verified).
@@ -35,9 +36,9 @@ from .scenario import Scenario
 from .timing import TimingSettings, lower_bound_s, synchronous_segment
 from .verify import VerifyResult, VerifySettings, verify
 
-STRATEGIES = ("direct", "refined", "refined-straight")
-#: Later strategies are skipped once a verified plan is within this factor of the bound.
-GOOD_ENOUGH = 1.05
+#: Tried in this order; the first that verifies wins (``direct``, when it
+#: verifies, is within the limit margin of the lower bound).
+STRATEGIES = ("direct", "refined-blend", "refined", "refined-straight")
 
 
 class PlanStatus(str, Enum):
@@ -191,7 +192,7 @@ def plan(scenario: Scenario, settings: PlanSettings | None = None) -> PlanResult
         attempts.append(Attempt("none", False, float("nan"),
                                 f"start poses collide ({len(start_problems)} problems)", 0.0))
     for name in ([] if start_problems else st.strategies):
-        if best is not None and best[0].makespan_s <= GOOD_ENOUGH * bound:
+        if best is not None:
             break
         ts = time.perf_counter()
         table, detail = _STRATEGY[name](scenario, graph, goal, st)
@@ -207,7 +208,7 @@ def plan(scenario: Scenario, settings: PlanSettings | None = None) -> PlanResult
                                 detail if ok else f"{detail}; verification failed: "
                                 f"{len(result.violations)} violations",
                                 time.perf_counter() - ts))
-        if ok and (best is None or table.makespan_s < best[0].makespan_s):
+        if ok:
             best = (table, result, name)
     timings["total"] = time.perf_counter() - t0
     if best is None:
@@ -283,6 +284,13 @@ def _refined(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarray,
                         "CAPF warm start")
 
 
+def _refined_blend(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarray,
+                   st: PlanSettings) -> tuple[CommandTable | None, str]:
+    rolled = warm_start(scenario, graph, goal)
+    blend = 0.5 * (rolled + straight_start(scenario, goal, len(rolled)))
+    return _refine_from(scenario, graph, goal, st, blend, "half CAPF, half straight warm start")
+
+
 def _refined_straight(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarray,
                       st: PlanSettings) -> tuple[CommandTable | None, str]:
     steps = np.abs(goal - scenario.start).max(initial=0.0)
@@ -306,4 +314,5 @@ def _refine_from(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarray,
             f"{len(result.q)} knots")
 
 
-_STRATEGY = {"direct": _direct, "refined": _refined, "refined-straight": _refined_straight}
+_STRATEGY = {"direct": _direct, "refined": _refined, "refined-blend": _refined_blend,
+             "refined-straight": _refined_straight}

@@ -53,8 +53,10 @@ def test_knot_times_meet_the_limits_and_beat_uniform_scaling():
 
 
 @pytest.mark.slow
-def test_dense_moons_field_plans_complete():
-    s = load_scenario(SCENARIOS / "moons-batch1-0052.json")
+@pytest.mark.parametrize("name", ["moons-batch1-0052", "moons-batch2-0054", "moons-batch1-0106"])
+def test_dense_moons_fields_plan_complete(name):
+    s = load_scenario(SCENARIOS / f"{name}.json")
     r = plan(s)
-    assert r.status is PlanStatus.COMPLETE and r.strategy == "refined"
+    assert r.status is PlanStatus.COMPLETE and r.strategy.startswith("refined")
     assert verify(s, r.table).ok
+    assert r.makespan_s < 3.0 * r.lower_bound_s

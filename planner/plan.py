@@ -30,8 +30,11 @@ from . import __version__
 from .check import CheckResult, check
 from .errors import SettingsError
 from .export import CommandTable, table_from_grid
+from .fields import FieldSettings
 from .geometry import forward_kinematics, pair_clearance
 from .neighbours import NeighbourGraph, neighbour_graph
+from .refine import knot_times, refine
+from .rollout import RolloutSettings, build_rollout, run_rollout
 from .scenario import Scenario
 from .timing import TimingSettings, lower_bound_s, synchronous_segment
 from .verify import VerifyResult, VerifySettings, verify
@@ -191,11 +194,12 @@ def plan(scenario: Scenario, settings: PlanSettings | None = None) -> PlanResult
     if start_problems:
         attempts.append(Attempt("none", False, float("nan"),
                                 f"start poses collide ({len(start_problems)} problems)", 0.0))
+    cache: dict[str, np.ndarray] = {}  # work shared between strategies (the warm start)
     for name in ([] if start_problems else st.strategies):
         if best is not None:
             break
         ts = time.perf_counter()
-        table, detail = _STRATEGY[name](scenario, graph, goal, st)
+        table, detail = _STRATEGY[name](scenario, graph, goal, st, cache)
         tv = time.perf_counter()
         timings[name] = tv - ts
         if table is None:
@@ -228,7 +232,7 @@ def _goals_reached(scenario: Scenario, table: CommandTable, goal: np.ndarray) ->
 
 
 def _direct(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarray,
-            st: PlanSettings) -> tuple[CommandTable | None, str]:
+            st: PlanSettings, cache: dict) -> tuple[CommandTable | None, str]:
     times, q = synchronous_segment(scenario.positioners, scenario.start, goal, st.timing)
     return table_from_grid(scenario.positioners.ids, times, q), "straight joint-space moves"
 
@@ -247,9 +251,6 @@ def warm_start(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarray,
     """(K, N, 2) deg: a CAPF rollout towards ``goal`` resampled to K knots (K so that
     no joint moves more than WARM_STEP_DEG between knots), with every positioner
     that did not converge drifting smoothly onto its goal over the whole grid."""
-    from .fields import FieldSettings
-    from .rollout import RolloutSettings, build_rollout, run_rollout
-
     fs = FieldSettings.from_parameters(scenario.parameters)
     rs = RolloutSettings(t_max_s=rollout_t_max_s, give_up_s=15.0)
     problem = build_rollout(scenario, fs, rs, graph=graph, goal=goal)
@@ -278,21 +279,28 @@ def straight_start(scenario: Scenario, goal: np.ndarray, k_count: int) -> np.nda
     return q
 
 
+def _rolled(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarray,
+            cache: dict) -> np.ndarray:
+    if "rollout" not in cache:
+        cache["rollout"] = warm_start(scenario, graph, goal)
+    return cache["rollout"]
+
+
 def _refined(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarray,
-             st: PlanSettings) -> tuple[CommandTable | None, str]:
-    return _refine_from(scenario, graph, goal, st, warm_start(scenario, graph, goal),
+             st: PlanSettings, cache: dict) -> tuple[CommandTable | None, str]:
+    return _refine_from(scenario, graph, goal, st, _rolled(scenario, graph, goal, cache),
                         "CAPF warm start")
 
 
 def _refined_blend(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarray,
-                   st: PlanSettings) -> tuple[CommandTable | None, str]:
-    rolled = warm_start(scenario, graph, goal)
+                   st: PlanSettings, cache: dict) -> tuple[CommandTable | None, str]:
+    rolled = _rolled(scenario, graph, goal, cache)
     blend = 0.5 * (rolled + straight_start(scenario, goal, len(rolled)))
     return _refine_from(scenario, graph, goal, st, blend, "half CAPF, half straight warm start")
 
 
 def _refined_straight(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarray,
-                      st: PlanSettings) -> tuple[CommandTable | None, str]:
+                      st: PlanSettings, cache: dict) -> tuple[CommandTable | None, str]:
     steps = np.abs(goal - scenario.start).max(initial=0.0)
     k_count = int(np.clip(np.ceil(steps / STRAIGHT_STEP_DEG) + 2, MIN_KNOTS, MAX_KNOTS))
     return _refine_from(scenario, graph, goal, st, straight_start(scenario, goal, k_count),
@@ -302,8 +310,6 @@ def _refined_straight(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarra
 def _refine_from(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarray,
                  st: PlanSettings, q0: np.ndarray, label: str
                  ) -> tuple[CommandTable | None, str]:
-    from .refine import knot_times, refine
-
     result = refine(scenario.positioners, graph, q0)
     if result.min_clearance_mm < 0:  # (margins not quite met are for verify() to judge)
         return None, (f"refinement left collisions (min clearance {result.min_clearance_mm:.3f} "

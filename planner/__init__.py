@@ -10,16 +10,21 @@ from .check import CheckResult, Problem, check
 from .completeness import CompletenessResult, predict
 from .fields import FieldSettings
 from .errors import OutputError, PlannerError, ScenarioError, SettingsError
+from .export import CommandTable, read_commands, write_commands
 from .generate import PRESETS, GenerateSettings, generate
 from .geometry import forward_kinematics, inverse_kinematics, tip_jacobian
 from .neighbours import NeighbourGraph, neighbour_graph
+from .plan import PlanResult, PlanSettings, PlanStatus, plan
 from .rollout import RolloutResult, RolloutSettings, rollout
 from .scenario import (FieldParameters, Fiducials, Positioners, RobotModel, Scenario, Targets,
                        load_scenario, write_scenario)
 from .seek import SeekResult, SeekSettings, seek
+from .verify import VerifyResult, VerifySettings, verify
 
 __all__ = [
-    "CheckResult", "CompletenessResult", "FieldParameters", "FieldSettings", "Fiducials",
+    "CheckResult", "CommandTable", "CompletenessResult", "PlanResult", "PlanSettings",
+    "PlanStatus", "VerifyResult", "VerifySettings", "plan", "read_commands", "verify",
+    "write_commands", "FieldParameters", "FieldSettings", "Fiducials",
     "GenerateSettings", "NeighbourGraph", "OutputError", "PRESETS", "PlannerError",
     "Positioners", "Problem", "RobotModel", "RolloutResult", "RolloutSettings", "Scenario",
     "ScenarioError", "SeekResult", "SeekSettings", "SettingsError", "Targets", "__version__",

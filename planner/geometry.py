@@ -168,13 +168,21 @@ def point_segment_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.nd
     return np.hypot(gap[..., 0], gap[..., 1])
 
 
-def pair_clearance(pos: Positioners, elbow: np.ndarray, tip: np.ndarray,
-                   pairs: np.ndarray) -> np.ndarray:
+def pair_clearance(pos: Positioners, elbow: np.ndarray, tip: np.ndarray, pairs: np.ndarray,
+                   exact_below: np.ndarray | float | None = None) -> np.ndarray:
     """Capsule clearance (..., P) mm of positioner pairs (P, 2): distance between
-    beta-arm segments minus the two buffers; negative means collision."""
+    beta-arm segments minus the two buffers; negative means collision.
+
+    With ``exact_below`` (mm, scalar or (P,); elbow and tip (N, 2) only), pairs
+    certainly clearer than that get a cheap lower bound (>= it) instead of their
+    exact clearance (see :func:`pair_distance_bounded`)."""
     i, j = pairs[:, 0], pairs[:, 1]
-    d = segment_distance(elbow[..., i, :], tip[..., i, :], elbow[..., j, :], tip[..., j, :])
-    return d - pos.buffer[i] - pos.buffer[j]
+    both = pos.buffer[i] + pos.buffer[j]
+    if exact_below is None:
+        d = segment_distance(elbow[..., i, :], tip[..., i, :], elbow[..., j, :], tip[..., j, :])
+    else:
+        d, _ = pair_distance_bounded(elbow, tip, pairs, exact_below + both)
+    return d - both
 
 
 def fiducial_clearance(pos: Positioners, elbow: np.ndarray, tip: np.ndarray,

@@ -25,7 +25,7 @@ import osqp
 import scipy.sparse as sp
 
 from .errors import SettingsError
-from .geometry import capsule_distance_gradient
+from .geometry import capsule_distance_gradient, forward_kinematics, pair_clearance
 from .neighbours import NeighbourGraph
 from .scenario import Positioners
 
@@ -73,12 +73,8 @@ def clearances(pos: Positioners, q: np.ndarray, pairs: np.ndarray) -> np.ndarray
     """(2K - 1, P) capsule clearances at the knots and the midpoints between them."""
     qq = np.empty((2 * len(q) - 1,) + q.shape[1:])
     qq[0::2], qq[1::2] = q, 0.5 * (q[1:] + q[:-1])
-    i, j = pairs[:, 0], pairs[:, 1]
-    out = np.empty((len(qq), len(pairs)))
-    for k in range(len(qq)):
-        r, _, _ = capsule_distance_gradient(pos, qq[k, i], qq[k, j], i, j)
-        out[k] = r - pos.buffer[i] - pos.buffer[j]
-    return out
+    elbow, tip = forward_kinematics(pos, qq)
+    return pair_clearance(pos, elbow, tip, pairs)
 
 
 def _groups(bad_rows: np.ndarray, graph: NeighbourGraph, n: int) -> list[np.ndarray]:

@@ -33,7 +33,7 @@ from .check import CheckResult, check
 from .errors import SettingsError
 from .fields import (Field, FieldSettings, build_field, evaluate, goal_metric, joint_gain,
                      saturate)
-from .geometry import (DEG, forward_kinematics, pair_distance_bounded, segment_distance,
+from .geometry import (DEG, forward_kinematics, pair_clearance, segment_distance,
                        wrap_into_range)
 from .neighbours import NeighbourGraph, neighbour_graph
 from .scenario import Scenario
@@ -200,8 +200,8 @@ def _clearance(problem: RolloutProblem, elbow: np.ndarray, tip: np.ndarray,
     pos = problem.field.pos
     pairs = problem.field.pairs if pairs is None else pairs
     zone = problem.zone if zone is None else zone
-    dist, _ = pair_distance_bounded(elbow, tip, pairs, zone)
-    return dist - pos.buffer[pairs[:, 0]] - pos.buffer[pairs[:, 1]]
+    return pair_clearance(pos, elbow, tip, pairs,
+                          exact_below=zone - pos.buffer[pairs[:, 0]] - pos.buffer[pairs[:, 1]])
 
 
 def init_rollout(problem: RolloutProblem, settings: RolloutSettings) -> RolloutState:

@@ -27,8 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .export import CommandTable
-from .geometry import (DEG, forward_kinematics, pair_distance_bounded, point_segment_distance,
-                       segment_distance)
+from .geometry import DEG, fiducial_clearance, forward_kinematics, pair_clearance
 from .neighbours import neighbour_graph
 from .scenario import Scenario
 
@@ -239,15 +238,12 @@ def _clearance(scenario: Scenario, q: np.ndarray, pairs: np.ndarray, kind: str) 
     out = np.empty((len(q), len(pairs)))
     for k0 in range(0, len(q), 64):  # chunks of samples bound memory
         elbow, tip = forward_kinematics(pos, q[k0:k0 + 64])
-        for s in range(elbow.shape[0]):
-            if kind == "collision":
-                cutoff = pos.buffer[pairs[:, 0]] + pos.buffer[pairs[:, 1]] + 1.0
-                d, _ = pair_distance_bounded(elbow[s], tip[s], pairs, cutoff)
-                out[k0 + s] = d - pos.buffer[pairs[:, 0]] - pos.buffer[pairs[:, 1]]
-            else:
-                i, f = pairs[:, 0], pairs[:, 1]
-                d = point_segment_distance(fid.xy[f], elbow[s, i], tip[s, i])
-                out[k0 + s] = d - pos.buffer[i] - fid.radius[f]
+        if kind == "collision":  # exact below 1 mm: plenty for the interval bound
+            for s in range(elbow.shape[0]):
+                out[k0 + s] = pair_clearance(pos, elbow[s], tip[s], pairs, exact_below=1.0)
+        else:
+            out[k0:k0 + elbow.shape[0]] = fiducial_clearance(pos, elbow, tip, fid.xy,
+                                                             fid.radius, pairs)
     return out
 
 
@@ -279,17 +275,15 @@ def _report_samples(scenario: Scenario, clear: np.ndarray, times: np.ndarray, pa
 def _pair_at(scenario: Scenario, table: CommandTable, col: np.ndarray, pair: np.ndarray,
              kind: str, t: float) -> tuple[float, np.ndarray]:
     """Clearance (mm) of one pair at time t, and the members' joints (m, 2) deg."""
-    pos, fid = scenario.positioners, scenario.fiducials
+    fid = scenario.fiducials
     members = pair if kind == "collision" else pair[:1]
     q = _sample(table, col[members], np.array([t]))[0]
-    elbow, tip = forward_kinematics(pos.subset(members), q)
-    i = members[0]
+    sub = scenario.positioners.subset(members)
+    elbow, tip = forward_kinematics(sub, q)
     if kind == "collision":
-        d = segment_distance(elbow[0], tip[0], elbow[1], tip[1])
-        return float(d - pos.buffer[pair[0]] - pos.buffer[pair[1]]), q
-    f = pair[1]
-    d = point_segment_distance(fid.xy[f], elbow[0], tip[0])
-    return float(d - pos.buffer[i] - fid.radius[f]), q
+        return float(pair_clearance(sub, elbow, tip, np.array([[0, 1]]))[0]), q
+    return float(fiducial_clearance(sub, elbow, tip, fid.xy, fid.radius,
+                                    np.array([[0, pair[1]]]))[0]), q
 
 
 def _refine(scenario: Scenario, table: CommandTable, col: np.ndarray, pair: np.ndarray,

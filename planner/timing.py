@@ -48,17 +48,17 @@ class TimingError(PlannerError):
         super().__init__(f"time parameterisation failed ({result}): {reason}")
 
 
-def _solve(pos: Positioners, q0: np.ndarray, q1: np.ndarray, margin: float,
-           sync: Synchronization) -> Trajectory:
-    dofs = 2 * pos.n
+def _rest_to_rest(q0: np.ndarray, q1: np.ndarray, vmax: np.ndarray, amax: np.ndarray,
+                  jmax: np.ndarray, sync: Synchronization) -> Trajectory:
+    """Ruckig rest-to-rest trajectory over len(q0) DOFs (flat arrays, limits per DOF)."""
+    dofs = len(q0)
     inp = InputParameter(dofs)
-    inp.current_position = np.asarray(q0, float).ravel().tolist()
-    inp.target_position = np.asarray(q1, float).ravel().tolist()
+    inp.current_position, inp.target_position = list(map(float, q0)), list(map(float, q1))
     inp.current_velocity = inp.current_acceleration = [0.0] * dofs
     inp.target_velocity = inp.target_acceleration = [0.0] * dofs
-    inp.max_velocity = (pos.vmax * margin).ravel().tolist()
-    inp.max_acceleration = (pos.amax * margin).ravel().tolist()
-    inp.max_jerk = (pos.jmax * margin).ravel().tolist()
+    inp.max_velocity = list(map(float, vmax))
+    inp.max_acceleration = list(map(float, amax))
+    inp.max_jerk = list(map(float, jmax))
     inp.synchronization = sync
     trajectory = Trajectory(dofs)
     try:
@@ -73,7 +73,8 @@ def _solve(pos: Positioners, q0: np.ndarray, q1: np.ndarray, margin: float,
 def min_durations(pos: Positioners, q0: np.ndarray, q1: np.ndarray) -> np.ndarray:
     """(N,) s: each positioner's time-optimal rest-to-rest move from q0 to q1
     (N, 2) deg at its full limits."""
-    tr = _solve(pos, q0, q1, 1.0, Synchronization.No)
+    tr = _rest_to_rest(np.ravel(q0), np.ravel(q1), pos.vmax.ravel(), pos.amax.ravel(),
+                       pos.jmax.ravel(), Synchronization.No)
     return np.asarray(tr.independent_min_durations).reshape(pos.n, 2).max(axis=1)
 
 
@@ -99,20 +100,12 @@ def synchronous_segment(pos: Positioners, q0: np.ndarray, q1: np.ndarray,
     if not moving.any():
         return np.array([0.0]), q0[None].copy()
     m = settings.limit_margin
-    inp = InputParameter(1)
-    inp.current_position, inp.target_position = [0.0], [1.0]
-    inp.current_velocity = inp.current_acceleration = [0.0]
-    inp.target_velocity = inp.target_acceleration = [0.0]
-    inp.max_velocity = [float(np.min(pos.vmax[moving] * m / dq[moving]))]
-    inp.max_acceleration = [float(np.min(pos.amax[moving] * m / dq[moving]))]
-    inp.max_jerk = [float(np.min(pos.jmax[moving] * m / dq[moving]))]
-    trajectory = Trajectory(1)
-    try:
-        result = Ruckig(1).calculate(inp, trajectory)
-    except RuntimeError as exc:
-        raise TimingError("RuckigError", str(exc)) from exc
-    if result != Result.Working:
-        raise TimingError(result, "Ruckig did not return a trajectory")
+
+    def tightest(limit: np.ndarray) -> np.ndarray:
+        return np.array([np.min(limit[moving] * m / dq[moving])])
+
+    trajectory = _rest_to_rest(np.zeros(1), np.ones(1), tightest(pos.vmax), tightest(pos.amax),
+                               tightest(pos.jmax), Synchronization.Phase)
     duration = float(trajectory.duration)
     times = np.arange(0.0, duration, settings.dt_s)
     times = np.append(times[times < duration - 1e-9], duration)

@@ -26,11 +26,13 @@ BRANCH_SWEEPS = 4
 
 @dataclass(frozen=True)
 class Problem:
-    """One reason the assignment cannot be executed. ``positioner`` is an id."""
+    """One reason the assignment cannot be executed. ``positioner`` is an id;
+    ``phase`` which poses it concerns: "start", "end" or "target" (reachability)."""
 
     positioner: int
     kind: str
     detail: str
+    phase: str = "end"
 
     def to_json(self) -> dict[str, object]:
         return {"positioner": self.positioner, "kind": self.kind, "detail": self.detail}
@@ -74,14 +76,14 @@ def check(scenario: Scenario, graph: NeighbourGraph | None = None) -> CheckResul
     t0 = time.perf_counter()
     pos, fid = scenario.positioners, scenario.fiducials
     graph = graph or neighbour_graph(pos, fid)
-    problems = _pose_problems(scenario, graph, scenario.start, "start pose")
+    problems = _pose_problems(scenario, graph, scenario.start, "start")
     problems = [p if p.kind != "end_collision" else
-                Problem(p.positioner, "start_collision", p.detail) for p in problems]
+                Problem(p.positioner, "start_collision", p.detail, p.phase) for p in problems]
     end, branch, reachable, unreachable = _end_poses(scenario)
     problems += unreachable
     # Unreachable targets are already reported; their end pose is the start pose.
     end, branch = _choose_branches(scenario, graph, end, branch)
-    problems += _pose_problems(scenario, graph, end, "end pose")
+    problems += _pose_problems(scenario, graph, end, "end")
     order = {k: n for n, k in enumerate(KINDS)}
     problems.sort(key=lambda p: (order[p.kind], p.positioner))
     return CheckResult(name=scenario.name, n_positioners=scenario.n,
@@ -112,7 +114,8 @@ def _end_poses(scenario: Scenario) -> tuple[np.ndarray, np.ndarray, np.ndarray, 
         row = int(t.index[k])
         reachable[row] = False
         problems.append(Problem(int(pos.ids[row]), "unreachable",
-                                _unreachable_detail(scenario, k, given[k], ik.in_annulus[k])))
+                                _unreachable_detail(scenario, k, given[k], ik.in_annulus[k]),
+                                "target"))
     rows = t.index[ok]
     end[rows] = np.where(given[ok, None], t.pose[ok], ik.q[ok, pick[ok]])
     branch[rows] = np.where(given[ok], _branch_of(t.pose[ok]), pick[ok])
@@ -202,9 +205,10 @@ def _conflicts(scenario: Scenario, graph: NeighbourGraph, end: np.ndarray, i: in
 
 
 def _pose_problems(scenario: Scenario, graph: NeighbourGraph, q: np.ndarray,
-                   label: str) -> list[Problem]:
-    """Collisions among the poses ``q`` (N, 2) deg: ``end_collision`` between
-    positioners (callers rename for start poses) and ``fiducial_collision``."""
+                   phase: str) -> list[Problem]:
+    """Collisions among the ``phase`` ("start" or "end") poses ``q`` (N, 2) deg:
+    ``end_collision`` between positioners (callers rename for start poses) and
+    ``fiducial_collision``."""
     pos, fid = scenario.positioners, scenario.fiducials
     ids = pos.ids
     elbow, tip = forward_kinematics(pos, q)
@@ -213,12 +217,13 @@ def _pose_problems(scenario: Scenario, graph: NeighbourGraph, q: np.ndarray,
     for (i, j), c in zip(graph.pairs[clear < 0], clear[clear < 0], strict=True):
         for a, b in ((i, j), (j, i)):
             problems.append(Problem(int(ids[a]), "end_collision",
-                                    f"{label}: beta arm overlaps positioner {int(ids[b])}'s "
-                                    f"by {-c:.3f} mm"))
+                                    f"{phase} pose: beta arm overlaps positioner "
+                                    f"{int(ids[b])}'s by {-c:.3f} mm", phase))
     if graph.fiducial_pairs.size:
         fc = fiducial_clearance(pos, elbow, tip, fid.xy, fid.radius, graph.fiducial_pairs)
         for (i, k), c in zip(graph.fiducial_pairs[fc < 0], fc[fc < 0], strict=True):
             problems.append(Problem(int(ids[i]), "fiducial_collision",
-                                    f"{label}: beta arm overlaps fiducial {int(k)} at "
-                                    f"({fid.xy[k, 0]:.3f}, {fid.xy[k, 1]:.3f}) mm by {-c:.3f} mm"))
+                                    f"{phase} pose: beta arm overlaps fiducial {int(k)} at "
+                                    f"({fid.xy[k, 0]:.3f}, {fid.xy[k, 1]:.3f}) mm by {-c:.3f} mm",
+                                    phase))
     return problems

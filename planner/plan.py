@@ -166,7 +166,7 @@ def resolve_goals(scenario: Scenario, checked: CheckResult,
                                                f"end pose collides with positioner "
                                                f"{int(ids[other])}'s (higher priority)")
     for p in checked.problems:
-        if p.kind == "fiducial_collision" and "end pose" in p.detail:
+        if p.kind == "fiducial_collision" and p.phase == "end":
             goal[row[p.positioner]] = scenario.start[row[p.positioner]]
             unreached[p.positioner] = Unreached(p.positioner, "end_collision", p.detail)
     has_target = set(int(ids[k]) for k in scenario.targets.index)
@@ -183,7 +183,7 @@ def plan(scenario: Scenario, settings: PlanSettings | None = None) -> PlanResult
     graph = neighbour_graph(pos, scenario.fiducials)
     checked = check(scenario, graph)
     start_problems = [p for p in checked.problems if p.kind == "start_collision"
-                      or (p.kind == "fiducial_collision" and "start pose" in p.detail)]
+                      or (p.kind == "fiducial_collision" and p.phase == "start")]
     goal, unreached = resolve_goals(scenario, checked, graph)
     timings["check"] = time.perf_counter() - t0
     t1 = time.perf_counter()

@@ -6,7 +6,7 @@ poses). Every random choice comes from ``numpy.random.default_rng(seed)``.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -191,7 +191,3 @@ def _resolve(pos: Positioners, graph, q: np.ndarray, movable: np.ndarray, redraw
     raise SettingsError("seed", None, f"no collision-free {what} poses found in "
                         f"{GEN_MAX_ROUNDS} rounds; lower --fill or change the seed")
 
-
-def with_name(scenario: Scenario, name: str, notes: str | None = None) -> Scenario:
-    """The same scenario under another name (and notes)."""
-    return replace(scenario, name=name, notes=scenario.notes if notes is None else notes)

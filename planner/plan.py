@@ -9,9 +9,13 @@ Stages (each timed in the result):
    independently (:mod:`planner.verify`): ``direct``, every positioner on its
    straight joint-space line under one common Ruckig time scaling (makespan
    within the limit margin of the lower bound), which succeeds where straight
-   moves do not interfere; then SCP refinement (:mod:`planner.refine`) from
-   three warm starts: half CAPF rollout and half straight lines, the rollout,
-   the straight lines;
+   moves do not interfere; ``scheduled``, a space-time schedule of Ruckig-timed
+   motions (:mod:`planner.schedule`) whose remaining conflicts are removed by
+   SCP refinement in time windows (:func:`planner.refine.refine_windows`)
+   under the grid's velocity and acceleration bounds; ``scheduled-retimed``,
+   the same with freer windows and the knots retimed afterwards. On request,
+   whole-field SCP from three warm starts (half CAPF rollout and half straight
+   lines, the rollout, the straight lines);
 4. the first candidate that verifies wins (see :data:`STRATEGIES`). If none
    verifies, there is no plan (and nothing is written by the CLI).
 
@@ -33,15 +37,19 @@ from .export import CommandTable, table_from_grid
 from .fields import FieldSettings
 from .geometry import forward_kinematics, pair_clearance
 from .neighbours import NeighbourGraph, neighbour_graph
-from .refine import knot_times, refine
+from .refine import RefineSettings, knot_times, refine, refine_windows
 from .rollout import RolloutSettings, build_rollout, run_rollout
 from .scenario import Scenario
+from .schedule import FAMILIES, ScheduleResult, ScheduleSettings, schedule
 from .timing import TimingSettings, lower_bound_s, synchronous_segment
 from .verify import VerifyResult, VerifySettings, verify
 
-#: Tried in this order; the first that verifies wins (``direct``, when it
-#: verifies, is within the limit margin of the lower bound).
-STRATEGIES = ("direct", "refined-blend", "refined", "refined-straight")
+#: Every strategy, in the order tried; the first that verifies wins (``direct``,
+#: when it verifies, is within the limit margin of the lower bound).
+STRATEGIES = ("direct", "scheduled", "scheduled-retimed", "refined-blend", "refined",
+              "refined-straight")
+#: Those tried by default (the whole-field SCP ones are slow above ~100 positioners).
+DEFAULT_STRATEGIES = ("direct", "scheduled", "scheduled-retimed")
 
 
 class PlanStatus(str, Enum):
@@ -52,11 +60,13 @@ class PlanStatus(str, Enum):
 
 @dataclass(frozen=True)
 class PlanSettings:
-    """timing and verify settings; strategies tried, in order (see :data:`STRATEGIES`)."""
+    """timing, schedule and verify settings; strategies tried, in order (see
+    :data:`STRATEGIES`)."""
 
     timing: TimingSettings = field(default_factory=TimingSettings)
+    schedule: ScheduleSettings = field(default_factory=ScheduleSettings)
     verify: VerifySettings = field(default_factory=VerifySettings)
-    strategies: tuple[str, ...] = STRATEGIES
+    strategies: tuple[str, ...] = DEFAULT_STRATEGIES
 
     def __post_init__(self) -> None:
         unknown = [name for name in self.strategies if name not in STRATEGIES]
@@ -320,5 +330,64 @@ def _refine_from(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarray,
             f"{len(result.q)} knots")
 
 
-_STRATEGY = {"direct": _direct, "refined": _refined, "refined-blend": _refined_blend,
+def _scheduled_field(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarray,
+                     st: PlanSettings, cache: dict) -> ScheduleResult:
+    if "schedule" not in cache:
+        pos = scenario.positioners
+        cache["schedule"] = schedule(pos, graph, scenario.fiducials, scenario.start, goal,
+                                     lower_bound_s(pos, scenario.start, goal), st.schedule)
+    return cache["schedule"]
+
+
+def _schedule_detail(r: ScheduleResult) -> str:
+    used = np.bincount(r.family, minlength=len(FAMILIES))
+    picks = ", ".join(f"{name} {c}" for name, c in zip(FAMILIES, used, strict=True) if c)
+    return (f"schedule: {r.iterations} moves, deadline x{r.stretch:g}, "
+            f"{len(r.conflicts)} pairs left in conflict ({picks})")
+
+
+def _scheduled(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarray,
+               st: PlanSettings, cache: dict) -> tuple[CommandTable | None, str]:
+    """The schedule on its own grid; conflicts left are refined in windows under
+    the grid's own velocity and acceleration bounds, so the knot times stay."""
+    r = _scheduled_field(scenario, graph, goal, st, cache)
+    detail = _schedule_detail(r)
+    q = r.q
+    if not r.converged:
+        pos, dt = scenario.positioners, st.schedule.dt_s
+        m = st.schedule.limit_margin
+        res = refine_windows(pos, graph, q, _WINDOW_REFINE, second_max=pos.amax * m * dt**2,
+                             step_max=pos.vmax * m * dt)
+        detail += (f"; windows refined ({res.iterations} QPs on groups {list(res.groups)[:10]},"
+                   f" min clearance {res.min_clearance_mm:.3f} mm)")
+        if res.min_clearance_mm < 0:
+            return None, detail
+        q = res.q
+    return table_from_grid(scenario.positioners.ids, r.times, q), detail
+
+
+def _scheduled_retimed(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarray,
+                       st: PlanSettings, cache: dict) -> tuple[CommandTable | None, str]:
+    """The schedule refined in windows without acceleration bounds, then the whole
+    field's knots retimed (one common time per knot keeps the coordination)."""
+    r = _scheduled_field(scenario, graph, goal, st, cache)
+    detail = _schedule_detail(r)
+    pos = scenario.positioners
+    q = r.q
+    if not r.converged:
+        step = pos.vmax * st.schedule.limit_margin * st.schedule.dt_s
+        res = refine_windows(pos, graph, q, _WINDOW_REFINE, pad=40, step_max=2.0 * step)
+        detail += (f"; windows refined ({res.iterations} QPs on groups {list(res.groups)[:10]},"
+                   f" min clearance {res.min_clearance_mm:.3f} mm)")
+        if res.min_clearance_mm < 0:
+            return None, detail
+        q = res.q
+    times = knot_times(pos, q, st.timing.limit_margin)
+    return table_from_grid(pos.ids, times, q), detail + "; knots retimed"
+
+
+#: Refinement settings for the schedule's windows (margin as the schedule's).
+_WINDOW_REFINE = RefineSettings(margin_mm=0.1)
+
+_STRATEGY = {"direct": _direct, "scheduled": _scheduled, "scheduled-retimed": _scheduled_retimed, "refined": _refined, "refined-blend": _refined_blend,
              "refined-straight": _refined_straight}

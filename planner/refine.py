@@ -99,9 +99,17 @@ def _groups(bad_rows: np.ndarray, graph: NeighbourGraph, n: int) -> list[np.ndar
 
 
 def refine(pos: Positioners, graph: NeighbourGraph, q_warm: np.ndarray,
-           settings: RefineSettings | None = None) -> RefineResult:
+           settings: RefineSettings | None = None,
+           second_max: np.ndarray | None = None,
+           step_max: np.ndarray | None = None, hold: int = 1) -> RefineResult:
     """Remove the collisions of the field trajectory q_warm (K, N, 2) deg (its
-    first and last knots are kept) by SCP on each group of colliding positioners."""
+    first and last knots are kept) by SCP on each group of colliding positioners.
+    ``second_max`` (N, 2) deg, if given, bounds every joint's second difference
+    between knots (on a uniform grid of spacing h: amax h^2, so the knots keep
+    their times within the acceleration limits); ``step_max`` (N, 2) deg, if
+    given, replaces the settings' step bound per joint (v_max h). ``hold`` knots
+    at each end are kept (2: the second differences at the ends stay as they
+    were, for a window cut out of a longer trajectory)."""
     t0 = time.perf_counter()
     st = settings or RefineSettings()
     q = q_warm.copy()
@@ -113,7 +121,7 @@ def refine(pos: Positioners, graph: NeighbourGraph, q_warm: np.ndarray,
     bad = np.unique(pairs[(clear < st.margin_mm * 0.5).any(axis=0)].ravel())
     for group in _groups(bad, graph, pos.n):
         sizes.append(len(group))
-        q, its, good = _refine_group(pos, graph, q, group, st)
+        q, its, good = _refine_group(pos, graph, q, group, st, second_max, step_max, hold)
         iterations += its
         ok &= good
     clear = clearances(pos, q, pairs)
@@ -122,7 +130,9 @@ def refine(pos: Positioners, graph: NeighbourGraph, q_warm: np.ndarray,
 
 
 def _refine_group(pos: Positioners, graph: NeighbourGraph, q: np.ndarray, group: np.ndarray,
-                  st: RefineSettings) -> tuple[np.ndarray, int, bool]:
+                  st: RefineSettings, second_max: np.ndarray | None = None,
+                  step_max: np.ndarray | None = None, hold: int = 1
+                  ) -> tuple[np.ndarray, int, bool]:
     k_count = q.shape[0]
     g = len(group)
     local = {int(r): a for a, r in enumerate(group)}
@@ -140,7 +150,19 @@ def _refine_group(pos: Positioners, graph: NeighbourGraph, q: np.ndarray, group:
     rng = pos.joint_range[group]                                      # (g, 2, 2)
     lo_rng = np.tile(rng[:, :, 0].reshape(-1), interior)
     hi_rng = np.tile(rng[:, :, 1].reshape(-1), interior)
-    step_rows, step_lo, step_hi = _step_rows(k_count, g, q[:, group], st.step_max_deg, var)
+    if hold > 1:  # the knots next to the fixed ends are held too
+        held = np.zeros((interior, 2 * g), dtype=bool)
+        held[:hold - 1], held[interior - hold + 1:] = True, True
+        held = held.reshape(-1)
+        lo_rng = np.where(held, x_warm, lo_rng)
+        hi_rng = np.where(held, x_warm, hi_rng)
+    step = (np.full((g, 2), st.step_max_deg) if step_max is None
+            else np.asarray(step_max, float)[group])
+    step_rows, step_lo, step_hi = _step_rows(k_count, g, q[:, group], step, var)
+    if second_max is not None and k_count > 2:
+        acc_rows, acc_lo, acc_hi = _second_rows(k_count, q[:, group], second_max[group])
+        step_rows = sp.vstack([step_rows, acc_rows]).tocsc()
+        step_lo, step_hi = np.concatenate([step_lo, acc_lo]), np.concatenate([step_hi, acc_hi])
     best_q, best_worst = q, -np.inf  # SCP with inexact QPs is not monotone: keep the best
     for it in range(1, st.iterations + 1):
         x_cur = q[1:-1, group].reshape(-1)
@@ -200,8 +222,21 @@ def _smoothness(k_count: int, g: int, qg: np.ndarray, w: float) -> tuple[sp.csc_
     return sp.triu(p_full).tocsc(), lin
 
 
-def _step_rows(k_count: int, g: int, qg: np.ndarray, step: float, var):
-    """|x_(k+1) - x_k| <= step for k = 0..K-2 (endpoints fixed)."""
+def _second_rows(k_count: int, qg: np.ndarray, bound: np.ndarray
+                 ) -> tuple[sp.csc_matrix, np.ndarray, np.ndarray]:
+    """|x_(k+1) - 2 x_k + x_(k-1)| <= bound (g, 2) for k = 1..K-2 (ends fixed), in
+    the variable order of :func:`_smoothness`."""
+    g = qg.shape[1]
+    d = sp.diags([1.0, -2.0, 1.0], [0, 1, 2], shape=(k_count - 2, k_count)).tocsc()
+    blk = sp.kron(d[:, 1:-1], sp.identity(2 * g)).tocsc()
+    ends = np.stack([qg[0].reshape(-1), qg[-1].reshape(-1)])
+    const = (d[:, [0, -1]] @ ends).reshape(-1)
+    b = np.tile(np.asarray(bound, float).reshape(-1), k_count - 2)
+    return blk, -b - const, b - const
+
+
+def _step_rows(k_count: int, g: int, qg: np.ndarray, step: np.ndarray, var):
+    """|x_(k+1) - x_k| <= step (g, 2) for k = 0..K-2 (endpoints fixed)."""
     rows, cols, vals, lo, hi = [], [], [], [], []
     r = 0
     for k in range(k_count - 1):
@@ -216,8 +251,8 @@ def _step_rows(k_count: int, g: int, qg: np.ndarray, step: float, var):
                     rows.append(r), cols.append(var(k, a, j)), vals.append(-1.0)
                 else:
                     const -= qg[k, a, j]
-                lo.append(-step - const)
-                hi.append(step - const)
+                lo.append(-step[a, j] - const)
+                hi.append(step[a, j] - const)
                 r += 1
     n_var = (k_count - 2) * g * 2
     return (sp.csc_matrix((vals, (rows, cols)), shape=(r, n_var)), np.array(lo), np.array(hi))
@@ -290,3 +325,36 @@ def knot_times(pos: Positioners, q: np.ndarray, margin: float = 0.995,
     else:
         raise RuntimeError("knot_times did not converge")  # cannot happen: h only grows
     return np.concatenate([[0.0], np.cumsum(h)])
+
+
+def refine_windows(pos: Positioners, graph: NeighbourGraph, q: np.ndarray,
+                   settings: RefineSettings | None = None, pad: int = 20,
+                   second_max: np.ndarray | None = None,
+                   step_max: np.ndarray | None = None) -> RefineResult:
+    """Refine a field trajectory q (K, N, 2) deg only around its collisions: each
+    run of knots where capsules overlap, widened by ``pad`` knots each side (runs
+    that then touch are merged), is refined with the knots bounding it fixed."""
+    t0 = time.perf_counter()
+    st = settings or RefineSettings()
+    clear = clearances(pos, q, graph.pairs)                          # (2K - 1, P)
+    bad = np.flatnonzero((clear < 0).any(axis=1)) // 2
+    windows: list[list[int]] = []
+    for k in np.unique(bad):
+        lo, hi = max(0, int(k) - pad - 1), min(len(q) - 1, int(k) + 2 + pad)
+        if windows and lo <= windows[-1][1]:
+            windows[-1][1] = hi
+        else:
+            windows.append([lo, hi])
+    q = q.copy()
+    sizes: list[int] = []
+    iterations = 0
+    ok = True
+    for lo, hi in windows:
+        part = refine(pos, graph, q[lo:hi + 1], st, second_max, step_max, hold=2)
+        q[lo:hi + 1] = part.q
+        sizes.extend(part.groups)
+        iterations += part.iterations
+        ok &= part.ok
+    final = float(clearances(pos, q, graph.pairs).min(initial=np.inf))
+    return RefineResult(q, ok and final >= 0, tuple(sizes), iterations, final,
+                        time.perf_counter() - t0)

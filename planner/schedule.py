@@ -1,0 +1,657 @@
+"""Space-time scheduling: each positioner picks one motion from a small family,
+timed so that no two capsules meet; a min-conflicts local search finds the picks.
+
+A motion is a chain of *pieces*, each a Ruckig rest-to-rest profile at the
+positioner's own limits (jerk-limited, time-optimal), starting on the grid
+``k * dt_s``:
+
+- ``line(d)``: both joints on the straight joint-space line under one time
+  scaling, from step d;
+- ``alpha_first(d)`` / ``beta_first(d)``: one joint, then the other;
+- ``fold(d, w)``: beta folds (to its range maximum, where the arm fits inside
+  its own cell) while alpha turns to its goal, then after a wait of w steps beta
+  unfolds onto the goal. A positioner without a target folds and comes back.
+
+Every motion ends by the *deadline* (a stretch factor times the lower bound);
+the search (:func:`schedule`) starts from ``line(0)`` everywhere and repeatedly
+gives a positioner that is in conflict (capsules closer than the margin at some
+grid time) the motion with the fewest conflicting neighbours (ties: the earliest
+finish, then at random, seeded). When a stage's iteration budget runs out the
+deadline is stretched and the search goes on. Clearances are checked at the
+grid samples, which are also the table's knots (the verifier then checks the
+motion between knots).
+
+Samples of a rest-to-rest profile (or of rests and profiles back to back) have
+secant velocities and finite-difference accelerations within the limits used,
+so the table holds the motor limits by construction.
+"""
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+from ruckig import Synchronization
+
+from .errors import SettingsError
+from .geometry import forward_kinematics, pair_clearance, point_segment_distance, segment_distance
+from .neighbours import NeighbourGraph
+from .scenario import Fiducials, Positioners
+from .timing import _rest_to_rest
+
+log = logging.getLogger(__name__)
+
+#: Piece kinds, in the order of :class:`Profiles` rows: the straight line, one
+#: joint to its goal, beta folding and unfolding, and for each detour alpha to
+#: goal + offset and back.
+PIECES = ("line", "alpha", "beta", "fold", "unfold",
+          "alpha_plus", "back_plus", "alpha_minus", "back_minus")
+LINE, ALPHA, BETA, FOLD, UNFOLD, ALPHA_P, BACK_P, ALPHA_M, BACK_M = range(len(PIECES))
+#: Motion families (the first is every positioner's initial pick).
+FAMILIES = ("line", "alpha_first", "beta_first", "fold", "fold_first",
+            "detour_plus", "detour_minus")
+#: Alpha offset (deg) of the detours: unfold beside the goal, then turn onto it.
+DETOUR_DEG = 30.0
+#: Candidate combinations a pair move examines, at most.
+PAIR_LIMIT = 1600
+#: Positioners re-planned together by a cluster move, at most, and the orders tried.
+CLUSTER_SIZE, CLUSTER_ORDERS = 6, 8
+#: Pieces that can run at once in one motion.
+SLOTS = 4
+#: Cost of a fiducial conflict, in conflicting neighbours (a fiducial cannot move).
+FIDUCIAL_WEIGHT = 100.0
+
+
+@dataclass(frozen=True)
+class ScheduleSettings:
+    """dt_s grid (s); margin_mm clearance kept at the samples (pairs that start or
+    end closer keep that clearance instead); delay_step_s spacing of start delays;
+    max_delays per family (delays spread over the slack); stretch: deadlines as
+    multiples of the lower bound, tried in order; sweeps: iterations per stage per
+    conflicted positioner; noise: chance of a random pick among non-worse motions;
+    seed; limit_margin: fraction of the motor limits used."""
+
+    dt_s: float = 0.1
+    margin_mm: float = 0.1
+    delay_step_s: float = 0.5
+    max_delays: int = 16
+    stretch: tuple[float, ...] = (1.0, 1.1, 1.2, 1.35, 1.5)
+    sweeps: int = 10
+    noise: float = 0.05
+    seed: int = 0
+    limit_margin: float = 0.995
+
+    def __post_init__(self) -> None:
+        for name in ("dt_s", "delay_step_s", "limit_margin"):
+            if not getattr(self, name) > 0:
+                raise SettingsError(name, getattr(self, name), "must be > 0")
+        if self.margin_mm < 0:
+            raise SettingsError("margin_mm", self.margin_mm, "must be >= 0")
+        if not self.stretch or any(s < 1.0 for s in self.stretch) or \
+                list(self.stretch) != sorted(self.stretch):
+            raise SettingsError("stretch", self.stretch, "must be increasing factors >= 1")
+        if self.max_delays < 1 or self.sweeps < 1:
+            raise SettingsError("max_delays/sweeps", (self.max_delays, self.sweeps),
+                                "must be >= 1")
+
+
+@dataclass(frozen=True)
+class Profiles:
+    """Every positioner's pieces (rows of :data:`PIECES`), normalised and sampled:
+    s (P, N, L) path parameter in [0, 1] at t = k dt_s after the piece starts (1
+    from the last column on); steps (P, N) int grid steps after which the piece has
+    ended; duration (P, N) s exact; delta (P, N, 2) deg added to the joints."""
+
+    dt_s: float
+    s: np.ndarray
+    steps: np.ndarray
+    duration: np.ndarray
+    delta: np.ndarray
+
+
+@dataclass(frozen=True)
+class Motions:
+    """Candidate motions of one positioner: kind (K, SLOTS) piece rows (-1: none),
+    start (K, SLOTS) grid steps, finish (K,) grid steps, family (K,) index into
+    :data:`FAMILIES`."""
+
+    kind: np.ndarray
+    start: np.ndarray
+    finish: np.ndarray
+    family: np.ndarray
+
+
+@dataclass(frozen=True)
+class ScheduleResult:
+    """converged: no conflicts left; times (T,) s (grid, then the exact makespan);
+    q (T, N, 2) deg; family (N,) picks; stretch: the deadline factor reached;
+    iterations; conflicts: pairs still in conflict (P, 2 rows)."""
+
+    converged: bool
+    times: np.ndarray
+    q: np.ndarray
+    family: np.ndarray
+    stretch: float
+    iterations: int
+    conflicts: np.ndarray
+
+
+def build_profiles(pos: Positioners, start: np.ndarray, goal: np.ndarray,
+                   dt_s: float, limit_margin: float) -> Profiles:
+    """Ruckig profiles of every piece of every positioner (one Ruckig call)."""
+    fold_beta = pos.beta_range[:, 1]
+    zero = np.zeros(pos.n)
+
+    def alpha(d: np.ndarray) -> np.ndarray:
+        return np.column_stack([d, zero])
+
+    def beta(d: np.ndarray) -> np.ndarray:
+        return np.column_stack([zero, d])
+
+    lo, hi = pos.alpha_range[:, 0], pos.alpha_range[:, 1]
+    plus = np.clip(goal[:, 0] + DETOUR_DEG, lo, hi)
+    minus = np.clip(goal[:, 0] - DETOUR_DEG, lo, hi)
+    delta = np.stack([
+        goal - start, alpha(goal[:, 0] - start[:, 0]), beta(goal[:, 1] - start[:, 1]),
+        beta(fold_beta - start[:, 1]), beta(goal[:, 1] - fold_beta),
+        alpha(plus - start[:, 0]), alpha(goal[:, 0] - plus),
+        alpha(minus - start[:, 0]), alpha(goal[:, 0] - minus),
+    ])                                                         # (P, N, 2)
+    rows = len(delta)
+    dq = np.abs(delta).reshape(-1, 2)
+    moving = dq > 1e-9
+    any_moving = moving.any(axis=1)
+
+    def limit(lim: np.ndarray) -> np.ndarray:
+        per_joint = np.where(moving, np.tile(lim, (rows, 1)) * limit_margin
+                             / np.where(moving, dq, 1.0), np.inf)
+        return np.where(any_moving, per_joint.min(axis=1), 1.0)
+
+    target = any_moving.astype(float)
+    tr = _rest_to_rest(np.zeros(len(dq)), target, limit(pos.vmax), limit(pos.amax),
+                       limit(pos.jmax), Synchronization.No)
+    duration = np.where(any_moving, np.asarray(tr.independent_min_durations), 0.0)
+    steps = np.ceil(duration / dt_s - 1e-9).astype(np.int64)
+    length = int(steps.max(initial=0)) + 2
+    s = np.array([tr.at_time(k * dt_s)[0] for k in range(length)]).T   # (P N, L)
+    s = np.clip(s, 0.0, 1.0)
+    s = np.where(np.arange(length)[None] >= steps[:, None], target[:, None], s)
+    s[~any_moving] = 0.0
+    n = pos.n
+    return Profiles(dt_s, s.reshape(rows, n, length), steps.reshape(rows, n),
+                    duration.reshape(rows, n), delta)
+
+
+def _delays(slack: int, step: int, count: int) -> np.ndarray:
+    if slack < 0:
+        return np.empty(0, dtype=np.int64)
+    grid = np.arange(0, slack + 1, max(step, 1))
+    if len(grid) > count:
+        grid = np.unique(np.round(np.linspace(0, slack, count)).astype(np.int64))
+    return grid
+
+
+def motions(prof: Profiles, i: int, deadline: int, settings: ScheduleSettings) -> Motions:
+    """Every candidate motion of positioner row i that ends by step ``deadline``."""
+    n = prof.steps[:, i]
+    step = int(round(settings.delay_step_s / prof.dt_s))
+    rows: list[tuple[tuple[int, ...], tuple[int, ...], int, int]] = []
+    for d in _delays(deadline - n[LINE], step, settings.max_delays):
+        rows.append(((LINE,), (d,), d + n[LINE], 0))
+    for fam, (a, b) in ((1, (ALPHA, BETA)), (2, (BETA, ALPHA))):
+        if n[a] == 0 or n[b] == 0:
+            continue  # one joint only: the same as the line
+        for d in _delays(deadline - n[a] - n[b], step, settings.max_delays):
+            rows.append(((a, b), (d, d + n[a]), d + n[a] + n[b], fam))
+    side = max(2, int(np.sqrt(settings.max_delays)))
+    # (family, pieces at d, time they take, pieces after the wait, their times)
+    staged = [(3, (FOLD, ALPHA), max(n[FOLD], n[ALPHA]), (UNFOLD,), (0,)),
+              (5, (FOLD, ALPHA_P), max(n[FOLD], n[ALPHA_P]), (UNFOLD, BACK_P), (0, n[UNFOLD])),
+              (6, (FOLD, ALPHA_M), max(n[FOLD], n[ALPHA_M]), (UNFOLD, BACK_M), (0, n[UNFOLD]))]
+    if n[FOLD] and n[ALPHA]:
+        staged.insert(1, (4, (FOLD, ALPHA), n[FOLD] + n[ALPHA], (UNFOLD,), (0,)))
+    for fam, first, out, last, offsets in staged:
+        if fam in (5, 6) and n[ALPHA_P if fam == 5 else ALPHA_M] == 0:
+            continue
+        lag = (0, n[FOLD]) if fam == 4 else (0, 0)
+        total = out + offsets[-1] + n[last[-1]]
+        slack = deadline - total
+        for d in _delays(slack, step, side):
+            for w in _delays(slack - d, step, side):
+                t_last = d + out + w
+                rows.append((first + last, (d + lag[0], d + lag[1])
+                             + tuple(t_last + o for o in offsets), t_last + offsets[-1]
+                             + n[last[-1]], fam))
+    kind = np.full((len(rows), SLOTS), -1, dtype=np.int64)
+    start = np.zeros((len(rows), SLOTS), dtype=np.int64)
+    for r, (k, t, _, _) in enumerate(rows):
+        kind[r, :len(k)], start[r, :len(t)] = k, t
+    return Motions(kind, start, np.array([r[2] for r in rows], dtype=np.int64),
+                   np.array([r[3] for r in rows], dtype=np.int64))
+
+
+def trajectories(prof: Profiles, pos: Positioners, i: int, q0: np.ndarray, m: Motions,
+                 t_count: int) -> np.ndarray:
+    """(K, T, 2) deg: the candidate motions of row i sampled at steps 0..T-1."""
+    k = np.arange(t_count)
+    length = prof.s.shape[2]
+    q = np.broadcast_to(np.asarray(q0, float), (len(m.kind), t_count, 2)).copy()
+    for slot in range(SLOTS):
+        kind = m.kind[:, slot]
+        used = kind >= 0
+        if not used.any():
+            continue
+        kk = np.maximum(kind, 0)
+        idx = k[None] - m.start[:, slot, None]                               # (K, T)
+        s = prof.s[kk[:, None], i, np.clip(idx, 0, length - 1)]
+        s = np.where(idx >= 0, s, 0.0) * used[:, None]
+        q += s[..., None] * prof.delta[kk, i][:, None, :]
+    lo, hi = pos.joint_range[i, :, 0], pos.joint_range[i, :, 1]
+    return np.clip(q, lo, hi)
+
+
+@dataclass
+class _State:
+    """The search's working arrays (mutable, private): q, elbow, tip (T, N, 2) of
+    the current picks; conflict (P,) per pair; fid (N,) fiducial conflicts;
+    count (N,) conflicts per positioner; family (N,); finish (N,) steps;
+    end_s (N,) exact end time of the last piece."""
+
+    q: np.ndarray
+    elbow: np.ndarray
+    tip: np.ndarray
+    conflict: np.ndarray
+    fid: np.ndarray
+    count: np.ndarray
+    family: np.ndarray
+    finish: np.ndarray
+    end_s: np.ndarray
+
+    def grow(self, t_count: int) -> None:
+        extra = t_count - len(self.q)
+        if extra > 0:
+            for name in ("q", "elbow", "tip"):
+                a = getattr(self, name)
+                setattr(self, name, np.concatenate([a, np.repeat(a[-1:], extra, axis=0)]))
+
+
+@dataclass(frozen=True)
+class _Field:
+    """What the search checks against: pairs (P, 2) with their required clearance
+    need (P,); CSR over positioners of (neighbour row, pair index); fiducials."""
+
+    pos: Positioners
+    pairs: np.ndarray
+    need: np.ndarray
+    indptr: np.ndarray
+    other: np.ndarray
+    pair_id: np.ndarray
+    fiducials: Fiducials
+    fid_pairs: np.ndarray
+    fid_need: np.ndarray
+    margin: float
+
+    def neighbours(self, i: int) -> tuple[np.ndarray, np.ndarray]:
+        sl = slice(self.indptr[i], self.indptr[i + 1])
+        return self.other[sl], self.pair_id[sl]
+
+
+def _field(pos: Positioners, graph: NeighbourGraph, fiducials: Fiducials, start: np.ndarray,
+           goal: np.ndarray, margin: float) -> _Field:
+    pairs = graph.pairs
+    ends = [forward_kinematics(pos, q) for q in (start, goal)]
+    need = np.minimum.reduce([np.full(len(pairs), margin)]
+                             + [pair_clearance(pos, e, t, pairs) for e, t in ends]) - 1e-9
+    fid = graph.fiducial_pairs
+    fid_need = np.full(len(fid), margin)
+    if len(fid):
+        for e, t in ends:
+            fid_need = np.minimum(fid_need, _fiducial_clear(pos, fiducials, fid, e, t))
+        fid_need -= 1e-9
+    rows = np.concatenate([pairs[:, 0], pairs[:, 1]])
+    other = np.concatenate([pairs[:, 1], pairs[:, 0]])
+    pid = np.tile(np.arange(len(pairs)), 2)
+    order = np.lexsort((other, rows))
+    indptr = np.concatenate([[0], np.cumsum(np.bincount(rows, minlength=pos.n))])
+    return _Field(pos, pairs, need, indptr, other[order], pid[order], fiducials, fid,
+                  fid_need, margin)
+
+
+def _fiducial_clear(pos: Positioners, fiducials: Fiducials, fid: np.ndarray,
+                    elbow: np.ndarray, tip: np.ndarray) -> np.ndarray:
+    r, f = fid[:, 0], fid[:, 1]
+    d = point_segment_distance(fiducials.xy[f], elbow[..., r, :], tip[..., r, :])
+    return d - pos.buffer[r] - fiducials.radius[f]
+
+
+def _pair_conflicts(fld: _Field, elbow: np.ndarray, tip: np.ndarray) -> np.ndarray:
+    """(P,) bool: pairs closer than their need at some sample."""
+    out = np.zeros(len(fld.pairs), dtype=bool)
+    for t0 in range(0, len(elbow), 32):
+        c = pair_clearance(fld.pos, elbow[t0:t0 + 32], tip[t0:t0 + 32], fld.pairs)
+        out |= (c < fld.need).any(axis=0)
+    return out
+
+
+def _candidate_conflicts(fld: _Field, st: _State, i: int, elbow: np.ndarray, tip: np.ndarray,
+                         nb: np.ndarray, pid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Conflicts of candidate arms elbow, tip (K, T, 2) of row i: with each
+    neighbour (K, m) bool, and fiducial conflicts (K,) int."""
+    pos = fld.pos
+    e_nb = np.moveaxis(st.elbow[:, nb], 0, 1)[None]                  # (1, m, T, 2)
+    t_nb = np.moveaxis(st.tip[:, nb], 0, 1)[None]
+    e_c, t_c = elbow[:, None], tip[:, None]                          # (K, 1, T, 2)
+    limit = (fld.need[pid] + pos.buffer[i] + pos.buffer[nb])[None, :, None]
+    # Midpoint test first: segments whose midpoints are further apart than the
+    # half-lengths plus the limit cannot be closer than the limit.
+    mc = (0.5 * (e_c + t_c)).astype(np.float32)
+    mn = (0.5 * (e_nb + t_nb)).astype(np.float32)
+    dx = mc[..., 0] - mn[..., 0]
+    dy = mc[..., 1] - mn[..., 1]
+    reach = 0.5 * (pos.l_beta[i] + pos.l_beta[nb])[None, :, None] + limit
+    close = dx * dx + dy * dy < (reach * reach).astype(np.float32)        # (K, m, T)
+    k, j, t = np.nonzero(close)
+    flat = np.zeros(close.shape[0] * close.shape[1], dtype=np.int64)
+    if len(k):
+        d = segment_distance(elbow[k, t], tip[k, t], st.elbow[t, nb[j]], st.tip[t, nb[j]])
+        bad = d < limit[0, j, 0]
+        flat = np.bincount(k[bad] * close.shape[1] + j[bad], minlength=len(flat))
+    hit = flat.reshape(close.shape[:2]) > 0
+    fid_hits = np.zeros(len(elbow), dtype=np.int64)
+    mine = np.flatnonzero(fld.fid_pairs[:, 0] == i) if len(fld.fid_pairs) else []
+    for p in mine:
+        f = fld.fid_pairs[p, 1]
+        d = point_segment_distance(fld.fiducials.xy[f], elbow, tip)
+        fid_hits += (d - pos.buffer[i] - fld.fiducials.radius[f] < fld.fid_need[p]).any(axis=1)
+    return hit, fid_hits
+
+
+def schedule(pos: Positioners, graph: NeighbourGraph, fiducials: Fiducials,
+             start: np.ndarray, goal: np.ndarray, lower_bound_s: float,
+             settings: ScheduleSettings | None = None) -> ScheduleResult:
+    """Schedule every positioner from ``start`` to ``goal`` (N, 2) deg; see the
+    module docstring. ``lower_bound_s`` sets the deadlines."""
+    st_ = settings or ScheduleSettings()
+    dt = st_.dt_s
+    prof = build_profiles(pos, start, goal, dt, st_.limit_margin)
+    fld = _field(pos, graph, fiducials, start, goal, st_.margin_mm)
+    rng = np.random.default_rng(st_.seed)
+    first = int(prof.steps[LINE].max(initial=0))
+    state = _initial_state(pos, fld, prof, start, goal, first + 1)
+    iterations, stretch = 0, st_.stretch[0]
+    for stretch in st_.stretch:
+        deadline = max(first, int(np.ceil(stretch * lower_bound_s / dt - 1e-9)))
+        state.grow(deadline + 1)
+        if stretch == st_.stretch[0]:
+            _prioritised(fld, prof, state, start, deadline, st_, rng)
+            log.debug("after the prioritised pass: %d pairs in conflict", state.conflict.sum())
+        budget = max(100, st_.sweeps * int((state.count > 0).sum()))
+        for _ in range(budget):
+            conflicted = np.flatnonzero(state.count > 0)
+            if not len(conflicted):
+                break
+            i = int(conflicted[rng.integers(len(conflicted))])
+            nb, pid = fld.neighbours(i)
+            pick = _pick(fld, prof, state, i, start, deadline, nb, pid, st_, rng, st_.noise)
+            if pick is not None:
+                _apply(state, i, pick, nb, pid)
+            iterations += 1
+        log.debug("deadline x%.2f: %d pairs after single moves (%d iterations)", stretch,
+                  state.conflict.sum(), iterations)
+        if not (state.count > 0).any():
+            break
+        for a, b in rng.permutation(fld.pairs[state.conflict]):
+            if state.conflict[_pair_index(fld, int(a), int(b))]:
+                if not _pair_move(fld, prof, state, int(a), int(b), start, deadline, st_,
+                                  rng):
+                    _cluster_move(fld, prof, state, int(a), int(b), start, deadline, st_, rng)
+                iterations += 1
+        log.debug("deadline x%.2f: %d pairs after pair moves", stretch, state.conflict.sum())
+        if not (state.count > 0).any():
+            break
+    return _result(state, fld, goal, dt, stretch, iterations)
+
+
+def _initial_state(pos: Positioners, fld: _Field, prof: Profiles, start: np.ndarray,
+                   goal: np.ndarray, t_count: int) -> _State:
+    idx = np.minimum(np.arange(t_count), prof.s.shape[2] - 1)
+    q = start[None] + prof.s[LINE][:, idx].T[..., None] * prof.delta[LINE][None]
+    q = np.clip(q, pos.joint_range[None, :, :, 0], pos.joint_range[None, :, :, 1])
+    elbow, tip = forward_kinematics(pos, q)
+    conflict = _pair_conflicts(fld, elbow, tip)
+    fid = np.zeros(pos.n, dtype=np.int64)
+    for p, r in enumerate(fld.fid_pairs[:, 0]):
+        c = _fiducial_clear(pos, fld.fiducials, fld.fid_pairs[p:p + 1], elbow, tip)
+        fid[r] += int((c < fld.fid_need[p]).any())
+    count = fid * 1 + np.bincount(fld.pairs[conflict].ravel(), minlength=pos.n)
+    return _State(q, elbow, tip, conflict, fid, count, np.zeros(pos.n, dtype=np.int64),
+                  prof.steps[LINE].copy(), prof.duration[LINE].copy())
+
+
+@dataclass(frozen=True)
+class _Pick:
+    """One positioner's chosen motion: arms (T, 2) sampled, its conflicts with
+    neighbours (m,) bool and fiducials, family, finish step and exact end time."""
+
+    q: np.ndarray
+    elbow: np.ndarray
+    tip: np.ndarray
+    hit: np.ndarray
+    fid: int
+    family: int
+    finish: int
+    end_s: float
+
+
+def _pick(fld: _Field, prof: Profiles, state: _State, i: int, start: np.ndarray,
+          deadline: int, nb: np.ndarray, pid: np.ndarray, settings: ScheduleSettings,
+          rng: np.random.Generator, noise: float) -> _Pick | None:
+    """Row i's least-conflicting motion against neighbours ``nb`` as they are now
+    (ties: earliest finish, then at random; with chance ``noise`` a random one
+    no worse than its current conflicts)."""
+    pos = fld.pos
+    m = motions(prof, i, deadline, settings)
+    if not len(m.kind):
+        return None
+    q = trajectories(prof, pos, i, start[i], m, len(state.q))               # (K, T, 2)
+    elbow, tip = forward_kinematics(pos.subset(np.array([i])), q[:, :, None, :])
+    elbow, tip = elbow[:, :, 0], tip[:, :, 0]
+    hit, fid = _candidate_conflicts(fld, state, i, elbow, tip, nb, pid)
+    conflicts = hit.sum(axis=1) + FIDUCIAL_WEIGHT * fid
+    cost = conflicts + 1e-3 * m.finish / max(deadline, 1)
+    pool = np.flatnonzero(conflicts <= state.count[i]) if rng.random() < noise else []
+    if len(pool):
+        best = int(pool[rng.integers(len(pool))])
+    else:
+        ties = np.flatnonzero(cost <= cost.min() + 1e-12)
+        best = int(ties[rng.integers(len(ties))])
+    used = m.kind[best] >= 0
+    end_s = float(np.max(m.start[best][used] * prof.dt_s
+                         + prof.duration[m.kind[best][used], i], initial=0.0))
+    return _Pick(q[best], elbow[best], tip[best], hit[best], int(fid[best]),
+                 int(m.family[best]), int(m.finish[best]), end_s)
+
+
+def _apply(state: _State, i: int, pick: _Pick, nb: np.ndarray, pid: np.ndarray) -> None:
+    """Make ``pick`` row i's motion and update the conflict counts."""
+    state.q[:, i], state.elbow[:, i], state.tip[:, i] = pick.q, pick.elbow, pick.tip
+    old = state.conflict[pid]
+    state.conflict[pid] = pick.hit
+    np.add.at(state.count, nb, pick.hit.astype(np.int64) - old.astype(np.int64))
+    state.fid[i] = pick.fid
+    state.count[i] = int(pick.hit.sum()) + pick.fid
+    state.family[i], state.finish[i], state.end_s[i] = pick.family, pick.finish, pick.end_s
+
+
+def _candidates(fld: _Field, prof: Profiles, state: _State, i: int, start: np.ndarray,
+                deadline: int, settings: ScheduleSettings, skip: int
+                ) -> tuple[Motions, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Row i's motions, their samples (K, T, 2), arms, and their conflicts (K,)
+    with every neighbour but row ``skip`` and with fiducials."""
+    m = motions(prof, i, deadline, settings)
+    q = trajectories(prof, fld.pos, i, start[i], m, len(state.q))
+    elbow, tip = forward_kinematics(fld.pos.subset(np.array([i])), q[:, :, None, :])
+    elbow, tip = elbow[:, :, 0], tip[:, :, 0]
+    nb, pid = fld.neighbours(i)
+    keep = nb != skip
+    hit, fid = _candidate_conflicts(fld, state, i, elbow, tip, nb[keep], pid[keep])
+    return m, q, elbow, tip, hit.sum(axis=1) + FIDUCIAL_WEIGHT * fid
+
+
+def _pair_move(fld: _Field, prof: Profiles, state: _State, a: int, b: int,
+               start: np.ndarray, deadline: int, settings: ScheduleSettings,
+               rng: np.random.Generator) -> bool:
+    """Re-pick rows a and b together (the others as they are): the combination
+    with the fewest conflicts in all (ties: earliest finish, then at random),
+    among each side's motions within one conflict of its best against the
+    others. Returns whether the pair's conflict went away."""
+    sides = [_candidates(fld, prof, state, i, start, deadline, settings, j)
+             for i, j in ((a, b), (b, a))]
+    (ma, _, ea, ta, ca), (mb, _, eb, tb, cb) = sides
+    ka, kb = (np.flatnonzero(c <= c.min() + 1) for c in (ca, cb))
+    side = int(np.sqrt(PAIR_LIMIT))
+    if len(ka) * len(kb) > PAIR_LIMIT:  # the least conflicting, earliest finishing
+        ka = ka[np.lexsort((ma.finish[ka], ca[ka]))[:side]]
+        kb = kb[np.lexsort((mb.finish[kb], cb[kb]))[:side]]
+    p = _pair_index(fld, a, b)
+    limit = fld.need[p] + fld.pos.buffer[a] + fld.pos.buffer[b]
+    ok = _cross_clear(ea[ka], ta[ka], eb[kb], tb[kb], 0.5 * (fld.pos.l_beta[a]
+                                                             + fld.pos.l_beta[b]), limit)
+    finish = np.maximum(ma.finish[ka][:, None], mb.finish[kb][None])
+    cost = ca[ka][:, None] + cb[kb][None] + (~ok) + 1e-3 * finish / max(deadline, 1)
+    ties = np.argwhere(cost <= cost.min() + 1e-12)
+    x, y = ties[rng.integers(len(ties))]
+    for i, k, (m, q, e, t, _) in ((a, ka[x], sides[0]), (b, kb[y], sides[1])):
+        nb, pid = fld.neighbours(i)
+        hit, fid = _candidate_conflicts(fld, state, i, e[k:k + 1], t[k:k + 1], nb, pid)
+        used = m.kind[k] >= 0
+        end_s = float(np.max(m.start[k][used] * prof.dt_s
+                             + prof.duration[m.kind[k][used], i], initial=0.0))
+        _apply(state, i, _Pick(q[k], e[k], t[k], hit[0], int(fid[0]), int(m.family[k]),
+                               int(m.finish[k]), end_s), nb, pid)
+    return not state.conflict[p]
+
+
+def _cluster_move(fld: _Field, prof: Profiles, state: _State, a: int, b: int,
+                  start: np.ndarray, deadline: int, settings: ScheduleSettings,
+                  rng: np.random.Generator) -> bool:
+    """Re-plan a conflicting pair and the positioners around it (up to
+    CLUSTER_SIZE, nearest first) one after another, in a few orders, with
+    everyone else fixed; keep the first order that leaves the cluster free of
+    conflicts, else the least conflicting one if better than before."""
+    pos = fld.pos
+    near = np.union1d(fld.neighbours(a)[0], fld.neighbours(b)[0])
+    centre = 0.5 * (pos.base[a] + pos.base[b])
+    near = near[(near != a) & (near != b)]
+    near = near[np.argsort(np.linalg.norm(pos.base[near] - centre, axis=1),
+                           kind="stable")][:CLUSTER_SIZE - 2]
+    members = np.concatenate([[a, b], near]).astype(np.int64)
+    before = _snapshot(state, members)
+    best = (int(state.count[members].sum()), before)
+    for attempt in range(CLUSTER_ORDERS):
+        order = members if attempt == 0 else (
+            members[[1, 0, *range(2, len(members))]] if attempt == 1
+            else rng.permutation(members))
+        placed = np.ones(pos.n, dtype=bool)
+        placed[members] = False
+        _place(fld, prof, state, order, placed, start, deadline, settings, rng)
+        for i in members:
+            _refresh(fld, state, int(i))
+        total = int(state.count[members].sum())
+        if total < best[0]:
+            best = (total, _snapshot(state, members))
+        if total == 0:
+            return True
+        _restore(state, before)
+    _restore(state, best[1])
+    return best[0] == 0
+
+
+def _refresh(fld: _Field, state: _State, i: int) -> None:
+    """Recount row i's conflicts with all its neighbours as they are now."""
+    nb, pid = fld.neighbours(i)
+    hit, fid = _candidate_conflicts(fld, state, i, state.elbow[None, :, i],
+                                    state.tip[None, :, i], nb, pid)
+    old = state.conflict[pid]
+    state.conflict[pid] = hit[0]
+    np.add.at(state.count, nb, hit[0].astype(np.int64) - old.astype(np.int64))
+    state.fid[i] = int(fid[0])
+    state.count[i] = int(hit[0].sum()) + int(fid[0])
+
+
+def _snapshot(state: _State, rows: np.ndarray) -> dict:
+    return {"rows": rows, "conflict": state.conflict.copy(), "count": state.count.copy(),
+            **{k: getattr(state, k)[:, rows].copy() for k in ("q", "elbow", "tip")},
+            **{k: getattr(state, k)[rows].copy() for k in ("fid", "family", "finish", "end_s")}}
+
+
+def _restore(state: _State, snap: dict) -> None:
+    rows = snap["rows"]
+    state.conflict[:], state.count[:] = snap["conflict"], snap["count"]
+    for k in ("q", "elbow", "tip"):
+        getattr(state, k)[:, rows] = snap[k]
+    for k in ("fid", "family", "finish", "end_s"):
+        getattr(state, k)[rows] = snap[k]
+
+
+def _pair_index(fld: _Field, a: int, b: int) -> int:
+    nb, pid = fld.neighbours(a)
+    return int(pid[np.flatnonzero(nb == b)[0]])
+
+
+def _cross_clear(ea: np.ndarray, ta: np.ndarray, eb: np.ndarray, tb: np.ndarray,
+                 half: float, limit: float) -> np.ndarray:
+    """(Ka, Kb) bool: candidate arms (Ka, T, 2) and (Kb, T, 2) keep ``limit`` mm
+    between their segments at every sample."""
+    mid_a, mid_b = 0.5 * (ea + ta), 0.5 * (eb + tb)
+    close = np.linalg.norm(mid_a[:, None] - mid_b[None], axis=-1) < half + limit
+    bad = np.zeros(close.shape, dtype=bool)
+    x, y, t = np.nonzero(close)
+    if len(x):
+        d = segment_distance(ea[x, t], ta[x, t], eb[y, t], tb[y, t])
+        bad[x, y, t] = d < limit
+    return ~bad.any(axis=2)
+
+
+def _prioritised(fld: _Field, prof: Profiles, state: _State, start: np.ndarray,
+                 deadline: int, settings: ScheduleSettings, rng: np.random.Generator) -> None:
+    """First pass: longest moves first, each against those already placed."""
+    order = np.argsort(-prof.duration[LINE], kind="stable")
+    _place(fld, prof, state, order, np.zeros(fld.pos.n, dtype=bool), start, deadline,
+           settings, rng)
+    _recount(fld, state)
+
+
+def _place(fld: _Field, prof: Profiles, state: _State, order: np.ndarray,
+           placed: np.ndarray, start: np.ndarray, deadline: int,
+           settings: ScheduleSettings, rng: np.random.Generator) -> None:
+    """Prioritised planning: rows in ``order`` pick their best motion against the
+    neighbours already ``placed`` (updated in place), ignoring the others."""
+    for i in order:
+        nb, pid = fld.neighbours(int(i))
+        keep = placed[nb]
+        pick = _pick(fld, prof, state, int(i), start, deadline, nb[keep], pid[keep],
+                     settings, rng, 0.0)
+        if pick is not None:
+            _apply(state, int(i), pick, nb[keep], pid[keep])
+        placed[i] = True
+
+
+def _recount(fld: _Field, state: _State) -> None:
+    state.conflict[:] = _pair_conflicts(fld, state.elbow, state.tip)
+    state.count[:] = state.fid + np.bincount(fld.pairs[state.conflict].ravel(),
+                                             minlength=fld.pos.n)
+
+
+def _result(state: _State, fld: _Field, goal: np.ndarray, dt: float, stretch: float,
+            iterations: int) -> ScheduleResult:
+    makespan = float(state.end_s.max(initial=0.0))
+    k_count = int(np.ceil(makespan / dt - 1e-9))
+    times = np.append(np.arange(k_count) * dt, makespan) if makespan > 0 else np.array([0.0])
+    state.grow(k_count + 1)
+    q = state.q[:len(times)].copy()
+    q[-1] = goal
+    left = fld.pairs[state.conflict]
+    return ScheduleResult(converged=not (state.count > 0).any(), times=times, q=q,
+                          family=state.family.copy(), stretch=stretch,
+                          iterations=iterations, conflicts=left)

@@ -11,9 +11,9 @@ Stages (each timed in the result):
    within the limit margin of the lower bound), which succeeds where straight
    moves do not interfere; ``scheduled``, a space-time schedule of Ruckig-timed
    motions (:mod:`planner.schedule`) whose remaining conflicts are removed by
-   SCP refinement in time windows (:func:`planner.refine.refine_windows`)
-   under the grid's velocity and acceleration bounds; ``scheduled-retimed``,
-   the same with freer windows and the knots retimed afterwards. On request,
+   SCP refinement in time windows (:func:`planner.refine.refine_windows`),
+   after which only the intervals that break a limit get longer. On fields
+   of at most ``whole_field_max`` positioners,
    whole-field SCP from three warm starts (half CAPF rollout and half straight
    lines, the rollout, the straight lines);
 4. the first candidate that verifies wins (see :data:`STRATEGIES`). If none
@@ -46,10 +46,10 @@ from .verify import VerifyResult, VerifySettings, verify
 
 #: Every strategy, in the order tried; the first that verifies wins (``direct``,
 #: when it verifies, is within the limit margin of the lower bound).
-STRATEGIES = ("direct", "scheduled", "scheduled-retimed", "refined-blend", "refined",
-              "refined-straight")
-#: Those tried by default (the whole-field SCP ones are slow above ~100 positioners).
-DEFAULT_STRATEGIES = ("direct", "scheduled", "scheduled-retimed")
+STRATEGIES = ("direct", "scheduled", "refined-blend", "refined", "refined-straight")
+#: Whole-field SCP strategies: tried only up to ``PlanSettings.whole_field_max``
+#: positioners (minutes per try above ~100).
+WHOLE_FIELD = ("refined-blend", "refined", "refined-straight")
 
 
 class PlanStatus(str, Enum):
@@ -61,12 +61,14 @@ class PlanStatus(str, Enum):
 @dataclass(frozen=True)
 class PlanSettings:
     """timing, schedule and verify settings; strategies tried, in order (see
-    :data:`STRATEGIES`)."""
+    :data:`STRATEGIES`); whole_field_max: the most positioners the whole-field
+    SCP strategies (:data:`WHOLE_FIELD`) are tried on."""
 
     timing: TimingSettings = field(default_factory=TimingSettings)
     schedule: ScheduleSettings = field(default_factory=ScheduleSettings)
     verify: VerifySettings = field(default_factory=VerifySettings)
-    strategies: tuple[str, ...] = DEFAULT_STRATEGIES
+    strategies: tuple[str, ...] = STRATEGIES
+    whole_field_max: int = 150
 
     def __post_init__(self) -> None:
         unknown = [name for name in self.strategies if name not in STRATEGIES]
@@ -141,6 +143,9 @@ class PlanResult:
             "settings": {"dt_s": self.settings.timing.dt_s,
                          "limit_margin": self.settings.timing.limit_margin,
                          "strategies": list(self.settings.strategies),
+                         "whole_field_max": self.settings.whole_field_max,
+                         "schedule": {k: getattr(self.settings.schedule, k) for k in
+                                      self.settings.schedule.__dataclass_fields__},
                          "verify": {k: getattr(self.settings.verify, k)
                                     for k in self.settings.verify.__dataclass_fields__}},
         }
@@ -208,6 +213,10 @@ def plan(scenario: Scenario, settings: PlanSettings | None = None) -> PlanResult
     for name in ([] if start_problems else st.strategies):
         if best is not None:
             break
+        if name in WHOLE_FIELD and scenario.n > st.whole_field_max:
+            attempts.append(Attempt(name, False, float("nan"), f"skipped: {scenario.n} "
+                                    f"positioners > whole_field_max {st.whole_field_max}", 0.0))
+            continue
         ts = time.perf_counter()
         table, detail = _STRATEGY[name](scenario, graph, goal, st, cache)
         tv = time.perf_counter()
@@ -348,46 +357,28 @@ def _schedule_detail(r: ScheduleResult) -> str:
 
 def _scheduled(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarray,
                st: PlanSettings, cache: dict) -> tuple[CommandTable | None, str]:
-    """The schedule on its own grid; conflicts left are refined in windows under
-    the grid's own velocity and acceleration bounds, so the knot times stay."""
+    """The schedule on its own grid. Conflicts it leaves are refined in time
+    windows, and then only the intervals where the refined knots break a limit
+    get longer (one common time per knot keeps the coordination)."""
     r = _scheduled_field(scenario, graph, goal, st, cache)
     detail = _schedule_detail(r)
-    q = r.q
-    if not r.converged:
-        pos, dt = scenario.positioners, st.schedule.dt_s
-        m = st.schedule.limit_margin
-        res = refine_windows(pos, graph, q, _WINDOW_REFINE, second_max=pos.amax * m * dt**2,
-                             step_max=pos.vmax * m * dt)
-        detail += (f"; windows refined ({res.iterations} QPs on groups {list(res.groups)[:10]},"
-                   f" min clearance {res.min_clearance_mm:.3f} mm)")
-        if res.min_clearance_mm < 0:
-            return None, detail
-        q = res.q
-    return table_from_grid(scenario.positioners.ids, r.times, q), detail
-
-
-def _scheduled_retimed(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarray,
-                       st: PlanSettings, cache: dict) -> tuple[CommandTable | None, str]:
-    """The schedule refined in windows without acceleration bounds, then the whole
-    field's knots retimed (one common time per knot keeps the coordination)."""
-    r = _scheduled_field(scenario, graph, goal, st, cache)
-    detail = _schedule_detail(r)
+    if r.converged:
+        return table_from_grid(scenario.positioners.ids, r.times, r.q), detail
     pos = scenario.positioners
-    q = r.q
-    if not r.converged:
-        step = pos.vmax * st.schedule.limit_margin * st.schedule.dt_s
-        res = refine_windows(pos, graph, q, _WINDOW_REFINE, pad=40, step_max=2.0 * step)
-        detail += (f"; windows refined ({res.iterations} QPs on groups {list(res.groups)[:10]},"
-                   f" min clearance {res.min_clearance_mm:.3f} mm)")
-        if res.min_clearance_mm < 0:
-            return None, detail
-        q = res.q
-    times = knot_times(pos, q, st.timing.limit_margin)
-    return table_from_grid(pos.ids, times, q), detail + "; knots retimed"
+    step = pos.vmax * st.schedule.limit_margin * st.schedule.dt_s
+    res = refine_windows(pos, graph, r.q, _WINDOW_REFINE, pad=WINDOW_PAD, step_max=2.0 * step)
+    detail += (f"; windows refined ({res.iterations} QPs on groups {list(res.groups)[:10]}, "
+               f"min clearance {res.min_clearance_mm:.3f} mm)")
+    if res.min_clearance_mm < 0:
+        return None, detail
+    times = knot_times(pos, res.q, st.timing.limit_margin, h0=np.diff(r.times))
+    return table_from_grid(pos.ids, times, res.q), detail + "; knots retimed"
 
 
+#: Knots each side of a collision that its refinement window spans.
+WINDOW_PAD = 40
 #: Refinement settings for the schedule's windows (margin as the schedule's).
 _WINDOW_REFINE = RefineSettings(margin_mm=0.1)
 
-_STRATEGY = {"direct": _direct, "scheduled": _scheduled, "scheduled-retimed": _scheduled_retimed, "refined": _refined, "refined-blend": _refined_blend,
+_STRATEGY = {"direct": _direct, "scheduled": _scheduled, "refined": _refined, "refined-blend": _refined_blend,
              "refined-straight": _refined_straight}

@@ -77,8 +77,9 @@ def clearances(pos: Positioners, q: np.ndarray, pairs: np.ndarray) -> np.ndarray
     return pair_clearance(pos, elbow, tip, pairs)
 
 
-def _groups(bad_rows: np.ndarray, graph: NeighbourGraph, n: int) -> list[np.ndarray]:
-    """Connected components of the positioners in trouble, through neighbour pairs."""
+def _groups(bad_pairs: np.ndarray, n: int) -> list[np.ndarray]:
+    """Connected components of the positioners in trouble, through the pairs
+    (B, 2) that are in trouble together."""
     parent = np.arange(n)
 
     def find(a: int) -> int:
@@ -87,15 +88,19 @@ def _groups(bad_rows: np.ndarray, graph: NeighbourGraph, n: int) -> list[np.ndar
             a = parent[a]
         return a
 
-    mark = np.zeros(n, dtype=bool)
-    mark[bad_rows] = True
-    for a, b in graph.pairs:
-        if mark[a] and mark[b]:
-            parent[find(a)] = find(b)
+    for a, b in bad_pairs:
+        parent[find(int(a))] = find(int(b))
     roots: dict[int, list[int]] = {}
-    for r in np.flatnonzero(mark):
+    for r in np.unique(bad_pairs):
         roots.setdefault(find(int(r)), []).append(int(r))
     return [np.array(v) for v in roots.values()]
+
+
+def _need(pos: Positioners, q: np.ndarray, pairs: np.ndarray, margin: float) -> np.ndarray:
+    """(P,) mm: the clearance demanded of each pair, the margin or less where a
+    fixed end (first or last knot) is closer than that."""
+    ends = clearances(pos, q[[0, -1]], pairs)[[0, 2]]
+    return np.clip(ends.min(axis=0), 0.0, margin)
 
 
 def refine(pos: Positioners, graph: NeighbourGraph, q_warm: np.ndarray,
@@ -118,8 +123,8 @@ def refine(pos: Positioners, graph: NeighbourGraph, q_warm: np.ndarray,
     sizes: list[int] = []
     ok = True
     clear = clearances(pos, q, pairs)
-    bad = np.unique(pairs[(clear < st.margin_mm * 0.5).any(axis=0)].ravel())
-    for group in _groups(bad, graph, pos.n):
+    bad = pairs[(clear < 0.5 * _need(pos, q, pairs, st.margin_mm)).any(axis=0)]
+    for group in _groups(bad, pos.n):
         sizes.append(len(group))
         q, its, good = _refine_group(pos, graph, q, group, st, second_max, step_max, hold)
         iterations += its
@@ -139,6 +144,7 @@ def _refine_group(pos: Positioners, graph: NeighbourGraph, q: np.ndarray, group:
     in_group = np.zeros(pos.n, dtype=bool)
     in_group[group] = True
     pairs = graph.pairs[in_group[graph.pairs[:, 0]] | in_group[graph.pairs[:, 1]]]
+    need = _need(pos, q, pairs, st.margin_mm)
     interior = k_count - 2
     n_var = interior * g * 2
 
@@ -166,7 +172,7 @@ def _refine_group(pos: Positioners, graph: NeighbourGraph, q: np.ndarray, group:
     best_q, best_worst = q, -np.inf  # SCP with inexact QPs is not monotone: keep the best
     for it in range(1, st.iterations + 1):
         x_cur = q[1:-1, group].reshape(-1)
-        c_rows, c_lo, worst = _clearance_rows(pos, q, pairs, local, st, var, n_var)
+        c_rows, c_lo, worst = _clearance_rows(pos, q, pairs, need, local, st, var, n_var)
         if worst > best_worst:
             best_q, best_worst = q, worst
         if c_rows is None:
@@ -200,7 +206,7 @@ def _refine_group(pos: Positioners, graph: NeighbourGraph, q: np.ndarray, group:
         # OSQP meets bounds only to its tolerance: clip into the joint ranges.
         q[1:-1, group] = np.clip(res.x[:n_var].reshape(interior, g, 2),
                                  rng[None, :, :, 0], rng[None, :, :, 1])
-    rows, _, worst = _clearance_rows(pos, q, pairs, local, st, var, n_var)
+    rows, _, worst = _clearance_rows(pos, q, pairs, need, local, st, var, n_var)
     if rows is None:
         return q, st.iterations, True
     if worst > best_worst:
@@ -258,23 +264,23 @@ def _step_rows(k_count: int, g: int, qg: np.ndarray, step: np.ndarray, var):
     return (sp.csc_matrix((vals, (rows, cols)), shape=(r, n_var)), np.array(lo), np.array(hi))
 
 
-def _clearance_rows(pos: Positioners, q: np.ndarray, pairs: np.ndarray, local: dict,
-                    st: RefineSettings, var, n_var: int):
-    """Linearised clearance rows for near pairs at knots and midpoints, their lower
-    bounds, and the worst true clearance (mm); rows None when every true
-    clearance already meets half the margin."""
+def _clearance_rows(pos: Positioners, q: np.ndarray, pairs: np.ndarray, need: np.ndarray,
+                    local: dict, st: RefineSettings, var, n_var: int):
+    """Linearised clearance rows (>= need (P,) mm) for near pairs at knots and
+    midpoints, their lower bounds, and the worst true clearance (mm); rows None
+    when every true clearance already meets half its need."""
     k_count = q.shape[0]
     i, j = pairs[:, 0], pairs[:, 1]
     rows, cols, vals, lo = [], [], [], []
     r = 0
-    worst = np.inf
+    worst, short = np.inf, np.inf
     for h in range(2 * k_count - 1):
         k, mid = divmod(h, 2)
         qk = q[k] if not mid else 0.5 * (q[k] + q[k + 1])
         dist, dr_i, dr_j = capsule_distance_gradient(pos, qk[i], qk[j], i, j)
         clear = dist - pos.buffer[i] - pos.buffer[j]
         worst = min(worst, float(clear.min(initial=np.inf)))
-        need = st.margin_mm
+        short = min(short, float((clear - 0.5 * need).min(initial=np.inf)))
         for p in np.flatnonzero(clear < st.near_mm):
             const = dist[p]
             terms = []
@@ -292,25 +298,28 @@ def _clearance_rows(pos: Positioners, q: np.ndarray, pairs: np.ndarray, local: d
                 continue
             for c, v in terms:
                 rows.append(r), cols.append(c), vals.append(v)
-            lo.append(pos.buffer[i[p]] + pos.buffer[j[p]] + need - const)
+            lo.append(pos.buffer[i[p]] + pos.buffer[j[p]] + need[p] - const)
             r += 1
-    if worst >= 0.5 * st.margin_mm:
+    if short >= 0:
         return None, None, worst
     return sp.csc_matrix((vals, (rows, cols)), shape=(r, n_var)), np.array(lo), worst
 
 
 def knot_times(pos: Positioners, q: np.ndarray, margin: float = 0.995,
-               rounds: int = 1000) -> np.ndarray:
+               rounds: int = 1000, h0: np.ndarray | None = None) -> np.ndarray:
     """Knot times (K,) s, from 0, for the grid q (K, N, 2) deg shared by every
     positioner (a common reparameterisation keeps the configuration path), as
     short as the joints' velocity limits and the spec's finite-difference
     acceleration limits (x margin) allow: each interval starts velocity-limited;
     the two intervals next to a knot whose acceleration is too high are stretched
     by the square root of the excess, until none is (intervals only grow, so
-    velocities only fall)."""
+    velocities only fall). ``h0`` (K-1,) s, if given, are the shortest intervals
+    allowed (a grid's own spacing: only where it breaks a limit is time added)."""
     vlim, alim = pos.vmax * margin, pos.amax * margin
     dq = np.diff(q, axis=0)                                            # (K-1, N, 2)
     h = np.maximum(np.max(np.abs(dq) / vlim, axis=(1, 2), initial=0.0), 1e-3)
+    if h0 is not None:
+        h = np.maximum(h, h0)
     for _ in range(rounds):
         v = dq / h[:, None, None]
         a = (v[1:] - v[:-1]) / ((h[1:] + h[:-1]) / 2)[:, None, None]    # (K-2, N, 2)
@@ -330,31 +339,40 @@ def knot_times(pos: Positioners, q: np.ndarray, margin: float = 0.995,
 def refine_windows(pos: Positioners, graph: NeighbourGraph, q: np.ndarray,
                    settings: RefineSettings | None = None, pad: int = 20,
                    second_max: np.ndarray | None = None,
-                   step_max: np.ndarray | None = None) -> RefineResult:
+                   step_max: np.ndarray | None = None, rounds: int = 3) -> RefineResult:
     """Refine a field trajectory q (K, N, 2) deg only around its collisions: each
     run of knots where capsules overlap, widened by ``pad`` knots each side (runs
-    that then touch are merged), is refined with the knots bounding it fixed."""
+    that then touch are merged), is refined with the two knots bounding it at
+    each end held. Collisions left are tried again, up to ``rounds`` times, in
+    windows twice as wide each time."""
     t0 = time.perf_counter()
     st = settings or RefineSettings()
-    clear = clearances(pos, q, graph.pairs)                          # (2K - 1, P)
+    q = q.copy()
+    sizes: list[int] = []
+    iterations = 0
+    for _ in range(rounds):
+        windows = _windows(clearances(pos, q, graph.pairs), len(q), pad)
+        if not windows:
+            break
+        for lo, hi in windows:
+            part = refine(pos, graph, q[lo:hi + 1], st, second_max, step_max, hold=2)
+            q[lo:hi + 1] = part.q
+            sizes.extend(part.groups)
+            iterations += part.iterations
+        pad *= 2
+    final = float(clearances(pos, q, graph.pairs).min(initial=np.inf))
+    return RefineResult(q, final >= 0, tuple(sizes), iterations, final,
+                        time.perf_counter() - t0)
+
+
+def _windows(clear: np.ndarray, k_count: int, pad: int) -> list[list[int]]:
+    """Knot ranges [lo, hi] around the collisions in clearances (2K - 1, P)."""
     bad = np.flatnonzero((clear < 0).any(axis=1)) // 2
     windows: list[list[int]] = []
     for k in np.unique(bad):
-        lo, hi = max(0, int(k) - pad - 1), min(len(q) - 1, int(k) + 2 + pad)
+        lo, hi = max(0, int(k) - pad - 1), min(k_count - 1, int(k) + 2 + pad)
         if windows and lo <= windows[-1][1]:
             windows[-1][1] = hi
         else:
             windows.append([lo, hi])
-    q = q.copy()
-    sizes: list[int] = []
-    iterations = 0
-    ok = True
-    for lo, hi in windows:
-        part = refine(pos, graph, q[lo:hi + 1], st, second_max, step_max, hold=2)
-        q[lo:hi + 1] = part.q
-        sizes.extend(part.groups)
-        iterations += part.iterations
-        ok &= part.ok
-    final = float(clearances(pos, q, graph.pairs).min(initial=np.inf))
-    return RefineResult(q, ok and final >= 0, tuple(sizes), iterations, final,
-                        time.perf_counter() - t0)
+    return windows

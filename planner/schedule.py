@@ -41,17 +41,25 @@ from .timing import _rest_to_rest
 
 log = logging.getLogger(__name__)
 
+#: Alpha offsets (deg) of the detours: unfold beside the goal, then turn onto it.
+DETOURS_DEG = (30.0, -30.0, 60.0, -60.0)
+#: Joint motion (deg) of the escapes: one joint first moves away from its goal.
+ESCAPE_DEG = 20.0
 #: Piece kinds, in the order of :class:`Profiles` rows: the straight line, one
-#: joint to its goal, beta folding and unfolding, and for each detour alpha to
-#: goal + offset and back.
-PIECES = ("line", "alpha", "beta", "fold", "unfold",
-          "alpha_plus", "back_plus", "alpha_minus", "back_minus")
-LINE, ALPHA, BETA, FOLD, UNFOLD, ALPHA_P, BACK_P, ALPHA_M, BACK_M = range(len(PIECES))
+#: joint to its goal, beta folding and unfolding; for each detour alpha to goal +
+#: offset and back; for each escape (alpha, beta) the move away and the line on.
+PIECES = (("line", "alpha", "beta", "fold", "unfold")
+          + tuple(f"{w}{d:+g}" for d in DETOURS_DEG for w in ("alpha", "back"))
+          + ("escape_alpha", "on_alpha", "escape_beta", "on_beta"))
+LINE, ALPHA, BETA, FOLD, UNFOLD = range(5)
+#: Rows of each detour's (alpha to goal + offset, back onto the goal).
+DETOUR_ROWS = tuple((5 + 2 * k, 6 + 2 * k) for k in range(len(DETOURS_DEG)))
+#: Rows of each escape's (move away, line on to the goal).
+ESCAPE_ROWS = tuple((5 + 2 * len(DETOURS_DEG) + 2 * k, 6 + 2 * len(DETOURS_DEG) + 2 * k)
+                    for k in range(2))
 #: Motion families (the first is every positioner's initial pick).
-FAMILIES = ("line", "alpha_first", "beta_first", "fold", "fold_first",
-            "detour_plus", "detour_minus")
-#: Alpha offset (deg) of the detours: unfold beside the goal, then turn onto it.
-DETOUR_DEG = 30.0
+FAMILIES = (("line", "alpha_first", "beta_first", "fold", "fold_first")
+            + tuple(f"detour{d:+g}" for d in DETOURS_DEG) + ("escape_alpha", "escape_beta"))
 #: Candidate combinations a pair move examines, at most.
 PAIR_LIMIT = 1600
 #: Positioners re-planned together by a cluster move, at most, and the orders tried.
@@ -75,8 +83,8 @@ class ScheduleSettings:
     margin_mm: float = 0.1
     delay_step_s: float = 0.5
     max_delays: int = 16
-    stretch: tuple[float, ...] = (1.0, 1.1, 1.2, 1.35, 1.5)
-    sweeps: int = 10
+    stretch: tuple[float, ...] = (1.0, 1.1, 1.2)
+    sweeps: int = 3
     noise: float = 0.05
     seed: int = 0
     limit_margin: float = 0.995
@@ -149,14 +157,19 @@ def build_profiles(pos: Positioners, start: np.ndarray, goal: np.ndarray,
         return np.column_stack([zero, d])
 
     lo, hi = pos.alpha_range[:, 0], pos.alpha_range[:, 1]
-    plus = np.clip(goal[:, 0] + DETOUR_DEG, lo, hi)
-    minus = np.clip(goal[:, 0] - DETOUR_DEG, lo, hi)
-    delta = np.stack([
-        goal - start, alpha(goal[:, 0] - start[:, 0]), beta(goal[:, 1] - start[:, 1]),
-        beta(fold_beta - start[:, 1]), beta(goal[:, 1] - fold_beta),
-        alpha(plus - start[:, 0]), alpha(goal[:, 0] - plus),
-        alpha(minus - start[:, 0]), alpha(goal[:, 0] - minus),
-    ])                                                         # (P, N, 2)
+    pieces = [goal - start, alpha(goal[:, 0] - start[:, 0]), beta(goal[:, 1] - start[:, 1]),
+              beta(fold_beta - start[:, 1]), beta(goal[:, 1] - fold_beta)]
+    for offset in DETOURS_DEG:
+        beside = np.clip(goal[:, 0] + offset, lo, hi)
+        pieces += [alpha(beside - start[:, 0]), alpha(goal[:, 0] - beside)]
+    for j in range(2):  # escapes: joint j away from its goal first, then the line on
+        rng = pos.joint_range[:, j]
+        away = np.clip(start[:, j] - ESCAPE_DEG * np.sign(goal[:, j] - start[:, j]),
+                       rng[:, 0], rng[:, 1])
+        escape = start.copy()
+        escape[:, j] = away
+        pieces += [escape - start, goal - escape]
+    delta = np.stack(pieces)                                   # (P, N, 2)
     rows = len(delta)
     dq = np.abs(delta).reshape(-1, 2)
     moving = dq > 1e-9
@@ -205,23 +218,28 @@ def motions(prof: Profiles, i: int, deadline: int, settings: ScheduleSettings) -
             rows.append(((a, b), (d, d + n[a]), d + n[a] + n[b], fam))
     side = max(2, int(np.sqrt(settings.max_delays)))
     # (family, pieces at d, time they take, pieces after the wait, their times)
-    staged = [(3, (FOLD, ALPHA), max(n[FOLD], n[ALPHA]), (UNFOLD,), (0,)),
-              (5, (FOLD, ALPHA_P), max(n[FOLD], n[ALPHA_P]), (UNFOLD, BACK_P), (0, n[UNFOLD])),
-              (6, (FOLD, ALPHA_M), max(n[FOLD], n[ALPHA_M]), (UNFOLD, BACK_M), (0, n[UNFOLD]))]
+    # (family, pieces from d with their lags, time they take, pieces after the
+    # wait w with their lags)
+    staged = [(3, ((FOLD, 0), (ALPHA, 0)), max(n[FOLD], n[ALPHA]), ((UNFOLD, 0),))]
     if n[FOLD] and n[ALPHA]:
-        staged.insert(1, (4, (FOLD, ALPHA), n[FOLD] + n[ALPHA], (UNFOLD,), (0,)))
-    for fam, first, out, last, offsets in staged:
-        if fam in (5, 6) and n[ALPHA_P if fam == 5 else ALPHA_M] == 0:
-            continue
-        lag = (0, n[FOLD]) if fam == 4 else (0, 0)
-        total = out + offsets[-1] + n[last[-1]]
-        slack = deadline - total
+        staged.append((4, ((FOLD, 0), (ALPHA, n[FOLD])), n[FOLD] + n[ALPHA], ((UNFOLD, 0),)))
+    for k, (out, back) in enumerate(DETOUR_ROWS):
+        if n[out] and n[back]:
+            staged.append((5 + k, ((FOLD, 0), (out, 0)), max(n[FOLD], n[out]),
+                           ((UNFOLD, 0), (back, n[UNFOLD]))))
+    for k, (away, on) in enumerate(ESCAPE_ROWS):
+        if n[away]:
+            staged.append((5 + len(DETOUR_ROWS) + k, ((away, 0),), n[away], ((on, 0),)))
+    for fam, first, out, last in staged:
+        slack = deadline - out - max(lag + n[row] for row, lag in last)
         for d in _delays(slack, step, side):
             for w in _delays(slack - d, step, side):
                 t_last = d + out + w
-                rows.append((first + last, (d + lag[0], d + lag[1])
-                             + tuple(t_last + o for o in offsets), t_last + offsets[-1]
-                             + n[last[-1]], fam))
+                pieces = first + last
+                starts = tuple(d + lag for _, lag in first) + tuple(t_last + lag
+                                                                     for _, lag in last)
+                rows.append((tuple(r for r, _ in pieces), starts,
+                             t_last + max(lag + n[row] for row, lag in last), fam))
     kind = np.full((len(rows), SLOTS), -1, dtype=np.int64)
     start = np.zeros((len(rows), SLOTS), dtype=np.int64)
     for r, (k, t, _, _) in enumerate(rows):
@@ -385,31 +403,44 @@ def schedule(pos: Positioners, graph: NeighbourGraph, fiducials: Fiducials,
         if stretch == st_.stretch[0]:
             _prioritised(fld, prof, state, start, deadline, st_, rng)
             log.debug("after the prioritised pass: %d pairs in conflict", state.conflict.sum())
-        budget = max(100, st_.sweeps * int((state.count > 0).sum()))
-        for _ in range(budget):
-            conflicted = np.flatnonzero(state.count > 0)
-            if not len(conflicted):
-                break
-            i = int(conflicted[rng.integers(len(conflicted))])
-            nb, pid = fld.neighbours(i)
-            pick = _pick(fld, prof, state, i, start, deadline, nb, pid, st_, rng, st_.noise)
-            if pick is not None:
-                _apply(state, i, pick, nb, pid)
-            iterations += 1
-        log.debug("deadline x%.2f: %d pairs after single moves (%d iterations)", stretch,
+        iterations += _pair_moves(fld, prof, state, start, deadline, st_, rng)
+        log.debug("deadline x%.2f: %d pairs after pair moves", stretch, state.conflict.sum())
+        iterations += _single_moves(fld, prof, state, start, deadline, st_, rng)
+        log.debug("deadline x%.2f: %d pairs after single moves (%d moves)", stretch,
                   state.conflict.sum(), iterations)
         if not (state.count > 0).any():
             break
-        for a, b in rng.permutation(fld.pairs[state.conflict]):
-            if state.conflict[_pair_index(fld, int(a), int(b))]:
-                if not _pair_move(fld, prof, state, int(a), int(b), start, deadline, st_,
-                                  rng):
-                    _cluster_move(fld, prof, state, int(a), int(b), start, deadline, st_, rng)
-                iterations += 1
-        log.debug("deadline x%.2f: %d pairs after pair moves", stretch, state.conflict.sum())
-        if not (state.count > 0).any():
-            break
     return _result(state, fld, goal, dt, stretch, iterations)
+
+
+def _pair_moves(fld: _Field, prof: Profiles, state: _State, start: np.ndarray, deadline: int,
+                settings: ScheduleSettings, rng: np.random.Generator) -> int:
+    """A pair move (else a cluster move) for every pair in conflict; returns the count."""
+    moves = 0
+    for a, b in rng.permutation(fld.pairs[state.conflict]):
+        if state.conflict[_pair_index(fld, int(a), int(b))]:
+            if not _pair_move(fld, prof, state, int(a), int(b), start, deadline, settings, rng):
+                _cluster_move(fld, prof, state, int(a), int(b), start, deadline, settings, rng)
+            moves += 1
+    return moves
+
+
+def _single_moves(fld: _Field, prof: Profiles, state: _State, start: np.ndarray,
+                  deadline: int, settings: ScheduleSettings, rng: np.random.Generator) -> int:
+    """Min-conflicts moves of random positioners in conflict, ``sweeps`` per
+    positioner in conflict at the start; returns the count."""
+    budget = settings.sweeps * int((state.count > 0).sum())
+    for move in range(budget):
+        conflicted = np.flatnonzero(state.count > 0)
+        if not len(conflicted):
+            return move
+        i = int(conflicted[rng.integers(len(conflicted))])
+        nb, pid = fld.neighbours(i)
+        pick = _pick(fld, prof, state, i, start, deadline, nb, pid, settings, rng,
+                     settings.noise)
+        if pick is not None:
+            _apply(state, i, pick, nb, pid)
+    return budget
 
 
 def _initial_state(pos: Positioners, fld: _Field, prof: Profiles, start: np.ndarray,

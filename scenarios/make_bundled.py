@@ -3,6 +3,7 @@
 - The paper's two test batches on the MOONS geometry (random collision-free
   starts, a random feasible target for every positioner, fixed seeds).
 - An SDSS-V field of 500 positioners (folded start, 90 % of robots assigned).
+- A MOONS field of 100 positioners from the folded start (the Quickstart's).
 - Hand-made hard cases: two positioners that must swap sides, two that meet
   head-on, and the paper's 7-positioner maximum-contention neighbourhood (Fig. 6).
 """
@@ -101,6 +102,8 @@ def main() -> int:
     scenarios = [paper_batch(b, n) for b, sizes in BATCHES.items() for n in sizes]
     scenarios.append(generate(GenerateSettings(preset="sdss5", n=500, seed=5, fill=0.9,
                                                name="sdss5-0500")))
+    scenarios.append(generate(GenerateSettings(preset="moons", n=100, seed=1,
+                                               name="moons-0100")))
     scenarios += [swap_case(), headon_case(), contention_case()]
     for s in scenarios:
         result = check(s)

@@ -20,7 +20,7 @@ def test_there_are_bundled_scenarios():
     names = {p.stem for p in BUNDLED}
     assert {"swap-2", "headon-2", "contention-7", "sdss5-0500", "moons-batch1-0052",
             "moons-batch2-1006"} <= names
-    assert len(BUNDLED) == 16
+    assert len(BUNDLED) == 17
 
 
 @pytest.mark.parametrize("path", BUNDLED, ids=[p.stem for p in BUNDLED])

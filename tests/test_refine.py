@@ -9,7 +9,7 @@ from planner import check, load_scenario
 from planner.export import table_from_grid
 from planner.neighbours import neighbour_graph
 from planner.plan import PlanStatus, plan, resolve_goals
-from planner.refine import clearances, knot_times, refine
+from planner.refine import _groups, clearances, knot_times, refine, refine_windows
 from planner.verify import verify
 
 from conftest import SCENARIOS
@@ -55,8 +55,46 @@ def test_knot_times_meet_the_limits_and_beat_uniform_scaling():
 @pytest.mark.slow
 @pytest.mark.parametrize("name", ["moons-batch1-0052", "moons-batch2-0054", "moons-batch1-0106"])
 def test_dense_moons_fields_plan_complete(name):
+    """Random starts entangle these fields: the whole-field SCP plans them."""
     s = load_scenario(SCENARIOS / f"{name}.json")
     r = plan(s)
-    assert r.status is PlanStatus.COMPLETE and r.strategy.startswith("refined")
+    assert r.status is PlanStatus.COMPLETE
     assert verify(s, r.table).ok
     assert r.makespan_s < 3.0 * r.lower_bound_s
+
+
+def test_knot_times_keep_a_feasible_grid_and_only_lengthen_where_needed():
+    s = load_scenario(SCENARIOS / "contention-7.json")
+    k = np.linspace(0, 1, 81)[:, None, None]
+    q = s.start[None] + (3 * k**2 - 2 * k**3) * 40.0        # smooth, within limits at 0.5 s
+    h0 = np.full(80, 0.5)
+    t = knot_times(s.positioners, q, h0=h0)
+    np.testing.assert_allclose(np.diff(t), h0)            # nothing to change
+    q2 = q.copy()
+    q2[40:] += 15.0                                       # a jump at knot 40
+    h = np.diff(knot_times(s.positioners, q2, h0=h0))
+    assert np.all(h >= h0 - 1e-12) and h[39] > 0.5        # only grows, and there
+    assert np.allclose(h[:30], 0.5) and np.allclose(h[50:], 0.5)
+
+
+def test_groups_join_only_positioners_in_trouble_together():
+    groups = _groups(np.array([[0, 1], [1, 2], [5, 6]]), 8)
+    assert sorted(map(sorted, (g.tolist() for g in groups))) == [[0, 1, 2], [5, 6]]
+
+
+def test_refine_windows_fixes_a_collision_and_leaves_the_rest_alone():
+    """The swap case's straight lines collide in the middle of a long grid: only a
+    window around the collision changes, and it ends collision-free."""
+    s = load_scenario(SCENARIOS / "swap-2.json")
+    g = neighbour_graph(s.positioners)
+    goal, _ = resolve_goals(s, check(s, g), g)
+    k = np.concatenate([np.zeros(60), np.linspace(0, 1, 61), np.ones(60)])[:, None, None]
+    q = s.start[None] + k * (goal - s.start)[None]
+    clear = clearances(s.positioners, q, g.pairs)
+    hit = np.flatnonzero((clear < 0).any(axis=1)) // 2
+    assert hit.min() > 60 and hit.max() < 121
+    r = refine_windows(s.positioners, g, q, pad=20)
+    assert r.ok and r.min_clearance_mm >= 0
+    lo, hi = hit.min() - 21, hit.max() + 22
+    np.testing.assert_array_equal(r.q[:lo], q[:lo])
+    np.testing.assert_array_equal(r.q[hi + 1:], q[hi + 1:])

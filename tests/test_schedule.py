@@ -1,0 +1,111 @@
+"""The space-time schedule: every motion ends on the goal, within the limits and
+the deadline; the search removes the conflicts of small fields; plans verify."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from planner import check, load_scenario
+from planner.export import table_from_grid
+from planner.generate import GenerateSettings, generate
+from planner.neighbours import neighbour_graph
+from planner.plan import PlanStatus, plan, resolve_goals
+from planner.schedule import (FAMILIES, LINE, ScheduleSettings, build_profiles, motions,
+                              schedule, trajectories)
+from planner.timing import lower_bound_s
+from planner.verify import verify
+
+from conftest import SCENARIOS
+
+DT = 0.1
+
+
+def _setup(name: str):
+    s = load_scenario(SCENARIOS / f"{name}.json")
+    g = neighbour_graph(s.positioners, s.fiducials)
+    goal, _ = resolve_goals(s, check(s, g), g)
+    return s, g, goal
+
+
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 10_000))
+def test_every_motion_ends_on_its_goal_within_limits_and_deadline(seed):
+    s = load_scenario(SCENARIOS / "contention-7.json")
+    pos = s.positioners
+    rng = np.random.default_rng(seed)
+    lo, hi = pos.joint_range[:, :, 0], pos.joint_range[:, :, 1]
+    start = lo + rng.random((pos.n, 2)) * (hi - lo)
+    goal = lo + rng.random((pos.n, 2)) * (hi - lo)
+    prof = build_profiles(pos, start, goal, DT, 0.995)
+    deadline = int(prof.steps[LINE].max()) * 2 + 20
+    for i in range(pos.n):
+        m = motions(prof, i, deadline, ScheduleSettings())
+        assert len(m.kind) and set(m.family) <= set(range(len(FAMILIES)))
+        assert np.all(m.finish <= deadline)
+        q = trajectories(prof, pos, i, start[i], m, deadline + 3)         # (K, T, 2)
+        np.testing.assert_allclose(q[:, -1], np.broadcast_to(goal[i], q[:, -1].shape),
+                                   atol=1e-9)
+        after = np.arange(deadline + 3)[None] >= m.finish[:, None]
+        np.testing.assert_allclose(q[after], np.broadcast_to(goal[i], q[after].shape),
+                                   atol=1e-9)                       # at rest from finish on
+        np.testing.assert_allclose(q[:, 0], np.broadcast_to(start[i], q[:, 0].shape))
+        assert np.all(q >= lo[i] - 1e-9) and np.all(q <= hi[i] + 1e-9)
+        v = np.diff(q, axis=1) / DT
+        a = np.diff(q, n=2, axis=1) / DT**2
+        assert np.all(np.abs(v) <= pos.vmax[i] * (1 + 1e-9))
+        assert np.all(np.abs(a) <= pos.amax[i] * (1 + 1e-6))
+
+
+def test_profiles_are_one_ruckig_time_optimal_move_per_piece():
+    s, _, goal = _setup("contention-7")
+    prof = build_profiles(s.positioners, s.start, goal, DT, 1.0)
+    # The line of the slowest positioner takes the lower bound (its slower joint).
+    assert prof.duration[LINE].max() == pytest.approx(
+        lower_bound_s(s.positioners, s.start, goal), rel=1e-3)
+    assert np.all(prof.s[..., 0] == 0.0)
+    ends = prof.s[np.arange(prof.s.shape[0])[:, None], np.arange(s.n)[None], prof.steps]
+    moving = np.abs(prof.delta).max(axis=2) > 1e-9
+    np.testing.assert_array_equal(ends, moving.astype(float))
+
+
+def test_schedule_of_the_contention_case_needs_no_search():
+    s, g, goal = _setup("contention-7")
+    bound = lower_bound_s(s.positioners, s.start, goal)
+    r = schedule(s.positioners, g, s.fiducials, s.start, goal, bound)
+    assert r.converged and not len(r.conflicts)
+    assert r.times[-1] <= 1.02 * bound
+    assert verify(s, table_from_grid(s.positioners.ids, r.times, r.q)).ok
+
+
+def test_schedule_resolves_the_swap_by_waiting_or_folding():
+    """The swap's straight lines collide; the schedule finds a conflict-free
+    timing (one arm folds out of the way or waits) and it verifies."""
+    s, g, goal = _setup("swap-2")
+    bound = lower_bound_s(s.positioners, s.start, goal)
+    r = schedule(s.positioners, g, s.fiducials, s.start, goal, bound,
+                 ScheduleSettings(stretch=(1.0, 1.5, 2.0)))
+    assert r.converged
+    assert set(r.family) != {0}                  # not both on their straight lines
+    result = verify(s, table_from_grid(s.positioners.ids, r.times, r.q))
+    assert result.ok, result.violations[:3]
+
+
+def test_schedule_is_deterministic_for_a_seed():
+    s = generate(GenerateSettings(preset="sdss5", n=30, seed=4))
+    g = neighbour_graph(s.positioners)
+    goal, _ = resolve_goals(s, check(s, g), g)
+    bound = lower_bound_s(s.positioners, s.start, goal)
+    a, b = (schedule(s.positioners, g, s.fiducials, s.start, goal, bound) for _ in range(2))
+    np.testing.assert_array_equal(a.q, b.q)
+    np.testing.assert_array_equal(a.family, b.family)
+
+
+@pytest.mark.parametrize("preset,seed", [("desi", 1), ("pfs", 2), ("moons", 3), ("sdss5", 5)])
+def test_generated_fields_plan_complete_and_verified(preset, seed):
+    s = generate(GenerateSettings(preset=preset, n=40, seed=seed))
+    r = plan(s)
+    assert r.status is PlanStatus.COMPLETE, [a.detail for a in r.attempts]
+    assert verify(s, r.table).ok
+    assert r.makespan_s <= 1.5 * r.lower_bound_s

@@ -18,6 +18,7 @@ from .plan import PlanResult, PlanSettings, PlanStatus, plan
 from .rollout import RolloutResult, RolloutSettings, rollout
 from .scenario import (FieldParameters, Fiducials, Positioners, RobotModel, Scenario, Targets,
                        load_scenario, write_scenario)
+from .schedule import ScheduleResult, ScheduleSettings, schedule
 from .seek import SeekResult, SeekSettings, seek
 from .verify import VerifyResult, VerifySettings, verify
 
@@ -30,4 +31,5 @@ __all__ = [
     "ScenarioError", "SeekResult", "SeekSettings", "SettingsError", "Targets", "__version__",
     "check", "forward_kinematics", "generate", "inverse_kinematics", "load_scenario",
     "neighbour_graph", "predict", "rollout", "seek", "tip_jacobian", "write_scenario",
+    "ScheduleResult", "ScheduleSettings", "schedule",
 ]

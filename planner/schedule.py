@@ -64,6 +64,8 @@ FAMILIES = (("line", "alpha_first", "beta_first", "fold", "fold_first")
 PAIR_LIMIT = 1600
 #: Positioners re-planned together by a cluster move, at most, and the orders tried.
 CLUSTER_SIZE, CLUSTER_ORDERS = 6, 8
+#: Motions a pick looks at first (the earliest finishing).
+FIRST_LOOK = 12
 #: Pieces that can run at once in one motion.
 SLOTS = 4
 #: Cost of a fiducial conflict, in conflicting neighbours (a fiducial cannot move).
@@ -474,23 +476,43 @@ class _Pick:
     end_s: float
 
 
+def _evaluate(fld: _Field, prof: Profiles, state: _State, i: int, start: np.ndarray,
+              m: Motions, nb: np.ndarray, pid: np.ndarray):
+    """Samples (K, T, 2) of row i's motions ``m``, their arms, and their conflicts
+    with neighbours ``nb`` (K, m) and with fiducials (K,)."""
+    pos = fld.pos
+    q = trajectories(prof, pos, i, start[i], m, len(state.q))
+    elbow, tip = forward_kinematics(pos.subset(np.array([i])), q[:, :, None, :])
+    elbow, tip = elbow[:, :, 0], tip[:, :, 0]
+    hit, fid = _candidate_conflicts(fld, state, i, elbow, tip, nb, pid)
+    return q, elbow, tip, hit, fid
+
+
+def _take(m: Motions, idx: np.ndarray) -> Motions:
+    return Motions(m.kind[idx], m.start[idx], m.finish[idx], m.family[idx])
+
+
 def _pick(fld: _Field, prof: Profiles, state: _State, i: int, start: np.ndarray,
           deadline: int, nb: np.ndarray, pid: np.ndarray, settings: ScheduleSettings,
           rng: np.random.Generator, noise: float) -> _Pick | None:
     """Row i's least-conflicting motion against neighbours ``nb`` as they are now
     (ties: earliest finish, then at random; with chance ``noise`` a random one
-    no worse than its current conflicts)."""
-    pos = fld.pos
-    m = motions(prof, i, deadline, settings)
-    if not len(m.kind):
+    no worse than its current conflicts). The FIRST_LOOK earliest-finishing
+    motions are looked at first: if one is free of conflicts, so is the answer."""
+    every = motions(prof, i, deadline, settings)
+    if not len(every.kind):
         return None
-    q = trajectories(prof, pos, i, start[i], m, len(state.q))               # (K, T, 2)
-    elbow, tip = forward_kinematics(pos.subset(np.array([i])), q[:, :, None, :])
-    elbow, tip = elbow[:, :, 0], tip[:, :, 0]
-    hit, fid = _candidate_conflicts(fld, state, i, elbow, tip, nb, pid)
-    conflicts = hit.sum(axis=1) + FIDUCIAL_WEIGHT * fid
+    noisy = rng.random() < noise
+    order = np.argsort(every.finish, kind="stable")
+    for idx in ([order] if noisy or len(order) <= FIRST_LOOK
+                else [order[:FIRST_LOOK], order]):
+        m = _take(every, idx)
+        q, elbow, tip, hit, fid = _evaluate(fld, prof, state, i, start, m, nb, pid)
+        conflicts = hit.sum(axis=1) + FIDUCIAL_WEIGHT * fid
+        if conflicts.min() == 0 or len(idx) == len(order):
+            break
     cost = conflicts + 1e-3 * m.finish / max(deadline, 1)
-    pool = np.flatnonzero(conflicts <= state.count[i]) if rng.random() < noise else []
+    pool = np.flatnonzero(conflicts <= state.count[i]) if noisy else []
     if len(pool):
         best = int(pool[rng.integers(len(pool))])
     else:
@@ -520,12 +542,9 @@ def _candidates(fld: _Field, prof: Profiles, state: _State, i: int, start: np.nd
     """Row i's motions, their samples (K, T, 2), arms, and their conflicts (K,)
     with every neighbour but row ``skip`` and with fiducials."""
     m = motions(prof, i, deadline, settings)
-    q = trajectories(prof, fld.pos, i, start[i], m, len(state.q))
-    elbow, tip = forward_kinematics(fld.pos.subset(np.array([i])), q[:, :, None, :])
-    elbow, tip = elbow[:, :, 0], tip[:, :, 0]
     nb, pid = fld.neighbours(i)
     keep = nb != skip
-    hit, fid = _candidate_conflicts(fld, state, i, elbow, tip, nb[keep], pid[keep])
+    q, elbow, tip, hit, fid = _evaluate(fld, prof, state, i, start, m, nb[keep], pid[keep])
     return m, q, elbow, tip, hit.sum(axis=1) + FIDUCIAL_WEIGHT * fid
 
 

@@ -25,7 +25,7 @@ some targets unreached, each with a reason), NO_PLAN (no candidate verified).
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from enum import Enum
 
 import numpy as np
@@ -340,12 +340,10 @@ def _refine_from(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarray,
 
 
 def _scheduled_field(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarray,
-                     st: PlanSettings, cache: dict) -> ScheduleResult:
-    if "schedule" not in cache:
-        pos = scenario.positioners
-        cache["schedule"] = schedule(pos, graph, scenario.fiducials, scenario.start, goal,
-                                     lower_bound_s(pos, scenario.start, goal), st.schedule)
-    return cache["schedule"]
+                     settings: ScheduleSettings) -> ScheduleResult:
+    pos = scenario.positioners
+    return schedule(pos, graph, scenario.fiducials, scenario.start, goal,
+                    lower_bound_s(pos, scenario.start, goal), settings)
 
 
 def _schedule_detail(r: ScheduleResult) -> str:
@@ -359,13 +357,30 @@ def _scheduled(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarray,
                st: PlanSettings, cache: dict) -> tuple[CommandTable | None, str]:
     """The schedule on its own grid. Conflicts it leaves are refined in time
     windows, and then only the intervals where the refined knots break a limit
-    get longer (one common time per knot keeps the coordination)."""
-    r = _scheduled_field(scenario, graph, goal, st, cache)
+    get longer (one common time per knot keeps the coordination). If windows
+    cannot remove them, the schedule is made again with the deadlines of
+    RETRY_STRETCH (more room to wait) and refined likewise."""
+    tries = [st.schedule]
+    if max(st.schedule.stretch) < RETRY_STRETCH[0]:
+        tries.append(replace(st.schedule, stretch=RETRY_STRETCH))
+    details = []
+    for settings in tries:
+        table, detail = _scheduled_once(scenario, graph, goal, st, settings)
+        details.append(detail)
+        if table is not None:
+            break
+    return table, "; then ".join(details)
+
+
+def _scheduled_once(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarray,
+                    st: PlanSettings, settings: ScheduleSettings
+                    ) -> tuple[CommandTable | None, str]:
+    r = _scheduled_field(scenario, graph, goal, settings)
     detail = _schedule_detail(r)
     if r.converged:
         return table_from_grid(scenario.positioners.ids, r.times, r.q), detail
     pos = scenario.positioners
-    step = pos.vmax * st.schedule.limit_margin * st.schedule.dt_s
+    step = pos.vmax * settings.limit_margin * settings.dt_s
     res = refine_windows(pos, graph, r.q, _WINDOW_REFINE, pad=WINDOW_PAD, step_max=2.0 * step)
     detail += (f"; windows refined ({res.iterations} QPs on groups {list(res.groups)[:10]}, "
                f"min clearance {res.min_clearance_mm:.3f} mm)")
@@ -375,6 +390,8 @@ def _scheduled(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarray,
     return table_from_grid(pos.ids, times, res.q), detail + "; knots retimed"
 
 
+#: Deadlines (x the lower bound) of the schedule's second try.
+RETRY_STRETCH = (1.5, 2.0, 3.0)
 #: Knots each side of a collision that its refinement window spans.
 WINDOW_PAD = 40
 #: Refinement settings for the schedule's windows (margin as the schedule's).

@@ -12,7 +12,9 @@ Stages (each timed in the result):
    moves do not interfere; ``scheduled``, a space-time schedule of Ruckig-timed
    motions (:mod:`planner.schedule`) whose remaining conflicts are removed by
    SCP refinement in time windows (:func:`planner.refine.refine_windows`),
-   after which only the intervals that break a limit get longer. On fields
+   after which only the intervals that break a limit get longer;
+   ``scheduled-slack``, the same with deadlines of 1.5, 2 and 3 times the
+   bound (more room to wait; tried after ``refined-blend``). On fields
    of at most ``whole_field_max`` positioners,
    whole-field SCP from three warm starts (half CAPF rollout and half straight
    lines, the rollout, the straight lines);
@@ -46,7 +48,8 @@ from .verify import VerifyResult, VerifySettings, verify
 
 #: Every strategy, in the order tried; the first that verifies wins (``direct``,
 #: when it verifies, is within the limit margin of the lower bound).
-STRATEGIES = ("direct", "scheduled", "refined-blend", "refined", "refined-straight")
+STRATEGIES = ("direct", "scheduled", "refined-blend", "scheduled-slack", "refined",
+              "refined-straight")
 #: Whole-field SCP strategies: tried only up to ``PlanSettings.whole_field_max``
 #: positioners (minutes per try above ~100).
 WHOLE_FIELD = ("refined-blend", "refined", "refined-straight")
@@ -357,19 +360,15 @@ def _scheduled(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarray,
                st: PlanSettings, cache: dict) -> tuple[CommandTable | None, str]:
     """The schedule on its own grid. Conflicts it leaves are refined in time
     windows, and then only the intervals where the refined knots break a limit
-    get longer (one common time per knot keeps the coordination). If windows
-    cannot remove them, the schedule is made again with the deadlines of
-    RETRY_STRETCH (more room to wait) and refined likewise."""
-    tries = [st.schedule]
-    if max(st.schedule.stretch) < RETRY_STRETCH[0]:
-        tries.append(replace(st.schedule, stretch=RETRY_STRETCH))
-    details = []
-    for settings in tries:
-        table, detail = _scheduled_once(scenario, graph, goal, st, settings)
-        details.append(detail)
-        if table is not None:
-            break
-    return table, "; then ".join(details)
+    get longer (one common time per knot keeps the coordination)."""
+    return _scheduled_once(scenario, graph, goal, st, st.schedule)
+
+
+def _scheduled_slack(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarray,
+                     st: PlanSettings, cache: dict) -> tuple[CommandTable | None, str]:
+    """The same with the deadlines of RETRY_STRETCH (more room to wait)."""
+    return _scheduled_once(scenario, graph, goal, st,
+                           replace(st.schedule, stretch=RETRY_STRETCH))
 
 
 def _scheduled_once(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarray,
@@ -397,5 +396,6 @@ WINDOW_PAD = 40
 #: Refinement settings for the schedule's windows (margin as the schedule's).
 _WINDOW_REFINE = RefineSettings(margin_mm=0.1)
 
-_STRATEGY = {"direct": _direct, "scheduled": _scheduled, "refined": _refined, "refined-blend": _refined_blend,
+_STRATEGY = {"direct": _direct, "scheduled": _scheduled, "scheduled-slack": _scheduled_slack,
+             "refined": _refined, "refined-blend": _refined_blend,
              "refined-straight": _refined_straight}

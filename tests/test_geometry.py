@@ -109,7 +109,10 @@ def test_segment_distance_against_brute_force(p0, p1, q0, q1):
     brute = _brute_segment_distance(p0, p1, q0, q1)
     # Sampling overestimates by at most half a sample spacing of both segments.
     tol = (np.linalg.norm(p1 - p0) + np.linalg.norm(q1 - q0)) / 400 + 1e-9
-    assert d <= brute + 1e-9
+    # Touching or crossing segments: the closed form may report ~1e-8 mm where
+    # the brute force finds exactly 0 (seen on a random CI run); 1e-7 mm is far
+    # below any buffer or margin.
+    assert d <= brute + 1e-7
     assert d >= brute - tol
 
 

@@ -212,7 +212,8 @@ def plan(scenario: Scenario, settings: PlanSettings | None = None) -> PlanResult
     if start_problems:
         attempts.append(Attempt("none", False, float("nan"),
                                 f"start poses collide ({len(start_problems)} problems)", 0.0))
-    cache: dict[str, np.ndarray] = {}  # work shared between strategies (the warm start)
+    # Work shared between strategies: the lower bound, the CAPF warm start.
+    cache: dict[str, object] = {"lower_bound_s": bound}
     for name in ([] if start_problems else st.strategies):
         if best is not None:
             break
@@ -342,13 +343,6 @@ def _refine_from(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarray,
             f"{len(result.q)} knots")
 
 
-def _scheduled_field(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarray,
-                     settings: ScheduleSettings) -> ScheduleResult:
-    pos = scenario.positioners
-    return schedule(pos, graph, scenario.fiducials, scenario.start, goal,
-                    lower_bound_s(pos, scenario.start, goal), settings)
-
-
 def _schedule_detail(r: ScheduleResult) -> str:
     used = np.bincount(r.family, minlength=len(FAMILIES))
     picks = ", ".join(f"{name} {c}" for name, c in zip(FAMILIES, used, strict=True) if c)
@@ -361,26 +355,28 @@ def _scheduled(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarray,
     """The schedule on its own grid. Conflicts it leaves are refined in time
     windows, and then only the intervals where the refined knots break a limit
     get longer (one common time per knot keeps the coordination)."""
-    return _scheduled_once(scenario, graph, goal, st, st.schedule)
+    return _scheduled_once(scenario, graph, goal, st, st.schedule, cache)
 
 
 def _scheduled_slack(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarray,
                      st: PlanSettings, cache: dict) -> tuple[CommandTable | None, str]:
     """The same with the deadlines of RETRY_STRETCH (more room to wait)."""
     return _scheduled_once(scenario, graph, goal, st,
-                           replace(st.schedule, stretch=RETRY_STRETCH))
+                           replace(st.schedule, stretch=RETRY_STRETCH), cache)
 
 
 def _scheduled_once(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarray,
-                    st: PlanSettings, settings: ScheduleSettings
+                    st: PlanSettings, settings: ScheduleSettings, cache: dict
                     ) -> tuple[CommandTable | None, str]:
-    r = _scheduled_field(scenario, graph, goal, settings)
+    pos = scenario.positioners
+    r = schedule(pos, graph, scenario.fiducials, scenario.start, goal,
+                 cache["lower_bound_s"], settings)
     detail = _schedule_detail(r)
     if r.converged:
-        return table_from_grid(scenario.positioners.ids, r.times, r.q), detail
-    pos = scenario.positioners
+        return table_from_grid(pos.ids, r.times, r.q), detail
     step = pos.vmax * settings.limit_margin * settings.dt_s
-    res = refine_windows(pos, graph, r.q, _WINDOW_REFINE, pad=WINDOW_PAD, step_max=2.0 * step)
+    res = refine_windows(pos, graph, r.q, RefineSettings(margin_mm=settings.margin_mm),
+                         pad=WINDOW_PAD, step_max=2.0 * step)
     detail += (f"; windows refined ({res.iterations} QPs on groups {list(res.groups)[:10]}, "
                f"min clearance {res.min_clearance_mm:.3f} mm)")
     if res.min_clearance_mm < 0:
@@ -393,8 +389,6 @@ def _scheduled_once(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarray,
 RETRY_STRETCH = (1.5, 2.0, 3.0)
 #: Knots each side of a collision that its refinement window spans.
 WINDOW_PAD = 40
-#: Refinement settings for the schedule's windows (margin as the schedule's).
-_WINDOW_REFINE = RefineSettings(margin_mm=0.1)
 
 _STRATEGY = {"direct": _direct, "scheduled": _scheduled, "scheduled-slack": _scheduled_slack,
              "refined": _refined, "refined-blend": _refined_blend,

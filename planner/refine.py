@@ -10,9 +10,10 @@ positioners is optimised with everyone else fixed as moving obstacles:
                midpoints, for every pair near contact (linearised capsule distance)
 
 solved again around each new iterate until the true clearances (checked at knots
-and midpoints) hold. Time comes afterwards from one uniform scaling of the grid
-for the whole field (:func:`uniform_time`), which keeps the configuration path,
-so what was collision-free as a path stays collision-free in time.
+and midpoints) hold. Time comes afterwards from one common time per knot for the
+whole field (:func:`knot_times`), which keeps the configuration path, so what was
+collision-free as a path stays collision-free in time. :func:`refine_windows`
+refines only time windows around a trajectory's collisions.
 """
 from __future__ import annotations
 
@@ -105,16 +106,13 @@ def _need(pos: Positioners, q: np.ndarray, pairs: np.ndarray, margin: float) -> 
 
 def refine(pos: Positioners, graph: NeighbourGraph, q_warm: np.ndarray,
            settings: RefineSettings | None = None,
-           second_max: np.ndarray | None = None,
            step_max: np.ndarray | None = None, hold: int = 1) -> RefineResult:
     """Remove the collisions of the field trajectory q_warm (K, N, 2) deg (its
     first and last knots are kept) by SCP on each group of colliding positioners.
-    ``second_max`` (N, 2) deg, if given, bounds every joint's second difference
-    between knots (on a uniform grid of spacing h: amax h^2, so the knots keep
-    their times within the acceleration limits); ``step_max`` (N, 2) deg, if
-    given, replaces the settings' step bound per joint (v_max h). ``hold`` knots
-    at each end are kept (2: the second differences at the ends stay as they
-    were, for a window cut out of a longer trajectory)."""
+    ``step_max`` (N, 2) deg, if given, replaces the settings' step bound per
+    joint (v_max h). ``hold`` knots at each end are kept (2: the second
+    differences at the ends stay as they were, for a window cut out of a longer
+    trajectory)."""
     t0 = time.perf_counter()
     st = settings or RefineSettings()
     q = q_warm.copy()
@@ -126,7 +124,7 @@ def refine(pos: Positioners, graph: NeighbourGraph, q_warm: np.ndarray,
     bad = pairs[(clear < 0.5 * _need(pos, q, pairs, st.margin_mm)).any(axis=0)]
     for group in _groups(bad, pos.n):
         sizes.append(len(group))
-        q, its, good = _refine_group(pos, graph, q, group, st, second_max, step_max, hold)
+        q, its, good = _refine_group(pos, graph, q, group, st, step_max, hold)
         iterations += its
         ok &= good
     clear = clearances(pos, q, pairs)
@@ -135,8 +133,7 @@ def refine(pos: Positioners, graph: NeighbourGraph, q_warm: np.ndarray,
 
 
 def _refine_group(pos: Positioners, graph: NeighbourGraph, q: np.ndarray, group: np.ndarray,
-                  st: RefineSettings, second_max: np.ndarray | None = None,
-                  step_max: np.ndarray | None = None, hold: int = 1
+                  st: RefineSettings, step_max: np.ndarray | None = None, hold: int = 1
                   ) -> tuple[np.ndarray, int, bool]:
     k_count = q.shape[0]
     g = len(group)
@@ -165,10 +162,6 @@ def _refine_group(pos: Positioners, graph: NeighbourGraph, q: np.ndarray, group:
     step = (np.full((g, 2), st.step_max_deg) if step_max is None
             else np.asarray(step_max, float)[group])
     step_rows, step_lo, step_hi = _step_rows(k_count, g, q[:, group], step, var)
-    if second_max is not None and k_count > 2:
-        acc_rows, acc_lo, acc_hi = _second_rows(k_count, q[:, group], second_max[group])
-        step_rows = sp.vstack([step_rows, acc_rows]).tocsc()
-        step_lo, step_hi = np.concatenate([step_lo, acc_lo]), np.concatenate([step_hi, acc_hi])
     best_q, best_worst = q, -np.inf  # SCP with inexact QPs is not monotone: keep the best
     for it in range(1, st.iterations + 1):
         x_cur = q[1:-1, group].reshape(-1)
@@ -226,19 +219,6 @@ def _smoothness(k_count: int, g: int, qg: np.ndarray, w: float) -> tuple[sp.csc_
     p_full = 2.0 * (blk.T @ blk) + 2.0 * w * sp.identity(blk.shape[1])
     lin = 2.0 * blk.T @ const
     return sp.triu(p_full).tocsc(), lin
-
-
-def _second_rows(k_count: int, qg: np.ndarray, bound: np.ndarray
-                 ) -> tuple[sp.csc_matrix, np.ndarray, np.ndarray]:
-    """|x_(k+1) - 2 x_k + x_(k-1)| <= bound (g, 2) for k = 1..K-2 (ends fixed), in
-    the variable order of :func:`_smoothness`."""
-    g = qg.shape[1]
-    d = sp.diags([1.0, -2.0, 1.0], [0, 1, 2], shape=(k_count - 2, k_count)).tocsc()
-    blk = sp.kron(d[:, 1:-1], sp.identity(2 * g)).tocsc()
-    ends = np.stack([qg[0].reshape(-1), qg[-1].reshape(-1)])
-    const = (d[:, [0, -1]] @ ends).reshape(-1)
-    b = np.tile(np.asarray(bound, float).reshape(-1), k_count - 2)
-    return blk, -b - const, b - const
 
 
 def _step_rows(k_count: int, g: int, qg: np.ndarray, step: np.ndarray, var):
@@ -338,7 +318,6 @@ def knot_times(pos: Positioners, q: np.ndarray, margin: float = 0.995,
 
 def refine_windows(pos: Positioners, graph: NeighbourGraph, q: np.ndarray,
                    settings: RefineSettings | None = None, pad: int = 20,
-                   second_max: np.ndarray | None = None,
                    step_max: np.ndarray | None = None, rounds: int = 3) -> RefineResult:
     """Refine a field trajectory q (K, N, 2) deg only around its collisions: each
     run of knots where capsules overlap, widened by ``pad`` knots each side (runs
@@ -355,7 +334,7 @@ def refine_windows(pos: Positioners, graph: NeighbourGraph, q: np.ndarray,
         if not windows:
             break
         for lo, hi in windows:
-            part = refine(pos, graph, q[lo:hi + 1], st, second_max, step_max, hold=2)
+            part = refine(pos, graph, q[lo:hi + 1], st, step_max, hold=2)
             q[lo:hi + 1] = part.q
             sizes.extend(part.groups)
             iterations += part.iterations

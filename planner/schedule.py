@@ -34,7 +34,8 @@ import numpy as np
 from ruckig import Synchronization
 
 from .errors import SettingsError
-from .geometry import forward_kinematics, pair_clearance, point_segment_distance, segment_distance
+from .geometry import (fiducial_clearance, forward_kinematics, pair_clearance,
+                       point_segment_distance, segment_distance)
 from .neighbours import NeighbourGraph
 from .scenario import Fiducials, Positioners
 from .timing import _rest_to_rest
@@ -219,7 +220,6 @@ def motions(prof: Profiles, i: int, deadline: int, settings: ScheduleSettings) -
         for d in _delays(deadline - n[a] - n[b], step, settings.max_delays):
             rows.append(((a, b), (d, d + n[a]), d + n[a] + n[b], fam))
     side = max(2, int(np.sqrt(settings.max_delays)))
-    # (family, pieces at d, time they take, pieces after the wait, their times)
     # (family, pieces from d with their lags, time they take, pieces after the
     # wait w with their lags)
     staged = [(3, ((FOLD, 0), (ALPHA, 0)), max(n[FOLD], n[ALPHA]), ((UNFOLD, 0),))]
@@ -233,15 +233,15 @@ def motions(prof: Profiles, i: int, deadline: int, settings: ScheduleSettings) -
         if n[away]:
             staged.append((5 + len(DETOUR_ROWS) + k, ((away, 0),), n[away], ((on, 0),)))
     for fam, first, out, last in staged:
-        slack = deadline - out - max(lag + n[row] for row, lag in last)
+        tail = max(lag + n[row] for row, lag in last)
+        pieces = tuple(r for r, _ in first + last)
+        slack = deadline - out - tail
         for d in _delays(slack, step, side):
             for w in _delays(slack - d, step, side):
                 t_last = d + out + w
-                pieces = first + last
                 starts = tuple(d + lag for _, lag in first) + tuple(t_last + lag
                                                                      for _, lag in last)
-                rows.append((tuple(r for r, _ in pieces), starts,
-                             t_last + max(lag + n[row] for row, lag in last), fam))
+                rows.append((pieces, starts, t_last + tail, fam))
     kind = np.full((len(rows), SLOTS), -1, dtype=np.int64)
     start = np.zeros((len(rows), SLOTS), dtype=np.int64)
     for r, (k, t, _, _) in enumerate(rows):
@@ -274,8 +274,8 @@ def trajectories(prof: Profiles, pos: Positioners, i: int, q0: np.ndarray, m: Mo
 class _State:
     """The search's working arrays (mutable, private): q, elbow, tip (T, N, 2) of
     the current picks; conflict (P,) per pair; fid (N,) fiducial conflicts;
-    count (N,) conflicts per positioner; family (N,); finish (N,) steps;
-    end_s (N,) exact end time of the last piece."""
+    count (N,) conflicts per positioner; family (N,); end_s (N,) exact end time
+    of the last piece."""
 
     q: np.ndarray
     elbow: np.ndarray
@@ -284,7 +284,6 @@ class _State:
     fid: np.ndarray
     count: np.ndarray
     family: np.ndarray
-    finish: np.ndarray
     end_s: np.ndarray
 
     def grow(self, t_count: int) -> None:
@@ -298,7 +297,8 @@ class _State:
 @dataclass(frozen=True)
 class _Field:
     """What the search checks against: pairs (P, 2) with their required clearance
-    need (P,); CSR over positioners of (neighbour row, pair index); fiducials."""
+    need (P,); the graph's CSR over positioners (neighbour rows) with each entry's
+    pair index; fiducials."""
 
     pos: Positioners
     pairs: np.ndarray
@@ -309,7 +309,6 @@ class _Field:
     fiducials: Fiducials
     fid_pairs: np.ndarray
     fid_need: np.ndarray
-    margin: float
 
     def neighbours(self, i: int) -> tuple[np.ndarray, np.ndarray]:
         sl = slice(self.indptr[i], self.indptr[i + 1])
@@ -326,22 +325,15 @@ def _field(pos: Positioners, graph: NeighbourGraph, fiducials: Fiducials, start:
     fid_need = np.full(len(fid), margin)
     if len(fid):
         for e, t in ends:
-            fid_need = np.minimum(fid_need, _fiducial_clear(pos, fiducials, fid, e, t))
+            fid_need = np.minimum(fid_need, fiducial_clearance(pos, e, t, fiducials.xy,
+                                                               fiducials.radius, fid))
         fid_need -= 1e-9
-    rows = np.concatenate([pairs[:, 0], pairs[:, 1]])
-    other = np.concatenate([pairs[:, 1], pairs[:, 0]])
-    pid = np.tile(np.arange(len(pairs)), 2)
-    order = np.lexsort((other, rows))
-    indptr = np.concatenate([[0], np.cumsum(np.bincount(rows, minlength=pos.n))])
-    return _Field(pos, pairs, need, indptr, other[order], pid[order], fiducials, fid,
-                  fid_need, margin)
-
-
-def _fiducial_clear(pos: Positioners, fiducials: Fiducials, fid: np.ndarray,
-                    elbow: np.ndarray, tip: np.ndarray) -> np.ndarray:
-    r, f = fid[:, 0], fid[:, 1]
-    d = point_segment_distance(fiducials.xy[f], elbow[..., r, :], tip[..., r, :])
-    return d - pos.buffer[r] - fiducials.radius[f]
+    # graph.pairs are sorted (i < j): each CSR entry (row, other) finds its pair.
+    rows = np.repeat(np.arange(pos.n), np.diff(graph.indptr))
+    lo, hi = np.minimum(rows, graph.indices), np.maximum(rows, graph.indices)
+    pid = np.searchsorted(pairs[:, 0] * pos.n + pairs[:, 1], lo * pos.n + hi)
+    return _Field(pos, pairs, need, graph.indptr, graph.indices, pid, fiducials, fid,
+                  fid_need)
 
 
 def _pair_conflicts(fld: _Field, elbow: np.ndarray, tip: np.ndarray) -> np.ndarray:
@@ -358,25 +350,9 @@ def _candidate_conflicts(fld: _Field, st: _State, i: int, elbow: np.ndarray, tip
     """Conflicts of candidate arms elbow, tip (K, T, 2) of row i: with each
     neighbour (K, m) bool, and fiducial conflicts (K,) int."""
     pos = fld.pos
-    e_nb = np.moveaxis(st.elbow[:, nb], 0, 1)[None]                  # (1, m, T, 2)
-    t_nb = np.moveaxis(st.tip[:, nb], 0, 1)[None]
-    e_c, t_c = elbow[:, None], tip[:, None]                          # (K, 1, T, 2)
-    limit = (fld.need[pid] + pos.buffer[i] + pos.buffer[nb])[None, :, None]
-    # Midpoint test first: segments whose midpoints are further apart than the
-    # half-lengths plus the limit cannot be closer than the limit.
-    mc = (0.5 * (e_c + t_c)).astype(np.float32)
-    mn = (0.5 * (e_nb + t_nb)).astype(np.float32)
-    dx = mc[..., 0] - mn[..., 0]
-    dy = mc[..., 1] - mn[..., 1]
-    reach = 0.5 * (pos.l_beta[i] + pos.l_beta[nb])[None, :, None] + limit
-    close = dx * dx + dy * dy < (reach * reach).astype(np.float32)        # (K, m, T)
-    k, j, t = np.nonzero(close)
-    flat = np.zeros(close.shape[0] * close.shape[1], dtype=np.int64)
-    if len(k):
-        d = segment_distance(elbow[k, t], tip[k, t], st.elbow[t, nb[j]], st.tip[t, nb[j]])
-        bad = d < limit[0, j, 0]
-        flat = np.bincount(k[bad] * close.shape[1] + j[bad], minlength=len(flat))
-    hit = flat.reshape(close.shape[:2]) > 0
+    hit = _closer(elbow, tip, np.moveaxis(st.elbow[:, nb], 0, 1),
+                  np.moveaxis(st.tip[:, nb], 0, 1), 0.5 * (pos.l_beta[i] + pos.l_beta[nb]),
+                  fld.need[pid] + pos.buffer[i] + pos.buffer[nb])
     fid_hits = np.zeros(len(elbow), dtype=np.int64)
     mine = np.flatnonzero(fld.fid_pairs[:, 0] == i) if len(fld.fid_pairs) else []
     for p in mine:
@@ -453,18 +429,19 @@ def _initial_state(pos: Positioners, fld: _Field, prof: Profiles, start: np.ndar
     elbow, tip = forward_kinematics(pos, q)
     conflict = _pair_conflicts(fld, elbow, tip)
     fid = np.zeros(pos.n, dtype=np.int64)
-    for p, r in enumerate(fld.fid_pairs[:, 0]):
-        c = _fiducial_clear(pos, fld.fiducials, fld.fid_pairs[p:p + 1], elbow, tip)
-        fid[r] += int((c < fld.fid_need[p]).any())
-    count = fid * 1 + np.bincount(fld.pairs[conflict].ravel(), minlength=pos.n)
+    if len(fld.fid_pairs):
+        c = fiducial_clearance(pos, elbow, tip, fld.fiducials.xy, fld.fiducials.radius,
+                               fld.fid_pairs)                            # (T, F)
+        np.add.at(fid, fld.fid_pairs[:, 0], (c < fld.fid_need).any(axis=0).astype(np.int64))
+    count = fid + np.bincount(fld.pairs[conflict].ravel(), minlength=pos.n)
     return _State(q, elbow, tip, conflict, fid, count, np.zeros(pos.n, dtype=np.int64),
-                  prof.steps[LINE].copy(), prof.duration[LINE].copy())
+                  prof.duration[LINE].copy())
 
 
 @dataclass(frozen=True)
 class _Pick:
     """One positioner's chosen motion: arms (T, 2) sampled, its conflicts with
-    neighbours (m,) bool and fiducials, family, finish step and exact end time."""
+    neighbours (m,) bool and fiducials, family and exact end time."""
 
     q: np.ndarray
     elbow: np.ndarray
@@ -472,7 +449,6 @@ class _Pick:
     hit: np.ndarray
     fid: int
     family: int
-    finish: int
     end_s: float
 
 
@@ -518,22 +494,35 @@ def _pick(fld: _Field, prof: Profiles, state: _State, i: int, start: np.ndarray,
     else:
         ties = np.flatnonzero(cost <= cost.min() + 1e-12)
         best = int(ties[rng.integers(len(ties))])
-    used = m.kind[best] >= 0
-    end_s = float(np.max(m.start[best][used] * prof.dt_s
-                         + prof.duration[m.kind[best][used], i], initial=0.0))
-    return _Pick(q[best], elbow[best], tip[best], hit[best], int(fid[best]),
-                 int(m.family[best]), int(m.finish[best]), end_s)
+    return _pick_of(prof, m, best, i, q, elbow, tip, hit[best], fid[best])
+
+
+def _pick_of(prof: Profiles, m: Motions, k: int, i: int, q: np.ndarray, elbow: np.ndarray,
+             tip: np.ndarray, hit: np.ndarray, fid: int) -> _Pick:
+    """Motion k of row i's candidates (samples q, elbow, tip (K, T, 2)) as a pick
+    with its conflicts ``hit`` (m,) and ``fid``."""
+    used = m.kind[k] >= 0
+    end_s = float(np.max(m.start[k][used] * prof.dt_s + prof.duration[m.kind[k][used], i],
+                         initial=0.0))
+    return _Pick(q[k], elbow[k], tip[k], hit, int(fid), int(m.family[k]), end_s)
 
 
 def _apply(state: _State, i: int, pick: _Pick, nb: np.ndarray, pid: np.ndarray) -> None:
     """Make ``pick`` row i's motion and update the conflict counts."""
     state.q[:, i], state.elbow[:, i], state.tip[:, i] = pick.q, pick.elbow, pick.tip
+    state.family[i], state.end_s[i] = pick.family, pick.end_s
+    _set_conflicts(state, i, pick.hit, pick.fid, nb, pid)
+
+
+def _set_conflicts(state: _State, i: int, hit: np.ndarray, fid: int, nb: np.ndarray,
+                   pid: np.ndarray) -> None:
+    """Row i's conflicts with neighbours ``nb`` (pairs ``pid``) are now ``hit``
+    (m,) bool, and ``fid`` with fiducials: update pairs and counts."""
     old = state.conflict[pid]
-    state.conflict[pid] = pick.hit
-    np.add.at(state.count, nb, pick.hit.astype(np.int64) - old.astype(np.int64))
-    state.fid[i] = pick.fid
-    state.count[i] = int(pick.hit.sum()) + pick.fid
-    state.family[i], state.finish[i], state.end_s[i] = pick.family, pick.finish, pick.end_s
+    state.conflict[pid] = hit
+    np.add.at(state.count, nb, hit.astype(np.int64) - old.astype(np.int64))
+    state.fid[i] = fid
+    state.count[i] = int(hit.sum()) + fid
 
 
 def _candidates(fld: _Field, prof: Profiles, state: _State, i: int, start: np.ndarray,
@@ -565,8 +554,8 @@ def _pair_move(fld: _Field, prof: Profiles, state: _State, a: int, b: int,
         kb = kb[np.lexsort((mb.finish[kb], cb[kb]))[:side]]
     p = _pair_index(fld, a, b)
     limit = fld.need[p] + fld.pos.buffer[a] + fld.pos.buffer[b]
-    ok = _cross_clear(ea[ka], ta[ka], eb[kb], tb[kb], 0.5 * (fld.pos.l_beta[a]
-                                                             + fld.pos.l_beta[b]), limit)
+    ok = ~_closer(ea[ka], ta[ka], eb[kb], tb[kb], 0.5 * (fld.pos.l_beta[a]
+                                                         + fld.pos.l_beta[b]), limit)
     finish = np.maximum(ma.finish[ka][:, None], mb.finish[kb][None])
     cost = ca[ka][:, None] + cb[kb][None] + (~ok) + 1e-3 * finish / max(deadline, 1)
     ties = np.argwhere(cost <= cost.min() + 1e-12)
@@ -574,11 +563,7 @@ def _pair_move(fld: _Field, prof: Profiles, state: _State, a: int, b: int,
     for i, k, (m, q, e, t, _) in ((a, ka[x], sides[0]), (b, kb[y], sides[1])):
         nb, pid = fld.neighbours(i)
         hit, fid = _candidate_conflicts(fld, state, i, e[k:k + 1], t[k:k + 1], nb, pid)
-        used = m.kind[k] >= 0
-        end_s = float(np.max(m.start[k][used] * prof.dt_s
-                             + prof.duration[m.kind[k][used], i], initial=0.0))
-        _apply(state, i, _Pick(q[k], e[k], t[k], hit[0], int(fid[0]), int(m.family[k]),
-                               int(m.finish[k]), end_s), nb, pid)
+        _apply(state, i, _pick_of(prof, m, k, i, q, e, t, hit[0], fid[0]), nb, pid)
     return not state.conflict[p]
 
 
@@ -622,17 +607,13 @@ def _refresh(fld: _Field, state: _State, i: int) -> None:
     nb, pid = fld.neighbours(i)
     hit, fid = _candidate_conflicts(fld, state, i, state.elbow[None, :, i],
                                     state.tip[None, :, i], nb, pid)
-    old = state.conflict[pid]
-    state.conflict[pid] = hit[0]
-    np.add.at(state.count, nb, hit[0].astype(np.int64) - old.astype(np.int64))
-    state.fid[i] = int(fid[0])
-    state.count[i] = int(hit[0].sum()) + int(fid[0])
+    _set_conflicts(state, i, hit[0], int(fid[0]), nb, pid)
 
 
 def _snapshot(state: _State, rows: np.ndarray) -> dict:
     return {"rows": rows, "conflict": state.conflict.copy(), "count": state.count.copy(),
             **{k: getattr(state, k)[:, rows].copy() for k in ("q", "elbow", "tip")},
-            **{k: getattr(state, k)[rows].copy() for k in ("fid", "family", "finish", "end_s")}}
+            **{k: getattr(state, k)[rows].copy() for k in ("fid", "family", "end_s")}}
 
 
 def _restore(state: _State, snap: dict) -> None:
@@ -640,7 +621,7 @@ def _restore(state: _State, snap: dict) -> None:
     state.conflict[:], state.count[:] = snap["conflict"], snap["count"]
     for k in ("q", "elbow", "tip"):
         getattr(state, k)[:, rows] = snap[k]
-    for k in ("fid", "family", "finish", "end_s"):
+    for k in ("fid", "family", "end_s"):
         getattr(state, k)[rows] = snap[k]
 
 
@@ -649,18 +630,24 @@ def _pair_index(fld: _Field, a: int, b: int) -> int:
     return int(pid[np.flatnonzero(nb == b)[0]])
 
 
-def _cross_clear(ea: np.ndarray, ta: np.ndarray, eb: np.ndarray, tb: np.ndarray,
-                 half: float, limit: float) -> np.ndarray:
-    """(Ka, Kb) bool: candidate arms (Ka, T, 2) and (Kb, T, 2) keep ``limit`` mm
-    between their segments at every sample."""
-    mid_a, mid_b = 0.5 * (ea + ta), 0.5 * (eb + tb)
-    close = np.linalg.norm(mid_a[:, None] - mid_b[None], axis=-1) < half + limit
-    bad = np.zeros(close.shape, dtype=bool)
-    x, y, t = np.nonzero(close)
-    if len(x):
-        d = segment_distance(ea[x, t], ta[x, t], eb[y, t], tb[y, t])
-        bad[x, y, t] = d < limit
-    return ~bad.any(axis=2)
+def _closer(ea: np.ndarray, ta: np.ndarray, eb: np.ndarray, tb: np.ndarray,
+            half: np.ndarray | float, limit: np.ndarray | float) -> np.ndarray:
+    """(A, B) bool: arm a (elbow ea, tip ta (A, T, 2)) comes closer than limit[b]
+    mm to arm b (eb, tb (B, T, 2)) at some sample; half[b]: the two arms' mean
+    length. Segments whose midpoints are further apart than half + limit cannot
+    be (the midpoint test, in float32, screens them out first)."""
+    half, limit = np.broadcast_to(half, len(eb)), np.broadcast_to(limit, len(eb))
+    ma = (0.5 * (ea + ta)).astype(np.float32)[:, None]                 # (A, 1, T, 2)
+    mb = (0.5 * (eb + tb)).astype(np.float32)[None]                    # (1, B, T, 2)
+    dx, dy = ma[..., 0] - mb[..., 0], ma[..., 1] - mb[..., 1]
+    reach = (half + limit)[None, :, None]
+    close = dx * dx + dy * dy < (reach * reach).astype(np.float32)    # (A, B, T)
+    a, b, t = np.nonzero(close)
+    flat = np.zeros(close.shape[0] * close.shape[1], dtype=np.int64)
+    if len(a):
+        bad = segment_distance(ea[a, t], ta[a, t], eb[b, t], tb[b, t]) < limit[b]
+        flat = np.bincount(a[bad] * close.shape[1] + b[bad], minlength=len(flat))
+    return flat.reshape(close.shape[:2]) > 0
 
 
 def _prioritised(fld: _Field, prof: Profiles, state: _State, start: np.ndarray,

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 __version__ = "0.1.0"
 
+from .batch import BatchResult, BatchSettings, FieldOutcome, run_batch
 from .check import CheckResult, Problem, check
 from .completeness import CompletenessResult, predict
 from .fields import FieldSettings
@@ -32,4 +33,5 @@ __all__ = [
     "check", "forward_kinematics", "generate", "inverse_kinematics", "load_scenario",
     "neighbour_graph", "predict", "rollout", "seek", "tip_jacobian", "write_scenario",
     "ScheduleResult", "ScheduleSettings", "schedule",
+    "BatchResult", "BatchSettings", "FieldOutcome", "run_batch",
 ]

@@ -6,6 +6,7 @@ Exit codes: 0 success (feasible / complete), 1 infeasible or incomplete,
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import logging
 import os
@@ -17,14 +18,15 @@ from pathlib import Path
 
 import numpy as np
 
+from .batch import BatchProgress, BatchSettings, run_batch
 from .atomic import atomic_open, atomic_write_json
 from .check import CheckResult, check
 from .completeness import DEFAULT_TOLERANCE_MM, CompletenessResult, predict
 from .fields import ATTRACTIONS, FIELDS, REPULSIONS, FieldSettings
 from .errors import PlannerError
 from .generate import PRESETS, GenerateSettings, generate
-from .export import read_commands, write_commands
-from .plan import PlanSettings, PlanStatus, plan
+from .export import read_commands
+from .plan import PlanSettings, PlanStatus, plan, write_plan
 from .rollout import CONTROLS, RolloutSettings, build_rollout, rollout_report, run_rollout
 from .scenario import Scenario, load_scenario, write_scenario
 from .seek import SeekSettings, seek
@@ -125,6 +127,33 @@ def build_parser() -> argparse.ArgumentParser:
                            "and targets reached. Exit 0 verified, 1 violations, 2 malformed.",
                           _run_verify, "the result")
     ve.add_argument("commands", help="command table (commands.csv)")
+
+    b = sub.add_parser("batch", parents=[common], help="plan many fields in parallel (Dask)",
+                       description="Plan every SCENARIO on a dask.distributed cluster (a "
+                       "local one by default), one task per field. Each field's verified "
+                       "outputs go to DIR/<file stem>/ as `planner plan` writes them; "
+                       "DIR/summary.csv and DIR/summary.json are updated as fields finish. "
+                       "A malformed, infeasible or crashing field is recorded with its "
+                       "reason and the batch goes on. Exit 0 when every field is complete "
+                       "and verified, 1 when some are not (the summary says why). Needs "
+                       "the batch extra: pip install 'fiberpos-planner[batch]'.",
+                       epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+    b.add_argument("scenarios", nargs="+", metavar="SCENARIO", help="scenario files (JSON)")
+    b.add_argument("--out", required=True, help="output folder")
+    where = b.add_mutually_exclusive_group()
+    where.add_argument("--scheduler", metavar="ADDRESS",
+                       help="address of an existing Dask scheduler, e.g. tcp://host:8786")
+    where.add_argument("--workers", type=int, default=BatchSettings.workers,
+                       help=f"worker processes of the local cluster (default "
+                       f"{BatchSettings.workers})")
+    b.add_argument("--resume", action="store_true",
+                   help="skip fields whose verified outputs already exist in DIR")
+    b.add_argument("--retries", type=int, default=BatchSettings.retries,
+                   help="re-runs of a field whose worker was lost (default 2)")
+    b.add_argument("--dt", type=float, default=TimingSettings.dt_s,
+                   help=f"knot spacing, s (default {TimingSettings.dt_s})")
+    b.add_argument("--json", action="store_true", help="print the summary as JSON")
+    b.set_defaults(run=_run_batch)
 
     s = sub.add_parser("scenario", help="scenario tools")
     ssub = s.add_subparsers(dest="scenario_command", required=True, parser_class=_Parser)
@@ -291,8 +320,7 @@ def _run_plan(args: argparse.Namespace) -> int:
             print(json.dumps(report, indent=2))
         return EXIT_NO_PLAN
     out = Path(args.out)
-    write_commands(result.table, out / "commands.csv")
-    atomic_write_json(out / "report.json", report)
+    write_plan(result, scenario, out)
     if args.json:
         print(json.dumps(report, indent=2))
     elif not args.quiet:
@@ -304,6 +332,48 @@ def _run_plan(args: argparse.Namespace) -> int:
         for u in result.unreached[:REPORT_LIMIT]:
             print(f"  unreached {u.positioner}: {u.reason}: {u.detail}")
     return EXIT_OK if result.status is PlanStatus.COMPLETE else EXIT_INFEASIBLE
+
+
+def _run_batch(args: argparse.Namespace) -> int:
+    settings = BatchSettings(plan=PlanSettings(timing=TimingSettings(dt_s=args.dt)),
+                             workers=args.workers, scheduler=args.scheduler,
+                             resume=args.resume, retries=args.retries)
+    with _batch_progress(enabled=not (args.quiet or args.json)) as on_progress:
+        result = run_batch(args.scenarios, args.out, settings, on_progress)
+    if args.json:
+        print(json.dumps({"complete": result.ok, "counts": result.counts,
+                          "fields": [f.to_json() for f in result.fields]}, indent=2))
+    elif not args.quiet:
+        counts = ", ".join(f"{k} {v}" for k, v in sorted(result.counts.items()))
+        print(f"{len(result.fields)} fields in {result.wall_time_s:.1f} s: {counts} -> "
+              f"{args.out}/summary.csv")
+        for f in result.fields:
+            if not f.ok:
+                print(f"  {f.name}: {f.status}: {f.reason}")
+    return EXIT_OK if result.ok else EXIT_INFEASIBLE
+
+
+@contextlib.contextmanager
+def _batch_progress(enabled: bool):
+    """A rich progress bar on a terminal (stderr), else nothing."""
+    try:
+        from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn,
+                                   TimeElapsedColumn)
+    except ImportError:
+        enabled = False
+    if not (enabled and sys.stderr.isatty()):
+        yield None
+        return
+
+    with Progress(TextColumn("fields"), BarColumn(), MofNCompleteColumn(),
+                  TextColumn("{task.description}"), TimeElapsedColumn(),
+                  transient=True) as bar:
+        task = bar.add_task("", total=None)
+
+        def update(p: BatchProgress) -> None:
+            bar.update(task, total=p.total, completed=p.done,
+                       description=f"running {p.running}, failed {p.failed}")
+        yield update
 
 
 def _run_verify(args: argparse.Namespace) -> int:

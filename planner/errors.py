@@ -52,3 +52,13 @@ class OutputError(PlannerError):
         self.path = path
         self.reason = reason
         super().__init__(f"{path}: {reason}")
+
+
+class DependencyError(PlannerError):
+    """An optional dependency a command needs is not installed.
+    Fields: ``package``, ``extra`` (the extra that installs it)."""
+
+    def __init__(self, package: str, extra: str) -> None:
+        self.package = package
+        self.extra = extra
+        super().__init__(f"this needs {package}: pip install 'fiberpos-planner[{extra}]'")

@@ -27,6 +27,7 @@ some targets unreached, each with a reason), NO_PLAN (no candidate verified).
 from __future__ import annotations
 
 import time
+from pathlib import Path
 from dataclasses import dataclass, field, replace
 from enum import Enum
 
@@ -35,7 +36,8 @@ import numpy as np
 from . import __version__
 from .check import CheckResult, check
 from .errors import SettingsError
-from .export import CommandTable, table_from_grid
+from .atomic import atomic_write_json
+from .export import CommandTable, table_from_grid, write_commands
 from .fields import FieldSettings
 from .geometry import forward_kinematics, pair_clearance
 from .neighbours import NeighbourGraph, neighbour_graph
@@ -129,7 +131,8 @@ class PlanResult:
         mk = self.makespan_s
         return {
             "format": "fiberpos-report/1", "planner_version": __version__,
-            "scenario": scenario.name, "status": self.status.value,
+            "scenario": scenario.name, "positioners": scenario.n,
+            "status": self.status.value,
             "complete": self.status is PlanStatus.COMPLETE,
             "targets": self.targets, "reached": self.targets - len(self.unreached),
             "unreached": [u.to_json() for u in self.unreached[:unreached_limit]],
@@ -152,6 +155,17 @@ class PlanResult:
                          "verify": {k: getattr(self.settings.verify, k)
                                     for k in self.settings.verify.__dataclass_fields__}},
         }
+
+
+def write_plan(result: PlanResult, scenario: Scenario, folder: str | Path) -> dict[str, object]:
+    """Write ``folder/commands.csv`` and ``folder/report.json`` (each atomically) for
+    a plan that has a verified table; returns the report. Misuse (no table) raises."""
+    if result.table is None:
+        raise ValueError("write_plan: the plan has no verified table")
+    report = result.report(scenario)
+    write_commands(result.table, Path(folder) / "commands.csv")
+    atomic_write_json(Path(folder) / "report.json", report)
+    return report
 
 
 def resolve_goals(scenario: Scenario, checked: CheckResult,

@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import time
 from pathlib import Path
-from dataclasses import dataclass, field, replace
+from dataclasses import asdict, dataclass, field, replace
 from enum import Enum
 
 import numpy as np
@@ -150,8 +150,7 @@ class PlanResult:
                          "limit_margin": self.settings.timing.limit_margin,
                          "strategies": list(self.settings.strategies),
                          "whole_field_max": self.settings.whole_field_max,
-                         "schedule": {k: getattr(self.settings.schedule, k) for k in
-                                      self.settings.schedule.__dataclass_fields__},
+                         "schedule": asdict(self.settings.schedule),
                          "verify": {k: getattr(self.settings.verify, k)
                                     for k in self.settings.verify.__dataclass_fields__}},
         }

@@ -1,5 +1,6 @@
-"""Space-time scheduling: each positioner picks one motion from a small family,
-timed so that no two capsules meet; a min-conflicts local search finds the picks.
+"""Space-time scheduling: each positioner picks one motion from a small family
+(or, where none fits, a lattice path of any shape), timed so that no two capsules
+meet; a local search finds the picks.
 
 A motion is a chain of *pieces*, each a Ruckig rest-to-rest profile at the
 positioner's own limits (jerk-limited, time-optimal), starting on the grid
@@ -12,14 +13,26 @@ positioner's own limits (jerk-limited, time-optimal), starting on the grid
   its own cell) while alpha turns to its goal, then after a wait of w steps beta
   unfolds onto the goal. A positioner without a target folds and comes back.
 
-Every motion ends by the *deadline* (a stretch factor times the lower bound);
-the search (:func:`schedule`) starts from ``line(0)`` everywhere and repeatedly
-gives a positioner that is in conflict (capsules closer than the margin at some
-grid time) the motion with the fewest conflicting neighbours (ties: the earliest
-finish, then at random, seeded). When a stage's iteration budget runs out the
-deadline is stretched and the search goes on. Clearances are checked at the
-grid samples, which are also the table's knots (the verifier then checks the
-motion between knots).
+Every motion ends by the *deadline* (a stretch factor times the lower bound).
+The search (:func:`schedule`), per deadline:
+
+1. (first deadline only) a prioritised pass: longest moves first, each picks
+   its least-conflicting motion against those already placed;
+2. min-conflicts moves: a random positioner in conflict (capsules closer than
+   the margin at some grid time) takes the motion with the fewest conflicting
+   neighbours (ties: the earliest finish, then at random, seeded);
+3. lattice moves (:mod:`planner.lattice`): a positioner still in conflict gets
+   a path of any shape through a coarse space-time lattice, clear of all its
+   neighbours as they are now (earliest arrival, else latest departure); else
+   it ignores its conflict partners and they re-plan around it (they arrive
+   first or leave last); else the pair and the positioners around it are
+   re-planned one after another;
+4. if conflicts remain, pair moves (two re-picked from their families jointly)
+   and cluster moves (six re-picked in turn, in a few orders).
+
+Then the deadline is stretched and the search goes on. Clearances are checked
+at the grid samples, which are also the table's knots (the verifier then
+checks the motion between knots).
 
 Samples of a rest-to-rest profile (or of rests and profiles back to back) have
 secant velocities and finite-difference accelerations within the limits used,
@@ -28,7 +41,7 @@ so the table holds the motor limits by construction.
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from ruckig import Synchronization
@@ -36,6 +49,7 @@ from ruckig import Synchronization
 from .errors import SettingsError
 from .geometry import (fiducial_clearance, forward_kinematics, pair_clearance,
                        point_segment_distance, segment_distance)
+from .lattice import LatticeSettings, Obstacles, latest_path, search_path
 from .neighbours import NeighbourGraph
 from .scenario import Fiducials, Positioners
 from .timing import _rest_to_rest
@@ -60,7 +74,10 @@ ESCAPE_ROWS = tuple((5 + 2 * len(DETOURS_DEG) + 2 * k, 6 + 2 * len(DETOURS_DEG) 
                     for k in range(2))
 #: Motion families (the first is every positioner's initial pick).
 FAMILIES = (("line", "alpha_first", "beta_first", "fold", "fold_first")
-            + tuple(f"detour{d:+g}" for d in DETOURS_DEG) + ("escape_alpha", "escape_beta"))
+            + tuple(f"detour{d:+g}" for d in DETOURS_DEG) + ("escape_alpha", "escape_beta")
+            + ("lattice",))
+#: Family of a motion found by the lattice search (:mod:`planner.lattice`).
+LATTICE = len(FAMILIES) - 1
 #: Candidate combinations a pair move examines, at most.
 PAIR_LIMIT = 1600
 #: Positioners re-planned together by a cluster move, at most, and the orders tried.
@@ -69,6 +86,8 @@ CLUSTER_SIZE, CLUSTER_ORDERS = 6, 8
 FIRST_LOOK = 12
 #: Pieces that can run at once in one motion.
 SLOTS = 4
+#: Rounds of lattice searches over the positioners still in conflict, at most.
+LATTICE_ROUNDS = 3
 #: Cost of a fiducial conflict, in conflicting neighbours (a fiducial cannot move).
 FIDUCIAL_WEIGHT = 100.0
 
@@ -80,7 +99,8 @@ class ScheduleSettings:
     max_delays per family (delays spread over the slack); stretch: deadlines as
     multiples of the lower bound, tried in order; sweeps: iterations per stage per
     conflicted positioner; noise: chance of a random pick among non-worse motions;
-    seed; limit_margin: fraction of the motor limits used."""
+    seed; limit_margin: fraction of the motor limits used; lattice: settings of
+    the lattice search for positioners the families leave in conflict."""
 
     dt_s: float = 0.1
     margin_mm: float = 0.1
@@ -91,6 +111,7 @@ class ScheduleSettings:
     noise: float = 0.05
     seed: int = 0
     limit_margin: float = 0.995
+    lattice: LatticeSettings = field(default_factory=LatticeSettings)
 
     def __post_init__(self) -> None:
         for name in ("dt_s", "delay_step_s", "limit_margin"):
@@ -381,11 +402,16 @@ def schedule(pos: Positioners, graph: NeighbourGraph, fiducials: Fiducials,
         if stretch == st_.stretch[0]:
             _prioritised(fld, prof, state, start, deadline, st_, rng)
             log.debug("after the prioritised pass: %d pairs in conflict", state.conflict.sum())
-        iterations += _pair_moves(fld, prof, state, start, deadline, st_, rng)
-        log.debug("deadline x%.2f: %d pairs after pair moves", stretch, state.conflict.sum())
         iterations += _single_moves(fld, prof, state, start, deadline, st_, rng)
         log.debug("deadline x%.2f: %d pairs after single moves (%d moves)", stretch,
                   state.conflict.sum(), iterations)
+        iterations += _lattice_moves(fld, state, start, goal, deadline, st_, prof.steps[LINE])
+        log.debug("deadline x%.2f: %d pairs after lattice moves", stretch,
+                  state.conflict.sum())
+        if (state.count > 0).any():
+            iterations += _pair_moves(fld, prof, state, start, deadline, st_, rng)
+            log.debug("deadline x%.2f: %d pairs after pair moves", stretch,
+                      state.conflict.sum())
         if not (state.count > 0).any():
             break
     return _result(state, fld, goal, dt, stretch, iterations)
@@ -419,6 +445,106 @@ def _single_moves(fld: _Field, prof: Profiles, state: _State, start: np.ndarray,
         if pick is not None:
             _apply(state, i, pick, nb, pid)
     return budget
+
+
+def _lattice_moves(fld: _Field, state: _State, start: np.ndarray, goal: np.ndarray,
+                   deadline: int, settings: ScheduleSettings, min_steps: np.ndarray) -> int:
+    """Lattice paths (:mod:`planner.lattice`) for positioners in conflict, most
+    conflicts first: each alone, clear of all its neighbours as they are now;
+    where that fails, one that ignores its conflict partners, after which each
+    partner (longest move first) gets one clear of everybody; then, for pairs
+    still in conflict, the pair and the positioners around it re-planned one
+    after another (those not yet re-planned count as resting on their starts), in
+    two orders (longest move first, and the reverse). A move is kept only if every search in it succeeds. Repeated
+    while conflicts go away. Returns the searches run."""
+    searches = [0]
+    failed: set = set()     # searches that found nothing, by what they saw
+    none = np.zeros(0, dtype=np.int64)
+
+    def search(i: int, skip: np.ndarray = none, resting: np.ndarray = none,
+               latest: bool = False) -> bool:
+        """Row i's lattice path, ignoring rows ``skip``; rows ``resting`` count as
+        resting on their starts throughout; ``latest``: the one that leaves last
+        (else the one that arrives first)."""
+        nb = fld.neighbours(i)[0]
+        key = (i, tuple(skip), tuple(resting), latest,
+               hash(state.q[:, nb[~np.isin(nb, skip)]].tobytes()))
+        if key in failed:
+            return False
+        searches[0] += 1
+        path = (latest_path if latest else search_path)(
+            fld.pos, i, start[i], goal[i], _obstacles(fld, state, i, skip, resting, start),
+            settings.dt_s, deadline, len(state.q), settings.lattice, settings.limit_margin)
+        if path is None:
+            failed.add(key)
+            return False
+        nb, pid = fld.neighbours(i)
+        elbow, tip = forward_kinematics(fld.pos.subset(np.array([i])), path.q[:, None])
+        hit, fid = _candidate_conflicts(fld, state, i, elbow[None, :, 0], tip[None, :, 0],
+                                        nb, pid)
+        _apply(state, i, _Pick(path.q, elbow[:, 0], tip[:, 0], hit[0], int(fid[0]),
+                               LATTICE, path.end_s), nb, pid)
+        return True
+
+    def attempt(rows: np.ndarray, searches_of) -> bool:
+        snap = _snapshot(state, rows)
+        if all(searches_of()):
+            return True
+        _restore(state, snap)
+        return False
+
+    for _ in range(LATTICE_ROUNDS):
+        before = int(state.count.sum())
+        for alone in (True, False):
+            conflicted = np.flatnonzero(state.count > 0)
+            for i in conflicted[np.argsort(-state.count[conflicted], kind="stable")]:
+                i = int(i)
+                if state.count[i] == 0 or (alone and (search(i) or search(i, latest=True))) \
+                        or alone:
+                    continue
+                nb, pid = fld.neighbours(i)
+                partners = nb[state.conflict[pid]]
+                partners = partners[np.argsort(-min_steps[partners], kind="stable")]
+                for late in (False, True):  # the partners arrive first, or leave last
+                    if attempt(np.concatenate([[i], partners]), lambda i=i, p=partners, x=late: (
+                            search(i, p, latest=not x) if j == i else search(int(j), latest=x)
+                            for j in [i, *p])):
+                        break
+        for a, b in fld.pairs[state.conflict]:
+            if not state.conflict[_pair_index(fld, int(a), int(b))]:
+                continue
+            members = _cluster(fld, int(a), int(b))
+            longest = members[np.argsort(-min_steps[members], kind="stable")]
+            for order in (longest, longest[::-1]):
+                if attempt(members, lambda order=order: (
+                        search(int(j), resting=order[k + 1:]) for k, j in enumerate(order))):
+                    break
+        if int(state.count.sum()) in (0, before):
+            break
+    return searches[0]
+
+
+def _obstacles(fld: _Field, state: _State, i: int, skip: np.ndarray, resting: np.ndarray,
+               start: np.ndarray) -> Obstacles:
+    """Row i's neighbours' arms (but those of rows ``skip``) as they are now, and
+    fiducials, with the clearance each needs (the same tests as the search's
+    conflicts); rows ``resting`` instead rest on their starts throughout."""
+    pos = fld.pos
+    nb, pid = fld.neighbours(i)
+    keep = ~np.isin(nb, skip)
+    nb, pid = nb[keep], pid[keep]
+    elbow, tip = state.elbow[:, nb], state.tip[:, nb]
+    cols = np.flatnonzero(np.isin(nb, resting))
+    if len(cols):
+        e0, t0 = forward_kinematics(pos.subset(nb[cols]), start[nb[cols]])
+        elbow, tip = elbow.copy(), tip.copy()
+        elbow[:, cols], tip[:, cols] = e0[None], t0[None]
+    mine = np.flatnonzero(fld.fid_pairs[:, 0] == i) if len(fld.fid_pairs) else np.zeros(0, int)
+    f = fld.fid_pairs[mine, 1] if len(mine) else np.zeros(0, int)
+    return Obstacles(elbow, tip,
+                     fld.need[pid] + pos.buffer[i] + pos.buffer[nb], pos.l_beta[nb],
+                     fld.fiducials.xy[f].reshape(-1, 2),
+                     fld.fid_need[mine] + pos.buffer[i] + fld.fiducials.radius[f])
 
 
 def _initial_state(pos: Positioners, fld: _Field, prof: Profiles, start: np.ndarray,
@@ -575,12 +701,7 @@ def _cluster_move(fld: _Field, prof: Profiles, state: _State, a: int, b: int,
     everyone else fixed; keep the first order that leaves the cluster free of
     conflicts, else the least conflicting one if better than before."""
     pos = fld.pos
-    near = np.union1d(fld.neighbours(a)[0], fld.neighbours(b)[0])
-    centre = 0.5 * (pos.base[a] + pos.base[b])
-    near = near[(near != a) & (near != b)]
-    near = near[np.argsort(np.linalg.norm(pos.base[near] - centre, axis=1),
-                           kind="stable")][:CLUSTER_SIZE - 2]
-    members = np.concatenate([[a, b], near]).astype(np.int64)
+    members = _cluster(fld, a, b)
     before = _snapshot(state, members)
     best = (int(state.count[members].sum()), before)
     for attempt in range(CLUSTER_ORDERS):
@@ -600,6 +721,17 @@ def _cluster_move(fld: _Field, prof: Profiles, state: _State, a: int, b: int,
         _restore(state, before)
     _restore(state, best[1])
     return best[0] == 0
+
+
+def _cluster(fld: _Field, a: int, b: int) -> np.ndarray:
+    """Rows a, b and their neighbours nearest the pair's centre, CLUSTER_SIZE in all."""
+    pos = fld.pos
+    near = np.union1d(fld.neighbours(a)[0], fld.neighbours(b)[0])
+    centre = 0.5 * (pos.base[a] + pos.base[b])
+    near = near[(near != a) & (near != b)]
+    near = near[np.argsort(np.linalg.norm(pos.base[near] - centre, axis=1),
+                           kind="stable")][:CLUSTER_SIZE - 2]
+    return np.concatenate([[a, b], near]).astype(np.int64)
 
 
 def _refresh(fld: _Field, state: _State, i: int) -> None:

@@ -1,0 +1,99 @@
+"""The space-time lattice search: paths end on the goal within the limits, keep
+clear of moving neighbours, and the latest-departure search leaves later."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from planner import load_scenario
+from planner.geometry import forward_kinematics, segment_distance
+from planner.lattice import (LatticeSettings, Obstacles, lattice_values, latest_path,
+                             search_path)
+
+from conftest import SCENARIOS
+
+DT = 0.1
+
+
+@pytest.fixture(scope="module")
+def pair():
+    """Two MOONS positioners of headon-2 (bases 25 mm apart)."""
+    return load_scenario(SCENARIOS / "headon-2.json").positioners
+
+
+def _obstacles(pos, q_other: np.ndarray, limit: float) -> Obstacles:
+    """Row 1 moving along q_other (T, 2) as the only obstacle of row 0."""
+    elbow, tip = forward_kinematics(pos, np.stack([q_other, q_other], axis=1))
+    return Obstacles(elbow[:, 1:], tip[:, 1:], np.array([limit]), pos.l_beta[1:],
+                     np.zeros((0, 2)), np.zeros(0))
+
+
+def _clearance(pos, q0: np.ndarray, q1: np.ndarray) -> np.ndarray:
+    e, t = forward_kinematics(pos, np.stack([q0, q1], axis=1))
+    return segment_distance(e[:, 0], t[:, 0], e[:, 1], t[:, 1])
+
+
+def _assert_motion(pos, q: np.ndarray, start, goal) -> None:
+    np.testing.assert_allclose(q[0], start, atol=1e-9)
+    np.testing.assert_allclose(q[-1], goal, atol=1e-6)
+    v = np.diff(q, axis=0) / DT
+    a = np.diff(q, n=2, axis=0) / DT**2
+    assert np.all(np.abs(v) <= pos.vmax[0] * (1 + 1e-9))
+    assert np.all(np.abs(a) <= pos.amax[0] * (1 + 1e-6))
+    lo, hi = pos.joint_range[0, :, 0], pos.joint_range[0, :, 1]
+    assert np.all(q >= lo - 1e-9) and np.all(q <= hi + 1e-9)
+
+
+def test_lattice_values_hold_the_extras_once():
+    v = lattice_values(0.0, 180.0, 30.0, (45.0, 60.0, 180.0))
+    assert list(v) == [0, 30, 45, 60, 90, 120, 150, 180]
+
+
+@settings(max_examples=15, deadline=None)
+@given(seed=st.integers(0, 10_000))
+def test_free_paths_reach_the_goal_within_the_limits(pair, seed):
+    rng = np.random.default_rng(seed)
+    lo, hi = pair.joint_range[0, :, 0], pair.joint_range[0, :, 1]
+    start, goal = lo + rng.random(2) * (hi - lo), lo + rng.random(2) * (hi - lo)
+    far = np.array([[0.0, 0.0]] * 400)              # the other arm straight away (33-50 mm)
+    obs = _obstacles(pair, far, 0.0)
+    path = search_path(pair, 0, start, goal, obs, DT, deadline=399, horizon=400)
+    assert path is not None
+    _assert_motion(pair, path.q, start, goal)
+    assert path.end_s <= 399 * DT and path.start_s <= path.end_s
+    late = latest_path(pair, 0, start, goal, obs, DT, deadline=399, horizon=400)
+    assert late is not None and late.start_s >= path.start_s
+    _assert_motion(pair, late.q, start, goal)
+
+
+def test_a_sweeping_neighbour_is_avoided_or_waited_for(pair):
+    """Row 1 sweeps across row 0's straight path for the first 12 s, then folds
+    away: the path keeps the clearance at every sample."""
+    horizon = 400
+    t = np.arange(horizon) * DT
+    sweep = np.column_stack([180.0 + 40.0 * np.sin(t * 0.5), np.full(horizon, 60.0)])
+    sweep[t > 12.0] = [0.0, 0.0]                    # then straight away from row 0
+    start, goal = np.array([0.0, 180.0]), np.array([0.0, 10.0])
+    limit = 1.0 + pair.buffer[0] + pair.buffer[1]
+    obs = _obstacles(pair, sweep, limit)
+    straight = start + np.clip(t / 8.0, 0, 1)[:, None] * (goal - start)
+    assert _clearance(pair, straight, sweep).min() < limit      # the line would collide
+    for find in (search_path, latest_path):
+        path = find(pair, 0, start, goal, obs, DT, deadline=horizon - 1, horizon=horizon,
+                    settings=LatticeSettings())
+        assert path is not None
+        assert _clearance(pair, path.q, sweep).min() >= limit - 1e-9
+        _assert_motion(pair, path.q, start, goal)
+
+
+def test_no_path_when_the_goal_stays_blocked(pair):
+    horizon = 200
+    goal = np.array([0.0, 10.0])
+    # the other arm rests folded (17-34 mm) forever, 3 mm from row 0's goal tip
+    e, tip = forward_kinematics(pair, np.array([[0.0, 180.0], [180.0, 180.0]]))
+    obs = Obstacles(np.repeat(e[None, 1:], horizon, 0), np.repeat(tip[None, 1:], horizon, 0),
+                    np.array([5.0]), pair.l_beta[1:], np.zeros((0, 2)), np.zeros(0))
+    assert search_path(pair, 0, np.array([0.0, 180.0]), goal, obs, DT, horizon - 1,
+                       horizon) is None

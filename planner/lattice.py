@@ -33,6 +33,8 @@ from .timing import _rest_to_rest
 
 log = logging.getLogger(__name__)
 
+#: Added to the midpoint screen's reach (mm): float32 rounding stays far below it.
+SCREEN_SLACK_MM = 1e-3
 #: Moves taken off the frontier together (their clearances tested in one call).
 BATCH = 16
 
@@ -46,7 +48,7 @@ class LatticeSettings:
     step_deg: float = 30.0
     reach: int = 2
     wait_steps: int = 15
-    max_expansions: int = 1000
+    max_expansions: int = 400
 
     def __post_init__(self) -> None:
         if not self.step_deg > 0:
@@ -120,32 +122,38 @@ class _Pieces:
         return [self.cache[k] for k in keys]
 
 
-def _near(pos: Positioners, i: int, obs: Obstacles) -> np.ndarray:
-    """(T, m) bool: neighbour arms that any pose of row i could come too close to
-    at each step (row i's arm stays within l_alpha + l_beta of its base)."""
-    d = point_segment_distance(pos.base[i], obs.elbow, obs.tip)
-    return d - (pos.l_alpha[i] + pos.l_beta[i]) < obs.limit[None]
+@dataclass(frozen=True)
+class _Screen:
+    """The neighbours' arm midpoints mid (T, m, 2) mm in float32, and reach2 (m,):
+    the squared midpoint distance under which a pair may be too close (half
+    lengths plus the limit, a little more for float32 rounding)."""
+
+    mid: np.ndarray
+    reach2: np.ndarray
+
+
+def _screen(pos: Positioners, i: int, obs: Obstacles) -> _Screen:
+    reach = obs.limit + 0.5 * (pos.l_beta[i] + obs.l_beta) + SCREEN_SLACK_MM
+    return _Screen((0.5 * (obs.elbow + obs.tip)).astype(np.float32),
+                   (reach * reach).astype(np.float32))
 
 
 def _blocked(pos: Positioners, i: int, q: np.ndarray, steps: np.ndarray, obs: Obstacles,
-             near: np.ndarray) -> np.ndarray:
-    """(S,) bool: pose q (S, 2) of row i at grid steps (S,) violates a clearance;
-    near (T, m): the neighbour arms worth testing at each step (:func:`_near`)."""
+             screen: _Screen) -> np.ndarray:
+    """(S,) bool: pose q (S, 2) of row i at grid steps (S,) violates a clearance.
+    Pairs whose arm midpoints are further apart than ``screen`` allows cannot be
+    too close (float32 test); the others get the exact segment distance."""
     a = (q[:, 0] + pos.alpha_offset[i]) * DEG
     ab = a + q[:, 1] * DEG
     elbow = pos.base[i] + pos.l_alpha[i] * np.column_stack([np.cos(a), np.sin(a)])
     tip = elbow + pos.l_beta[i] * np.column_stack([np.cos(ab), np.sin(ab)])
-    k = np.minimum(steps, len(near) - 1)
+    k = np.minimum(steps, len(screen.mid) - 1)
     bad = np.zeros(len(q), dtype=bool)
     if obs.limit.size:
-        # Midpoints further apart than the half lengths plus the limit cannot be too
-        # close; exact distances only for the rest.
-        s_idx, m_idx = np.nonzero(near[k])
-        kk = k[s_idx]
-        gap = 0.5 * (elbow[s_idx] + tip[s_idx] - obs.elbow[kk, m_idx] - obs.tip[kk, m_idx])
-        reach = obs.limit[m_idx] + 0.5 * (pos.l_beta[i] + obs.l_beta[m_idx])
-        close = np.einsum("sk,sk->s", gap, gap) < reach * reach
-        s_idx, m_idx = s_idx[close], m_idx[close]
+        mid = (0.5 * (elbow + tip)).astype(np.float32)
+        other = screen.mid[k]                                          # (S, m, 2)
+        gx, gy = mid[:, None, 0] - other[..., 0], mid[:, None, 1] - other[..., 1]
+        s_idx, m_idx = np.nonzero(gx * gx + gy * gy < screen.reach2)
         if len(s_idx):
             kk = k[s_idx]
             d = segment_distance(elbow[s_idx], tip[s_idx], obs.elbow[kk, m_idx],
@@ -177,9 +185,9 @@ def search_path(pos: Positioners, i: int, start: np.ndarray, goal: np.ndarray,
     pieces = _Pieces(pos, i, dt, limit_margin)
     # Rest on every waypoint at every step: which are clear (W, T).
     flat = grid.reshape(-1, 2)
-    near = _near(pos, i, obs)
+    screen = _screen(pos, i, obs)
     rest_ok = ~_blocked(pos, i, np.repeat(flat, horizon, axis=0),
-                        np.tile(np.arange(horizon), len(flat)), obs, near
+                        np.tile(np.arange(horizon), len(flat)), obs, screen
                         ).reshape(len(flat), horizon)
     # clear_after[t]: the goal pose stays clear from step t to the end.
     clear_after = np.flip(np.logical_and.accumulate(np.flip(rest_ok[g0[0] * n_b + g0[1]])))
@@ -240,7 +248,7 @@ def search_path(pos: Positioners, i: int, start: np.ndarray, goal: np.ndarray,
                                 for m in moves])
             steps = np.concatenate([m[4][1] + np.arange(len(m[4][4])) for m in moves])
             owner = np.repeat(np.arange(len(moves)), [len(m[4][4]) for m in moves])
-            bad = np.bincount(owner, weights=_blocked(pos, i, q, steps, obs, near),
+            bad = np.bincount(owner, weights=_blocked(pos, i, q, steps, obs, screen),
                               minlength=len(moves)) > 0
             for m, blocked in zip(moves, bad, strict=True):
                 t, _, arrive, *_ = m[4]

@@ -82,7 +82,7 @@ def test_a_sweeping_neighbour_is_avoided_or_waited_for(pair):
     assert _clearance(pair, straight, sweep).min() < limit      # the line would collide
     for find in (search_path, latest_path):
         path = find(pair, 0, start, goal, obs, DT, deadline=horizon - 1, horizon=horizon,
-                    settings=LatticeSettings())
+                    settings=LatticeSettings(max_expansions=1000))
         assert path is not None
         assert _clearance(pair, path.q, sweep).min() >= limit - 1e-9
         _assert_motion(pair, path.q, start, goal)

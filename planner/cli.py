@@ -25,7 +25,7 @@ from .completeness import DEFAULT_TOLERANCE_MM, CompletenessResult, predict
 from .fields import ATTRACTIONS, FIELDS, REPULSIONS, FieldSettings
 from .errors import PlannerError
 from .generate import PRESETS, GenerateSettings, generate
-from .export import read_commands
+from .export import FORMAT_FILES, FORMATS, export_table, read_commands
 from .plan import PlanSettings, PlanStatus, plan, write_plan
 from .rollout import CONTROLS, RolloutSettings, build_rollout, rollout_report, run_rollout
 from .scenario import Scenario, load_scenario, write_scenario
@@ -118,6 +118,21 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("--out", required=True, help="output folder")
     pl.add_argument("--dt", type=float, default=TimingSettings.dt_s,
                     help=f"knot spacing, s (default {TimingSettings.dt_s})")
+    pl.add_argument("--format", choices=FORMATS, action="append", default=[],
+                    help="also write the table in this format (repeatable): jaeger -> "
+                    "DIR/trajectory.json (SDSS-V: id -> {alpha, beta: [[deg, t_s], ...]})")
+
+    ex = sub.add_parser("export", parents=[common], help="convert a plan's command table",
+                        description="Write the verified command table of PLAN_DIR "
+                        "(PLAN_DIR/commands.csv) in another format: csv (the interchange "
+                        "table) or jaeger (the SDSS-V trajectory document: each positioner "
+                        "id -> {\"alpha\": [[deg, t_s], ...], \"beta\": [...]}). The knots "
+                        "are written exactly; the motion is the table's.",
+                        epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ex.add_argument("plan_dir", metavar="PLAN_DIR", help="folder written by planner plan")
+    ex.add_argument("--format", choices=FORMATS, required=True, help="output format")
+    ex.add_argument("-o", "--output", required=True, help="file to write")
+    ex.set_defaults(run=_run_export)
 
     ve = _scenario_command(sub, common, "verify", "verify a command table",
                            "Check a command table as the motors would run it (linear "
@@ -321,6 +336,8 @@ def _run_plan(args: argparse.Namespace) -> int:
         return EXIT_NO_PLAN
     out = Path(args.out)
     write_plan(result, scenario, out)
+    for fmt in args.format:
+        export_table(result.table, fmt, out / FORMAT_FILES[fmt])
     if args.json:
         print(json.dumps(report, indent=2))
     elif not args.quiet:
@@ -374,6 +391,15 @@ def _batch_progress(enabled: bool):
             bar.update(task, total=p.total, completed=p.done,
                        description=f"running {p.running}, failed {p.failed}")
         yield update
+
+
+def _run_export(args: argparse.Namespace) -> int:
+    table = read_commands(Path(args.plan_dir) / "commands.csv")
+    export_table(table, args.format, args.output)
+    if not args.quiet:
+        print(f"{args.plan_dir}: {table.n} positioners, {int(table.knot_counts.sum())} knots, "
+              f"makespan {table.makespan_s:.3f} s -> {args.output} ({args.format})")
+    return EXIT_OK
 
 
 def _run_verify(args: argparse.Namespace) -> int:

@@ -455,7 +455,8 @@ def _lattice_moves(fld: _Field, state: _State, start: np.ndarray, goal: np.ndarr
     partner (longest move first) gets one clear of everybody; then, for pairs
     still in conflict, the pair and the positioners around it re-planned one
     after another (those not yet re-planned count as resting on their starts), in
-    two orders (longest move first, and the reverse). A move is kept only if every search in it succeeds. Repeated
+    two orders (longest move first, and the reverse), and in time's mirror image
+    (latest departures; those not yet re-planned rest on their goals). A move is kept only if every search in it succeeds. Repeated
     while conflicts go away. Returns the searches run."""
     searches = [0]
     failed: set = set()     # searches that found nothing, by what they saw
@@ -464,17 +465,18 @@ def _lattice_moves(fld: _Field, state: _State, start: np.ndarray, goal: np.ndarr
     def search(i: int, skip: np.ndarray = none, resting: np.ndarray = none,
                latest: bool = False) -> bool:
         """Row i's lattice path, ignoring rows ``skip``; rows ``resting`` count as
-        resting on their starts throughout; ``latest``: the one that leaves last
-        (else the one that arrives first)."""
+        resting throughout on their starts (on their goals if ``latest``);
+        ``latest``: the path that leaves last (else the one that arrives first)."""
         nb = fld.neighbours(i)[0]
         key = (i, tuple(skip), tuple(resting), latest,
                hash(state.q[:, nb[~np.isin(nb, skip)]].tobytes()))
         if key in failed:
             return False
         searches[0] += 1
+        obs = _obstacles(fld, state, i, skip, resting, goal if latest else start)
         path = (latest_path if latest else search_path)(
-            fld.pos, i, start[i], goal[i], _obstacles(fld, state, i, skip, resting, start),
-            settings.dt_s, deadline, len(state.q), settings.lattice, settings.limit_margin)
+            fld.pos, i, start[i], goal[i], obs, settings.dt_s, deadline, len(state.q),
+            settings.lattice, settings.limit_margin)
         if path is None:
             failed.add(key)
             return False
@@ -515,9 +517,10 @@ def _lattice_moves(fld: _Field, state: _State, start: np.ndarray, goal: np.ndarr
                 continue
             members = _cluster(fld, int(a), int(b))
             longest = members[np.argsort(-min_steps[members], kind="stable")]
-            for order in (longest, longest[::-1]):
-                if attempt(members, lambda order=order: (
-                        search(int(j), resting=order[k + 1:]) for k, j in enumerate(order))):
+            for order, late in ((longest, False), (longest[::-1], False), (longest, True)):
+                if attempt(members, lambda order=order, late=late: (
+                        search(int(j), resting=order[k + 1:], latest=late)
+                        for k, j in enumerate(order))):
                     break
         if int(state.count.sum()) in (0, before):
             break
@@ -525,10 +528,10 @@ def _lattice_moves(fld: _Field, state: _State, start: np.ndarray, goal: np.ndarr
 
 
 def _obstacles(fld: _Field, state: _State, i: int, skip: np.ndarray, resting: np.ndarray,
-               start: np.ndarray) -> Obstacles:
+               rest_pose: np.ndarray) -> Obstacles:
     """Row i's neighbours' arms (but those of rows ``skip``) as they are now, and
     fiducials, with the clearance each needs (the same tests as the search's
-    conflicts); rows ``resting`` instead rest on their starts throughout."""
+    conflicts); rows ``resting`` instead rest on ``rest_pose`` (N, 2) throughout."""
     pos = fld.pos
     nb, pid = fld.neighbours(i)
     keep = ~np.isin(nb, skip)
@@ -536,7 +539,7 @@ def _obstacles(fld: _Field, state: _State, i: int, skip: np.ndarray, resting: np
     elbow, tip = state.elbow[:, nb], state.tip[:, nb]
     cols = np.flatnonzero(np.isin(nb, resting))
     if len(cols):
-        e0, t0 = forward_kinematics(pos.subset(nb[cols]), start[nb[cols]])
+        e0, t0 = forward_kinematics(pos.subset(nb[cols]), rest_pose[nb[cols]])
         elbow, tip = elbow.copy(), tip.copy()
         elbow[:, cols], tip[:, cols] = e0[None], t0[None]
     mine = np.flatnonzero(fld.fid_pairs[:, 0] == i) if len(fld.fid_pairs) else np.zeros(0, int)

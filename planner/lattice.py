@@ -183,15 +183,20 @@ def search_path(pos: Positioners, i: int, start: np.ndarray, goal: np.ndarray,
     s0, g0 = (tuple(int(np.argmin(np.abs(axes[j] - p[j]))) for j in range(2))
               for p in (start, goal))
     pieces = _Pieces(pos, i, dt, limit_margin)
-    # Rest on every waypoint at every step: which are clear (W, T).
     flat = grid.reshape(-1, 2)
     screen = _screen(pos, i, obs)
-    rest_ok = ~_blocked(pos, i, np.repeat(flat, horizon, axis=0),
-                        np.tile(np.arange(horizon), len(flat)), obs, screen
-                        ).reshape(len(flat), horizon)
+    every_step = np.arange(horizon)
+    rest: dict[tuple[int, int], np.ndarray] = {}    # waypoint -> clear at each step (T,)
+
+    def rest_ok(w: tuple[int, int]) -> np.ndarray:
+        if w not in rest:
+            rest[w] = ~_blocked(pos, i, np.repeat(grid[w][None], horizon, axis=0), every_step,
+                                obs, screen)
+        return rest[w]
+
     # clear_after[t]: the goal pose stays clear from step t to the end.
-    clear_after = np.flip(np.logical_and.accumulate(np.flip(rest_ok[g0[0] * n_b + g0[1]])))
-    if not rest_ok[s0[0] * n_b + s0[1], 0] or not clear_after[:deadline + 1].any():
+    clear_after = np.flip(np.logical_and.accumulate(np.flip(rest_ok(g0))))
+    if not rest_ok(s0)[0] or not clear_after[:deadline + 1].any():
         return None     # blocked at the start, or the goal is not clear from any time
     to_goal = np.array([d for _, d in pieces.get(flat - goal)]).reshape(grid.shape[:2])
     heuristic = np.ceil(to_goal / (dt * w_steps) - 1e-9)
@@ -200,8 +205,7 @@ def search_path(pos: Positioners, i: int, start: np.ndarray, goal: np.ndarray,
 
     def clear(w: tuple[int, int], k0: int, k1: int) -> bool:
         """Resting on w is clear from step k0 to k1."""
-        return bool(rest_ok[w[0] * n_b + w[1], min(k0, horizon - 1):min(k1, horizon - 1) + 1]
-                    .all())
+        return bool(rest_ok(w)[min(k0, horizon - 1):min(k1, horizon - 1) + 1].all())
 
     # Lazy A*: a move is tested only when it comes off the frontier (BATCH at a time,
     # in one clearance test); states are (waypoint, time unit), closed on arrival.

@@ -18,7 +18,8 @@ batches leave only finished field folders (temporary folders are removed at
 the next start).
 
 Dask is an optional dependency (``pip install 'fiberpos-planner[batch]'``);
-nothing else in the planner imports it.
+nothing else in the planner imports it. Fields run in parallel, one process
+each; a field's own schedule then uses no worker processes of its own.
 """
 from __future__ import annotations
 
@@ -302,7 +303,8 @@ def _run_on_cluster(todo, out, settings, since, outcomes, result, on_progress) -
     token = uuid.uuid4().hex[:8]
     futures: dict = {}
     try:
-        futures = {client.submit(plan_field, str(p), str(out), settings.plan, since,
+        one = replace(settings.plan, schedule=replace(settings.plan.schedule, workers=1))
+        futures = {client.submit(plan_field, str(p), str(out), one, since,
                                  key=f"plan-{field_name(p)}-{token}",
                                  retries=settings.retries, pure=False): field_name(p)
                    for p in todo}

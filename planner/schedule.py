@@ -86,6 +86,8 @@ CLUSTER_SIZE, CLUSTER_ORDERS = 6, 8
 FIRST_LOOK = 12
 #: Pieces that can run at once in one motion.
 SLOTS = 4
+#: Positioners in conflict from which lattice searches run in worker processes.
+PARALLEL_MIN = 8
 #: Rounds of lattice searches over the positioners still in conflict, at most.
 LATTICE_ROUNDS = 3
 #: Cost of a fiducial conflict, in conflicting neighbours (a fiducial cannot move).
@@ -100,7 +102,9 @@ class ScheduleSettings:
     multiples of the lower bound, tried in order; sweeps: iterations per stage per
     conflicted positioner; noise: chance of a random pick among non-worse motions;
     seed; limit_margin: fraction of the motor limits used; lattice: settings of
-    the lattice search for positioners the families leave in conflict."""
+    the lattice search for positioners the families leave in conflict; workers:
+    processes that run lattice searches of positioners that are not neighbours
+    at once (1: none started)."""
 
     dt_s: float = 0.1
     margin_mm: float = 0.1
@@ -112,6 +116,7 @@ class ScheduleSettings:
     seed: int = 0
     limit_margin: float = 0.995
     lattice: LatticeSettings = field(default_factory=LatticeSettings)
+    workers: int = 2
 
     def __post_init__(self) -> None:
         for name in ("dt_s", "delay_step_s", "limit_margin"):
@@ -122,6 +127,8 @@ class ScheduleSettings:
         if not self.stretch or any(s < 1.0 for s in self.stretch) or \
                 list(self.stretch) != sorted(self.stretch):
             raise SettingsError("stretch", self.stretch, "must be increasing factors >= 1")
+        if self.workers < 1:
+            raise SettingsError("workers", self.workers, "must be >= 1")
         if self.max_delays < 1 or self.sweeps < 1:
             raise SettingsError("max_delays/sweeps", (self.max_delays, self.sweeps),
                                 "must be >= 1")
@@ -396,24 +403,30 @@ def schedule(pos: Positioners, graph: NeighbourGraph, fiducials: Fiducials,
     first = int(prof.steps[LINE].max(initial=0))
     state = _initial_state(pos, fld, prof, start, goal, first + 1)
     iterations, stretch = 0, st_.stretch[0]
-    for stretch in st_.stretch:
-        deadline = max(first, int(np.ceil(stretch * lower_bound_s / dt - 1e-9)))
-        state.grow(deadline + 1)
-        if stretch == st_.stretch[0]:
-            _prioritised(fld, prof, state, start, deadline, st_, rng)
-            log.debug("after the prioritised pass: %d pairs in conflict", state.conflict.sum())
-        iterations += _single_moves(fld, prof, state, start, deadline, st_, rng)
-        log.debug("deadline x%.2f: %d pairs after single moves (%d moves)", stretch,
-                  state.conflict.sum(), iterations)
-        iterations += _lattice_moves(fld, state, start, goal, deadline, st_, prof.steps[LINE])
-        log.debug("deadline x%.2f: %d pairs after lattice moves", stretch,
-                  state.conflict.sum())
-        if (state.count > 0).any():
-            iterations += _pair_moves(fld, prof, state, start, deadline, st_, rng)
-            log.debug("deadline x%.2f: %d pairs after pair moves", stretch,
+    pool = _Pool(st_.workers)
+    try:
+        for stretch in st_.stretch:
+            deadline = max(first, int(np.ceil(stretch * lower_bound_s / dt - 1e-9)))
+            state.grow(deadline + 1)
+            if stretch == st_.stretch[0]:
+                _prioritised(fld, prof, state, start, deadline, st_, rng)
+                log.debug("after the prioritised pass: %d pairs in conflict",
+                          state.conflict.sum())
+            iterations += _single_moves(fld, prof, state, start, deadline, st_, rng)
+            log.debug("deadline x%.2f: %d pairs after single moves (%d moves)", stretch,
+                      state.conflict.sum(), iterations)
+            iterations += _lattice_moves(fld, state, start, goal, deadline, st_, prof.steps[LINE],
+                                         pool)
+            log.debug("deadline x%.2f: %d pairs after lattice moves", stretch,
                       state.conflict.sum())
-        if not (state.count > 0).any():
-            break
+            if (state.count > 0).any():
+                iterations += _pair_moves(fld, prof, state, start, deadline, st_, rng)
+                log.debug("deadline x%.2f: %d pairs after pair moves", stretch,
+                          state.conflict.sum())
+            if not (state.count > 0).any():
+                break
+    finally:
+        pool.close()
     return _result(state, fld, goal, dt, stretch, iterations)
 
 
@@ -448,7 +461,8 @@ def _single_moves(fld: _Field, prof: Profiles, state: _State, start: np.ndarray,
 
 
 def _lattice_moves(fld: _Field, state: _State, start: np.ndarray, goal: np.ndarray,
-                   deadline: int, settings: ScheduleSettings, min_steps: np.ndarray) -> int:
+                   deadline: int, settings: ScheduleSettings, min_steps: np.ndarray,
+                   pool: _Pool) -> int:
     """Lattice paths (:mod:`planner.lattice`) for positioners in conflict, most
     conflicts first: each alone, clear of all its neighbours as they are now;
     where that fails, one that ignores its conflict partners, after which each
@@ -456,8 +470,10 @@ def _lattice_moves(fld: _Field, state: _State, start: np.ndarray, goal: np.ndarr
     still in conflict, the pair and the positioners around it re-planned one
     after another (those not yet re-planned count as resting on their starts), in
     two orders (longest move first, and the reverse), and in time's mirror image
-    (latest departures; those not yet re-planned rest on their goals). A move is kept only if every search in it succeeds. Repeated
-    while conflicts go away. Returns the searches run."""
+    (latest departures; those not yet re-planned rest on their goals). A move is
+    kept only if every search in it succeeds. Repeated while conflicts go away.
+    With a pool, positioners alone that are not neighbours are searched at once
+    first. Returns the searches run."""
     searches = [0]
     failed: set = set()     # searches that found nothing, by what they saw
     none = np.zeros(0, dtype=np.int64)
@@ -467,9 +483,7 @@ def _lattice_moves(fld: _Field, state: _State, start: np.ndarray, goal: np.ndarr
         """Row i's lattice path, ignoring rows ``skip``; rows ``resting`` count as
         resting throughout on their starts (on their goals if ``latest``);
         ``latest``: the path that leaves last (else the one that arrives first)."""
-        nb = fld.neighbours(i)[0]
-        key = (i, tuple(skip), tuple(resting), latest,
-               hash(state.q[:, nb[~np.isin(nb, skip)]].tobytes()))
+        key = _search_key(fld, state, i, skip, resting, latest)
         if key in failed:
             return False
         searches[0] += 1
@@ -480,13 +494,49 @@ def _lattice_moves(fld: _Field, state: _State, start: np.ndarray, goal: np.ndarr
         if path is None:
             failed.add(key)
             return False
+        take(i, path)
+        return True
+
+    def take(i: int, path) -> None:
         nb, pid = fld.neighbours(i)
         elbow, tip = forward_kinematics(fld.pos.subset(np.array([i])), path.q[:, None])
         hit, fid = _candidate_conflicts(fld, state, i, elbow[None, :, 0], tip[None, :, 0],
                                         nb, pid)
         _apply(state, i, _Pick(path.q, elbow[:, 0], tip[:, 0], hit[0], int(fid[0]),
                                LATTICE, path.end_s), nb, pid)
-        return True
+
+    def alone_in_parallel() -> None:
+        """Each positioner in conflict alone (earliest arrival, else latest
+        departure), positioners that are not neighbours searched at once."""
+        tried: set = set()
+        while True:
+            conflicted = np.flatnonzero(state.count > 0)
+            todo = [int(i) for i in conflicted[np.argsort(-state.count[conflicted],
+                                                          kind="stable")]
+                    if int(i) not in tried]
+            batch, taken = [], np.zeros(fld.pos.n, dtype=bool)
+            for i in todo:      # a greedy independent set, in order
+                if not taken[i]:
+                    batch.append(i)
+                    taken[i] = True
+                    taken[fld.neighbours(i)[0]] = True
+            if not batch:
+                return
+            tried.update(batch)
+            keys = {i: [_search_key(fld, state, i, none, none, late) for late in (False, True)]
+                    for i in batch}
+            jobs = [(i, pool.submit(_alone_job, fld.pos.subset(np.array([i])), start[i],
+                                    goal[i], _obstacles(fld, state, i, none, none, start),
+                                    _obstacles(fld, state, i, none, none, goal),
+                                    settings.dt_s, deadline, len(state.q), settings.lattice,
+                                    settings.limit_margin))
+                    for i in batch if keys[i][1] not in failed]
+            for i, job in jobs:
+                path, tries = job.result()
+                searches[0] += tries
+                failed.update(keys[i][:tries] if path is None else keys[i][:tries - 1])
+                if path is not None:
+                    take(i, path)
 
     def attempt(rows: np.ndarray, searches_of) -> bool:
         snap = _snapshot(state, rows)
@@ -497,6 +547,8 @@ def _lattice_moves(fld: _Field, state: _State, start: np.ndarray, goal: np.ndarr
 
     for _ in range(LATTICE_ROUNDS):
         before = int(state.count.sum())
+        if pool.parallel(int((state.count > 0).sum())):
+            alone_in_parallel()
         for alone in (True, False):
             conflicted = np.flatnonzero(state.count > 0)
             for i in conflicted[np.argsort(-state.count[conflicted], kind="stable")]:
@@ -525,6 +577,54 @@ def _lattice_moves(fld: _Field, state: _State, start: np.ndarray, goal: np.ndarr
         if int(state.count.sum()) in (0, before):
             break
     return searches[0]
+
+
+def _search_key(fld: _Field, state: _State, i: int, skip: np.ndarray, resting: np.ndarray,
+                latest: bool) -> tuple:
+    """What a lattice search for row i sees (to skip one that failed before)."""
+    nb = fld.neighbours(i)[0]
+    return (i, tuple(skip), tuple(resting), latest,
+            hash(state.q[:, nb[~np.isin(nb, skip)]].tobytes()))
+
+
+def _alone_job(pos: Positioners, start: np.ndarray, goal: np.ndarray, obs: Obstacles,
+               obs_late: Obstacles, dt: float, deadline: int, horizon: int,
+               lattice: LatticeSettings, limit_margin: float):
+    """(path or None, searches run): the earliest arrival of the one positioner in
+    ``pos``, else its latest departure (runs in a worker process)."""
+    path = search_path(pos, 0, start, goal, obs, dt, deadline, horizon, lattice, limit_margin)
+    if path is not None:
+        return path, 1
+    return latest_path(pos, 0, start, goal, obs_late, dt, deadline, horizon, lattice,
+                       limit_margin), 2
+
+
+class _Pool:
+    """Worker processes for lattice searches, started when first worth it (at least
+    PARALLEL_MIN positioners in conflict) and only with ``workers`` > 1."""
+
+    def __init__(self, workers: int) -> None:
+        import multiprocessing
+
+        # A daemonic process (a Dask worker, say) may not start children.
+        self.workers = 1 if multiprocessing.current_process().daemon else workers
+        self.executor = None
+
+    def parallel(self, conflicted: int) -> bool:
+        return self.workers > 1 and conflicted >= PARALLEL_MIN
+
+    def submit(self, fn, *args):
+        if self.executor is None:
+            import concurrent.futures
+            import multiprocessing
+
+            self.executor = concurrent.futures.ProcessPoolExecutor(
+                self.workers, mp_context=multiprocessing.get_context("fork"))
+        return self.executor.submit(fn, *args)
+
+    def close(self) -> None:
+        if self.executor is not None:
+            self.executor.shutdown()
 
 
 def _obstacles(fld: _Field, state: _State, i: int, skip: np.ndarray, resting: np.ndarray,

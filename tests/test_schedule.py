@@ -2,6 +2,8 @@
 the deadline; the search removes the conflicts of small fields; plans verify."""
 from __future__ import annotations
 
+import sys
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -109,3 +111,21 @@ def test_generated_fields_plan_complete_and_verified(preset, seed):
     assert r.status is PlanStatus.COMPLETE, [a.detail for a in r.attempts]
     assert verify(s, r.table).ok
     assert r.makespan_s <= 1.5 * r.lower_bound_s
+
+
+def test_lattice_searches_in_worker_processes_are_deterministic(monkeypatch):
+    """Searches of positioners that are not neighbours run in two processes; the
+    picks do not depend on which finishes first."""
+    mod = sys.modules["planner.schedule"]   # (planner.schedule is also the function)
+    calls = []
+    submit = mod._Pool.submit
+    monkeypatch.setattr(mod._Pool, "submit", lambda self, *a: calls.append(1) or submit(self, *a))
+    s = generate(GenerateSettings("sdss5", 120, seed=1))
+    g = neighbour_graph(s.positioners, s.fiducials)
+    goal, _ = resolve_goals(s, check(s, g), g)
+    bound = lower_bound_s(s.positioners, s.start, goal)
+    runs = [schedule(s.positioners, g, s.fiducials, s.start, goal, bound,
+                     ScheduleSettings(workers=2)) for _ in range(2)]
+    assert calls, "no search ran in a worker process"
+    np.testing.assert_array_equal(runs[0].q, runs[1].q)
+    np.testing.assert_array_equal(runs[0].family, runs[1].family)

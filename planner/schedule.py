@@ -25,8 +25,8 @@ The search (:func:`schedule`), per deadline:
    a path of any shape through a coarse space-time lattice, clear of all its
    neighbours as they are now (earliest arrival, else latest departure); else
    it ignores its conflict partners and they re-plan around it (they arrive
-   first or leave last); else the pair and the positioners around it are
-   re-planned one after another;
+   first or leave last); else the pair and the neighbours whose motions cross
+   its start or goal poses are re-planned one after another;
 4. if conflicts remain, pair moves (two re-picked from their families jointly)
    and cluster moves (six re-picked in turn, in a few orders).
 
@@ -467,9 +467,10 @@ def _lattice_moves(fld: _Field, state: _State, start: np.ndarray, goal: np.ndarr
     conflicts first: each alone, clear of all its neighbours as they are now;
     where that fails, one that ignores its conflict partners, after which each
     partner (longest move first) gets one clear of everybody; then, for pairs
-    still in conflict, the pair and the positioners around it re-planned one
-    after another (those not yet re-planned count as resting on their starts), in
-    two orders (longest move first, and the reverse), and in time's mirror image
+    still in conflict, the pair and the neighbours whose motions cross its start
+    or goal poses (up to CLUSTER_SIZE) re-planned one after another (those not
+    yet re-planned count as resting on their starts), in two orders (longest
+    move first, and the reverse), and in time's mirror image
     (latest departures; those not yet re-planned rest on their goals). A move is
     kept only if every search in it succeeds. Repeated while conflicts go away.
     With a pool, positioners alone that are not neighbours are searched at once
@@ -567,7 +568,7 @@ def _lattice_moves(fld: _Field, state: _State, start: np.ndarray, goal: np.ndarr
         for a, b in fld.pairs[state.conflict]:
             if not state.conflict[_pair_index(fld, int(a), int(b))]:
                 continue
-            members = _cluster(fld, int(a), int(b))
+            members = _blockers(fld, state, np.array([a, b]), start, goal)
             longest = members[np.argsort(-min_steps[members], kind="stable")]
             for order, late in ((longest, False), (longest[::-1], False), (longest, True)):
                 if attempt(members, lambda order=order, late=late: (
@@ -824,6 +825,25 @@ def _cluster_move(fld: _Field, prof: Profiles, state: _State, a: int, b: int,
         _restore(state, before)
     _restore(state, best[1])
     return best[0] == 0
+
+
+def _blockers(fld: _Field, state: _State, rows: np.ndarray, start: np.ndarray,
+              goal: np.ndarray) -> np.ndarray:
+    """``rows`` and the neighbours whose current motions cross their start or goal
+    poses (nearest first), CLUSTER_SIZE in all: who is in the way of what."""
+    pos = fld.pos
+    found = []
+    for i in rows:
+        nb, pid = fld.neighbours(int(i))
+        limit = fld.need[pid] + pos.buffer[i] + pos.buffer[nb]
+        e, t = forward_kinematics(pos.subset(np.array([i])), np.stack([start[i], goal[i]]))
+        d = segment_distance(e[None], t[None], state.elbow[:, nb, None], state.tip[:, nb, None])
+        found.append(nb[(d < limit[None, :, None]).any(axis=(0, 2))])
+    others = np.setdiff1d(np.concatenate(found), rows)
+    centre = pos.base[rows].mean(axis=0)
+    others = others[np.argsort(np.linalg.norm(pos.base[others] - centre, axis=1),
+                               kind="stable")][:max(CLUSTER_SIZE - len(rows), 0)]
+    return np.concatenate([rows, others]).astype(np.int64)
 
 
 def _cluster(fld: _Field, a: int, b: int) -> np.ndarray:

@@ -13,8 +13,9 @@ Stages (each timed in the result):
    motions (:mod:`planner.schedule`) whose remaining conflicts are removed by
    SCP refinement in time windows (:func:`planner.refine.refine_windows`),
    after which only the intervals that break a limit get longer;
-   ``scheduled-slack``, the same with deadlines of 1.5, 2 and 3 times the
-   bound (more room to wait; tried after ``refined-blend``). On fields
+   ``scheduled-slack``, the same with deadlines going on from 1.2 to 1.35,
+   1.5, 2 and 3 times the bound (only positioners still in conflict use the
+   extra time; tried after ``refined-blend``). On fields
    of at most ``whole_field_max`` positioners,
    whole-field SCP from three warm starts (half CAPF rollout and half straight
    lines, the rollout, the straight lines);
@@ -398,8 +399,9 @@ def _scheduled_once(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarray,
     return table_from_grid(pos.ids, times, res.q), detail + "; knots retimed"
 
 
-#: Deadlines (x the lower bound) of the schedule's second try.
-RETRY_STRETCH = (1.5, 2.0, 3.0)
+#: Deadlines (x the lower bound) of the schedule's second try: the first try's,
+#: then longer ones for the positioners still in conflict.
+RETRY_STRETCH = (1.0, 1.1, 1.2, 1.35, 1.5, 2.0, 3.0)
 #: Knots each side of a collision that its refinement window spans.
 WINDOW_PAD = 40
 

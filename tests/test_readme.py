@@ -15,3 +15,4 @@ def test_readme_python_example_runs(tmp_path, monkeypatch):
     exec(compile(code, "README.md", "exec"), {})
     assert (tmp_path / "moons-500.json").exists()
     assert (tmp_path / "commands.csv").exists()
+    assert (tmp_path / "trajectory.json").exists()

@@ -22,6 +22,7 @@ import heapq
 import itertools
 import logging
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from ruckig import Synchronization
@@ -64,8 +65,8 @@ class Obstacles:
     """What one positioner keeps clear of, on the grid: neighbours' beta arms
     elbow, tip (T, m, 2) mm (after the last row they rest as there), with the
     segment distance each needs, limit (m,) mm, and their beta lengths l_beta (m,)
-    mm; fiducial centres fid_xy (f, 2) mm
-    with the point-segment distance each needs, fid_limit (f,) mm."""
+    mm; fiducial centres fid_xy (f, 2) mm with the point-segment distance each
+    needs, fid_limit (f,) mm."""
 
     elbow: np.ndarray
     tip: np.ndarray
@@ -85,6 +86,24 @@ class LatticePath:
     end_s: float
     pieces: int
     expansions: int
+
+
+class _Piece(NamedTuple):
+    """A rest-to-rest piece from pose ``origin`` to pose ``end`` (2,) deg, waypoint
+    ``target``: from grid step k0 to arrive, path parameter ``prof`` at the grid
+    steps between, exact duration (s)."""
+
+    target: tuple[int, int]
+    k0: int
+    arrive: int
+    origin: np.ndarray
+    end: np.ndarray
+    prof: np.ndarray
+    duration: float
+
+    def samples(self) -> np.ndarray:
+        """(arrive - k0 + 1, 2) deg at the grid steps k0..arrive."""
+        return self.origin[None] + self.prof[:, None] * (self.end - self.origin)[None]
 
 
 def lattice_values(lo: float, hi: float, step: float, extra: tuple[float, ...]) -> np.ndarray:
@@ -209,6 +228,7 @@ def search_path(pos: Positioners, i: int, start: np.ndarray, goal: np.ndarray,
 
     # Lazy A*: a move is tested only when it comes off the frontier (BATCH at a time,
     # in one clearance test); states are (waypoint, time unit), closed on arrival.
+    # Frontier entries: (f, tie, state, previous state, piece or None for a wait).
     parent: dict = {}       # state -> (previous state, piece or None); None at the start
     counter = itertools.count()
     frontier: list = []
@@ -225,7 +245,7 @@ def search_path(pos: Positioners, i: int, start: np.ndarray, goal: np.ndarray,
                           if 0 <= w[0] + da < len(axes[0]) and 0 <= w[1] + db < n_b}
                          | {g0} - {w})
         deltas = np.array([grid[t] - grid[w] for t in targets])
-        for t, d, (prof, duration) in zip(targets, deltas, pieces.get(deltas), strict=True):
+        for t, (prof, duration) in zip(targets, pieces.get(deltas), strict=True):
             arrive = k0 + len(prof) - 1
             if arrive > deadline:
                 continue
@@ -233,8 +253,9 @@ def search_path(pos: Positioners, i: int, start: np.ndarray, goal: np.ndarray,
             done = t == g0 and clear_after[min(arrive, horizon - 1)]
             nxt = (t, c1, "done") if done else (t, c1)
             if nxt not in parent:
+                piece = _Piece(t, k0, arrive, grid[w], grid[t], prof, duration)
                 heapq.heappush(frontier, (c1 + (0 if done else heuristic[t]), next(counter),
-                                          nxt, state, (t, k0, arrive, d, prof, duration)))
+                                          nxt, state, piece))
 
     parent[(s0, 0)] = None
     push((s0, 0), s0, 0)
@@ -245,29 +266,26 @@ def search_path(pos: Positioners, i: int, start: np.ndarray, goal: np.ndarray,
             item = heapq.heappop(frontier)
             if item[2] not in parent:
                 batch.append(item)
-        moves = [m for m in batch if m[4] is not None]
-        ok = dict.fromkeys(map(id, batch), True)
-        if moves:
-            q = np.concatenate([grid[m[3][0]][None] + m[4][4][:, None] * m[4][3][None]
-                                for m in moves])
-            steps = np.concatenate([m[4][1] + np.arange(len(m[4][4])) for m in moves])
-            owner = np.repeat(np.arange(len(moves)), [len(m[4][4]) for m in moves])
+        ok = [True] * len(batch)
+        moving = [k for k, item in enumerate(batch) if item[4] is not None]
+        if moving:
+            tested = [batch[k][4] for k in moving]
+            q = np.concatenate([p.samples() for p in tested])
+            steps = np.concatenate([p.k0 + np.arange(len(p.prof)) for p in tested])
+            owner = np.repeat(np.arange(len(tested)), [len(p.prof) for p in tested])
             bad = np.bincount(owner, weights=_blocked(pos, i, q, steps, obs, screen),
-                              minlength=len(moves)) > 0
-            for m, blocked in zip(moves, bad, strict=True):
-                t, _, arrive, *_ = m[4]
-                ok[id(m)] = not blocked and (len(m[2]) == 3 or clear(t, arrive,
-                                                                     m[2][1] * w_steps))
-        for item in batch:     # in frontier order
+                              minlength=len(tested)) > 0
+            for k, p, blocked in zip(moving, tested, bad, strict=True):
+                nxt = batch[k][2]
+                ok[k] = not blocked and (len(nxt) == 3 or clear(p.target, p.arrive,
+                                                                nxt[1] * w_steps))
+        for item, good in zip(batch, ok, strict=True):     # in frontier order
             state = item[2]
-            if not ok[id(item)] or state in parent:
+            if not good or state in parent:
                 continue
-            move = item[4]
-            parent[state] = (item[3], None if move is None else
-                             (move[0], move[1], move[2], move[5]))
+            parent[state] = (item[3], item[4])
             if len(state) == 3:
-                return _path(parent, state, grid, start, goal, pieces, horizon, dt,
-                             expansions)
+                return _path(parent, state, start, goal, horizon, dt, expansions)
             expansions += 1
             push(state, state[0], state[1])
     log.debug("row %d: no lattice path (%d expansions, %d states reached)", i, expansions,
@@ -275,28 +293,23 @@ def search_path(pos: Positioners, i: int, start: np.ndarray, goal: np.ndarray,
     return None
 
 
-def _path(parent: dict, end, grid: np.ndarray, start: np.ndarray, goal: np.ndarray,
-          pieces: _Pieces, horizon: int, dt: float, expansions: int) -> LatticePath:
+def _path(parent: dict, end, start: np.ndarray, goal: np.ndarray, horizon: int, dt: float,
+          expansions: int) -> LatticePath:
     """Samples (T, 2) of the chain of pieces that ends at state ``end``."""
     chain = []
     node = end
     while parent[node] is not None:
-        prev, move = parent[node]
-        if move is not None:
-            chain.append((prev[0], move))
-        node = prev
+        node, piece = parent[node]
+        if piece is not None:
+            chain.append(piece)
     chain.reverse()
     q = np.repeat(np.asarray(start, float)[None], horizon, axis=0)
-    end_s = 0.0
-    start_s = chain[0][1][1] * dt if chain else 0.0
-    for w, (t, k0, arrive, duration) in chain:
-        a, b = grid[w], grid[t]
-        prof, _ = pieces.get((b - a)[None])[0]
-        seg = a[None] + prof[:, None] * (b - a)[None]
-        q[k0:arrive + 1] = seg[:max(0, min(arrive + 1, horizon) - k0)]
-        q[arrive + 1:] = b
-        end_s = k0 * dt + duration
+    for piece in chain:
+        q[piece.k0:piece.arrive + 1] = piece.samples()
+        q[piece.arrive + 1:] = piece.end
     q[-1] = goal
+    start_s = chain[0].k0 * dt if chain else 0.0
+    end_s = chain[-1].k0 * dt + chain[-1].duration if chain else 0.0
     return LatticePath(q, start_s, end_s, len(chain), expansions)
 
 

@@ -41,6 +41,8 @@ so the table holds the motor limits by construction.
 from __future__ import annotations
 
 import logging
+import multiprocessing
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -342,6 +344,11 @@ class _Field:
         sl = slice(self.indptr[i], self.indptr[i + 1])
         return self.other[sl], self.pair_id[sl]
 
+    def fiducials_of(self, i: int) -> np.ndarray:
+        """Rows of ``fid_pairs`` that involve positioner row i."""
+        return np.flatnonzero(self.fid_pairs[:, 0] == i) if len(self.fid_pairs) \
+            else np.zeros(0, dtype=np.int64)
+
 
 def _field(pos: Positioners, graph: NeighbourGraph, fiducials: Fiducials, start: np.ndarray,
            goal: np.ndarray, margin: float) -> _Field:
@@ -382,8 +389,7 @@ def _candidate_conflicts(fld: _Field, st: _State, i: int, elbow: np.ndarray, tip
                   np.moveaxis(st.tip[:, nb], 0, 1), 0.5 * (pos.l_beta[i] + pos.l_beta[nb]),
                   fld.need[pid] + pos.buffer[i] + pos.buffer[nb])
     fid_hits = np.zeros(len(elbow), dtype=np.int64)
-    mine = np.flatnonzero(fld.fid_pairs[:, 0] == i) if len(fld.fid_pairs) else []
-    for p in mine:
+    for p in fld.fiducials_of(i):
         f = fld.fid_pairs[p, 1]
         d = point_segment_distance(fld.fiducials.xy[f], elbow, tip)
         fid_hits += (d - pos.buffer[i] - fld.fiducials.radius[f] < fld.fid_need[p]).any(axis=1)
@@ -511,10 +517,7 @@ def _lattice_moves(fld: _Field, state: _State, start: np.ndarray, goal: np.ndarr
         departure), positioners that are not neighbours searched at once."""
         tried: set = set()
         while True:
-            conflicted = np.flatnonzero(state.count > 0)
-            todo = [int(i) for i in conflicted[np.argsort(-state.count[conflicted],
-                                                          kind="stable")]
-                    if int(i) not in tried]
+            todo = [i for i in most_conflicted() if i not in tried]
             batch, taken = [], np.zeros(fld.pos.n, dtype=bool)
             for i in todo:      # a greedy independent set, in order
                 if not taken[i]:
@@ -539,6 +542,11 @@ def _lattice_moves(fld: _Field, state: _State, start: np.ndarray, goal: np.ndarr
                 if path is not None:
                     take(i, path)
 
+    def most_conflicted() -> list[int]:
+        conflicted = np.flatnonzero(state.count > 0)
+        return [int(i) for i in conflicted[np.argsort(-state.count[conflicted],
+                                                      kind="stable")]]
+
     def attempt(rows: np.ndarray, searches_of) -> bool:
         snap = _snapshot(state, rows)
         if all(searches_of()):
@@ -550,13 +558,11 @@ def _lattice_moves(fld: _Field, state: _State, start: np.ndarray, goal: np.ndarr
         before = int(state.count.sum())
         if pool.parallel(int((state.count > 0).sum())):
             alone_in_parallel()
-        for alone in (True, False):
-            conflicted = np.flatnonzero(state.count > 0)
-            for i in conflicted[np.argsort(-state.count[conflicted], kind="stable")]:
-                i = int(i)
-                if state.count[i] == 0 or (alone and (search(i) or search(i, latest=True))) \
-                        or alone:
-                    continue
+        for i in most_conflicted():
+            if state.count[i] > 0 and not search(i):
+                search(i, latest=True)
+        for i in most_conflicted():
+            if state.count[i] > 0:
                 nb, pid = fld.neighbours(i)
                 partners = nb[state.conflict[pid]]
                 partners = partners[np.argsort(-min_steps[partners], kind="stable")]
@@ -605,8 +611,6 @@ class _Pool:
     PARALLEL_MIN positioners in conflict) and only with ``workers`` > 1."""
 
     def __init__(self, workers: int) -> None:
-        import multiprocessing
-
         # A daemonic process (a Dask worker, say) may not start children.
         self.workers = 1 if multiprocessing.current_process().daemon else workers
         self.executor = None
@@ -616,11 +620,8 @@ class _Pool:
 
     def submit(self, fn, *args):
         if self.executor is None:
-            import concurrent.futures
-            import multiprocessing
-
-            self.executor = concurrent.futures.ProcessPoolExecutor(
-                self.workers, mp_context=multiprocessing.get_context("fork"))
+            self.executor = ProcessPoolExecutor(self.workers,
+                                                mp_context=multiprocessing.get_context("fork"))
         return self.executor.submit(fn, *args)
 
     def close(self) -> None:
@@ -643,8 +644,8 @@ def _obstacles(fld: _Field, state: _State, i: int, skip: np.ndarray, resting: np
         e0, t0 = forward_kinematics(pos.subset(nb[cols]), rest_pose[nb[cols]])
         elbow, tip = elbow.copy(), tip.copy()
         elbow[:, cols], tip[:, cols] = e0[None], t0[None]
-    mine = np.flatnonzero(fld.fid_pairs[:, 0] == i) if len(fld.fid_pairs) else np.zeros(0, int)
-    f = fld.fid_pairs[mine, 1] if len(mine) else np.zeros(0, int)
+    mine = fld.fiducials_of(i)
+    f = fld.fid_pairs[mine, 1]
     return Obstacles(elbow, tip,
                      fld.need[pid] + pos.buffer[i] + pos.buffer[nb], pos.l_beta[nb],
                      fld.fiducials.xy[f].reshape(-1, 2),
@@ -839,22 +840,24 @@ def _blockers(fld: _Field, state: _State, rows: np.ndarray, start: np.ndarray,
         e, t = forward_kinematics(pos.subset(np.array([i])), np.stack([start[i], goal[i]]))
         d = segment_distance(e[None], t[None], state.elbow[:, nb, None], state.tip[:, nb, None])
         found.append(nb[(d < limit[None, :, None]).any(axis=(0, 2))])
-    others = np.setdiff1d(np.concatenate(found), rows)
-    centre = pos.base[rows].mean(axis=0)
-    others = others[np.argsort(np.linalg.norm(pos.base[others] - centre, axis=1),
-                               kind="stable")][:max(CLUSTER_SIZE - len(rows), 0)]
-    return np.concatenate([rows, others]).astype(np.int64)
+    return _with_nearest(fld, rows, np.concatenate(found))
 
 
 def _cluster(fld: _Field, a: int, b: int) -> np.ndarray:
     """Rows a, b and their neighbours nearest the pair's centre, CLUSTER_SIZE in all."""
+    return _with_nearest(fld, np.array([a, b]),
+                         np.union1d(fld.neighbours(a)[0], fld.neighbours(b)[0]))
+
+
+def _with_nearest(fld: _Field, rows: np.ndarray, candidates: np.ndarray) -> np.ndarray:
+    """``rows`` and the ``candidates`` (not in rows) nearest their centre,
+    CLUSTER_SIZE in all."""
     pos = fld.pos
-    near = np.union1d(fld.neighbours(a)[0], fld.neighbours(b)[0])
-    centre = 0.5 * (pos.base[a] + pos.base[b])
-    near = near[(near != a) & (near != b)]
-    near = near[np.argsort(np.linalg.norm(pos.base[near] - centre, axis=1),
-                           kind="stable")][:CLUSTER_SIZE - 2]
-    return np.concatenate([[a, b], near]).astype(np.int64)
+    others = np.setdiff1d(candidates, rows)
+    centre = pos.base[rows].mean(axis=0)
+    others = others[np.argsort(np.linalg.norm(pos.base[others] - centre, axis=1),
+                               kind="stable")][:max(CLUSTER_SIZE - len(rows), 0)]
+    return np.concatenate([rows, others]).astype(np.int64)
 
 
 def _refresh(fld: _Field, state: _State, i: int) -> None:

@@ -181,7 +181,7 @@ def plan_field(path: str, out_dir: str, settings: PlanSettings,
     exception. ``since``: outputs written after this time (epoch s) are this batch's
     own (a re-run after a lost worker) and are returned, not planned again."""
     if since is not None and (done := existing_outcome(path, out_dir, since)) is not None:
-        return replace(done, resumed=False)
+        return done
     t0 = time.perf_counter()
     name = field_name(path)
     try:
@@ -271,7 +271,7 @@ def run_batch(paths: Sequence[str | Path], out_dir: str | Path,
             for p in todo:
                 if (outcomes[field_name(p)].status == "pending"
                         and (done := existing_outcome(p, out, since)) is not None):
-                    outcomes[done.name] = replace(done, resumed=False)
+                    outcomes[done.name] = done
             write_summary(out, result())
             remove_partials(out)
     elif on_progress is not None:
@@ -299,6 +299,8 @@ def _run_on_cluster(todo, out, settings, since, outcomes, result, on_progress) -
         client = dd.Client(settings.scheduler or cluster, set_as_default=False,
                            timeout=settings.connect_timeout_s)
     except OSError as exc:
+        if cluster is not None:
+            cluster.close()
         raise SettingsError("scheduler", settings.scheduler, f"cannot connect: {exc}") from exc
     token = uuid.uuid4().hex[:8]
     futures: dict = {}

@@ -336,7 +336,7 @@ def _run_plan(args: argparse.Namespace) -> int:
         return EXIT_NO_PLAN
     out = Path(args.out)
     write_plan(result, scenario, out)
-    for fmt in args.format:
+    for fmt in set(args.format) - {"csv"}:       # write_plan wrote the csv
         export_table(result.table, fmt, out / FORMAT_FILES[fmt])
     if args.json:
         print(json.dumps(report, indent=2))

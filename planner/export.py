@@ -134,10 +134,10 @@ def read_commands(path: str | Path) -> CommandTable:
     return CommandTable(ids=ids, offsets=starts.astype(np.int64), t_s=t, q_deg=data[:, 2:4].copy())
 
 
-#: Export formats: name -> (writer, file name inside a plan folder).
-FORMATS = ("csv", "jaeger")
-#: File a plan folder holds for each format.
+#: File a plan folder holds for each export format.
 FORMAT_FILES = {"csv": "commands.csv", "jaeger": "trajectory.json"}
+#: Export formats.
+FORMATS = tuple(FORMAT_FILES)
 
 
 def jaeger_document(table: CommandTable) -> dict[str, dict[str, list[list[float]]]]:
@@ -178,10 +178,11 @@ def read_jaeger(path: str | Path) -> CommandTable:
         raise CommandTableError(file, None, f"not JSON: {exc}") from exc
     if not isinstance(doc, dict) or not doc:
         raise CommandTableError(file, None, "expected an object of positioner ids")
-    ids, offsets, times, angles = [], [0], [], []
-    for key in sorted(doc, key=lambda k: int(k) if str(k).lstrip("-").isdigit() else 0):
-        if not str(key).lstrip("-").isdigit():
+    for key in doc:
+        if not key.lstrip("-").isdigit():
             raise CommandTableError(file, None, f"positioner id {key!r} is not an integer")
+    ids, offsets, times, angles = [], [0], [], []
+    for key in sorted(doc, key=int):
         joints = []
         for name in ("alpha", "beta"):
             try:
@@ -207,6 +208,7 @@ def read_jaeger(path: str | Path) -> CommandTable:
 
 def export_table(table: CommandTable, fmt: str, path: str | Path) -> None:
     """Write ``table`` to ``path`` in format ``fmt`` (one of :data:`FORMATS`)."""
-    if fmt not in FORMATS:
+    writers = {"csv": write_commands, "jaeger": write_jaeger}
+    if fmt not in writers:
         raise ValueError(f"unknown format {fmt!r}; choose from {', '.join(FORMATS)}")
-    (write_commands if fmt == "csv" else write_jaeger)(table, path)
+    writers[fmt](table, path)

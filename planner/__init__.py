@@ -11,7 +11,7 @@ from .check import CheckResult, Problem, check
 from .completeness import CompletenessResult, predict
 from .fields import FieldSettings
 from .errors import OutputError, PlannerError, ScenarioError, SettingsError
-from .export import CommandTable, read_commands, write_commands
+from .export import CommandTable, export_table, read_commands, write_commands
 from .generate import PRESETS, GenerateSettings, generate
 from .geometry import forward_kinematics, inverse_kinematics, tip_jacobian
 from .neighbours import NeighbourGraph, neighbour_graph
@@ -21,7 +21,13 @@ from .scenario import (FieldParameters, Fiducials, Positioners, RobotModel, Scen
                        load_scenario, write_scenario)
 from .schedule import ScheduleResult, ScheduleSettings, schedule
 from .seek import SeekResult, SeekSettings, seek
+from .simplify import SimplifyResult, SimplifySettings, simplify
+from .plot import PlotSettings, animate_plan, plot_field
 from .verify import VerifyResult, VerifySettings, verify
+
+#: ``planner.export(table, fmt, path)``: the CLI's ``export`` job. (Like ``schedule``,
+#: the name is the function; the module is ``sys.modules["planner.export"]``.)
+export = export_table
 
 __all__ = [
     "CheckResult", "CommandTable", "CompletenessResult", "PlanResult", "PlanSettings",
@@ -34,4 +40,6 @@ __all__ = [
     "neighbour_graph", "predict", "rollout", "seek", "tip_jacobian", "write_scenario",
     "ScheduleResult", "ScheduleSettings", "schedule",
     "BatchResult", "BatchSettings", "FieldOutcome", "run_batch",
+    "export", "export_table", "SimplifyResult", "SimplifySettings", "simplify",
+    "PlotSettings", "animate_plan", "plot_field",
 ]

@@ -23,12 +23,16 @@ from .atomic import atomic_open, atomic_write_json
 from .check import CheckResult, check
 from .completeness import DEFAULT_TOLERANCE_MM, CompletenessResult, predict
 from .fields import ATTRACTIONS, FIELDS, REPULSIONS, FieldSettings
-from .errors import PlannerError
+from .errors import OutputError, PlannerError
 from .generate import PRESETS, GenerateSettings, generate
-from .export import FORMAT_FILES, FORMATS, export_table, read_commands
+from .export import (FORMAT_FILES, FORMATS, CommandTable, CommandTableError, export_table,
+                     read_commands)
+from .plot import PlotSettings, animate_plan, plot_field
 from .plan import PlanSettings, PlanStatus, plan, write_plan
 from .rollout import CONTROLS, RolloutSettings, build_rollout, rollout_report, run_rollout
 from .scenario import Scenario, load_scenario, write_scenario
+from .schedule import ScheduleSettings
+from .simplify import SimplifySettings
 from .seek import SeekSettings, seek
 from .timing import TimingSettings
 from .verify import verify
@@ -116,8 +120,7 @@ def build_parser() -> argparse.ArgumentParser:
                            "when no strategy produces a verified plan.",
                           _run_plan, "the report")
     pl.add_argument("--out", required=True, help="output folder")
-    pl.add_argument("--dt", type=float, default=TimingSettings.dt_s,
-                    help=f"knot spacing, s (default {TimingSettings.dt_s})")
+    _plan_flags(pl)
     pl.add_argument("--format", choices=FORMATS, action="append", default=[],
                     help="also write the table in this format (repeatable): jaeger -> "
                     "DIR/trajectory.json (SDSS-V: id -> {alpha, beta: [[deg, t_s], ...]})")
@@ -125,9 +128,12 @@ def build_parser() -> argparse.ArgumentParser:
     ex = sub.add_parser("export", parents=[common], help="convert a plan's command table",
                         description="Write the verified command table of PLAN_DIR "
                         "(PLAN_DIR/commands.csv) in another format: csv (the interchange "
-                        "table) or jaeger (the SDSS-V trajectory document: each positioner "
-                        "id -> {\"alpha\": [[deg, t_s], ...], \"beta\": [...]}). The knots "
-                        "are written exactly; the motion is the table's.",
+                        "table), jaeger (the SDSS-V trajectory document: each positioner "
+                        "id -> {\"alpha\": [[deg, t_s], ...], \"beta\": [...]}) or parquet "
+                        "(the table's columns typed, zstd-compressed; needs the parquet "
+                        "extra, pyarrow). The knots are written exactly; the motion is the "
+                        "table's. (Knot budgets: planner plan --max-knots / --tolerance, "
+                        "which verify the simplified table.)",
                         epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     ex.add_argument("plan_dir", metavar="PLAN_DIR", help="folder written by planner plan")
     ex.add_argument("--format", choices=FORMATS, required=True, help="output format")
@@ -165,10 +171,34 @@ def build_parser() -> argparse.ArgumentParser:
                    help="skip fields whose verified outputs already exist in DIR")
     b.add_argument("--retries", type=int, default=BatchSettings.retries,
                    help="re-runs of a field whose worker was lost (default 2)")
-    b.add_argument("--dt", type=float, default=TimingSettings.dt_s,
-                   help=f"knot spacing, s (default {TimingSettings.dt_s})")
+    _plan_flags(b)
     b.add_argument("--json", action="store_true", help="print the summary as JSON")
     b.set_defaults(run=_run_batch)
+
+    po = _scenario_command(sub, common, "plot", "draw the field, or a plan's end poses (PNG)",
+                           "Draw the focal plane: bases, patrol discs, start poses (grey), end "
+                           "poses as beta-arm capsules to scale, targets, fiducials, and the "
+                           "unreached positioners in colour with their reason. Without --plan "
+                           "the end poses and problems are check's. Needs the plot extra.",
+                           _run_plot, "what was drawn")
+    po.add_argument("--plan", metavar="DIR", help="folder written by planner plan")
+    po.add_argument("-o", "--output", required=True, help="image to write (.png)")
+    po.add_argument("--dpi", type=int, default=PlotSettings.dpi, help="dots per inch")
+    an = _scenario_command(sub, common, "animate", "animate a plan (GIF, or MP4 with ffmpeg)",
+                           "Animate the motion of a plan's command table: capsules turn orange "
+                           "where a pair comes within --warn mm and red on contact; a strip "
+                           "below shows the field's minimum clearance over time, mm, with the "
+                           "closest moment marked. Needs the plot extra.",
+                           _run_animate, "what was drawn")
+    an.add_argument("--plan", metavar="DIR", required=True, help="folder written by planner plan")
+    an.add_argument("-o", "--output", required=True, help="animation to write (.gif or .mp4)")
+    an.add_argument("--fps", type=int, default=PlotSettings.fps, help="frames per second")
+    an.add_argument("--frames", type=int, default=PlotSettings.max_frames,
+                    help=f"frames at most, spread over the makespan (default "
+                    f"{PlotSettings.max_frames})")
+    an.add_argument("--warn", type=float, default=PlotSettings.warn_mm,
+                    help=f"clearance marked as critical, mm (default {PlotSettings.warn_mm})")
+    an.add_argument("--dpi", type=int, default=PlotSettings.dpi, help="dots per inch")
 
     s = sub.add_parser("scenario", help="scenario tools")
     ssub = s.add_subparsers(dest="scenario_command", required=True, parser_class=_Parser)
@@ -211,6 +241,29 @@ def _field_flags(p: argparse.ArgumentParser) -> None:
     for name, unit in (("lambda1", ""), ("lambda2", ""), ("lambda3", ""), ("D", " mm"),
                        ("d", " mm")):
         p.add_argument(f"--{name}", type=float, help=f"override the scenario's {name}{unit}")
+
+
+def _plan_flags(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--dt", type=float, default=TimingSettings.dt_s,
+                   help=f"knot spacing of the direct and whole-field strategies, s (default "
+                   f"{TimingSettings.dt_s}; the schedule keeps its "
+                   f"{ScheduleSettings.dt_s} s grid)")
+    p.add_argument("--seed", type=int, default=ScheduleSettings.seed,
+                   help="seed of the schedule's random tie-breaks (default 0)")
+    p.add_argument("--max-knots", type=int, metavar="N",
+                   help="at most N knots per positioner: the verified table is simplified "
+                   "(knots of the largest deviation kept first), verified again and "
+                   "repaired, and nothing is written if it fails")
+    p.add_argument("--tolerance", type=float, metavar="DEG",
+                   help="drop knots while the motion stays within DEG deg of the planned "
+                   "one (with --max-knots: whichever binds first)")
+
+
+def _plan_settings(args: argparse.Namespace) -> PlanSettings:
+    return PlanSettings(timing=TimingSettings(dt_s=args.dt),
+                        schedule=ScheduleSettings(seed=args.seed),
+                        simplify=SimplifySettings(max_knots=args.max_knots,
+                                                  tolerance_deg=args.tolerance))
 
 
 def _field_settings(args: argparse.Namespace, scenario: Scenario) -> FieldSettings:
@@ -325,7 +378,8 @@ def _run_seek(args: argparse.Namespace) -> int:
 
 def _run_plan(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario)
-    result = plan(scenario, PlanSettings(timing=TimingSettings(dt_s=args.dt)))
+    with _stage_progress(enabled=not (args.quiet or args.json)) as on_stage:
+        result = plan(scenario, _plan_settings(args), on_stage)
     report = result.report(scenario)
     if result.table is None:
         print(f"planner: {scenario.name}: no verified plan; nothing written", file=sys.stderr)
@@ -346,13 +400,18 @@ def _run_plan(args: argparse.Namespace) -> int:
               f"{report['makespan_s']:.2f} s (bound {report['lower_bound_s']:.2f} s, "
               f"x{report['makespan_over_bound']}), min clearance "
               f"{report['min_clearance_mm']:.3f} mm, {result.timings_s['total']:.2f} s -> {out}")
+        if result.simplified is not None:
+            s = result.simplified
+            print(f"  simplified: {s.knots_before} -> {s.knots_after} knots (at most "
+                  f"{s.max_knots_after} per positioner), deviation {s.max_deviation_deg:.4f} "
+                  f"deg, makespan {s.makespan_after_s - s.makespan_before_s:+.3f} s")
         for u in result.unreached[:REPORT_LIMIT]:
             print(f"  unreached {u.positioner}: {u.reason}: {u.detail}")
     return EXIT_OK if result.status is PlanStatus.COMPLETE else EXIT_INFEASIBLE
 
 
 def _run_batch(args: argparse.Namespace) -> int:
-    settings = BatchSettings(plan=PlanSettings(timing=TimingSettings(dt_s=args.dt)),
+    settings = BatchSettings(plan=_plan_settings(args),
                              workers=args.workers, scheduler=args.scheduler,
                              resume=args.resume, retries=args.retries)
     with _batch_progress(enabled=not (args.quiet or args.json)) as on_progress:
@@ -370,18 +429,39 @@ def _run_batch(args: argparse.Namespace) -> int:
     return EXIT_OK if result.ok else EXIT_INFEASIBLE
 
 
+def _rich_progress(enabled: bool):
+    """rich.progress when enabled, installed and stderr is a terminal, else None."""
+    if not (enabled and sys.stderr.isatty()):
+        return None
+    try:
+        import rich.progress
+    except ImportError:
+        return None
+    return rich.progress
+
+
+@contextlib.contextmanager
+def _stage_progress(enabled: bool):
+    """A spinner naming the running stage of ``plan`` (stderr), else nothing."""
+    rp = _rich_progress(enabled)
+    if rp is None:
+        yield None
+        return
+    with rp.Progress(rp.SpinnerColumn(), rp.TextColumn("{task.description}"),
+                     rp.TimeElapsedColumn(), transient=True) as bar:
+        task = bar.add_task("", total=None)
+        yield lambda name: bar.update(task, description=f"planning: {name}")
+
+
 @contextlib.contextmanager
 def _batch_progress(enabled: bool):
     """A rich progress bar on a terminal (stderr), else nothing."""
-    try:
-        from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn,
-                                   TimeElapsedColumn)
-    except ImportError:
-        enabled = False
-    if not (enabled and sys.stderr.isatty()):
+    rp = _rich_progress(enabled)
+    if rp is None:
         yield None
         return
-
+    BarColumn, MofNCompleteColumn, Progress = rp.BarColumn, rp.MofNCompleteColumn, rp.Progress
+    TextColumn, TimeElapsedColumn = rp.TextColumn, rp.TimeElapsedColumn
     with Progress(TextColumn("fields"), BarColumn(), MofNCompleteColumn(),
                   TextColumn("{task.description}"), TimeElapsedColumn(),
                   transient=True) as bar:
@@ -394,11 +474,77 @@ def _batch_progress(enabled: bool):
 
 
 def _run_export(args: argparse.Namespace) -> int:
-    table = read_commands(Path(args.plan_dir) / "commands.csv")
+    table, _ = _plan_folder(args.plan_dir)
     export_table(table, args.format, args.output)
     if not args.quiet:
         print(f"{args.plan_dir}: {table.n} positioners, {int(table.knot_counts.sum())} knots, "
               f"makespan {table.makespan_s:.3f} s -> {args.output} ({args.format})")
+    return EXIT_OK
+
+
+def _plan_folder(folder: str, scenario: Scenario | None = None) -> tuple[CommandTable, dict]:
+    """The command table and report (empty when absent) of a plan folder; with a
+    scenario, the table must hold exactly its positioners."""
+    table = read_commands(Path(folder) / "commands.csv")
+    if scenario is not None and set(table.ids.tolist()) != set(scenario.positioners.ids.tolist()):
+        extra = sorted(set(table.ids.tolist()) - set(scenario.positioners.ids.tolist()))
+        missing = sorted(set(scenario.positioners.ids.tolist()) - set(table.ids.tolist()))
+        raise CommandTableError(str(Path(folder) / "commands.csv"), None,
+                                f"not a plan of scenario {scenario.name!r}: {len(missing)} of "
+                                f"its positioners missing (first {missing[:3]}), {len(extra)} "
+                                f"unknown (first {extra[:3]})")
+    report_path = Path(folder) / "report.json"
+    if not report_path.exists():
+        return table, {}
+    try:
+        return table, json.loads(report_path.read_text(encoding="utf-8"))
+    except (OSError, ValueError) as exc:
+        raise OutputError(str(report_path), f"cannot read the report: {exc}") from exc
+
+
+def _run_plot(args: argparse.Namespace) -> int:
+    scenario = load_scenario(args.scenario)
+    if args.plan:
+        table, report = _plan_folder(args.plan, scenario)
+        end = table.end_pose(scenario.positioners.ids)
+        unreached = {int(u["positioner"]): u["reason"] for u in report.get("unreached", [])}
+        title = (f"{scenario.name}: {report.get('status', 'plan')}, "
+                 f"{report.get('reached', '?')}/{report.get('targets', '?')} targets, makespan "
+                 f"{table.makespan_s:.2f} s")
+    else:
+        checked = check(scenario)
+        end = checked.end_pose
+        unreached = {p.positioner: p.kind for p in checked.problems}
+        title = (f"{scenario.name}: {'feasible' if checked.feasible else 'INFEASIBLE'}, "
+                 f"{scenario.targets.m} targets, {len(checked.problems)} problems")
+    plot_field(scenario, args.output, end, unreached, title, PlotSettings(dpi=args.dpi))
+    _summary(args, {"output": args.output, "positioners": scenario.n,
+                    "highlighted": len(unreached)},
+             f"{scenario.name}: {scenario.n} positioners, {len(unreached)} highlighted -> "
+             f"{args.output}")
+    return EXIT_OK
+
+
+def _summary(args: argparse.Namespace, doc: dict, line: str) -> None:
+    """Print ``doc`` as JSON with --json, else ``line`` unless --quiet."""
+    if args.json:
+        print(json.dumps(doc, indent=2))
+    elif not args.quiet:
+        print(line)
+
+
+def _run_animate(args: argparse.Namespace) -> int:
+    scenario = load_scenario(args.scenario)
+    table, _ = _plan_folder(args.plan, scenario)
+    st = PlotSettings(dpi=args.dpi, fps=args.fps, max_frames=args.frames, warn_mm=args.warn)
+    with _stage_progress(enabled=not (args.quiet or args.json)) as on_stage:
+        if on_stage:
+            on_stage("animating")
+        frames = animate_plan(scenario, table, args.output, st)
+    _summary(args, {"output": args.output, "frames": frames, "fps": args.fps,
+                    "makespan_s": round(table.makespan_s, 6)},
+             f"{scenario.name}: {frames} frames at {args.fps} fps over {table.makespan_s:.2f} s "
+             f"-> {args.output}")
     return EXIT_OK
 
 

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from .atomic import atomic_open
-from .errors import PlannerError
+from .errors import DependencyError, PlannerError
 
 HEADER = ("positioner_id", "t_s", "alpha_deg", "beta_deg")
 #: Decimals written for times and angles (the spec asks for at least 6).
@@ -59,6 +59,26 @@ class CommandTable:
     def makespan_s(self) -> float:
         return float(self.t_s[self.offsets[1:] - 1].max()) if self.n else 0.0
 
+    def sample(self, times: np.ndarray, rows: np.ndarray | None = None) -> np.ndarray:
+        """Joint angles (T, R, 2) deg at ``times`` (T,) s of the table's positioners
+        ``rows`` (R,) (default all), linear between knots, held after the last."""
+        rows = np.arange(self.n) if rows is None else rows
+        out = np.empty((len(times), len(rows), 2))
+        for i, c in enumerate(rows):
+            tk, qk = self.knots(int(c))
+            for j in range(2):
+                out[:, i, j] = np.interp(times, tk, qk[:, j])
+        return out
+
+    def rows_of(self, ids: np.ndarray) -> np.ndarray:
+        """Table rows (R,) of positioner ``ids`` (R,); raises KeyError for an unknown id."""
+        where = {int(pid): k for k, pid in enumerate(self.ids)}
+        return np.array([where[int(pid)] for pid in ids], dtype=np.int64)
+
+    def end_pose(self, ids: np.ndarray) -> np.ndarray:
+        """(R, 2) deg: the last knot of each positioner of ``ids`` (R,)."""
+        return self.q_deg[self.offsets[self.rows_of(ids) + 1] - 1]
+
     def with_knot(self, k: int, m: int, q: np.ndarray) -> CommandTable:
         """A copy with knot m of positioner k moved to q (deg): for tests and repair."""
         qq = self.q_deg.copy()
@@ -79,11 +99,7 @@ def table_from_grid(ids: np.ndarray, times: np.ndarray, q: np.ndarray) -> Comman
 def write_commands(table: CommandTable, path: str | Path) -> None:
     """Write ``table`` as ``commands.csv`` (sorted by positioner id, then time),
     streaming :data:`_CHUNK_ROWS` rows at a time."""
-    order = np.argsort(table.ids, kind="stable")
-    counts = table.knot_counts[order]
-    first = np.repeat(table.offsets[order], counts)
-    rows = first + (np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts))
-    pid = np.repeat(table.ids[order], counts)
+    pid, rows = _sorted_rows(table)
     fmt = f"%d,%.{DECIMALS}f,%.{DECIMALS}f,%.{DECIMALS}f"
     with atomic_open(path) as fh:
         fh.write(",".join(HEADER) + "\n")
@@ -91,6 +107,56 @@ def write_commands(table: CommandTable, path: str | Path) -> None:
             r = rows[k0:k0 + _CHUNK_ROWS]
             np.savetxt(fh, np.column_stack([pid[k0:k0 + _CHUNK_ROWS], table.t_s[r],
                                             table.q_deg[r]]), fmt=fmt)
+
+
+def _sorted_rows(table: CommandTable) -> tuple[np.ndarray, np.ndarray]:
+    """(positioner id per row, table row) in file order: by id, then time."""
+    order = np.argsort(table.ids, kind="stable")
+    counts = table.knot_counts[order]
+    first = np.repeat(table.offsets[order], counts)
+    rows = first + (np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts))
+    return np.repeat(table.ids[order], counts), rows
+
+
+def _pyarrow():
+    try:
+        import pyarrow
+        import pyarrow.parquet
+    except ImportError as exc:
+        raise DependencyError("pyarrow", "parquet") from exc
+    return pyarrow
+
+
+def write_parquet(table: CommandTable, path: str | Path) -> None:
+    """Write ``table`` as a Parquet file with the CSV's columns, typed (int64 id,
+    float64 times and angles, full precision), rows in the CSV's order, atomically.
+    Needs the ``parquet`` extra (pyarrow)."""
+    pa = _pyarrow()
+    pid, rows = _sorted_rows(table)
+    data = pa.table({HEADER[0]: pa.array(pid, pa.int64()),
+                     HEADER[1]: pa.array(table.t_s[rows], pa.float64()),
+                     HEADER[2]: pa.array(table.q_deg[rows, 0], pa.float64()),
+                     HEADER[3]: pa.array(table.q_deg[rows, 1], pa.float64())},
+                    metadata={"format": "fiberpos-commands/1", "units": "s, deg"})
+    with atomic_open(path, "wb") as fh:
+        pa.parquet.write_table(data, fh, compression="zstd")
+
+
+def read_parquet(path: str | Path) -> CommandTable:
+    """Read a table written by :func:`write_parquet` (rows by id, then time)."""
+    pa = _pyarrow()
+    file = str(path)
+    try:
+        data = pa.parquet.read_table(path)
+    except (OSError, pa.ArrowException) as exc:
+        raise CommandTableError(file, None, f"cannot read Parquet: {exc}") from exc
+    if tuple(data.column_names) != HEADER:
+        raise CommandTableError(file, None, f"expected columns {','.join(HEADER)}")
+    pid = data.column(0).to_numpy().astype(np.int64)
+    starts = np.concatenate([[0], np.flatnonzero(np.diff(pid) != 0) + 1, [len(pid)]])
+    q = np.column_stack([data.column(2).to_numpy(), data.column(3).to_numpy()])
+    return CommandTable(ids=pid[starts[:-1]], offsets=starts.astype(np.int64),
+                        t_s=data.column(1).to_numpy().astype(float), q_deg=q.astype(float))
 
 
 def read_commands(path: str | Path) -> CommandTable:
@@ -135,7 +201,8 @@ def read_commands(path: str | Path) -> CommandTable:
 
 
 #: File a plan folder holds for each export format.
-FORMAT_FILES = {"csv": "commands.csv", "jaeger": "trajectory.json"}
+FORMAT_FILES = {"csv": "commands.csv", "jaeger": "trajectory.json",
+                "parquet": "commands.parquet"}
 #: Export formats.
 FORMATS = tuple(FORMAT_FILES)
 
@@ -208,7 +275,7 @@ def read_jaeger(path: str | Path) -> CommandTable:
 
 def export_table(table: CommandTable, fmt: str, path: str | Path) -> None:
     """Write ``table`` to ``path`` in format ``fmt`` (one of :data:`FORMATS`)."""
-    writers = {"csv": write_commands, "jaeger": write_jaeger}
+    writers = {"csv": write_commands, "jaeger": write_jaeger, "parquet": write_parquet}
     if fmt not in writers:
         raise ValueError(f"unknown format {fmt!r}; choose from {', '.join(FORMATS)}")
     writers[fmt](table, path)

@@ -28,6 +28,7 @@ some targets unreached, each with a reason), NO_PLAN (no candidate verified).
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from pathlib import Path
 from dataclasses import asdict, dataclass, field, replace
 from enum import Enum
@@ -45,6 +46,7 @@ from .neighbours import NeighbourGraph, neighbour_graph
 from .refine import RefineSettings, knot_times, refine, refine_windows
 from .rollout import RolloutSettings, build_rollout, run_rollout
 from .scenario import Scenario
+from .simplify import SimplifyResult, SimplifySettings, simplify
 from .schedule import FAMILIES, ScheduleResult, ScheduleSettings, schedule
 from .timing import TimingSettings, lower_bound_s, synchronous_segment
 from .verify import VerifyResult, VerifySettings, verify
@@ -68,11 +70,13 @@ class PlanStatus(str, Enum):
 class PlanSettings:
     """timing, schedule and verify settings; strategies tried, in order (see
     :data:`STRATEGIES`); whole_field_max: the most positioners the whole-field
-    SCP strategies (:data:`WHOLE_FIELD`) are tried on."""
+    SCP strategies (:data:`WHOLE_FIELD`) are tried on; simplify: the knot budget
+    applied to the verified table (:mod:`planner.simplify`; off by default)."""
 
     timing: TimingSettings = field(default_factory=TimingSettings)
     schedule: ScheduleSettings = field(default_factory=ScheduleSettings)
     verify: VerifySettings = field(default_factory=VerifySettings)
+    simplify: SimplifySettings = field(default_factory=SimplifySettings)
     strategies: tuple[str, ...] = STRATEGIES
     whole_field_max: int = 150
 
@@ -121,6 +125,7 @@ class PlanResult:
     attempts: tuple[Attempt, ...]
     timings_s: dict[str, float]
     settings: PlanSettings
+    simplified: SimplifyResult | None = None
 
     @property
     def makespan_s(self) -> float:
@@ -146,11 +151,14 @@ class PlanResult:
             "knots": None if self.table is None else int(self.table.knot_counts.sum()),
             "verification": None if ver is None else ver.to_json(limit=20),
             "attempts": [a.to_json() for a in self.attempts],
+            "simplification": (None if self.simplified is None
+                               else self.simplified.to_json(self.settings.simplify)),
             "timings_s": {k: round(v, 6) for k, v in self.timings_s.items()},
             "settings": {"dt_s": self.settings.timing.dt_s,
                          "limit_margin": self.settings.timing.limit_margin,
                          "strategies": list(self.settings.strategies),
                          "whole_field_max": self.settings.whole_field_max,
+                         "simplify": asdict(self.settings.simplify),
                          "schedule": asdict(self.settings.schedule),
                          "verify": {k: getattr(self.settings.verify, k)
                                     for k in self.settings.verify.__dataclass_fields__}},
@@ -206,9 +214,13 @@ def resolve_goals(scenario: Scenario, checked: CheckResult,
                         key=lambda u: u.positioner)
 
 
-def plan(scenario: Scenario, settings: PlanSettings | None = None) -> PlanResult:
-    """Plan ``scenario``; see the module docstring."""
+def plan(scenario: Scenario, settings: PlanSettings | None = None,
+         on_stage: Callable[[str], None] | None = None) -> PlanResult:
+    """Plan ``scenario``; see the module docstring. ``on_stage(name)`` is called as
+    each stage (check, a strategy, its verification, simplify) begins."""
     st = settings or PlanSettings()
+    stage = on_stage or (lambda name: None)
+    stage("check")
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
     pos = scenario.positioners
@@ -236,12 +248,14 @@ def plan(scenario: Scenario, settings: PlanSettings | None = None) -> PlanResult
                                     f"positioners > whole_field_max {st.whole_field_max}", 0.0))
             continue
         ts = time.perf_counter()
+        stage(name)
         table, detail = _STRATEGY[name](scenario, graph, goal, st, cache)
         tv = time.perf_counter()
         timings[name] = tv - ts
         if table is None:
             attempts.append(Attempt(name, False, float("nan"), detail, tv - ts))
             continue
+        stage(f"verify {name}")
         result = verify(scenario, table, st.verify)
         timings[f"verify_{name}"] = time.perf_counter() - tv
         ok = result.ok and _goals_reached(scenario, table, goal)
@@ -251,13 +265,23 @@ def plan(scenario: Scenario, settings: PlanSettings | None = None) -> PlanResult
                                 time.perf_counter() - ts))
         if ok:
             best = (table, result, name)
+    simplified = None
+    if best is not None and st.simplify.active:
+        ts = time.perf_counter()
+        stage("simplify")
+        simplified = simplify(scenario, best[0], st.simplify, st.verify)
+        timings["simplify"] = time.perf_counter() - ts
+        attempts.append(Attempt("simplify", simplified.ok, simplified.makespan_after_s,
+                                f"{simplified.knots_before} -> {simplified.knots_after} "
+                                f"knots: {simplified.detail}", timings["simplify"]))
+        best = (simplified.table, simplified.verification, best[2]) if simplified.ok else None
     timings["total"] = time.perf_counter() - t0
     if best is None:
         return PlanResult(PlanStatus.NO_PLAN, None, None, None, tuple(unreached),
-                          scenario.targets.m, bound, tuple(attempts), timings, st)
+                          scenario.targets.m, bound, tuple(attempts), timings, st, simplified)
     status = PlanStatus.COMPLETE if not unreached else PlanStatus.INCOMPLETE
     return PlanResult(status, best[0], best[1], best[2], tuple(unreached), scenario.targets.m,
-                      bound, tuple(attempts), timings, st)
+                      bound, tuple(attempts), timings, st, simplified)
 
 
 def _goals_reached(scenario: Scenario, table: CommandTable, goal: np.ndarray) -> bool:

@@ -188,23 +188,12 @@ def _check_limits(scenario: Scenario, table: CommandTable, col: np.ndarray,
                            f"{'alpha' if j == 0 else 'beta'} knot acceleration deg/s^2"))
 
 
-def _sample(table: CommandTable, col: np.ndarray, times: np.ndarray) -> np.ndarray:
-    """Joint angles (T, N, 2) of every positioner at ``times``, linear between knots,
-    held at the last knot after it."""
-    out = np.empty((len(times), len(col), 2))
-    for i, c in enumerate(col):
-        tk, qk = table.knots(c)
-        for j in range(2):
-            out[:, i, j] = np.interp(times, tk, qk[:, j])
-    return out
-
-
 def _check_clearance(scenario: Scenario, table: CommandTable, col: np.ndarray,
                      st: VerifySettings, v: list[Violation]) -> tuple[float, int]:
     pos, fid = scenario.positioners, scenario.fiducials
     graph = neighbour_graph(pos, fid)
     times = np.unique(np.concatenate([table.knots(c)[0] for c in col]))
-    q = _sample(table, col, times)
+    q = table.sample(times, col)
     # Radius of motion (mm/deg) per joint: how far an arm point moves per degree.
     reach = np.stack([pos.l_alpha + pos.l_beta, pos.l_beta], axis=1) * DEG
     min_clear = np.inf
@@ -277,7 +266,7 @@ def _pair_at(scenario: Scenario, table: CommandTable, col: np.ndarray, pair: np.
     """Clearance (mm) of one pair at time t, and the members' joints (m, 2) deg."""
     fid = scenario.fiducials
     members = pair if kind == "collision" else pair[:1]
-    q = _sample(table, col[members], np.array([t]))[0]
+    q = table.sample(np.array([t]), col[members])[0]
     sub = scenario.positioners.subset(members)
     elbow, tip = forward_kinematics(sub, q)
     if kind == "collision":

@@ -66,3 +66,20 @@ def test_export_of_a_missing_plan_exits_2(tmp_path, capsys):
                  str(tmp_path / "x.json")]) == 2
     assert "commands.csv: cannot read file" in capsys.readouterr().err
     assert not (tmp_path / "x.json").exists()
+
+
+def test_parquet_export_round_trips_the_table_exactly(plan_dir, tmp_path):
+    pytest.importorskip("pyarrow")
+    from planner.export import read_parquet
+    path = tmp_path / "commands.parquet"
+    assert main(["export", str(plan_dir), "--format", "parquet", "-o", str(path), "-q"]) == 0
+    table, back = read_commands(plan_dir / "commands.csv"), read_parquet(path)
+    np.testing.assert_array_equal(back.ids, table.ids)
+    np.testing.assert_array_equal(back.offsets, table.offsets)
+    np.testing.assert_array_equal(back.t_s, table.t_s)       # typed: no decimal loss
+    np.testing.assert_array_equal(back.q_deg, table.q_deg)
+    import pyarrow.parquet as pq
+    schema = pq.read_schema(path)
+    assert [str(schema.field(i).type) for i in range(4)] == ["int64", "double", "double",
+                                                             "double"]
+    assert schema.metadata[b"format"] == b"fiberpos-commands/1"

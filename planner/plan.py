@@ -15,7 +15,10 @@ Stages (each timed in the result):
    after which only the intervals that break a limit get longer;
    ``scheduled-slack``, the same with deadlines going on from 1.2 to 1.35,
    1.5, 2 and 3 times the bound (only positioners still in conflict use the
-   extra time; tried after ``refined-blend``). On fields
+   extra time; tried after ``refined-blend``); ``staged``, retract then extend
+   (a schedule from the folded pose to the start played backwards, then one
+   from the folded pose to the goal, each with the slack deadlines: both start
+   folded, where the schedule is at its best; the makespan is their sum). On fields
    of at most ``whole_field_max`` positioners,
    whole-field SCP from three warm starts (half CAPF rollout and half straight
    lines, the rollout, the straight lines);
@@ -53,7 +56,7 @@ from .verify import VerifyResult, VerifySettings, verify
 
 #: Every strategy, in the order tried; the first that verifies wins (``direct``,
 #: when it verifies, is within the limit margin of the lower bound).
-STRATEGIES = ("direct", "scheduled", "refined-blend", "scheduled-slack", "refined",
+STRATEGIES = ("direct", "scheduled", "refined-blend", "scheduled-slack", "staged", "refined",
               "refined-straight")
 #: Whole-field SCP strategies: tried only up to ``PlanSettings.whole_field_max``
 #: positioners (minutes per try above ~100).
@@ -406,12 +409,24 @@ def _scheduled_slack(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarray
 def _scheduled_once(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarray,
                     st: PlanSettings, settings: ScheduleSettings, cache: dict
                     ) -> tuple[CommandTable | None, str]:
+    grid, detail = _schedule_grid(scenario, graph, scenario.start, goal, st, settings,
+                                  cache["lower_bound_s"])
+    if grid is None:
+        return None, detail
+    return table_from_grid(scenario.positioners.ids, *grid), detail
+
+
+def _schedule_grid(scenario: Scenario, graph: NeighbourGraph, start: np.ndarray,
+                   goal: np.ndarray, st: PlanSettings, settings: ScheduleSettings,
+                   bound_s: float) -> tuple[tuple[np.ndarray, np.ndarray] | None, str]:
+    """The schedule from ``start`` to ``goal`` (N, 2) deg as knot times (K,) s and
+    angles (K, N, 2) deg, its conflicts refined in windows and the knots retimed
+    where a limit broke; None where refinement left collisions."""
     pos = scenario.positioners
-    r = schedule(pos, graph, scenario.fiducials, scenario.start, goal,
-                 cache["lower_bound_s"], settings)
+    r = schedule(pos, graph, scenario.fiducials, start, goal, bound_s, settings)
     detail = _schedule_detail(r)
     if r.converged:
-        return table_from_grid(pos.ids, r.times, r.q), detail
+        return (r.times, r.q), detail
     step = pos.vmax * settings.limit_margin * settings.dt_s
     res = refine_windows(pos, graph, r.q, RefineSettings(margin_mm=settings.margin_mm),
                          pad=WINDOW_PAD, step_max=2.0 * step)
@@ -420,7 +435,40 @@ def _scheduled_once(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarray,
     if res.min_clearance_mm < 0:
         return None, detail
     times = knot_times(pos, res.q, st.timing.limit_margin, h0=np.diff(r.times))
-    return table_from_grid(pos.ids, times, res.q), detail + "; knots retimed"
+    return (times, res.q), detail + "; knots retimed"
+
+
+def folded_pose(scenario: Scenario) -> np.ndarray:
+    """(N, 2) deg: every positioner at its start alpha with beta folded (its range
+    maximum, where the arm fits inside its own cell)."""
+    fold = scenario.start.copy()
+    fold[:, 1] = scenario.positioners.beta_range[:, 1]
+    return fold
+
+
+def _staged(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarray,
+            st: PlanSettings, cache: dict) -> tuple[CommandTable | None, str]:
+    """Retract, then extend: a schedule from the folded pose to the start, played
+    backwards (everybody folds), then one from the folded pose to the goal. Both
+    start folded, where the schedule is at its best; the makespan is the sum."""
+    pos = scenario.positioners
+    fold = folded_pose(scenario)
+    elbow, tip = forward_kinematics(pos, fold)
+    if (pair_clearance(pos, elbow, tip, graph.pairs) < 0).any():
+        return None, "folded poses collide"
+    phases = []
+    for label, target in (("retract", scenario.start), ("extend", goal)):
+        grid, detail = _schedule_grid(scenario, graph, fold, target, st,
+                                      replace(st.schedule, stretch=RETRY_STRETCH),
+                                      lower_bound_s(pos, fold, target))
+        if grid is None:
+            return None, f"{label}: {detail}"
+        phases.append((grid, f"{label}: {detail}"))
+    (t_a, q_a), (t_b, q_b) = phases[0][0], phases[1][0]
+    times = np.concatenate([t_a[-1] - t_a[::-1], t_a[-1] + t_b[1:]])
+    q = np.concatenate([q_a[::-1], q_b[1:]])
+    return (table_from_grid(pos.ids, times, q),
+            f"{phases[0][1]}; {phases[1][1]}; retract {t_a[-1]:.2f} s + extend {t_b[-1]:.2f} s")
 
 
 #: Deadlines (x the lower bound) of the schedule's second try: the first try's,
@@ -429,6 +477,6 @@ RETRY_STRETCH = (1.0, 1.1, 1.2, 1.35, 1.5, 2.0, 3.0)
 #: Knots each side of a collision that its refinement window spans.
 WINDOW_PAD = 40
 
-_STRATEGY = {"direct": _direct, "scheduled": _scheduled, "scheduled-slack": _scheduled_slack,
+_STRATEGY = {"direct": _direct, "scheduled": _scheduled, "staged": _staged, "scheduled-slack": _scheduled_slack,
              "refined": _refined, "refined-blend": _refined_blend,
              "refined-straight": _refined_straight}

@@ -85,3 +85,17 @@ def test_cli_verify_malformed_table_exits_2(tmp_path, capsys):
     path.write_text("id,t\n")
     assert main(["verify", str(SCENARIOS / "contention-7.json"), str(path)]) == 2
     assert "header" in capsys.readouterr().err
+
+
+def test_staged_plans_retract_to_the_folded_pose_then_extend():
+    from planner import GenerateSettings, PlanSettings, generate
+    from planner.plan import folded_pose
+    scenario = generate(GenerateSettings(preset="moons", n=20, seed=2, start="random"))
+    result = plan(scenario, PlanSettings(strategies=("staged",)))
+    assert result.status is PlanStatus.COMPLETE and result.strategy == "staged"
+    assert verify(scenario, result.table).ok
+    # somewhere in the middle every positioner is folded at once
+    t = result.table.t_s[: result.table.offsets[1]]
+    q = result.table.sample(t)
+    folded = np.abs(q - folded_pose(scenario)[None]).max(axis=(1, 2)) < 1e-6
+    assert folded.any() and not folded[0] and not folded[-1]

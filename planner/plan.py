@@ -401,7 +401,8 @@ def _scheduled(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarray,
 
 def _scheduled_slack(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarray,
                      st: PlanSettings, cache: dict) -> tuple[CommandTable | None, str]:
-    """The same with the deadlines of RETRY_STRETCH (more room to wait)."""
+    """The same with the deadlines of RETRY_STRETCH (more room to wait), going on
+    from where ``scheduled`` stopped when it ran."""
     return _scheduled_once(scenario, graph, goal, st,
                            replace(st.schedule, stretch=RETRY_STRETCH), cache)
 
@@ -409,8 +410,13 @@ def _scheduled_slack(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarray
 def _scheduled_once(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarray,
                     st: PlanSettings, settings: ScheduleSettings, cache: dict
                     ) -> tuple[CommandTable | None, str]:
-    grid, detail = _schedule_grid(scenario, graph, scenario.start, goal, st, settings,
-                                  cache["lower_bound_s"])
+    previous = cache.get("schedule")
+    resume = (previous if previous is not None and previous.stretch in settings.stretch
+              and settings.stretch[:settings.stretch.index(previous.stretch) + 1]
+              == st.schedule.stretch else None)
+    grid, detail, result = _schedule_grid(scenario, graph, scenario.start, goal, st, settings,
+                                          cache["lower_bound_s"], resume)
+    cache["schedule"] = result
     if grid is None:
         return None, detail
     return table_from_grid(scenario.positioners.ids, *grid), detail
@@ -418,24 +424,27 @@ def _scheduled_once(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarray,
 
 def _schedule_grid(scenario: Scenario, graph: NeighbourGraph, start: np.ndarray,
                    goal: np.ndarray, st: PlanSettings, settings: ScheduleSettings,
-                   bound_s: float) -> tuple[tuple[np.ndarray, np.ndarray] | None, str]:
+                   bound_s: float, resume: ScheduleResult | None = None
+                   ) -> tuple[tuple[np.ndarray, np.ndarray] | None, str, ScheduleResult]:
     """The schedule from ``start`` to ``goal`` (N, 2) deg as knot times (K,) s and
     angles (K, N, 2) deg, its conflicts refined in windows and the knots retimed
-    where a limit broke; None where refinement left collisions."""
+    where a limit broke (None where refinement left collisions); its detail; the
+    schedule itself (``resume``: see :func:`planner.schedule.schedule`)."""
     pos = scenario.positioners
-    r = schedule(pos, graph, scenario.fiducials, start, goal, bound_s, settings)
-    detail = _schedule_detail(r)
+    r = schedule(pos, graph, scenario.fiducials, start, goal, bound_s, settings, resume)
+    detail = _schedule_detail(r) + ("" if resume is None else
+                                    f" (went on from x{resume.stretch:g})")
     if r.converged:
-        return (r.times, r.q), detail
+        return (r.times, r.q), detail, r
     step = pos.vmax * settings.limit_margin * settings.dt_s
     res = refine_windows(pos, graph, r.q, RefineSettings(margin_mm=settings.margin_mm),
                          pad=WINDOW_PAD, step_max=2.0 * step)
     detail += (f"; windows refined ({res.iterations} QPs on groups {list(res.groups)[:10]}, "
                f"min clearance {res.min_clearance_mm:.3f} mm)")
     if res.min_clearance_mm < 0:
-        return None, detail
+        return None, detail, r
     times = knot_times(pos, res.q, st.timing.limit_margin, h0=np.diff(r.times))
-    return (times, res.q), detail + "; knots retimed"
+    return (times, res.q), detail + "; knots retimed", r
 
 
 def folded_pose(scenario: Scenario) -> np.ndarray:
@@ -458,9 +467,9 @@ def _staged(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarray,
         return None, "folded poses collide"
     phases = []
     for label, target in (("retract", scenario.start), ("extend", goal)):
-        grid, detail = _schedule_grid(scenario, graph, fold, target, st,
-                                      replace(st.schedule, stretch=RETRY_STRETCH),
-                                      lower_bound_s(pos, fold, target))
+        grid, detail, _ = _schedule_grid(scenario, graph, fold, target, st,
+                                         replace(st.schedule, stretch=RETRY_STRETCH),
+                                         lower_bound_s(pos, fold, target))
         if grid is None:
             return None, f"{label}: {detail}"
         phases.append((grid, f"{label}: {detail}"))

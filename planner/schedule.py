@@ -40,6 +40,7 @@ so the table holds the motor limits by construction.
 """
 from __future__ import annotations
 
+import copy
 import logging
 import multiprocessing
 from concurrent.futures import ProcessPoolExecutor
@@ -175,6 +176,8 @@ class ScheduleResult:
     stretch: float
     iterations: int
     conflicts: np.ndarray
+    #: Where the search stopped (its state and random generator), for ``resume``.
+    continuation: object = field(default=None, repr=False, compare=False)
 
 
 def build_profiles(pos: Positioners, start: np.ndarray, goal: np.ndarray,
@@ -398,20 +401,30 @@ def _candidate_conflicts(fld: _Field, st: _State, i: int, elbow: np.ndarray, tip
 
 def schedule(pos: Positioners, graph: NeighbourGraph, fiducials: Fiducials,
              start: np.ndarray, goal: np.ndarray, lower_bound_s: float,
-             settings: ScheduleSettings | None = None) -> ScheduleResult:
+             settings: ScheduleSettings | None = None,
+             resume: ScheduleResult | None = None) -> ScheduleResult:
     """Schedule every positioner from ``start`` to ``goal`` (N, 2) deg; see the
-    module docstring. ``lower_bound_s`` sets the deadlines."""
+    module docstring. ``lower_bound_s`` sets the deadlines. ``resume``: a result
+    of the same problem and settings but shorter deadlines; the search goes on
+    from where it stopped with the deadlines of ``settings`` beyond its stretch
+    (the same result as a search run with all of them from the start)."""
     st_ = settings or ScheduleSettings()
     dt = st_.dt_s
     prof = build_profiles(pos, start, goal, dt, st_.limit_margin)
     fld = _field(pos, graph, fiducials, start, goal, st_.margin_mm)
-    rng = np.random.default_rng(st_.seed)
     first = int(prof.steps[LINE].max(initial=0))
-    state = _initial_state(pos, fld, prof, start, goal, first + 1)
-    iterations, stretch = 0, st_.stretch[0]
+    stretches = st_.stretch
+    if resume is not None:
+        state, rng = copy.deepcopy(resume.continuation)
+        iterations, stretch = resume.iterations, resume.stretch
+        stretches = tuple(x for x in stretches if x > resume.stretch)
+    else:
+        state = _initial_state(pos, fld, prof, start, goal, first + 1)
+        rng = np.random.default_rng(st_.seed)
+        iterations, stretch = 0, st_.stretch[0]
     pool = _Pool(st_.workers)
     try:
-        for stretch in st_.stretch:
+        for stretch in stretches:
             deadline = max(first, int(np.ceil(stretch * lower_bound_s / dt - 1e-9)))
             state.grow(deadline + 1)
             if stretch == st_.stretch[0]:
@@ -433,7 +446,7 @@ def schedule(pos: Positioners, graph: NeighbourGraph, fiducials: Fiducials,
                 break
     finally:
         pool.close()
-    return _result(state, fld, goal, dt, stretch, iterations)
+    return _result(state, fld, goal, dt, stretch, iterations, rng)
 
 
 def _pair_moves(fld: _Field, prof: Profiles, state: _State, start: np.ndarray, deadline: int,
@@ -939,7 +952,7 @@ def _recount(fld: _Field, state: _State) -> None:
 
 
 def _result(state: _State, fld: _Field, goal: np.ndarray, dt: float, stretch: float,
-            iterations: int) -> ScheduleResult:
+            iterations: int, rng: np.random.Generator) -> ScheduleResult:
     makespan = float(state.end_s.max(initial=0.0))
     k_count = int(np.ceil(makespan / dt - 1e-9))
     times = np.append(np.arange(k_count) * dt, makespan) if makespan > 0 else np.array([0.0])
@@ -949,4 +962,5 @@ def _result(state: _State, fld: _Field, goal: np.ndarray, dt: float, stretch: fl
     left = fld.pairs[state.conflict]
     return ScheduleResult(converged=not (state.count > 0).any(), times=times, q=q,
                           family=state.family.copy(), stretch=stretch,
-                          iterations=iterations, conflicts=left)
+                          iterations=iterations, conflicts=left,
+                          continuation=copy.deepcopy((state, rng)))

@@ -108,6 +108,12 @@ def inverse_kinematics(pos: Positioners, xy: np.ndarray,
     return IKSolution(q=q, allowed=allowed, in_annulus=in_annulus)
 
 
+def _clip01(x: np.ndarray) -> np.ndarray:
+    """x clipped into [0, 1] (two ufuncs: np.clip's wrapper costs more on the small
+    arrays of the searches)."""
+    return np.minimum(np.maximum(x, 0.0), 1.0)
+
+
 def segment_closest(p0: np.ndarray, p1: np.ndarray, q0: np.ndarray,
                     q1: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Closest points of segments p0-p1 and q0-q1 (arrays (..., 2) mm).
@@ -117,25 +123,29 @@ def segment_closest(p0: np.ndarray, p1: np.ndarray, q0: np.ndarray,
     Degenerate (zero-length) segments are handled as points.
     """
     p0, p1, q0, q1 = np.broadcast_arrays(*(np.asarray(x, dtype=float) for x in (p0, p1, q0, q1)))
-    d1, d2, r = p1 - p0, q1 - q0, p0 - q0
-    a = np.einsum("...i,...i", d1, d1)
-    e = np.einsum("...i,...i", d2, d2)
-    f = np.einsum("...i,...i", d2, r)
-    c = np.einsum("...i,...i", d1, r)
-    b = np.einsum("...i,...i", d1, d2)
+    # Components, not einsum: these run on many small arrays in the searches.
+    d1x, d1y = p1[..., 0] - p0[..., 0], p1[..., 1] - p0[..., 1]
+    d2x, d2y = q1[..., 0] - q0[..., 0], q1[..., 1] - q0[..., 1]
+    rx, ry = p0[..., 0] - q0[..., 0], p0[..., 1] - q0[..., 1]
+    a = d1x * d1x + d1y * d1y
+    e = d2x * d2x + d2y * d2y
+    f = d2x * rx + d2y * ry
+    c = d1x * rx + d1y * ry
+    b = d1x * d2x + d1y * d2y
     a_ok, e_ok = a > _DEGENERATE_MM2, e > _DEGENERATE_MM2
     a_safe, e_safe = np.where(a_ok, a, 1.0), np.where(e_ok, e, 1.0)
     denom = a * e - b * b
     denom_ok = denom > _DEGENERATE_MM2 * np.maximum(a * e, _DEGENERATE_MM2)
-    s = np.where(denom_ok, np.clip((b * f - c * e) / np.where(denom_ok, denom, 1.0), 0, 1), 0.0)
+    s = np.where(denom_ok, _clip01((b * f - c * e) / np.where(denom_ok, denom, 1.0)), 0.0)
     t = (b * s + f) / e_safe
-    s = np.where(t < 0, np.clip(-c / a_safe, 0, 1), np.where(t > 1, np.clip((b - c) / a_safe, 0, 1), s))
-    t = np.clip(t, 0, 1)
+    s = np.where(t < 0, _clip01(-c / a_safe), np.where(t > 1, _clip01((b - c) / a_safe), s))
+    t = _clip01(t)
     # Degenerate cases: a point against a segment, or two points.
-    s = np.where(~a_ok, 0.0, np.where(~e_ok, np.clip(-c / a_safe, 0, 1), s))
-    t = np.where(~e_ok, 0.0, np.where(~a_ok, np.clip(f / e_safe, 0, 1), t))
-    gap = (p0 + s[..., None] * d1) - (q0 + t[..., None] * d2)
-    dist = np.hypot(gap[..., 0], gap[..., 1])
+    s = np.where(~a_ok, 0.0, np.where(~e_ok, _clip01(-c / a_safe), s))
+    t = np.where(~e_ok, 0.0, np.where(~a_ok, _clip01(f / e_safe), t))
+    gx = rx + s * d1x - t * d2x
+    gy = ry + s * d1y - t * d2y
+    dist = np.hypot(gx, gy)
     # Nearly parallel segments: the branch above fixes s = 0 and may miss the true
     # minimum by ~angle x length. Two non-crossing segments are closest at an
     # endpoint of one of them, so the endpoint distances make it exact there.
@@ -161,11 +171,11 @@ def segment_distance(p0: np.ndarray, p1: np.ndarray, q0: np.ndarray,
 
 def point_segment_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Distance (...) mm from points ``p`` to segments a-b (arrays (..., 2) mm)."""
-    d = b - a
-    dd = np.einsum("...i,...i", d, d)
-    t = np.clip(np.einsum("...i,...i", p - a, d) / np.where(dd > _DEGENERATE_MM2, dd, 1.0), 0, 1)
-    gap = p - (a + t[..., None] * d)
-    return np.hypot(gap[..., 0], gap[..., 1])
+    dx, dy = b[..., 0] - a[..., 0], b[..., 1] - a[..., 1]
+    px, py = p[..., 0] - a[..., 0], p[..., 1] - a[..., 1]
+    dd = dx * dx + dy * dy
+    t = _clip01((px * dx + py * dy) / np.where(dd > _DEGENERATE_MM2, dd, 1.0))
+    return np.hypot(px - t * dx, py - t * dy)
 
 
 def pair_clearance(pos: Positioners, elbow: np.ndarray, tip: np.ndarray, pairs: np.ndarray,

@@ -60,7 +60,8 @@ class RefineSettings:
 @dataclass(frozen=True)
 class RefineResult:
     """q (K, N, 2) deg: the refined field trajectory; ok: every group converged;
-    groups: sizes; iterations: QPs solved; min_clearance_mm at knots/midpoints."""
+    groups: sizes; iterations: QPs solved; min_clearance_mm at knots/midpoints;
+    clearance (2K - 1, P) mm of every neighbour pair there (see :func:`clearances`)."""
 
     q: np.ndarray
     ok: bool
@@ -68,6 +69,7 @@ class RefineResult:
     iterations: int
     min_clearance_mm: float
     wall_time_s: float
+    clearance: np.ndarray | None = None
 
 
 def clearances(pos: Positioners, q: np.ndarray, pairs: np.ndarray) -> np.ndarray:
@@ -106,13 +108,15 @@ def _need(pos: Positioners, q: np.ndarray, pairs: np.ndarray, margin: float) -> 
 
 def refine(pos: Positioners, graph: NeighbourGraph, q_warm: np.ndarray,
            settings: RefineSettings | None = None,
-           step_max: np.ndarray | None = None, hold: int = 1) -> RefineResult:
+           step_max: np.ndarray | None = None, hold: int = 1,
+           clear: np.ndarray | None = None) -> RefineResult:
     """Remove the collisions of the field trajectory q_warm (K, N, 2) deg (its
     first and last knots are kept) by SCP on each group of colliding positioners.
     ``step_max`` (N, 2) deg, if given, replaces the settings' step bound per
     joint (v_max h). ``hold`` knots at each end are kept (2: the second
     differences at the ends stay as they were, for a window cut out of a longer
-    trajectory)."""
+    trajectory). ``clear``: the clearances of q_warm (:func:`clearances`), if
+    known; afterwards only the pairs of the groups refined are measured again."""
     t0 = time.perf_counter()
     st = settings or RefineSettings()
     q = q_warm.copy()
@@ -120,16 +124,20 @@ def refine(pos: Positioners, graph: NeighbourGraph, q_warm: np.ndarray,
     iterations = 0
     sizes: list[int] = []
     ok = True
-    clear = clearances(pos, q, pairs)
+    clear = clearances(pos, q, pairs) if clear is None else clear.copy()
     bad = pairs[(clear < 0.5 * _need(pos, q, pairs, st.margin_mm)).any(axis=0)]
+    moved = np.zeros(pos.n, dtype=bool)
     for group in _groups(bad, pos.n):
         sizes.append(len(group))
         q, its, good = _refine_group(pos, graph, q, group, st, step_max, hold)
         iterations += its
         ok &= good
-    clear = clearances(pos, q, pairs)
+        moved[group] = True
+    again = np.flatnonzero(moved[pairs[:, 0]] | moved[pairs[:, 1]])
+    if again.size:
+        clear[:, again] = clearances(pos, q, pairs[again])
     return RefineResult(q, ok and bool(clear.min(initial=np.inf) >= 0), tuple(sizes), iterations,
-                        float(clear.min(initial=np.inf)), time.perf_counter() - t0)
+                        float(clear.min(initial=np.inf)), time.perf_counter() - t0, clear)
 
 
 def _refine_group(pos: Positioners, graph: NeighbourGraph, q: np.ndarray, group: np.ndarray,
@@ -253,14 +261,20 @@ def _clearance_rows(pos: Positioners, q: np.ndarray, pairs: np.ndarray, need: np
     i, j = pairs[:, 0], pairs[:, 1]
     rows, cols, vals, lo = [], [], [], []
     r = 0
-    worst, short = np.inf, np.inf
-    for h in range(2 * k_count - 1):
-        k, mid = divmod(h, 2)
-        qk = q[k] if not mid else 0.5 * (q[k] + q[k + 1])
-        dist, dr_i, dr_j = capsule_distance_gradient(pos, qk[i], qk[j], i, j)
-        clear = dist - pos.buffer[i] - pos.buffer[j]
-        worst = min(worst, float(clear.min(initial=np.inf)))
-        short = min(short, float((clear - 0.5 * need).min(initial=np.inf)))
+    # Every knot and midpoint at once: h = 2k is knot k, h = 2k + 1 the midpoint after it.
+    qq = np.empty((2 * k_count - 1,) + q.shape[1:])
+    qq[0::2], qq[1::2] = q, 0.5 * (q[1:] + q[:-1])
+    n_h, n_p = len(qq), len(pairs)
+    dist_all, dri_all, drj_all = capsule_distance_gradient(
+        pos, qq[:, i].reshape(-1, 2), qq[:, j].reshape(-1, 2), np.tile(i, n_h), np.tile(j, n_h))
+    dist_all = dist_all.reshape(n_h, n_p)
+    dri_all, drj_all = dri_all.reshape(n_h, n_p, 2), drj_all.reshape(n_h, n_p, 2)
+    clear_all = dist_all - pos.buffer[i] - pos.buffer[j]
+    worst = float(clear_all.min(initial=np.inf))
+    short = float((clear_all - 0.5 * need).min(initial=np.inf))
+    for h in np.flatnonzero((clear_all < st.near_mm).any(axis=1)):
+        k, mid = divmod(int(h), 2)
+        dist, dr_i, dr_j, clear = dist_all[h], dri_all[h], drj_all[h], clear_all[h]
         for p in np.flatnonzero(clear < st.near_mm):
             const = dist[p]
             terms = []
@@ -329,19 +343,22 @@ def refine_windows(pos: Positioners, graph: NeighbourGraph, q: np.ndarray,
     q = q.copy()
     sizes: list[int] = []
     iterations = 0
+    clear = clearances(pos, q, graph.pairs)       # kept up to date window by window
     for _ in range(rounds):
-        windows = _windows(clearances(pos, q, graph.pairs), len(q), pad)
+        windows = _windows(clear, len(q), pad)
         if not windows:
             break
         for lo, hi in windows:
-            part = refine(pos, graph, q[lo:hi + 1], st, step_max, hold=2)
+            part = refine(pos, graph, q[lo:hi + 1], st, step_max, hold=2,
+                          clear=clear[2 * lo:2 * hi + 1])
             q[lo:hi + 1] = part.q
+            clear[2 * lo:2 * hi + 1] = part.clearance
             sizes.extend(part.groups)
             iterations += part.iterations
         pad *= 2
-    final = float(clearances(pos, q, graph.pairs).min(initial=np.inf))
+    final = float(clear.min(initial=np.inf))
     return RefineResult(q, final >= 0, tuple(sizes), iterations, final,
-                        time.perf_counter() - t0)
+                        time.perf_counter() - t0, clear)
 
 
 def _windows(clear: np.ndarray, k_count: int, pad: int) -> list[list[int]]:

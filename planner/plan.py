@@ -44,11 +44,11 @@ from .errors import SettingsError
 from .atomic import atomic_write_json
 from .export import CommandTable, table_from_grid, write_commands
 from .fields import FieldSettings
-from .geometry import forward_kinematics, pair_clearance
+from .geometry import DEG, forward_kinematics, pair_clearance
 from .neighbours import NeighbourGraph, neighbour_graph
 from .refine import RefineSettings, knot_times, refine, refine_windows
 from .rollout import RolloutSettings, build_rollout, run_rollout
-from .scenario import Scenario
+from .scenario import Positioners, Scenario
 from .simplify import SimplifyResult, SimplifySettings, simplify
 from .schedule import FAMILIES, ScheduleResult, ScheduleSettings, schedule
 from .timing import TimingSettings, lower_bound_s, synchronous_segment
@@ -431,9 +431,10 @@ def _schedule_grid(scenario: Scenario, graph: NeighbourGraph, start: np.ndarray,
     where a limit broke (None where refinement left collisions); its detail; the
     schedule itself (``resume``: see :func:`planner.schedule.schedule`)."""
     pos = scenario.positioners
+    settings = replace(settings, dt_s=schedule_dt(pos, settings.dt_s))
     r = schedule(pos, graph, scenario.fiducials, start, goal, bound_s, settings, resume)
-    detail = _schedule_detail(r) + ("" if resume is None else
-                                    f" (went on from x{resume.stretch:g})")
+    detail = _schedule_detail(r) + f", grid {settings.dt_s:g} s" + (
+        "" if resume is None else f" (went on from x{resume.stretch:g})")
     if r.converged:
         return (r.times, r.q), detail, r
     step = pos.vmax * settings.limit_margin * settings.dt_s
@@ -445,6 +446,21 @@ def _schedule_grid(scenario: Scenario, graph: NeighbourGraph, start: np.ndarray,
         return None, detail, r
     times = knot_times(pos, res.q, st.timing.limit_margin, h0=np.diff(r.times))
     return (times, res.q), detail + "; knots retimed", r
+
+
+#: Largest motion of a beta arm between schedule samples, in buffers (the schedule
+#: checks clearances at its samples; the verifier also checks between them).
+SAMPLE_TRAVEL_BUFFERS = 1.0
+
+
+def schedule_dt(pos: Positioners, dt_s: float) -> float:
+    """The schedule's grid step (s): ``dt_s``, or shorter (a multiple of 1 ms) where
+    a beta arm at full speed would move by more than SAMPLE_TRAVEL_BUFFERS of its
+    buffer between samples (DESI's 176 deg/s arms: 0.02 s)."""
+    travel = ((pos.l_alpha + pos.l_beta) * pos.vmax[:, 0] + pos.l_beta * pos.vmax[:, 1]) * DEG
+    fits = float(np.min(SAMPLE_TRAVEL_BUFFERS * pos.buffer / np.maximum(travel, 1e-12),
+                        initial=dt_s))
+    return dt_s if fits >= dt_s else max(1e-3, np.floor(fits * 1000.0) / 1000.0)
 
 
 def folded_pose(scenario: Scenario) -> np.ndarray:

@@ -99,3 +99,15 @@ def test_staged_plans_retract_to_the_folded_pose_then_extend():
     q = result.table.sample(t)
     folded = np.abs(q - folded_pose(scenario)[None]).max(axis=(1, 2)) < 1e-6
     assert folded.any() and not folded[0] and not folded[-1]
+
+
+def test_the_schedule_grid_is_fine_enough_for_fast_arms():
+    from planner import GenerateSettings, generate
+    from planner.geometry import DEG
+    from planner.plan import schedule_dt
+    for preset, expect_default in (("sdss5", True), ("moons", True), ("desi", False)):
+        pos = generate(GenerateSettings(preset=preset, n=7, seed=1)).positioners
+        dt = schedule_dt(pos, 0.1)
+        assert (dt == 0.1) == expect_default
+        travel = ((pos.l_alpha + pos.l_beta) * pos.vmax[:, 0] + pos.l_beta * pos.vmax[:, 1]) * DEG
+        assert np.all(travel * dt <= pos.buffer + 1e-12)   # an arm moves <= its buffer per step

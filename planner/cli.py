@@ -331,7 +331,8 @@ def _run_rollout(args: argparse.Namespace) -> int:
     fs = _field_settings(args, scenario)
     st = RolloutSettings(dt_s=args.dt, t_max_s=args.t_max, converge_tol_mm=args.tol,
                          priority_layer=not args.no_priority, control=args.control)
-    result = run_rollout(build_rollout(scenario, fs, st), st)
+    with _busy(args, f"{args.field.upper()} rollout"):
+        result = run_rollout(build_rollout(scenario, fs, st), st)
     report = rollout_report(scenario, result)
     out = Path(args.out)
     with atomic_open(out / "trajectories.npz", "wb") as fh:
@@ -356,8 +357,10 @@ def _run_seek(args: argparse.Namespace) -> int:
               "feasible one", file=sys.stderr)
         _print_check(checked, lambda line: print(line, file=sys.stderr))
         return EXIT_INFEASIBLE
-    result = seek(scenario, _field_settings(args, scenario),
-                  SeekSettings(lambda3_max_fraction=args.lambda3_max, tolerance_mm=args.tol))
+    with _busy(args, "seeking completeness"):
+        result = seek(scenario, _field_settings(args, scenario),
+                      SeekSettings(lambda3_max_fraction=args.lambda3_max,
+                                   tolerance_mm=args.tol))
     out = Path(args.out)
     write_scenario(result.scenario, out)
     doc = result.to_json()
@@ -379,7 +382,8 @@ def _run_seek(args: argparse.Namespace) -> int:
 def _run_plan(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario)
     with _stage_progress(enabled=not (args.quiet or args.json)) as on_stage:
-        result = plan(scenario, _plan_settings(args), on_stage)
+        result = plan(scenario, _plan_settings(args),
+                      on_stage and (lambda name: on_stage(f"planning: {name}")))
     report = result.report(scenario)
     if result.table is None:
         print(f"planner: {scenario.name}: no verified plan; nothing written", file=sys.stderr)
@@ -450,7 +454,16 @@ def _stage_progress(enabled: bool):
     with rp.Progress(rp.SpinnerColumn(), rp.TextColumn("{task.description}"),
                      rp.TimeElapsedColumn(), transient=True) as bar:
         task = bar.add_task("", total=None)
-        yield lambda name: bar.update(task, description=f"planning: {name}")
+        yield lambda name: bar.update(task, description=name)
+
+
+@contextlib.contextmanager
+def _busy(args: argparse.Namespace, what: str):
+    """A spinner saying ``what`` runs, on a terminal without -q / --json."""
+    with _stage_progress(enabled=not (args.quiet or getattr(args, "json", False))) as on:
+        if on is not None:
+            on(what)
+        yield
 
 
 @contextlib.contextmanager
@@ -537,9 +550,7 @@ def _run_animate(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario)
     table, _ = _plan_folder(args.plan, scenario)
     st = PlotSettings(dpi=args.dpi, fps=args.fps, max_frames=args.frames, warn_mm=args.warn)
-    with _stage_progress(enabled=not (args.quiet or args.json)) as on_stage:
-        if on_stage:
-            on_stage("animating")
+    with _busy(args, "animating"):
         frames = animate_plan(scenario, table, args.output, st)
     _summary(args, {"output": args.output, "frames": frames, "fps": args.fps,
                     "makespan_s": round(table.makespan_s, 6)},
@@ -550,7 +561,9 @@ def _run_animate(args: argparse.Namespace) -> int:
 
 def _run_verify(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario)
-    result = verify(scenario, read_commands(args.commands))
+    table = read_commands(args.commands)
+    with _busy(args, f"verifying {table.n} positioners"):
+        result = verify(scenario, table)
     doc = result.to_json()
     if args.json:
         print(json.dumps(doc, indent=2))

@@ -43,7 +43,8 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--bundled", nargs="*", default=["swap-2", "headon-2", "contention-7",
                                                      "moons-0100", "moons-batch1-0052",
-                                                     "moons-batch2-0054"])
+                                                     "moons-batch2-0054", "sdss5-0500",
+                                                     "moons-batch1-0106"])
     ap.add_argument("--presets", nargs="*", default=["sdss5", "moons", "desi", "pfs", "nextgen"])
     ap.add_argument("--sizes", nargs="*", type=int, default=[50, 200])
     ap.add_argument("--seeds", nargs="*", type=int, default=[1, 2])

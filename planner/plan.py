@@ -438,11 +438,16 @@ def _schedule_grid(scenario: Scenario, graph: NeighbourGraph, start: np.ndarray,
     if r.converged:
         return (r.times, r.q), detail, r
     step = pos.vmax * settings.limit_margin * settings.dt_s
-    res = refine_windows(pos, graph, r.q, RefineSettings(margin_mm=settings.margin_mm),
-                         pad=WINDOW_PAD, step_max=2.0 * step)
-    detail += (f"; windows refined ({res.iterations} QPs on groups {list(res.groups)[:10]}, "
-               f"min clearance {res.min_clearance_mm:.3f} mm)")
-    if res.min_clearance_mm < 0:
+    for factor in WINDOW_STEP_FACTORS:
+        res = refine_windows(pos, graph, r.q, RefineSettings(margin_mm=settings.margin_mm,
+                                                             eps=WINDOW_EPS),
+                             pad=WINDOW_PAD, step_max=factor * step)
+        detail += (f"; windows refined at {factor:g}x the grid's speed ({res.iterations} QPs "
+                   f"on groups {list(res.groups)[:10]}, min clearance "
+                   f"{res.min_clearance_mm:.3f} mm)")
+        if res.min_clearance_mm >= 0:
+            break
+    else:
         return None, detail, r
     times = knot_times(pos, res.q, st.timing.limit_margin, h0=np.diff(r.times))
     return (times, res.q), detail + "; knots retimed", r
@@ -501,6 +506,13 @@ def _staged(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarray,
 RETRY_STRETCH = (1.0, 1.1, 1.2, 1.35, 1.5, 2.0, 3.0)
 #: Knots each side of a collision that its refinement window spans.
 WINDOW_PAD = 40
+#: Joint steps allowed between the refined knots, in grid steps at full speed: at
+#: 1x the retiming has little to stretch (sdss5-500-s1: 1.32x the bound, where 2x
+#: gave 1.92x); 2x, tried next, has more room to get clear.
+WINDOW_STEP_FACTORS = (1.0, 2.0)
+#: OSQP tolerance of the window refinement (1e-4 took 3-5x longer for the same
+#: clearance; the clearances are measured again after every QP).
+WINDOW_EPS = 1e-3
 
 _STRATEGY = {"direct": _direct, "scheduled": _scheduled, "staged": _staged, "scheduled-slack": _scheduled_slack,
              "refined": _refined, "refined-blend": _refined_blend,

@@ -116,7 +116,9 @@ def refine(pos: Positioners, graph: NeighbourGraph, q_warm: np.ndarray,
     joint (v_max h). ``hold`` knots at each end are kept (2: the second
     differences at the ends stay as they were, for a window cut out of a longer
     trajectory). ``clear``: the clearances of q_warm (:func:`clearances`), if
-    known; afterwards only the pairs of the groups refined are measured again."""
+    known; afterwards only the pairs of the groups refined are measured again.
+    A group that stays in collision is refined again together with its
+    neighbours (all free to move)."""
     t0 = time.perf_counter()
     st = settings or RefineSettings()
     q = q_warm.copy()
@@ -129,8 +131,16 @@ def refine(pos: Positioners, graph: NeighbourGraph, q_warm: np.ndarray,
     moved = np.zeros(pos.n, dtype=bool)
     for group in _groups(bad, pos.n):
         sizes.append(len(group))
-        q, its, good = _refine_group(pos, graph, q, group, st, step_max, hold)
+        q_new, its, good = _refine_group(pos, graph, q, group, st, step_max, hold)
         iterations += its
+        if not good:    # escalate: the group and its neighbours, all free to move
+            wider = np.union1d(group, np.concatenate([graph.neighbours(int(r)) for r in group]))
+            q_wide, its, good = _refine_group(pos, graph, q, wider, st, step_max, hold)
+            iterations += its
+            sizes[-1] = len(wider)
+            if good:
+                q_new, group = q_wide, wider
+        q = q_new
         ok &= good
         moved[group] = True
     again = np.flatnonzero(moved[pairs[:, 0]] | moved[pairs[:, 1]])

@@ -61,7 +61,8 @@ class RefineSettings:
 class RefineResult:
     """q (K, N, 2) deg: the refined field trajectory; ok: every group converged;
     groups: sizes; iterations: QPs solved; min_clearance_mm at knots/midpoints;
-    clearance (2K - 1, P) mm of every neighbour pair there (see :func:`clearances`)."""
+    clearance (2K - 1, P) mm of every neighbour pair there (see :func:`clearances`);
+    widened: groups refined again with their neighbours."""
 
     q: np.ndarray
     ok: bool
@@ -70,6 +71,7 @@ class RefineResult:
     min_clearance_mm: float
     wall_time_s: float
     clearance: np.ndarray | None = None
+    widened: int = 0
 
 
 def clearances(pos: Positioners, q: np.ndarray, pairs: np.ndarray) -> np.ndarray:
@@ -109,7 +111,7 @@ def _need(pos: Positioners, q: np.ndarray, pairs: np.ndarray, margin: float) -> 
 def refine(pos: Positioners, graph: NeighbourGraph, q_warm: np.ndarray,
            settings: RefineSettings | None = None,
            step_max: np.ndarray | None = None, hold: int = 1,
-           clear: np.ndarray | None = None) -> RefineResult:
+           clear: np.ndarray | None = None, widen: int = 0) -> RefineResult:
     """Remove the collisions of the field trajectory q_warm (K, N, 2) deg (its
     first and last knots are kept) by SCP on each group of colliding positioners.
     ``step_max`` (N, 2) deg, if given, replaces the settings' step bound per
@@ -117,8 +119,8 @@ def refine(pos: Positioners, graph: NeighbourGraph, q_warm: np.ndarray,
     differences at the ends stay as they were, for a window cut out of a longer
     trajectory). ``clear``: the clearances of q_warm (:func:`clearances`), if
     known; afterwards only the pairs of the groups refined are measured again.
-    A group that stays in collision is refined again together with its
-    neighbours (all free to move)."""
+    Up to ``widen`` groups that stay in collision are refined again together
+    with their neighbours (all free to move)."""
     t0 = time.perf_counter()
     st = settings or RefineSettings()
     q = q_warm.copy()
@@ -129,11 +131,13 @@ def refine(pos: Positioners, graph: NeighbourGraph, q_warm: np.ndarray,
     clear = clearances(pos, q, pairs) if clear is None else clear.copy()
     bad = pairs[(clear < 0.5 * _need(pos, q, pairs, st.margin_mm)).any(axis=0)]
     moved = np.zeros(pos.n, dtype=bool)
+    widened = 0
     for group in _groups(bad, pos.n):
         sizes.append(len(group))
         q_new, its, good = _refine_group(pos, graph, q, group, st, step_max, hold)
         iterations += its
-        if not good:    # escalate: the group and its neighbours, all free to move
+        if not good and widened < widen:    # the group and its neighbours, all free
+            widened += 1
             wider = np.union1d(group, np.concatenate([graph.neighbours(int(r)) for r in group]))
             q_wide, its, good = _refine_group(pos, graph, q, wider, st, step_max, hold)
             iterations += its
@@ -147,7 +151,8 @@ def refine(pos: Positioners, graph: NeighbourGraph, q_warm: np.ndarray,
     if again.size:
         clear[:, again] = clearances(pos, q, pairs[again])
     return RefineResult(q, ok and bool(clear.min(initial=np.inf) >= 0), tuple(sizes), iterations,
-                        float(clear.min(initial=np.inf)), time.perf_counter() - t0, clear)
+                        float(clear.min(initial=np.inf)), time.perf_counter() - t0, clear,
+                        widened)
 
 
 def _refine_group(pos: Positioners, graph: NeighbourGraph, q: np.ndarray, group: np.ndarray,
@@ -340,14 +345,21 @@ def knot_times(pos: Positioners, q: np.ndarray, margin: float = 0.995,
     return np.concatenate([[0.0], np.cumsum(h)])
 
 
+#: Groups widened to their neighbours per window refinement, at most (a field that
+#: the schedule left in many knots does not get clear this way, and wide QPs are slow).
+WIDEN_BUDGET = 8
+
+
 def refine_windows(pos: Positioners, graph: NeighbourGraph, q: np.ndarray,
                    settings: RefineSettings | None = None, pad: int = 20,
-                   step_max: np.ndarray | None = None, rounds: int = 3) -> RefineResult:
+                   step_max: np.ndarray | None = None, rounds: int = 3,
+                   widen: int = WIDEN_BUDGET) -> RefineResult:
     """Refine a field trajectory q (K, N, 2) deg only around its collisions: each
     run of knots where capsules overlap, widened by ``pad`` knots each side (runs
     that then touch are merged), is refined with the two knots bounding it at
     each end held. Collisions left are tried again, up to ``rounds`` times, in
-    windows twice as wide each time."""
+    windows twice as wide each time. Up to ``widen`` groups in all that stay in
+    collision are refined again with their neighbours free (see :func:`refine`)."""
     t0 = time.perf_counter()
     st = settings or RefineSettings()
     q = q.copy()
@@ -360,7 +372,8 @@ def refine_windows(pos: Positioners, graph: NeighbourGraph, q: np.ndarray,
             break
         for lo, hi in windows:
             part = refine(pos, graph, q[lo:hi + 1], st, step_max, hold=2,
-                          clear=clear[2 * lo:2 * hi + 1])
+                          clear=clear[2 * lo:2 * hi + 1], widen=widen)
+            widen -= part.widened
             q[lo:hi + 1] = part.q
             clear[2 * lo:2 * hi + 1] = part.clearance
             sizes.extend(part.groups)

@@ -473,11 +473,9 @@ def _batch_progress(enabled: bool):
     if rp is None:
         yield None
         return
-    BarColumn, MofNCompleteColumn, Progress = rp.BarColumn, rp.MofNCompleteColumn, rp.Progress
-    TextColumn, TimeElapsedColumn = rp.TextColumn, rp.TimeElapsedColumn
-    with Progress(TextColumn("fields"), BarColumn(), MofNCompleteColumn(),
-                  TextColumn("{task.description}"), TimeElapsedColumn(),
-                  transient=True) as bar:
+    with rp.Progress(rp.TextColumn("fields"), rp.BarColumn(), rp.MofNCompleteColumn(),
+                     rp.TextColumn("{task.description}"), rp.TimeElapsedColumn(),
+                     transient=True) as bar:
         task = bar.add_task("", total=None)
 
         def update(p: BatchProgress) -> None:
@@ -499,9 +497,10 @@ def _plan_folder(folder: str, scenario: Scenario | None = None) -> tuple[Command
     """The command table and report (empty when absent) of a plan folder; with a
     scenario, the table must hold exactly its positioners."""
     table = read_commands(Path(folder) / "commands.csv")
-    if scenario is not None and set(table.ids.tolist()) != set(scenario.positioners.ids.tolist()):
-        extra = sorted(set(table.ids.tolist()) - set(scenario.positioners.ids.tolist()))
-        missing = sorted(set(scenario.positioners.ids.tolist()) - set(table.ids.tolist()))
+    have = set(table.ids.tolist())
+    want = set() if scenario is None else set(scenario.positioners.ids.tolist())
+    if scenario is not None and have != want:
+        extra, missing = sorted(have - want), sorted(want - have)
         raise CommandTableError(str(Path(folder) / "commands.csv"), None,
                                 f"not a plan of scenario {scenario.name!r}: {len(missing)} of "
                                 f"its positioners missing (first {missing[:3]}), {len(extra)} "

@@ -410,10 +410,12 @@ def _scheduled_slack(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarray
 def _scheduled_once(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarray,
                     st: PlanSettings, settings: ScheduleSettings, cache: dict
                     ) -> tuple[CommandTable | None, str]:
+    # Go on from the first try's schedule when these deadlines extend its own and it
+    # stopped at its last one.
+    first = st.schedule.stretch
     previous = cache.get("schedule")
-    resume = (previous if previous is not None and previous.stretch in settings.stretch
-              and settings.stretch[:settings.stretch.index(previous.stretch) + 1]
-              == st.schedule.stretch else None)
+    resume = (previous if previous is not None and previous.stretch == first[-1]
+              and settings.stretch[:len(first)] == first else None)
     grid, detail, result = _schedule_grid(scenario, graph, scenario.start, goal, st, settings,
                                           cache["lower_bound_s"], resume)
     cache["schedule"] = result
@@ -514,6 +516,6 @@ WINDOW_STEP_FACTORS = (1.0, 2.0)
 #: clearance; the clearances are measured again after every QP).
 WINDOW_EPS = 1e-3
 
-_STRATEGY = {"direct": _direct, "scheduled": _scheduled, "staged": _staged, "scheduled-slack": _scheduled_slack,
-             "refined": _refined, "refined-blend": _refined_blend,
+_STRATEGY = {"direct": _direct, "scheduled": _scheduled, "scheduled-slack": _scheduled_slack,
+             "staged": _staged, "refined": _refined, "refined-blend": _refined_blend,
              "refined-straight": _refined_straight}

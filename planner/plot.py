@@ -23,7 +23,7 @@ from .atomic import atomic_open
 from .errors import DependencyError, OutputError
 from .export import CommandTable
 from .geometry import forward_kinematics, pair_clearance
-from .neighbours import neighbour_graph
+from .neighbours import NeighbourGraph, neighbour_graph
 from .scenario import Scenario
 
 #: Points per half circle of a capsule outline.
@@ -72,12 +72,13 @@ def capsule_outlines(scenario: Scenario, q: np.ndarray) -> np.ndarray:
     return np.concatenate([front, back], axis=1)
 
 
-def clearance_over_time(scenario: Scenario, table: CommandTable, times: np.ndarray
-                        ) -> tuple[np.ndarray, np.ndarray]:
+def clearance_over_time(scenario: Scenario, table: CommandTable, times: np.ndarray,
+                        graph: NeighbourGraph | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Per time (T,): the smallest capsule clearance over neighbour pairs, mm, and
-    the pairs (T, P) clearances themselves (P neighbour pairs of the graph)."""
+    the pairs (T, P) clearances themselves (P neighbour pairs of ``graph``, the
+    scenario's when not given)."""
     pos = scenario.positioners
-    graph = neighbour_graph(pos, scenario.fiducials)
+    graph = graph or neighbour_graph(pos, scenario.fiducials)
     q = table.sample(times, table.rows_of(pos.ids))
     elbow, tip = forward_kinematics(pos, q)
     clear = pair_clearance(pos, elbow, tip, graph.pairs)
@@ -187,8 +188,8 @@ def animate_plan(scenario: Scenario, table: CommandTable, path: str | Path,
     frames = int(min(st.max_frames, max(2, np.ceil(makespan * st.fps) + 1)))
     times = np.linspace(0.0, makespan, frames)
     fine = np.linspace(0.0, makespan, max(4 * frames, 200))
-    min_clear, _ = clearance_over_time(scenario, table, fine)
-    _, clear = clearance_over_time(scenario, table, times)
+    min_clear, _ = clearance_over_time(scenario, table, fine, graph)
+    _, clear = clearance_over_time(scenario, table, times, graph)
     q = table.sample(times, table.rows_of(pos.ids))
 
     fig = figure(figsize=(st.size_in[0], st.size_in[1] * 1.25), dpi=st.dpi)

@@ -963,4 +963,4 @@ def _result(state: _State, fld: _Field, goal: np.ndarray, dt: float, stretch: fl
     return ScheduleResult(converged=not (state.count > 0).any(), times=times, q=q,
                           family=state.family.copy(), stretch=stretch,
                           iterations=iterations, conflicts=left,
-                          continuation=copy.deepcopy((state, rng)))
+                          continuation=(state, rng))   # resume copies it

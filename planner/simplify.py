@@ -147,7 +147,6 @@ def simplify(scenario: Scenario, table: CommandTable, settings: SimplifySettings
     if not settings.active:
         raise ValueError("simplify: neither max_knots nor tolerance_deg is set")
     tol = np.full(table.n, settings.tolerance_deg or 0.0)
-    row = {int(pid): k for k, pid in enumerate(table.ids)}
     stretch, before = 1.0, table.makespan_s
     for rounds in range(1, settings.rounds + 1):  # noqa: B007 (reported after the loop)
         source = table if stretch == 1.0 else CommandTable(table.ids, table.offsets,
@@ -156,15 +155,14 @@ def simplify(scenario: Scenario, table: CommandTable, settings: SimplifySettings
         result = verify(scenario, out, verify_settings)
         if result.ok:
             break
-        involved = {row[v.positioner] for v in result.violations if v.positioner in row}
-        involved |= {row[v.other] for v in result.violations
-                     if v.kind == "collision" and v.other in row}
-        for k in involved:
-            tol[k] = (tol[k] if tol[k] > 0 else float(dev[k])) / TIGHTEN
-        limited = {row[v.positioner] for v in result.violations
-                   if v.kind in ("velocity", "acceleration") and v.positioner in row}
-        if settings.max_knots is not None and any(
-                out.knot_counts[k] >= settings.max_knots for k in limited):
+        involved = np.unique(table.rows_of(
+            [v.positioner for v in result.violations]
+            + [v.other for v in result.violations if v.kind == "collision"]))
+        tol[involved] = np.where(tol[involved] > 0, tol[involved], dev[involved]) / TIGHTEN
+        limited = table.rows_of([v.positioner for v in result.violations
+                                 if v.kind in ("velocity", "acceleration")])
+        if settings.max_knots is not None and (out.knot_counts[limited]
+                                               >= settings.max_knots).any():
             stretch *= STRETCH
     counts = out.knot_counts
     detail = ("verified" if result.ok else

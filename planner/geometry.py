@@ -183,7 +183,7 @@ def pair_clearance(pos: Positioners, elbow: np.ndarray, tip: np.ndarray, pairs: 
     """Capsule clearance (..., P) mm of positioner pairs (P, 2): distance between
     beta-arm segments minus the two buffers; negative means collision.
 
-    With ``exact_below`` (mm, scalar or (P,); elbow and tip (N, 2) only), pairs
+    With ``exact_below`` (mm, scalar or (P,)), pairs
     certainly clearer than that get a cheap lower bound (>= it) instead of their
     exact clearance (see :func:`pair_distance_bounded`)."""
     i, j = pairs[:, 0], pairs[:, 1]
@@ -207,22 +207,30 @@ def fiducial_clearance(pos: Positioners, elbow: np.ndarray, tip: np.ndarray,
 
 def pair_distance_bounded(elbow: np.ndarray, tip: np.ndarray, pairs: np.ndarray,
                           cutoff: np.ndarray | float) -> tuple[np.ndarray, np.ndarray]:
-    """Beta-arm segment distances (P,) mm of ``pairs``, exact where they may be
-    below ``cutoff`` (mm, scalar or (P,)), elsewhere a lower bound that is >= cutoff.
+    """Beta-arm segment distances (..., P) mm of ``pairs`` (elbow, tip (..., N, 2)
+    mm), exact where they may be below ``cutoff`` (mm, scalar or (P,)), elsewhere
+    a lower bound that is >= cutoff.
 
     The bound: every point of a segment lies within half its length of its
     midpoint, so dist >= |m_i - m_j| - h_i - h_j. Returns ``(distance, exact)``.
     """
     i, j = pairs[:, 0], pairs[:, 1]
     mid = 0.5 * (elbow + tip)
-    half = 0.5 * np.hypot(*(tip - elbow).T)
-    gap = mid[i] - mid[j]
-    bound = np.hypot(gap[:, 0], gap[:, 1]) - half[i] - half[j]
+    arm = tip - elbow
+    half = 0.5 * np.hypot(arm[..., 0], arm[..., 1])
+    gx = mid[..., i, 0] - mid[..., j, 0]
+    gy = mid[..., i, 1] - mid[..., j, 1]
+    bound = np.hypot(gx, gy) - half[..., i] - half[..., j]
     exact = bound < cutoff
     dist = np.maximum(bound, 0.0)
-    if exact.any():
-        e = pairs[exact]
-        dist[exact] = segment_distance(elbow[e[:, 0]], tip[e[:, 0]], elbow[e[:, 1]], tip[e[:, 1]])
+    lead, col = np.nonzero(exact.reshape(-1, len(pairs)))
+    if len(col):
+        e2 = elbow.reshape(-1, *elbow.shape[-2:])
+        t2 = tip.reshape(-1, *tip.shape[-2:])
+        a, b = i[col], j[col]
+        flat = dist.reshape(-1, len(pairs))
+        flat[lead, col] = segment_distance(e2[lead, a], t2[lead, a], e2[lead, b], t2[lead, b])
+        dist = flat.reshape(dist.shape)
     return dist, exact
 
 

@@ -36,6 +36,8 @@ log = logging.getLogger(__name__)
 
 #: Added to the midpoint screen's reach (mm): float32 rounding stays far below it.
 SCREEN_SLACK_MM = 1e-3
+#: Masks of one joint's part of a joint-space move.
+EYE = (np.array([1.0, 0.0]), np.array([0.0, 1.0]))
 #: Moves taken off the frontier together (their clearances tested in one call).
 BATCH = 16
 
@@ -219,6 +221,16 @@ def search_path(pos: Positioners, i: int, start: np.ndarray, goal: np.ndarray,
         return None     # blocked at the start, or the goal is not clear from any time
     to_goal = np.array([d for _, d in pieces.get(flat - goal)]).reshape(grid.shape[:2])
     heuristic = np.ceil(to_goal / (dt * w_steps) - 1e-9)
+    # Grid steps to the goal, at least: each joint's own time-optimal move (a chain
+    # of rest-to-rest pieces is no faster). A state that cannot arrive by the
+    # deadline even so is never pushed.
+    d_goal = flat - goal
+    per_joint = [np.array([d for _, d in pieces.get(d_goal * mask)]) for mask in EYE]
+    fastest = np.ceil(np.maximum(*per_joint) / dt - 1e-6).astype(np.int64)
+    fastest = fastest.reshape(grid.shape[:2])
+
+    def hopeless(w: tuple[int, int], k: int) -> bool:
+        return max(k, earliest_move) + fastest[w] > deadline
     offsets = [(da, db) for da in range(-st.reach, st.reach + 1)
                for db in range(-st.reach, st.reach + 1) if da or db]
 
@@ -236,7 +248,7 @@ def search_path(pos: Positioners, i: int, start: np.ndarray, goal: np.ndarray,
     def push(state: tuple, w: tuple[int, int], c: int) -> None:
         k0 = c * w_steps
         if (c + 1) * w_steps <= deadline and (w, c + 1) not in parent \
-                and clear(w, k0, k0 + w_steps):
+                and not hopeless(w, k0 + w_steps) and clear(w, k0, k0 + w_steps):
             heapq.heappush(frontier, (c + 1 + heuristic[w], next(counter), (w, c + 1),
                                       state, None))
         if k0 < earliest_move:
@@ -251,6 +263,8 @@ def search_path(pos: Positioners, i: int, start: np.ndarray, goal: np.ndarray,
                 continue
             c1 = -(-arrive // w_steps)
             done = t == g0 and clear_after[min(arrive, horizon - 1)]
+            if not done and hopeless(t, arrive):
+                continue
             nxt = (t, c1, "done") if done else (t, c1)
             if nxt not in parent:
                 piece = _Piece(t, k0, arrive, grid[w], grid[t], prof, duration)

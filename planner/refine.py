@@ -35,6 +35,10 @@ log = logging.getLogger(__name__)
 
 #: Linear penalty (per mm of violated linearised clearance) of the slack variables.
 SLACK_PENALTY = 1e3
+#: A group that may still be widened gives up after STALL_PATIENCE QPs in a row
+#: that raise its worst clearance by less than STALL_GAIN_MM (sdss5-0500: a pair
+#: stuck near -0.5 mm for 25 QPs, cleared by its widened group in 2).
+STALL_PATIENCE, STALL_GAIN_MM = 6, 0.01
 
 
 @dataclass(frozen=True)
@@ -74,12 +78,24 @@ class RefineResult:
     widened: int = 0
 
 
-def clearances(pos: Positioners, q: np.ndarray, pairs: np.ndarray) -> np.ndarray:
-    """(2K - 1, P) capsule clearances at the knots and the midpoints between them."""
+#: Clearances (mm) above which :func:`clearances` may give a lower bound instead
+#: of the exact value (refinement raises it to its near_mm and twice its margin
+#: when they are larger).
+EXACT_BELOW_MM = 5.0
+
+
+def clearances(pos: Positioners, q: np.ndarray, pairs: np.ndarray,
+               exact_below: float = EXACT_BELOW_MM) -> np.ndarray:
+    """(2K - 1, P) capsule clearances at the knots and the midpoints between them:
+    exact below ``exact_below`` mm, elsewhere a lower bound of at least that."""
     qq = np.empty((2 * len(q) - 1,) + q.shape[1:])
     qq[0::2], qq[1::2] = q, 0.5 * (q[1:] + q[:-1])
     elbow, tip = forward_kinematics(pos, qq)
-    return pair_clearance(pos, elbow, tip, pairs)
+    return pair_clearance(pos, elbow, tip, pairs, exact_below=exact_below)
+
+
+def _exact_below(st: RefineSettings) -> float:
+    return max(EXACT_BELOW_MM, st.near_mm, 2.0 * st.margin_mm)
 
 
 def _groups(bad_pairs: np.ndarray, n: int) -> list[np.ndarray]:
@@ -104,7 +120,7 @@ def _groups(bad_pairs: np.ndarray, n: int) -> list[np.ndarray]:
 def _need(pos: Positioners, q: np.ndarray, pairs: np.ndarray, margin: float) -> np.ndarray:
     """(P,) mm: the clearance demanded of each pair, the margin or less where a
     fixed end (first or last knot) is closer than that."""
-    ends = clearances(pos, q[[0, -1]], pairs)[[0, 2]]
+    ends = clearances(pos, q[[0, -1]], pairs, max(EXACT_BELOW_MM, 2.0 * margin))[[0, 2]]
     return np.clip(ends.min(axis=0), 0.0, margin)
 
 
@@ -128,15 +144,18 @@ def refine(pos: Positioners, graph: NeighbourGraph, q_warm: np.ndarray,
     iterations = 0
     sizes: list[int] = []
     ok = True
-    clear = clearances(pos, q, pairs) if clear is None else clear.copy()
+    cut = _exact_below(st)
+    clear = clearances(pos, q, pairs, cut) if clear is None else clear.copy()
     bad = pairs[(clear < 0.5 * _need(pos, q, pairs, st.margin_mm)).any(axis=0)]
     moved = np.zeros(pos.n, dtype=bool)
     widened = 0
     for group in _groups(bad, pos.n):
         sizes.append(len(group))
-        q_new, its, good = _refine_group(pos, graph, q, group, st, step_max, hold)
+        can_widen = widened < widen
+        q_new, its, good = _refine_group(pos, graph, q, group, st, step_max, hold,
+                                         STALL_PATIENCE if can_widen else None)
         iterations += its
-        if not good and widened < widen:    # the group and its neighbours, all free
+        if not good and can_widen:    # the group and its neighbours, all free
             widened += 1
             wider = np.union1d(group, np.concatenate([graph.neighbours(int(r)) for r in group]))
             q_wide, its, good = _refine_group(pos, graph, q, wider, st, step_max, hold)
@@ -149,15 +168,18 @@ def refine(pos: Positioners, graph: NeighbourGraph, q_warm: np.ndarray,
         moved[group] = True
     again = np.flatnonzero(moved[pairs[:, 0]] | moved[pairs[:, 1]])
     if again.size:
-        clear[:, again] = clearances(pos, q, pairs[again])
+        clear[:, again] = clearances(pos, q, pairs[again], cut)
     return RefineResult(q, ok and bool(clear.min(initial=np.inf) >= 0), tuple(sizes), iterations,
                         float(clear.min(initial=np.inf)), time.perf_counter() - t0, clear,
                         widened)
 
 
 def _refine_group(pos: Positioners, graph: NeighbourGraph, q: np.ndarray, group: np.ndarray,
-                  st: RefineSettings, step_max: np.ndarray | None = None, hold: int = 1
-                  ) -> tuple[np.ndarray, int, bool]:
+                  st: RefineSettings, step_max: np.ndarray | None = None, hold: int = 1,
+                  patience: int | None = None) -> tuple[np.ndarray, int, bool]:
+    """SCP on ``group`` (the others fixed): the refined q, the QPs solved, and
+    whether every clearance holds. ``patience``: give up after that many QPs in a
+    row that do not raise the worst clearance by STALL_GAIN_MM."""
     k_count = q.shape[0]
     g = len(group)
     local = {int(r): a for a, r in enumerate(group)}
@@ -186,13 +208,19 @@ def _refine_group(pos: Positioners, graph: NeighbourGraph, q: np.ndarray, group:
             else np.asarray(step_max, float)[group])
     step_rows, step_lo, step_hi = _step_rows(k_count, g, q[:, group], step, var)
     best_q, best_worst = q, -np.inf  # SCP with inexact QPs is not monotone: keep the best
+    gained = 0          # the last QP after which the worst clearance rose enough
     for it in range(1, st.iterations + 1):
         x_cur = q[1:-1, group].reshape(-1)
         c_rows, c_lo, worst = _clearance_rows(pos, q, pairs, need, local, st, var, n_var)
+        if worst > best_worst + STALL_GAIN_MM:
+            gained = it - 1
         if worst > best_worst:
             best_q, best_worst = q, worst
         if c_rows is None:
             return q, it - 1, True
+        if patience is not None and it - 1 - gained >= patience:
+            log.debug("group of %d: stalled at %.3f mm after %d QPs", g, best_worst, it - 1)
+            return best_q, it - 1, best_worst >= 0
         # One slack per clearance row (penalised linearly) keeps every QP feasible.
         n_c = c_rows.shape[0]
         eye_c = sp.identity(n_c, format="csc")
@@ -365,7 +393,7 @@ def refine_windows(pos: Positioners, graph: NeighbourGraph, q: np.ndarray,
     q = q.copy()
     sizes: list[int] = []
     iterations = 0
-    clear = clearances(pos, q, graph.pairs)       # kept up to date window by window
+    clear = clearances(pos, q, graph.pairs, _exact_below(st))   # kept up to date
     for _ in range(rounds):
         windows = _windows(clear, len(q), pad)
         if not windows:

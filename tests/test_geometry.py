@@ -8,8 +8,9 @@ from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from planner.generate import PRESETS, hex_layout, positioners_for
-from planner.geometry import (forward_kinematics, inverse_kinematics, point_segment_distance,
-                              segment_distance, tip_jacobian, wrap_into_range)
+from planner.geometry import (forward_kinematics, inverse_kinematics, pair_distance_bounded,
+                              point_segment_distance, segment_distance, tip_jacobian,
+                              wrap_into_range)
 from planner.neighbours import neighbour_graph, swept_radius
 from planner.scenario import Fiducials, Positioners
 
@@ -123,6 +124,23 @@ def test_point_segment_distance_against_brute_force(p, a, b):
     s = np.linspace(0, 1, 2001)
     brute = np.min(np.linalg.norm(a + s[:, None] * (b - a) - p, axis=1))
     assert brute - np.linalg.norm(b - a) / 2000 - 1e-9 <= d <= brute + 1e-9
+
+
+@settings(max_examples=50, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), cutoff=st.floats(0.0, 30.0))
+def test_bounded_pair_distance_exact_below_cutoff(seed, cutoff):
+    # Over samples (T, N, 2): exact where below the cutoff, else a lower bound >= it.
+    rng = np.random.default_rng(seed)
+    elbow = rng.uniform(-30, 30, (5, 6, 2))
+    tip = elbow + rng.uniform(-15, 15, (5, 6, 2))
+    pairs = np.array([(a, b) for a in range(6) for b in range(a + 1, 6)])
+    d, exact = pair_distance_bounded(elbow, tip, pairs, cutoff)
+    true = segment_distance(elbow[:, pairs[:, 0]], tip[:, pairs[:, 0]],
+                            elbow[:, pairs[:, 1]], tip[:, pairs[:, 1]])
+    assert d.shape == exact.shape == (5, len(pairs))
+    np.testing.assert_allclose(d[exact], true[exact], atol=1e-12)
+    assert exact[true < cutoff].all()    # the bound is below the true distance
+    assert np.all(d[~exact] >= cutoff - 1e-12) and np.all(d[~exact] <= true[~exact] + 1e-9)
 
 
 def test_segment_distance_known_cases():

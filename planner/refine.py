@@ -36,9 +36,11 @@ log = logging.getLogger(__name__)
 #: Linear penalty (per mm of violated linearised clearance) of the slack variables.
 SLACK_PENALTY = 1e3
 #: A group that may still be widened gives up after STALL_PATIENCE QPs in a row
-#: that raise its worst clearance by less than STALL_GAIN_MM (sdss5-0500: a pair
-#: stuck near -0.5 mm for 25 QPs, cleared by its widened group in 2).
-STALL_PATIENCE, STALL_GAIN_MM = 6, 0.01
+#: that raise its worst clearance by less than STALL_GAIN_MM, once that is within
+#: STALL_DEPTH_MM of contact (sdss5-0500: a pair stuck near -0.5 mm for 25 QPs,
+#: cleared by its widened group in 2). Deeper, crossed arms often sit at full
+#: overlap for 10 QPs before they come apart (moons-1000-s1), so they keep going.
+STALL_PATIENCE, STALL_GAIN_MM, STALL_DEPTH_MM = 6, 0.01, 1.0
 
 
 @dataclass(frozen=True)
@@ -212,7 +214,7 @@ def _refine_group(pos: Positioners, graph: NeighbourGraph, q: np.ndarray, group:
     for it in range(1, st.iterations + 1):
         x_cur = q[1:-1, group].reshape(-1)
         c_rows, c_lo, worst = _clearance_rows(pos, q, pairs, need, local, st, var, n_var)
-        if worst > best_worst + STALL_GAIN_MM:
+        if worst > best_worst + STALL_GAIN_MM or best_worst < -STALL_DEPTH_MM:
             gained = it - 1
         if worst > best_worst:
             best_q, best_worst = q, worst

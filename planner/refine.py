@@ -41,6 +41,12 @@ SLACK_PENALTY = 1e3
 #: cleared by its widened group in 2). Deeper, crossed arms often sit at full
 #: overlap for 10 QPs before they come apart (moons-1000-s1), so they keep going.
 STALL_PATIENCE, STALL_GAIN_MM, STALL_DEPTH_MM = 6, 0.01, 1.0
+#: A widened group still deeper than STALL_DEPTH_MM after WIDE_DEEP_PATIENCE QPs
+#: gives up (the next, wider window tries again): widened groups that came apart
+#: did so within 14 QPs on sdss5-500-s1 and moons-1000-s1, and one QP on 25
+#: positioners takes ~0.5 s. (Narrow groups keep going: on moons-1000-s1 they
+#: came apart after up to 17 QPs, and giving up at 12 cost the field 1.35x -> 1.9x.)
+WIDE_DEEP_PATIENCE = 16
 
 
 @dataclass(frozen=True)
@@ -160,7 +166,8 @@ def refine(pos: Positioners, graph: NeighbourGraph, q_warm: np.ndarray,
         if not good and can_widen:    # the group and its neighbours, all free
             widened += 1
             wider = np.union1d(group, np.concatenate([graph.neighbours(int(r)) for r in group]))
-            q_wide, its, good = _refine_group(pos, graph, q, wider, st, step_max, hold)
+            q_wide, its, good = _refine_group(pos, graph, q, wider, st, step_max, hold,
+                                              deep_patience=WIDE_DEEP_PATIENCE)
             iterations += its
             sizes[-1] = len(wider)
             if good:
@@ -178,10 +185,13 @@ def refine(pos: Positioners, graph: NeighbourGraph, q_warm: np.ndarray,
 
 def _refine_group(pos: Positioners, graph: NeighbourGraph, q: np.ndarray, group: np.ndarray,
                   st: RefineSettings, step_max: np.ndarray | None = None, hold: int = 1,
-                  patience: int | None = None) -> tuple[np.ndarray, int, bool]:
+                  patience: int | None = None, deep_patience: int | None = None
+                  ) -> tuple[np.ndarray, int, bool]:
     """SCP on ``group`` (the others fixed): the refined q, the QPs solved, and
     whether every clearance holds. ``patience``: give up after that many QPs in a
-    row that do not raise the worst clearance by STALL_GAIN_MM."""
+    row that do not raise the worst clearance by STALL_GAIN_MM (once within
+    STALL_DEPTH_MM of contact); ``deep_patience``: give up after that many QPs
+    if it is still deeper than that."""
     k_count = q.shape[0]
     g = len(group)
     local = {int(r): a for a, r in enumerate(group)}
@@ -220,6 +230,9 @@ def _refine_group(pos: Positioners, graph: NeighbourGraph, q: np.ndarray, group:
             best_q, best_worst = q, worst
         if c_rows is None:
             return q, it - 1, True
+        if deep_patience is not None and best_worst < -STALL_DEPTH_MM \
+                and it - 1 >= deep_patience:
+            return best_q, it - 1, False
         if patience is not None and it - 1 - gained >= patience:
             log.debug("group of %d: stalled at %.3f mm after %d QPs", g, best_worst, it - 1)
             return best_q, it - 1, best_worst >= 0

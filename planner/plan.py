@@ -53,6 +53,7 @@ from .simplify import SimplifyResult, SimplifySettings, simplify
 from .schedule import FAMILIES, ScheduleResult, ScheduleSettings, schedule
 from .timing import TimingSettings, lower_bound_s, synchronous_segment
 from .verify import VerifyResult, VerifySettings, verify
+from .workers import Workers
 
 #: Every strategy, in the order tried; the first that verifies wins (``direct``,
 #: when it verifies, is within the limit margin of the lower bound).
@@ -440,17 +441,18 @@ def _schedule_grid(scenario: Scenario, graph: NeighbourGraph, start: np.ndarray,
     if r.converged:
         return (r.times, r.q), detail, r
     step = pos.vmax * settings.limit_margin * settings.dt_s
-    for factor in WINDOW_STEP_FACTORS:
-        res = refine_windows(pos, graph, r.q, RefineSettings(margin_mm=settings.margin_mm,
-                                                             eps=WINDOW_EPS),
-                             pad=WINDOW_PAD, step_max=factor * step)
-        detail += (f"; windows refined at {factor:g}x the grid's speed ({res.iterations} QPs "
-                   f"on groups {list(res.groups)[:10]}, min clearance "
-                   f"{res.min_clearance_mm:.3f} mm)")
-        if res.min_clearance_mm >= 0:
-            break
-    else:
-        return None, detail, r
+    with Workers(settings.workers) as workers:
+        for factor in WINDOW_STEP_FACTORS:
+            res = refine_windows(pos, graph, r.q,
+                                 RefineSettings(margin_mm=settings.margin_mm, eps=WINDOW_EPS),
+                                 pad=WINDOW_PAD, step_max=factor * step, workers=workers)
+            detail += (f"; windows refined at {factor:g}x the grid's speed ({res.iterations} "
+                       f"QPs on groups {list(res.groups)[:10]}, min clearance "
+                       f"{res.min_clearance_mm:.3f} mm)")
+            if res.min_clearance_mm >= 0:
+                break
+        else:
+            return None, detail, r
     times = knot_times(pos, res.q, st.timing.limit_margin, h0=np.diff(r.times))
     return (times, res.q), detail + "; knots retimed", r
 

@@ -29,6 +29,7 @@ from .errors import SettingsError
 from .geometry import capsule_distance_gradient, forward_kinematics, pair_clearance
 from .neighbours import NeighbourGraph
 from .scenario import Positioners
+from .workers import Workers
 
 log = logging.getLogger(__name__)
 
@@ -41,8 +42,9 @@ SLACK_PENALTY = 1e3
 #: cleared by its widened group in 2). Deeper, crossed arms often sit at full
 #: overlap for 10 QPs before they come apart (moons-1000-s1), so they keep going.
 STALL_PATIENCE, STALL_GAIN_MM, STALL_DEPTH_MM = 6, 0.01, 1.0
-#: A widened group still deeper than STALL_DEPTH_MM after WIDE_DEEP_PATIENCE QPs
-#: gives up (the next, wider window tries again): widened groups that came apart
+#: A widened group gives up as a narrow one does, and also when it is still deeper
+#: than STALL_DEPTH_MM after WIDE_DEEP_PATIENCE QPs, unless no wider window comes
+#: after (:func:`refine_windows`' last round): widened groups that came apart
 #: did so within 14 QPs on sdss5-500-s1 and moons-1000-s1, and one QP on 25
 #: positioners takes ~0.5 s. (Narrow groups keep going: on moons-1000-s1 they
 #: came apart after up to 17 QPs, and giving up at 12 cost the field 1.35x -> 1.9x.)
@@ -135,7 +137,8 @@ def _need(pos: Positioners, q: np.ndarray, pairs: np.ndarray, margin: float) -> 
 def refine(pos: Positioners, graph: NeighbourGraph, q_warm: np.ndarray,
            settings: RefineSettings | None = None,
            step_max: np.ndarray | None = None, hold: int = 1,
-           clear: np.ndarray | None = None, widen: int = 0) -> RefineResult:
+           clear: np.ndarray | None = None, widen: int = 0,
+           workers: Workers | None = None, patient: bool = True) -> RefineResult:
     """Remove the collisions of the field trajectory q_warm (K, N, 2) deg (its
     first and last knots are kept) by SCP on each group of colliding positioners.
     ``step_max`` (N, 2) deg, if given, replaces the settings' step bound per
@@ -144,43 +147,74 @@ def refine(pos: Positioners, graph: NeighbourGraph, q_warm: np.ndarray,
     trajectory). ``clear``: the clearances of q_warm (:func:`clearances`), if
     known; afterwards only the pairs of the groups refined are measured again.
     Up to ``widen`` groups that stay in collision are refined again together
-    with their neighbours (all free to move)."""
+    with their neighbours (all free to move); unless ``patient``, those give up
+    early where they stall (see STALL_PATIENCE). With ``workers``, the groups are
+    refined side by side, each against the others as they were (the clearances
+    measured afterwards judge the whole)."""
     t0 = time.perf_counter()
     st = settings or RefineSettings()
     q = q_warm.copy()
     pairs = graph.pairs
-    iterations = 0
-    sizes: list[int] = []
-    ok = True
     cut = _exact_below(st)
     clear = clearances(pos, q, pairs, cut) if clear is None else clear.copy()
     bad = pairs[(clear < 0.5 * _need(pos, q, pairs, st.margin_mm)).any(axis=0)]
+    groups = _groups(bad, pos.n)
+    if workers is not None and workers.parallel(len(groups)):
+        futures = [workers.submit(_refine_one, pos, graph, q, group, st, step_max, hold,
+                                  k < widen, patient) for k, group in enumerate(groups)]
+        outcomes = [f.result() for f in futures]
+    else:
+        outcomes = []
+        for group in groups:    # one after another, each against those refined before
+            used = sum(out.widened for out in outcomes)
+            outcomes.append(_refine_one(pos, graph, q, group, st, step_max, hold, used < widen,
+                                        patient))
+            q[:, outcomes[-1].group] = outcomes[-1].q
     moved = np.zeros(pos.n, dtype=bool)
-    widened = 0
-    for group in _groups(bad, pos.n):
-        sizes.append(len(group))
-        can_widen = widened < widen
-        q_new, its, good = _refine_group(pos, graph, q, group, st, step_max, hold,
-                                         STALL_PATIENCE if can_widen else None)
-        iterations += its
-        if not good and can_widen:    # the group and its neighbours, all free
-            widened += 1
-            wider = np.union1d(group, np.concatenate([graph.neighbours(int(r)) for r in group]))
-            q_wide, its, good = _refine_group(pos, graph, q, wider, st, step_max, hold,
-                                              deep_patience=WIDE_DEEP_PATIENCE)
-            iterations += its
-            sizes[-1] = len(wider)
-            if good:
-                q_new, group = q_wide, wider
-        q = q_new
-        ok &= good
-        moved[group] = True
+    for out in outcomes:
+        q[:, out.group] = out.q
+        moved[out.group] = True
     again = np.flatnonzero(moved[pairs[:, 0]] | moved[pairs[:, 1]])
     if again.size:
         clear[:, again] = clearances(pos, q, pairs[again], cut)
-    return RefineResult(q, ok and bool(clear.min(initial=np.inf) >= 0), tuple(sizes), iterations,
+    ok = all(out.ok for out in outcomes) and bool(clear.min(initial=np.inf) >= 0)
+    return RefineResult(q, ok, tuple(out.size for out in outcomes),
+                        sum(out.iterations for out in outcomes),
                         float(clear.min(initial=np.inf)), time.perf_counter() - t0, clear,
-                        widened)
+                        sum(out.widened for out in outcomes))
+
+
+@dataclass(frozen=True)
+class _GroupOutcome:
+    """One group's refinement: its rows (the widened group where that won), their
+    knots q (K, G, 2) deg, whether it got clear, QPs, size tried last, widened."""
+
+    group: np.ndarray
+    q: np.ndarray
+    ok: bool
+    iterations: int
+    size: int
+    widened: bool
+
+
+def _refine_one(pos: Positioners, graph: NeighbourGraph, q: np.ndarray, group: np.ndarray,
+                st: RefineSettings, step_max: np.ndarray | None, hold: int,
+                can_widen: bool, patient: bool) -> _GroupOutcome:
+    """SCP on ``group``; if it stays in collision and ``can_widen``, again on the
+    group with its neighbours, all free, and unless ``patient`` giving up where
+    it stalls (runs in a worker process, too)."""
+    q_new, its, good = _refine_group(pos, graph, q, group, st, step_max, hold,
+                                     STALL_PATIENCE if can_widen else None)
+    size, widened = len(group), not good and can_widen
+    if widened:
+        wider = np.union1d(group, np.concatenate([graph.neighbours(int(r)) for r in group]))
+        q_wide, its_wide, good = _refine_group(
+            pos, graph, q, wider, st, step_max, hold,
+            *((None, None) if patient else (STALL_PATIENCE, WIDE_DEEP_PATIENCE)))
+        its, size = its + its_wide, len(wider)
+        if good:
+            q_new, group = q_wide, wider
+    return _GroupOutcome(group, q_new[:, group], good, its, size, widened)
 
 
 def _refine_group(pos: Positioners, graph: NeighbourGraph, q: np.ndarray, group: np.ndarray,
@@ -396,26 +430,38 @@ WIDEN_BUDGET = 8
 def refine_windows(pos: Positioners, graph: NeighbourGraph, q: np.ndarray,
                    settings: RefineSettings | None = None, pad: int = 20,
                    step_max: np.ndarray | None = None, rounds: int = 3,
-                   widen: int = WIDEN_BUDGET) -> RefineResult:
+                   widen: int = WIDEN_BUDGET, workers: Workers | None = None) -> RefineResult:
     """Refine a field trajectory q (K, N, 2) deg only around its collisions: each
     run of knots where capsules overlap, widened by ``pad`` knots each side (runs
     that then touch are merged), is refined with the two knots bounding it at
     each end held. Collisions left are tried again, up to ``rounds`` times, in
     windows twice as wide each time. Up to ``widen`` groups in all that stay in
-    collision are refined again with their neighbours free (see :func:`refine`)."""
+    collision are refined again with their neighbours free (see :func:`refine`).
+    ``workers`` refine the windows side by side (their budgets of widened groups
+    split evenly), or the groups of a lone window."""
     t0 = time.perf_counter()
     st = settings or RefineSettings()
     q = q.copy()
     sizes: list[int] = []
     iterations = 0
     clear = clearances(pos, q, graph.pairs, _exact_below(st))   # kept up to date
-    for _ in range(rounds):
+    for round_ in range(rounds):
         windows = _windows(clear, len(q), pad)
         if not windows:
             break
-        for lo, hi in windows:
-            part = refine(pos, graph, q[lo:hi + 1], st, step_max, hold=2,
-                          clear=clear[2 * lo:2 * hi + 1], widen=widen)
+        # Windows share no knot but their held ends: each is its own problem.
+        args = [(pos, graph, q[lo:hi + 1], st, step_max, 2, clear[2 * lo:2 * hi + 1])
+                for lo, hi in windows]
+        patient = round_ == rounds - 1     # no wider window comes after this one
+        if workers is not None and workers.parallel(len(windows)):
+            shares = np.diff(np.linspace(0, widen, len(windows) + 1).round()).astype(int)
+            parts = [f.result() for f in [workers.submit(refine, *a, int(share), None, patient)
+                                           for a, share in zip(args, shares, strict=True)]]
+        else:
+            parts = []
+            for a in args:
+                parts.append(refine(*a, widen - sum(p.widened for p in parts), workers, patient))
+        for (lo, hi), part in zip(windows, parts, strict=True):
             widen -= part.widened
             q[lo:hi + 1] = part.q
             clear[2 * lo:2 * hi + 1] = part.clearance

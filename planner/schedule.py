@@ -42,8 +42,6 @@ from __future__ import annotations
 
 import copy
 import logging
-import multiprocessing
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -56,6 +54,7 @@ from .lattice import LatticeSettings, Obstacles, latest_path, search_path
 from .neighbours import NeighbourGraph
 from .scenario import Fiducials, Positioners
 from .timing import _rest_to_rest
+from .workers import Workers
 
 log = logging.getLogger(__name__)
 
@@ -422,7 +421,7 @@ def schedule(pos: Positioners, graph: NeighbourGraph, fiducials: Fiducials,
         state = _initial_state(pos, fld, prof, start, goal, first + 1)
         rng = np.random.default_rng(st_.seed)
         iterations, stretch = 0, st_.stretch[0]
-    pool = _Pool(st_.workers)
+    pool = Workers(st_.workers)
     try:
         for stretch in stretches:
             deadline = max(first, int(np.ceil(stretch * lower_bound_s / dt - 1e-9)))
@@ -481,7 +480,7 @@ def _single_moves(fld: _Field, prof: Profiles, state: _State, start: np.ndarray,
 
 def _lattice_moves(fld: _Field, state: _State, start: np.ndarray, goal: np.ndarray,
                    deadline: int, settings: ScheduleSettings, min_steps: np.ndarray,
-                   pool: _Pool) -> int:
+                   pool: Workers) -> int:
     """Lattice paths (:mod:`planner.lattice`) for positioners in conflict, most
     conflicts first: each alone, clear of all its neighbours as they are now;
     where that fails, one that ignores its conflict partners, after which each
@@ -569,7 +568,7 @@ def _lattice_moves(fld: _Field, state: _State, start: np.ndarray, goal: np.ndarr
 
     for _ in range(LATTICE_ROUNDS):
         before = int(state.count.sum())
-        if pool.parallel(int((state.count > 0).sum())):
+        if pool.parallel(int((state.count > 0).sum()), PARALLEL_MIN):
             alone_in_parallel()
         for i in most_conflicted():
             if state.count[i] > 0 and not search(i):
@@ -617,29 +616,6 @@ def _alone_job(pos: Positioners, start: np.ndarray, goal: np.ndarray, obs: Obsta
         return path, 1
     return latest_path(pos, 0, start, goal, obs_late, dt, deadline, horizon, lattice,
                        limit_margin), 2
-
-
-class _Pool:
-    """Worker processes for lattice searches, started when first worth it (at least
-    PARALLEL_MIN positioners in conflict) and only with ``workers`` > 1."""
-
-    def __init__(self, workers: int) -> None:
-        # A daemonic process (a Dask worker, say) may not start children.
-        self.workers = 1 if multiprocessing.current_process().daemon else workers
-        self.executor = None
-
-    def parallel(self, conflicted: int) -> bool:
-        return self.workers > 1 and conflicted >= PARALLEL_MIN
-
-    def submit(self, fn, *args):
-        if self.executor is None:
-            self.executor = ProcessPoolExecutor(self.workers,
-                                                mp_context=multiprocessing.get_context("fork"))
-        return self.executor.submit(fn, *args)
-
-    def close(self) -> None:
-        if self.executor is not None:
-            self.executor.shutdown()
 
 
 def _obstacles(fld: _Field, state: _State, i: int, skip: np.ndarray, resting: np.ndarray,

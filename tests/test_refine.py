@@ -98,3 +98,23 @@ def test_refine_windows_fixes_a_collision_and_leaves_the_rest_alone():
     lo, hi = hit.min() - 21, hit.max() + 22
     np.testing.assert_array_equal(r.q[:lo], q[:lo])
     np.testing.assert_array_equal(r.q[hi + 1:], q[hi + 1:])
+
+
+def test_refine_windows_in_worker_processes_match_one_after_another():
+    """Two swaps, one early and one late in the grid: the two windows refined by
+    two worker processes give what refining them one after another gives."""
+    from planner.workers import Workers
+    s = load_scenario(SCENARIOS / "swap-2.json")
+    g = neighbour_graph(s.positioners)
+    goal, _ = resolve_goals(s, check(s, g), g)
+    there = np.concatenate([np.zeros(10), np.linspace(0, 1, 41), np.ones(30)])
+    ramp = np.concatenate([there, there[::-1][1:]])[:, None, None]   # out and back
+    q = s.start[None] + ramp * (goal - s.start)[None]
+    clear = clearances(s.positioners, q, g.pairs)
+    assert len(np.unique(np.flatnonzero((clear < 0).any(axis=1)) // 80)) == 2
+    alone = refine_windows(s.positioners, g, q, pad=10)
+    with Workers(2) as workers:
+        side_by_side = refine_windows(s.positioners, g, q, pad=10, workers=workers)
+        assert workers.executor is not None, "no worker process ran"
+    assert alone.ok and side_by_side.ok
+    np.testing.assert_array_equal(alone.q, side_by_side.q)

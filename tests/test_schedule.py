@@ -118,8 +118,8 @@ def test_lattice_searches_in_worker_processes_are_deterministic(monkeypatch):
     picks do not depend on which finishes first."""
     mod = sys.modules["planner.schedule"]   # (planner.schedule is also the function)
     calls = []
-    submit = mod._Pool.submit
-    monkeypatch.setattr(mod._Pool, "submit", lambda self, *a: calls.append(1) or submit(self, *a))
+    submit = mod.Workers.submit
+    monkeypatch.setattr(mod.Workers, "submit", lambda self, *a: calls.append(1) or submit(self, *a))
     s = generate(GenerateSettings("sdss5", 120, seed=1))
     g = neighbour_graph(s.positioners, s.fiducials)
     goal, _ = resolve_goals(s, check(s, g), g)

@@ -1,0 +1,36 @@
+"""Worker processes for the searches and refinements that run side by side."""
+from __future__ import annotations
+
+import multiprocessing
+from concurrent.futures import Future, ProcessPoolExecutor
+
+
+class Workers:
+    """A process pool of ``count`` workers, started on the first ``submit`` (none
+    with ``count`` 1, or inside a daemonic process such as a Dask worker, which
+    may not start children). Use as a context manager, or ``close`` it."""
+
+    def __init__(self, count: int) -> None:
+        self.count = 1 if multiprocessing.current_process().daemon else count
+        self.executor: ProcessPoolExecutor | None = None
+
+    def parallel(self, jobs: int, at_least: int = 2) -> bool:
+        """Whether ``jobs`` jobs are worth running in the workers."""
+        return self.count > 1 and jobs >= at_least
+
+    def submit(self, fn, *args) -> Future:
+        if self.executor is None:
+            self.executor = ProcessPoolExecutor(self.count,
+                                                mp_context=multiprocessing.get_context("fork"))
+        return self.executor.submit(fn, *args)
+
+    def close(self) -> None:
+        if self.executor is not None:
+            self.executor.shutdown()
+            self.executor = None
+
+    def __enter__(self) -> Workers:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()

@@ -445,7 +445,8 @@ def _schedule_grid(scenario: Scenario, graph: NeighbourGraph, start: np.ndarray,
         for factor in WINDOW_STEP_FACTORS:
             res = refine_windows(pos, graph, r.q,
                                  RefineSettings(margin_mm=settings.margin_mm, eps=WINDOW_EPS),
-                                 pad=WINDOW_PAD, step_max=factor * step, workers=workers)
+                                 pad=WINDOW_PAD, step_max=factor * step, workers=workers,
+                                 hasty=factor != WINDOW_STEP_FACTORS[-1])
             detail += (f"; windows refined at {factor:g}x the grid's speed ({res.iterations} "
                        f"QPs on groups {list(res.groups)[:10]}, min clearance "
                        f"{res.min_clearance_mm:.3f} mm)")
@@ -512,7 +513,8 @@ RETRY_STRETCH = (1.0, 1.1, 1.2, 1.35, 1.5, 2.0, 3.0)
 WINDOW_PAD = 40
 #: Joint steps allowed between the refined knots, in grid steps at full speed: at
 #: 1x the retiming has little to stretch (sdss5-500-s1: 1.32x the bound, where 2x
-#: gave 1.92x); 2x, tried next, has more room to get clear.
+#: gave 1.92x); 2x, tried next, has more room to get clear. All but the last try
+#: are hasty (groups give up where they stall; the last one backs them up).
 WINDOW_STEP_FACTORS = (1.0, 2.0)
 #: OSQP tolerance of the window refinement (1e-4 took 3-5x longer for the same
 #: clearance; the clearances are measured again after every QP).

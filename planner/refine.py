@@ -36,7 +36,8 @@ log = logging.getLogger(__name__)
 
 #: Linear penalty (per mm of violated linearised clearance) of the slack variables.
 SLACK_PENALTY = 1e3
-#: A group that may still be widened gives up after STALL_PATIENCE QPs in a row
+#: In a hasty window refinement (:func:`refine_windows`), a group that may still be
+#: widened gives up after STALL_PATIENCE QPs in a row
 #: that raise its worst clearance by less than STALL_GAIN_MM, once that is within
 #: STALL_DEPTH_MM of contact (sdss5-0500: a pair stuck near -0.5 mm for 25 QPs,
 #: cleared by its widened group in 2). Deeper, crossed arms often sit at full
@@ -44,7 +45,7 @@ SLACK_PENALTY = 1e3
 STALL_PATIENCE, STALL_GAIN_MM, STALL_DEPTH_MM = 6, 0.01, 1.0
 #: A widened group gives up as a narrow one does, and also when it is still deeper
 #: than STALL_DEPTH_MM after WIDE_DEEP_PATIENCE QPs, unless no wider window comes
-#: after (:func:`refine_windows`' last round): widened groups that came apart
+#: after (the last round): widened groups that came apart
 #: did so within 14 QPs on sdss5-500-s1 and moons-1000-s1, and one QP on 25
 #: positioners takes ~0.5 s. (Narrow groups keep going: on moons-1000-s1 they
 #: came apart after up to 17 QPs, and giving up at 12 cost the field 1.35x -> 1.9x.)
@@ -147,7 +148,7 @@ def refine(pos: Positioners, graph: NeighbourGraph, q_warm: np.ndarray,
     trajectory). ``clear``: the clearances of q_warm (:func:`clearances`), if
     known; afterwards only the pairs of the groups refined are measured again.
     Up to ``widen`` groups that stay in collision are refined again together
-    with their neighbours (all free to move); unless ``patient``, those give up
+    with their neighbours (all free to move); unless ``patient``, groups give up
     early where they stall (see STALL_PATIENCE). With ``workers``, the groups are
     refined side by side, each against the others as they were (the clearances
     measured afterwards judge the whole)."""
@@ -201,10 +202,10 @@ def _refine_one(pos: Positioners, graph: NeighbourGraph, q: np.ndarray, group: n
                 st: RefineSettings, step_max: np.ndarray | None, hold: int,
                 can_widen: bool, patient: bool) -> _GroupOutcome:
     """SCP on ``group``; if it stays in collision and ``can_widen``, again on the
-    group with its neighbours, all free, and unless ``patient`` giving up where
-    it stalls (runs in a worker process, too)."""
+    group with its neighbours, all free; unless ``patient``, both give up where
+    they stall (runs in a worker process, too)."""
     q_new, its, good = _refine_group(pos, graph, q, group, st, step_max, hold,
-                                     STALL_PATIENCE if can_widen else None)
+                                     None if patient or not can_widen else STALL_PATIENCE)
     size, widened = len(group), not good and can_widen
     if widened:
         wider = np.union1d(group, np.concatenate([graph.neighbours(int(r)) for r in group]))
@@ -430,7 +431,8 @@ WIDEN_BUDGET = 8
 def refine_windows(pos: Positioners, graph: NeighbourGraph, q: np.ndarray,
                    settings: RefineSettings | None = None, pad: int = 20,
                    step_max: np.ndarray | None = None, rounds: int = 3,
-                   widen: int = WIDEN_BUDGET, workers: Workers | None = None) -> RefineResult:
+                   widen: int = WIDEN_BUDGET, workers: Workers | None = None,
+                   hasty: bool = False) -> RefineResult:
     """Refine a field trajectory q (K, N, 2) deg only around its collisions: each
     run of knots where capsules overlap, widened by ``pad`` knots each side (runs
     that then touch are merged), is refined with the two knots bounding it at
@@ -438,7 +440,9 @@ def refine_windows(pos: Positioners, graph: NeighbourGraph, q: np.ndarray,
     windows twice as wide each time. Up to ``widen`` groups in all that stay in
     collision are refined again with their neighbours free (see :func:`refine`).
     ``workers`` refine the windows side by side (their budgets of widened groups
-    split evenly), or the groups of a lone window."""
+    split evenly), or the groups of a lone window. ``hasty``: in all rounds but
+    the last, groups give up where they stall (see STALL_PATIENCE), for a first
+    try that a more patient one backs up."""
     t0 = time.perf_counter()
     st = settings or RefineSettings()
     q = q.copy()
@@ -452,7 +456,7 @@ def refine_windows(pos: Positioners, graph: NeighbourGraph, q: np.ndarray,
         # Windows share no knot but their held ends: each is its own problem.
         args = [(pos, graph, q[lo:hi + 1], st, step_max, 2, clear[2 * lo:2 * hi + 1])
                 for lo, hi in windows]
-        patient = round_ == rounds - 1     # no wider window comes after this one
+        patient = not hasty or round_ == rounds - 1   # no wider window comes after it
         if workers is not None and workers.parallel(len(windows)):
             shares = np.diff(np.linspace(0, widen, len(windows) + 1).round()).astype(int)
             parts = [f.result() for f in [workers.submit(refine, *a, int(share), None, patient)

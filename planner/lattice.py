@@ -219,12 +219,12 @@ def search_path(pos: Positioners, i: int, start: np.ndarray, goal: np.ndarray,
     clear_after = np.flip(np.logical_and.accumulate(np.flip(rest_ok(g0))))
     if not rest_ok(s0)[0] or not clear_after[:deadline + 1].any():
         return None     # blocked at the start, or the goal is not clear from any time
-    to_goal = np.array([d for _, d in pieces.get(flat - goal)]).reshape(grid.shape[:2])
+    d_goal = flat - goal
+    to_goal = np.array([d for _, d in pieces.get(d_goal)]).reshape(grid.shape[:2])
     heuristic = np.ceil(to_goal / (dt * w_steps) - 1e-9)
     # Grid steps to the goal, at least: each joint's own time-optimal move (a chain
     # of rest-to-rest pieces is no faster). A state that cannot arrive by the
     # deadline even so is never pushed.
-    d_goal = flat - goal
     per_joint = [np.array([d for _, d in pieces.get(d_goal * mask)]) for mask in EYE]
     fastest = np.ceil(np.maximum(*per_joint) / dt - 1e-6).astype(np.int64)
     fastest = fastest.reshape(grid.shape[:2])

@@ -164,6 +164,8 @@ def refine(pos: Positioners, graph: NeighbourGraph, q_warm: np.ndarray,
         futures = [workers.submit(_refine_one, pos, graph, q, group, st, step_max, hold,
                                   k < widen, patient) for k, group in enumerate(groups)]
         outcomes = [f.result() for f in futures]
+        for out in outcomes:
+            q[:, out.group] = out.q
     else:
         outcomes = []
         for group in groups:    # one after another, each against those refined before
@@ -173,7 +175,6 @@ def refine(pos: Positioners, graph: NeighbourGraph, q_warm: np.ndarray,
             q[:, outcomes[-1].group] = outcomes[-1].q
     moved = np.zeros(pos.n, dtype=bool)
     for out in outcomes:
-        q[:, out.group] = out.q
         moved[out.group] = True
     again = np.flatnonzero(moved[pairs[:, 0]] | moved[pairs[:, 1]])
     if again.size:

@@ -132,18 +132,13 @@ def test_lattice_searches_in_worker_processes_are_deterministic(monkeypatch):
 
 
 def test_a_resumed_schedule_equals_one_run_from_the_start():
-    import sys
-    from planner import GenerateSettings, check, generate, neighbour_graph
-    from planner.plan import resolve_goals
-    from planner.timing import lower_bound_s
-    sched = sys.modules["planner.schedule"]
     sc = generate(GenerateSettings(preset="moons", n=50, seed=2))
     g = neighbour_graph(sc.positioners, sc.fiducials)
     goal, _ = resolve_goals(sc, check(sc, g), g)
     bound = lower_bound_s(sc.positioners, sc.start, goal)
-    run = lambda stretch, resume=None: sched.schedule(  # noqa: E731
+    run = lambda stretch, resume=None: schedule(  # noqa: E731
         sc.positioners, g, sc.fiducials, sc.start, goal, bound,
-        sched.ScheduleSettings(stretch=stretch), resume)
+        ScheduleSettings(stretch=stretch), resume)
     first = run((1.0,))
     assert not first.converged          # conflicts left at the first deadline
     whole, resumed = run((1.0, 1.1, 1.2)), run((1.0, 1.1, 1.2), first)

@@ -95,14 +95,29 @@ class RefineResult:
 EXACT_BELOW_MM = 5.0
 
 
+#: Samples x pairs (or positioners) per chunk of :func:`clearances` (its temporary
+#: arrays stay at tens of MB however large the field and the trajectory).
+CHUNK_ELEMENTS = 1 << 19
+
+
 def clearances(pos: Positioners, q: np.ndarray, pairs: np.ndarray,
                exact_below: float = EXACT_BELOW_MM) -> np.ndarray:
     """(2K - 1, P) capsule clearances at the knots and the midpoints between them:
-    exact below ``exact_below`` mm, elsewhere a lower bound of at least that."""
-    qq = np.empty((2 * len(q) - 1,) + q.shape[1:])
-    qq[0::2], qq[1::2] = q, 0.5 * (q[1:] + q[:-1])
-    elbow, tip = forward_kinematics(pos, qq)
-    return pair_clearance(pos, elbow, tip, pairs, exact_below=exact_below)
+    exact below ``exact_below`` mm, elsewhere a lower bound of at least that.
+    Computed in chunks of samples, for the positioners of ``pairs`` only."""
+    rows, local = np.unique(pairs, return_inverse=True)
+    local = local.reshape(pairs.shape)
+    sub = pos.subset(rows)
+    n_h = 2 * len(q) - 1
+    out = np.empty((n_h, len(pairs)))
+    chunk = max(1, CHUNK_ELEMENTS // max(len(pairs), len(rows), 1))
+    for h0 in range(0, n_h, chunk):
+        h = np.arange(h0, min(n_h, h0 + chunk))
+        # h = 2k is knot k, h = 2k + 1 the midpoint after it (0.5 (a + a) == a exactly)
+        qq = 0.5 * (q[h // 2][:, rows] + q[(h + 1) // 2][:, rows])
+        elbow, tip = forward_kinematics(sub, qq)
+        out[h0:h0 + len(h)] = pair_clearance(sub, elbow, tip, local, exact_below=exact_below)
+    return out
 
 
 def _exact_below(st: RefineSettings) -> float:

@@ -115,9 +115,10 @@ def lattice_values(lo: float, hi: float, step: float, extra: tuple[float, ...]) 
     return values[np.concatenate([[True], np.diff(values) > 1e-6])]
 
 
-class _Pieces:
+class RestToRest:
     """Rest-to-rest profiles of one positioner, by joint deltas (cached): samples
-    s (L + 1,) of the path parameter at grid steps, s[L] = 1, and the duration."""
+    s (L + 1,) of the path parameter at grid steps, s[L] = 1, and the duration.
+    One may serve every search of that positioner on the same grid and limits."""
 
     def __init__(self, pos: Positioners, i: int, dt: float, limit_margin: float) -> None:
         self.v, self.a, self.j = (lim[i] * limit_margin for lim in (pos.vmax, pos.amax,
@@ -189,11 +190,13 @@ def _blocked(pos: Positioners, i: int, q: np.ndarray, steps: np.ndarray, obs: Ob
 def search_path(pos: Positioners, i: int, start: np.ndarray, goal: np.ndarray,
                 obs: Obstacles, dt: float, deadline: int, horizon: int,
                 settings: LatticeSettings | None = None,
-                limit_margin: float = 0.995, earliest_move: int = 0) -> LatticePath | None:
+                limit_margin: float = 0.995, earliest_move: int = 0,
+                profiles: RestToRest | None = None) -> LatticePath | None:
     """Row i's earliest lattice path from ``start`` to ``goal`` (2,) deg, arriving
     by grid step ``deadline`` and clear of ``obs`` until step ``horizon - 1``,
     resting on its start until step ``earliest_move`` at least; ``None`` when the
-    search finds none within its budget."""
+    search finds none within its budget. ``profiles``: row i's, for dt and
+    limit_margin (kept between searches; a new one if not given)."""
     st = settings or LatticeSettings()
     w_steps = st.wait_steps
     lo, hi = pos.joint_range[i, :, 0], pos.joint_range[i, :, 1]
@@ -203,7 +206,7 @@ def search_path(pos: Positioners, i: int, start: np.ndarray, goal: np.ndarray,
     n_b = len(axes[1])
     s0, g0 = (tuple(int(np.argmin(np.abs(axes[j] - p[j]))) for j in range(2))
               for p in (start, goal))
-    pieces = _Pieces(pos, i, dt, limit_margin)
+    pieces = profiles or RestToRest(pos, i, dt, limit_margin)
     flat = grid.reshape(-1, 2)
     screen = _screen(pos, i, obs)
     every_step = np.arange(horizon)
@@ -330,7 +333,8 @@ def _path(parent: dict, end, start: np.ndarray, goal: np.ndarray, horizon: int, 
 def latest_path(pos: Positioners, i: int, start: np.ndarray, goal: np.ndarray,
                 obs: Obstacles, dt: float, deadline: int, horizon: int,
                 settings: LatticeSettings | None = None,
-                limit_margin: float = 0.995) -> LatticePath | None:
+                limit_margin: float = 0.995, profiles: RestToRest | None = None
+                ) -> LatticePath | None:
     """Like :func:`search_path`, but the path that leaves ``start`` as late as it
     can: the same search backwards in time, from the goal at the deadline. (A
     rest-to-rest piece played backwards is one, within the same limits.)"""
@@ -338,7 +342,7 @@ def latest_path(pos: Positioners, i: int, start: np.ndarray, goal: np.ndarray,
     back = Obstacles(obs.elbow[last::-1], obs.tip[last::-1], obs.limit, obs.l_beta,
                      obs.fid_xy, obs.fid_limit)
     path = search_path(pos, i, goal, start, back, dt, last, horizon, settings, limit_margin,
-                       earliest_move=last - deadline)
+                       earliest_move=last - deadline, profiles=profiles)
     if path is None:
         return None
     q = path.q[::-1].copy()

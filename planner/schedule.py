@@ -50,7 +50,7 @@ from ruckig import Synchronization
 from .errors import SettingsError
 from .geometry import (fiducial_clearance, forward_kinematics, pair_clearance,
                        point_segment_distance, segment_distance)
-from .lattice import LatticeSettings, Obstacles, latest_path, search_path
+from .lattice import LatticeSettings, Obstacles, RestToRest, latest_path, search_path
 from .neighbours import NeighbourGraph
 from .scenario import Fiducials, Positioners
 from .timing import _rest_to_rest
@@ -422,6 +422,7 @@ def schedule(pos: Positioners, graph: NeighbourGraph, fiducials: Fiducials,
         rng = np.random.default_rng(st_.seed)
         iterations, stretch = 0, st_.stretch[0]
     pool = Workers(st_.workers)
+    profiles: dict[int, RestToRest] = {}    # row -> its lattice pieces, for every deadline
     try:
         for stretch in stretches:
             deadline = max(first, int(np.ceil(stretch * lower_bound_s / dt - 1e-9)))
@@ -434,7 +435,7 @@ def schedule(pos: Positioners, graph: NeighbourGraph, fiducials: Fiducials,
             log.debug("deadline x%.2f: %d pairs after single moves (%d moves)", stretch,
                       state.conflict.sum(), iterations)
             iterations += _lattice_moves(fld, state, start, goal, deadline, st_, prof.steps[LINE],
-                                         pool)
+                                         pool, profiles)
             log.debug("deadline x%.2f: %d pairs after lattice moves", stretch,
                       state.conflict.sum())
             if (state.count > 0).any():
@@ -480,7 +481,7 @@ def _single_moves(fld: _Field, prof: Profiles, state: _State, start: np.ndarray,
 
 def _lattice_moves(fld: _Field, state: _State, start: np.ndarray, goal: np.ndarray,
                    deadline: int, settings: ScheduleSettings, min_steps: np.ndarray,
-                   pool: Workers) -> int:
+                   pool: Workers, profiles: dict[int, RestToRest]) -> int:
     """Lattice paths (:mod:`planner.lattice`) for positioners in conflict, most
     conflicts first: each alone, clear of all its neighbours as they are now;
     where that fails, one that ignores its conflict partners, after which each
@@ -492,7 +493,8 @@ def _lattice_moves(fld: _Field, state: _State, start: np.ndarray, goal: np.ndarr
     (latest departures; those not yet re-planned rest on their goals). A move is
     kept only if every search in it succeeds. Repeated while conflicts go away.
     With a pool, positioners alone that are not neighbours are searched at once
-    first. Returns the searches run."""
+    first. ``profiles``: each row's rest-to-rest pieces, kept between searches
+    (filled in). Returns the searches run."""
     searches = [0]
     failed: set = set()     # searches that found nothing, by what they saw
     none = np.zeros(0, dtype=np.int64)
@@ -507,9 +509,11 @@ def _lattice_moves(fld: _Field, state: _State, start: np.ndarray, goal: np.ndarr
             return False
         searches[0] += 1
         obs = _obstacles(fld, state, i, skip, resting, goal if latest else start)
+        if i not in profiles:
+            profiles[i] = RestToRest(fld.pos, i, settings.dt_s, settings.limit_margin)
         path = (latest_path if latest else search_path)(
             fld.pos, i, start[i], goal[i], obs, settings.dt_s, deadline, len(state.q),
-            settings.lattice, settings.limit_margin)
+            settings.lattice, settings.limit_margin, profiles=profiles[i])
         if path is None:
             failed.add(key)
             return False

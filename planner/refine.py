@@ -26,7 +26,8 @@ import osqp
 import scipy.sparse as sp
 
 from .errors import SettingsError
-from .geometry import capsule_distance_gradient, forward_kinematics, pair_clearance
+from .geometry import (capsule_distance_gradient, forward_kinematics, pair_clearance,
+                       pair_distance_bounded)
 from .neighbours import NeighbourGraph
 from .scenario import Positioners
 from .workers import Workers
@@ -365,47 +366,50 @@ def _clearance_rows(pos: Positioners, q: np.ndarray, pairs: np.ndarray, need: np
                     local: dict, st: RefineSettings, var, n_var: int):
     """Linearised clearance rows (>= need (P,) mm) for near pairs at knots and
     midpoints, their lower bounds, and the worst true clearance (mm); rows None
-    when every true clearance already meets half its need."""
+    when every true clearance already meets half its need. (Clearances are exact
+    below near_mm; gradients are taken for the near samples only.)"""
     k_count = q.shape[0]
-    i, j = pairs[:, 0], pairs[:, 1]
-    rows, cols, vals, lo = [], [], [], []
-    r = 0
-    # Every knot and midpoint at once: h = 2k is knot k, h = 2k + 1 the midpoint after it.
-    qq = np.empty((2 * k_count - 1,) + q.shape[1:])
-    qq[0::2], qq[1::2] = q, 0.5 * (q[1:] + q[:-1])
-    n_h, n_p = len(qq), len(pairs)
-    dist_all, dri_all, drj_all = capsule_distance_gradient(
-        pos, qq[:, i].reshape(-1, 2), qq[:, j].reshape(-1, 2), np.tile(i, n_h), np.tile(j, n_h))
-    dist_all = dist_all.reshape(n_h, n_p)
-    dri_all, drj_all = dri_all.reshape(n_h, n_p, 2), drj_all.reshape(n_h, n_p, 2)
-    clear_all = dist_all - pos.buffer[i] - pos.buffer[j]
+    rows_used, pl = np.unique(pairs, return_inverse=True)
+    pl = pl.reshape(pairs.shape)
+    sub = pos.subset(rows_used)
+    n_h = 2 * k_count - 1
+    h_all = np.arange(n_h)    # h = 2k is knot k, h = 2k + 1 the midpoint after it
+    qq = 0.5 * (q[h_all // 2][:, rows_used] + q[(h_all + 1) // 2][:, rows_used])
+    elbow, tip = forward_kinematics(sub, qq)
+    both = pos.buffer[pairs[:, 0]] + pos.buffer[pairs[:, 1]]
+    d_all, _ = pair_distance_bounded(elbow, tip, pl, st.near_mm + both)
+    clear_all = d_all - pos.buffer[pairs[:, 0]] - pos.buffer[pairs[:, 1]]
     worst = float(clear_all.min(initial=np.inf))
-    short = float((clear_all - 0.5 * need).min(initial=np.inf))
-    for h in np.flatnonzero((clear_all < st.near_mm).any(axis=1)):
-        k, mid = divmod(int(h), 2)
-        dist, dr_i, dr_j, clear = dist_all[h], dri_all[h], drj_all[h], clear_all[h]
-        for p in np.flatnonzero(clear < st.near_mm):
-            const = dist[p]
-            terms = []
-            for row, grad in ((i[p], dr_i[p]), (j[p], dr_j[p])):
-                a = local.get(int(row))
-                knots = [k] if not mid else [k, k + 1]
-                wgt = 1.0 if not mid else 0.5
-                for kk in knots:
-                    for jj in range(2):
-                        g_val = wgt * grad[jj]
-                        if a is not None and 1 <= kk <= k_count - 2:
-                            terms.append((var(kk, a, jj), g_val))
-                            const -= g_val * q[kk, row, jj]
-            if not terms:
-                continue
-            for c, v in terms:
-                rows.append(r), cols.append(c), vals.append(v)
-            lo.append(pos.buffer[i[p]] + pos.buffer[j[p]] + need[p] - const)
-            r += 1
-    if short >= 0:
+    if float((clear_all - 0.5 * need).min(initial=np.inf)) >= 0:
         return None, None, worst
-    return sp.csc_matrix((vals, (rows, cols)), shape=(r, n_var)), np.array(lo), worst
+    h, p = np.nonzero(clear_all < st.near_mm)           # row-major: by sample, then pair
+    i, j = pairs[p, 0], pairs[p, 1]
+    dist, dr_i, dr_j = capsule_distance_gradient(sub, qq[h, pl[p, 0]], qq[h, pl[p, 1]],
+                                                 pl[p, 0], pl[p, 1])
+    k, mid = h // 2, (h % 2).astype(bool)
+    g = len(local)
+    member = np.full(pos.n, -1)
+    member[list(local)] = list(local.values())
+    const = dist.copy()
+    cols, vals, owner = [], [], []
+    for row, grad in ((i, dr_i), (j, dr_j)):
+        a = member[row]
+        for step in (0, 1):               # knot k, and k + 1 for a midpoint
+            kk = k + step
+            w = np.where(mid, 0.5, 1.0)
+            ok = (a >= 0) & (kk >= 1) & (kk <= k_count - 2) & (mid if step else True)
+            for jj in range(2):
+                g_val = w * grad[:, jj]
+                const -= np.where(ok, g_val * q[kk.clip(0, k_count - 1), row, jj], 0.0)
+                cols.append((((kk - 1) * g + a) * 2 + jj)[ok])
+                vals.append(g_val[ok])
+                owner.append(np.flatnonzero(ok))
+    owner_all = np.concatenate(owner)
+    kept = np.unique(owner_all)                           # samples with a free term
+    row_of = np.searchsorted(kept, owner_all)
+    lo = pos.buffer[i[kept]] + pos.buffer[j[kept]] + need[p[kept]] - const[kept]
+    return (sp.csc_matrix((np.concatenate(vals), (row_of, np.concatenate(cols))),
+                          shape=(len(kept), n_var)), lo, worst)
 
 
 def knot_times(pos: Positioners, q: np.ndarray, margin: float = 0.995,

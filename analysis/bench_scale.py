@@ -2,6 +2,7 @@
 
     python analysis/bench_scale.py [--presets sdss5 moons nextgen] [--sizes 250 500 ...]
                                    [--nextgen-sizes 26000] [--seeds 1] [--timeout S]
+                                   [--max-size PRESET=N ...]
                                    [--out analysis/results/bench_scale.md]
 
 Per preset and size it generates a field (folded start, a target for every
@@ -144,9 +145,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--nextgen-sizes", nargs="*", type=int, default=[26000])
     ap.add_argument("--seeds", nargs="*", type=int, default=[1])
     ap.add_argument("--timeout", type=float, default=1800.0, help="per field, s")
+    ap.add_argument("--max-size", nargs="*", default=[], metavar="PRESET=N",
+                    help="skip the sizes above N for that preset")
     ap.add_argument("--out", default=str(ROOT / "analysis/results/bench_scale.md"))
     args = ap.parse_args(argv)
-    jobs = [(p, n, s) for p in args.presets for n in args.sizes for s in args.seeds]
+    try:
+        cap = {p: int(n) for p, n in (item.split("=") for item in args.max_size)}
+    except ValueError:
+        ap.error(f"--max-size takes PRESET=N, got {args.max_size}")
+    jobs = [(p, n, s) for p in args.presets for n in args.sizes for s in args.seeds
+            if n <= cap.get(p, n)]
     jobs += [("nextgen", n, s) for n in args.nextgen_sizes for s in args.seeds]
     rows: list[dict] = []
     with tempfile.TemporaryDirectory(prefix="bench-scale-") as work:

@@ -248,6 +248,18 @@ def search_path(pos: Positioners, i: int, start: np.ndarray, goal: np.ndarray,
     counter = itertools.count()
     frontier: list = []
 
+    moves: dict = {}    # waypoint -> [(target, profile, duration)], sorted by target
+
+    def moves_from(w: tuple[int, int]) -> list:
+        if w not in moves:
+            targets = sorted({(w[0] + da, w[1] + db) for da, db in offsets
+                              if 0 <= w[0] + da < len(axes[0]) and 0 <= w[1] + db < n_b}
+                             | {g0} - {w})
+            deltas = grid[tuple(np.array(targets, dtype=np.int64).reshape(-1, 2).T)] - grid[w]
+            moves[w] = [(t, prof, duration) for t, (prof, duration)
+                        in zip(targets, pieces.get(deltas), strict=True)]
+        return moves[w]
+
     def push(state: tuple, w: tuple[int, int], c: int) -> None:
         k0 = c * w_steps
         if (c + 1) * w_steps <= deadline and (w, c + 1) not in parent \
@@ -256,11 +268,7 @@ def search_path(pos: Positioners, i: int, start: np.ndarray, goal: np.ndarray,
                                       state, None))
         if k0 < earliest_move:
             return
-        targets = sorted({(w[0] + da, w[1] + db) for da, db in offsets
-                          if 0 <= w[0] + da < len(axes[0]) and 0 <= w[1] + db < n_b}
-                         | {g0} - {w})
-        deltas = np.array([grid[t] - grid[w] for t in targets])
-        for t, (prof, duration) in zip(targets, pieces.get(deltas), strict=True):
+        for t, prof, duration in moves_from(w):
             arrive = k0 + len(prof) - 1
             if arrive > deadline:
                 continue

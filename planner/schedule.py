@@ -221,9 +221,11 @@ def build_profiles(pos: Positioners, start: np.ndarray, goal: np.ndarray,
     duration = np.where(any_moving, np.asarray(tr.independent_min_durations), 0.0)
     steps = np.ceil(duration / dt_s - 1e-9).astype(np.int64)
     length = int(steps.max(initial=0)) + 2
-    s = np.array([tr.at_time(k * dt_s)[0] for k in range(length)]).T   # (P N, L)
-    s = np.clip(s, 0.0, 1.0)
-    s = np.where(np.arange(length)[None] >= steps[:, None], target[:, None], s)
+    s = np.empty((len(dq), length))                                    # (P N, L), in place
+    for k in range(length):
+        s[:, k] = tr.at_time(k * dt_s)[0]
+    np.clip(s, 0.0, 1.0, out=s)
+    np.copyto(s, target[:, None], where=np.arange(length)[None] >= steps[:, None])
     s[~any_moving] = 0.0
     n = pos.n
     return Profiles(dt_s, s.reshape(rows, n, length), steps.reshape(rows, n),

@@ -46,7 +46,7 @@ from .export import CommandTable, table_from_grid, write_commands
 from .fields import FieldSettings
 from .geometry import DEG, forward_kinematics, pair_clearance
 from .neighbours import NeighbourGraph, neighbour_graph
-from .refine import RefineSettings, knot_times, refine, refine_windows
+from .refine import RefineSettings, knot_times, refine, refine_windows, slow_down
 from .rollout import RolloutSettings, build_rollout, run_rollout
 from .scenario import Positioners, Scenario
 from .simplify import SimplifyResult, SimplifySettings, simplify
@@ -454,8 +454,13 @@ def _schedule_grid(scenario: Scenario, graph: NeighbourGraph, start: np.ndarray,
                 break
         else:
             return None, detail, r
-    times = knot_times(pos, res.q, st.timing.limit_margin, h0=np.diff(r.times))
-    return (times, res.q), detail + "; knots retimed", r
+    q = res.q
+    if factor > 1.0:    # faster than the grid: slow down where clearance allows
+        q, slowed, qps = slow_down(pos, graph, q, step, RefineSettings(
+            margin_mm=settings.margin_mm, eps=WINDOW_EPS))
+        detail += f"; {slowed} positioners slowed towards the grid's speed ({qps} QPs)"
+    times = knot_times(pos, q, st.timing.limit_margin, h0=np.diff(r.times))
+    return (times, q), detail + "; knots retimed", r
 
 
 #: Largest motion of a beta arm between schedule samples, in buffers (the schedule

@@ -20,10 +20,12 @@ from __future__ import annotations
 import logging
 import time
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 import osqp
 import scipy.sparse as sp
+from scipy.sparse.csgraph import connected_components
 
 from .errors import SettingsError
 from .geometry import (capsule_distance_gradient, forward_kinematics, pair_clearance,
@@ -235,6 +237,43 @@ def _refine_one(pos: Positioners, graph: NeighbourGraph, q: np.ndarray, group: n
     return _GroupOutcome(group, q_new[:, group], good, its, size, widened)
 
 
+class _Group(NamedTuple):
+    """What the SCP of one group works with: its rows' local index, membership
+    mask (N,), the pairs (P, 2) that involve it and their need (P,) mm, the
+    variable count (interior knots x rows x 2), the smoothness P and linear term,
+    the warm start x and the joint ranges (g, 2, 2) and their bounds per variable."""
+
+    local: dict
+    in_group: np.ndarray
+    pairs: np.ndarray
+    need: np.ndarray
+    n_var: int
+    p_mat: sp.csc_matrix
+    c_base: np.ndarray
+    x_warm: np.ndarray
+    rng: np.ndarray
+    lo_rng: np.ndarray
+    hi_rng: np.ndarray
+
+    def var(self, k: int, a: int, j: int) -> int:
+        """Variable of knot k in 1..K-2, group member a, joint j."""
+        return ((k - 1) * len(self.local) + a) * 2 + j
+
+
+def _group_setup(pos: Positioners, graph: NeighbourGraph, q: np.ndarray, group: np.ndarray,
+                 st: RefineSettings) -> _Group:
+    g, interior = len(group), q.shape[0] - 2
+    in_group = np.zeros(pos.n, dtype=bool)
+    in_group[group] = True
+    pairs = graph.pairs[in_group[graph.pairs[:, 0]] | in_group[graph.pairs[:, 1]]]
+    p_mat, c_base = _smoothness(q.shape[0], g, q[:, group], st.warm_weight)
+    rng = pos.joint_range[group]                                      # (g, 2, 2)
+    return _Group({int(r): a for a, r in enumerate(group)}, in_group, pairs,
+                  _need(pos, q, pairs, st.margin_mm), interior * g * 2, p_mat, c_base,
+                  q[1:-1, group].reshape(-1), rng, np.tile(rng[:, :, 0].reshape(-1), interior),
+                  np.tile(rng[:, :, 1].reshape(-1), interior))
+
+
 def _refine_group(pos: Positioners, graph: NeighbourGraph, q: np.ndarray, group: np.ndarray,
                   st: RefineSettings, step_max: np.ndarray | None = None, hold: int = 1,
                   patience: int | None = None, deep_patience: int | None = None
@@ -246,22 +285,11 @@ def _refine_group(pos: Positioners, graph: NeighbourGraph, q: np.ndarray, group:
     if it is still deeper than that."""
     k_count = q.shape[0]
     g = len(group)
-    local = {int(r): a for a, r in enumerate(group)}
-    in_group = np.zeros(pos.n, dtype=bool)
-    in_group[group] = True
-    pairs = graph.pairs[in_group[graph.pairs[:, 0]] | in_group[graph.pairs[:, 1]]]
-    need = _need(pos, q, pairs, st.margin_mm)
     interior = k_count - 2
-    n_var = interior * g * 2
-
-    def var(k: int, a: int, j: int) -> int:  # knot k in 1..K-2, group member a, joint j
-        return ((k - 1) * g + a) * 2 + j
-
-    p_mat, c_base = _smoothness(k_count, g, q[:, group], st.warm_weight)
-    x_warm = q[1:-1, group].reshape(-1)
-    rng = pos.joint_range[group]                                      # (g, 2, 2)
-    lo_rng = np.tile(rng[:, :, 0].reshape(-1), interior)
-    hi_rng = np.tile(rng[:, :, 1].reshape(-1), interior)
+    su = _group_setup(pos, graph, q, group, st)
+    local, pairs, need, n_var, var = su.local, su.pairs, su.need, su.n_var, su.var
+    p_mat, c_base, x_warm, rng = su.p_mat, su.c_base, su.x_warm, su.rng
+    lo_rng, hi_rng = su.lo_rng, su.hi_rng
     if hold > 1:  # the knots next to the fixed ends are held too
         held = np.zeros((interior, 2 * g), dtype=bool)
         held[:hold - 1], held[interior - hold + 1:] = True, True
@@ -363,11 +391,12 @@ def _step_rows(k_count: int, g: int, qg: np.ndarray, step: np.ndarray, var):
 
 
 def _clearance_rows(pos: Positioners, q: np.ndarray, pairs: np.ndarray, need: np.ndarray,
-                    local: dict, st: RefineSettings, var, n_var: int):
+                    local: dict, st: RefineSettings, var, n_var: int, always: bool = False):
     """Linearised clearance rows (>= need (P,) mm) for near pairs at knots and
     midpoints, their lower bounds, and the worst true clearance (mm); rows None
-    when every true clearance already meets half its need. (Clearances are exact
-    below near_mm; gradients are taken for the near samples only.)"""
+    when every true clearance already meets half its need (unless ``always``).
+    (Clearances are exact below near_mm; gradients are taken for the near
+    samples only.)"""
     k_count = q.shape[0]
     rows_used, pl = np.unique(pairs, return_inverse=True)
     pl = pl.reshape(pairs.shape)
@@ -380,7 +409,7 @@ def _clearance_rows(pos: Positioners, q: np.ndarray, pairs: np.ndarray, need: np
     d_all, _ = pair_distance_bounded(elbow, tip, pl, st.near_mm + both)
     clear_all = d_all - pos.buffer[pairs[:, 0]] - pos.buffer[pairs[:, 1]]
     worst = float(clear_all.min(initial=np.inf))
-    if float((clear_all - 0.5 * need).min(initial=np.inf)) >= 0:
+    if not always and float((clear_all - 0.5 * need).min(initial=np.inf)) >= 0:
         return None, None, worst
     h, p = np.nonzero(clear_all < st.near_mm)           # row-major: by sample, then pair
     i, j = pairs[p, 0], pairs[p, 1]
@@ -410,6 +439,126 @@ def _clearance_rows(pos: Positioners, q: np.ndarray, pairs: np.ndarray, need: np
     lo = pos.buffer[i[kept]] + pos.buffer[j[kept]] + need[p[kept]] - const[kept]
     return (sp.csc_matrix((np.concatenate(vals), (row_of, np.concatenate(cols))),
                           shape=(len(kept), n_var)), lo, worst)
+
+
+#: Linear penalty of one grid interval's duration (in multiples of the interval at
+#: the step limit) in :func:`slow_down` (clearance, at SLACK_PENALTY per mm, comes first).
+TIME_PENALTY = 10.0
+#: Passes of :func:`slow_down` over its groups, at most (sdss5-2500-s1: 1.82x the
+#: bound -> 1.69x after one pass, 1.66x after three; most of it from each group's first QP).
+SLOW_PASSES = 2
+
+
+def slow_down(pos: Positioners, graph: NeighbourGraph, q: np.ndarray, step_max: np.ndarray,
+              settings: RefineSettings | None = None, iterations: int = 4
+              ) -> tuple[np.ndarray, int, int]:
+    """Shorten the retimed motion of a clear field trajectory q (K, N, 2) deg
+    whose joint steps exceed step_max (N, 2) deg: retiming gives interval k the
+    duration of its largest step ratio (at least 1), so SCP on the positioners
+    that exceed it (neighbours together, the others fixed) pays for each
+    interval's ratio linearly, with clearances linearised as in :func:`refine`.
+    An iterate is kept only if it shortens the motion and its true clearances
+    still meet half their need. Returns q, the positioners slowed, QPs solved."""
+    st = settings or RefineSettings()
+    fast = (np.abs(np.diff(q, axis=0)) - step_max[None]).max(axis=(0, 2), initial=0.0) > 1e-3
+    rows = np.flatnonzero(fast)
+    if not rows.size:
+        return q, 0, 0
+    both = graph.pairs[fast[graph.pairs[:, 0]] & fast[graph.pairs[:, 1]]]
+    link = sp.coo_matrix((np.ones(len(both)), (both[:, 0], both[:, 1])), shape=(pos.n, pos.n))
+    _, label = connected_components(link, directed=False)
+    q = q.copy()
+    qps = 0
+    for _ in range(SLOW_PASSES):   # again: a group sees the others' new speeds as its floor
+        improved = False
+        for lab in np.unique(label[rows]):
+            q, its, better = _slow_group(pos, graph, q, rows[label[rows] == lab], step_max, st,
+                                         iterations)
+            qps, improved = qps + its, improved or better
+        if not improved:
+            break
+    return q, len(rows), qps
+
+
+def _ratios(q: np.ndarray, rows: np.ndarray | slice, step_max: np.ndarray) -> np.ndarray:
+    """(K-1,) the largest joint step of ``rows`` over its limit, per interval."""
+    return (np.abs(np.diff(q[:, rows], axis=0)) / step_max[rows][None]).max(axis=(1, 2),
+                                                                            initial=0.0)
+
+
+def _slow_group(pos: Positioners, graph: NeighbourGraph, q: np.ndarray, group: np.ndarray,
+                step_max: np.ndarray, st: RefineSettings, iterations: int
+                ) -> tuple[np.ndarray, int, bool]:
+    """:func:`slow_down` of one group: q with its rows slowed, the QPs solved, and
+    whether it shortened the motion."""
+    k_count, g = q.shape[0], len(group)
+    interior, n_t = k_count - 2, k_count - 1
+    su = _group_setup(pos, graph, q, group, st)
+    local, in_group, pairs, need, n_var, var = (su.local, su.in_group, su.pairs, su.need,
+                                                su.n_var, su.var)
+    p_mat, c_base, x_warm, rng = su.p_mat, su.c_base, su.x_warm, su.rng
+    lo_rng, hi_rng = su.lo_rng, su.hi_rng
+    step = step_max[group]
+    s_rows, s_lo, s_hi = _step_rows(k_count, g, q[:, group], step, var)
+    # Step row r is interval r // 2g, joint step[a, j]: |step| <= step[a, j] tau_k.
+    r_step = np.tile(step.reshape(-1), n_t)
+    tau = sp.csc_matrix((r_step, (np.arange(len(r_step)), np.arange(len(r_step)) // (2 * g))),
+                        shape=(len(r_step), n_t))
+    floor = np.maximum(_ratios(q, ~in_group, step_max), 1.0)        # the others' ratios
+    cost = float(np.maximum(floor, _ratios(q, group, step_max)).sum())
+    cost0 = cost
+    trust = st.trust_deg
+    qps = 0
+    z = sp.csc_matrix
+    for _ in range(iterations):
+        x_cur = q[1:-1, group].reshape(-1)
+        c_rows, c_lo, _ = _clearance_rows(pos, q, pairs, need, local, st, var, n_var,
+                                          always=True)
+        n_c = c_rows.shape[0]
+        eye_c = sp.identity(n_c, format="csc")
+        n_s = s_rows.shape[0]
+        # variables: x, then tau (K-1,) per interval, then the clearance slacks
+        a_mat = sp.vstack([
+            sp.hstack([sp.identity(n_var, format="csc"), z((n_var, n_t)), z((n_var, n_c))]),
+            sp.hstack([s_rows, -tau, z((n_s, n_c))]),
+            sp.hstack([s_rows, tau, z((n_s, n_c))]),
+            sp.hstack([c_rows, z((n_c, n_t)), eye_c]),
+            sp.hstack([z((n_t, n_var)), sp.identity(n_t, format="csc"), z((n_t, n_c))]),
+            sp.hstack([z((n_c, n_var + n_t)), eye_c])]).tocsc()
+        lo = np.concatenate([np.maximum(lo_rng, x_cur - trust), np.full(n_s, -np.inf),
+                             s_lo + r_step, c_lo, floor, np.zeros(n_c)])
+        hi = np.concatenate([np.minimum(hi_rng, x_cur + trust), s_hi - r_step,
+                             np.full(n_s + n_c + n_t + n_c, np.inf)])
+        lin = np.concatenate([c_base - 2 * st.warm_weight * x_warm, np.full(n_t, TIME_PENALTY),
+                              np.full(n_c, SLACK_PENALTY)])
+        solver = osqp.OSQP()
+        solver.setup(P=sp.block_diag([p_mat, z((n_t + n_c, n_t + n_c))]).tocsc(), q=lin,
+                     A=a_mat, l=lo, u=hi, eps_abs=st.eps, eps_rel=st.eps, max_iter=20000,
+                     polishing=True, verbose=False)
+        solver.warm_start(x=np.concatenate([x_cur, np.maximum(floor, _ratios(q, group, step_max)),
+                                            np.zeros(n_c)]))
+        res = solver.solve(raise_error=False)
+        qps += 1
+        status = str(res.info.status).lower()
+        if "solved" not in status or "unsolved" in status or res.x is None \
+                or not np.all(np.isfinite(res.x)):
+            break
+        q_try = q.copy()
+        q_try[1:-1, group] = np.clip(res.x[:n_var].reshape(interior, g, 2),
+                                     rng[None, :, :, 0], rng[None, :, :, 1])
+        clear = clearances(pos, q_try, pairs, _exact_below(st))
+        cost_try = float(np.maximum(floor, _ratios(q_try, group, step_max)).sum())
+        log.debug("slow group %d: QP %d cost %.2f -> %.2f, min clearance %.3f mm", g, qps,
+                  cost, cost_try, float(clear.min(initial=np.inf)))
+        if (clear - 0.5 * need).min(initial=np.inf) < 0 or cost_try > cost - 1e-3:
+            trust *= 0.5        # the linearisation went too far: a smaller step
+            if trust < 0.5:
+                break
+            continue
+        q, cost = q_try, cost_try
+        if cost <= floor.sum() + 1e-3:
+            break
+    return q, qps, cost < cost0 - 0.5
 
 
 def knot_times(pos: Positioners, q: np.ndarray, margin: float = 0.995,

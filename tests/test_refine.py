@@ -9,7 +9,7 @@ from planner import check, load_scenario
 from planner.export import table_from_grid
 from planner.neighbours import neighbour_graph
 from planner.plan import PlanStatus, plan, resolve_goals
-from planner.refine import _groups, clearances, knot_times, refine, refine_windows
+from planner.refine import _groups, clearances, knot_times, refine, refine_windows, slow_down
 from planner.verify import verify
 
 from conftest import SCENARIOS
@@ -118,3 +118,27 @@ def test_refine_windows_in_worker_processes_match_one_after_another():
         assert workers.executor is not None, "no worker process ran"
     assert alone.ok and side_by_side.ok
     np.testing.assert_array_equal(alone.q, side_by_side.q)
+
+
+def test_slow_down_shortens_the_retimed_motion_and_keeps_clearance():
+    """A refined swap whose steps exceed a tighter step limit: slow_down spreads
+    the motion so that retiming to that limit gives a shorter motion, the ends and
+    the clearances kept (and the table still verifies)."""
+    s = load_scenario(SCENARIOS / "swap-2.json")
+    pos = s.positioners
+    g = neighbour_graph(pos)
+    goal, _ = resolve_goals(s, check(s, g), g)
+    k = np.linspace(0, 1, 60)[:, None, None] ** 2     # slow start, fast finish
+    warm = s.start[None] + k * (goal - s.start)[None]
+    q = refine(pos, g, warm).q
+    step = 0.5 * np.abs(np.diff(q, axis=0)).max(axis=0)               # (N, 2): half the peak
+    slowed, rows, qps = slow_down(pos, g, q, step)
+    assert rows == 2 and qps >= 1
+    np.testing.assert_array_equal(slowed[[0, -1]], q[[0, -1]])
+    assert clearances(pos, slowed, g.pairs).min() >= 0
+    ratio = lambda x: np.maximum((np.abs(np.diff(x, axis=0)) / step).max(axis=(1, 2)), 1).sum()  # noqa: E731
+    assert ratio(slowed) < ratio(q) - 1
+    table = table_from_grid(pos.ids, knot_times(pos, slowed), slowed)
+    assert verify(s, table).ok
+    unchanged, rows, qps = slow_down(pos, g, slowed, np.full_like(step, 360.0))
+    assert rows == 0 and qps == 0 and unchanged is slowed

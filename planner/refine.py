@@ -303,7 +303,7 @@ def _refine_group(pos: Positioners, graph: NeighbourGraph, q: np.ndarray, group:
     gained = 0          # the last QP after which the worst clearance rose enough
     for it in range(1, st.iterations + 1):
         x_cur = q[1:-1, group].reshape(-1)
-        c_rows, c_lo, worst = _clearance_rows(pos, q, pairs, need, local, st, var, n_var)
+        c_rows, c_lo, worst = _clearance_rows(pos, q, pairs, need, local, st, n_var)
         if worst > best_worst + STALL_GAIN_MM or best_worst < -STALL_DEPTH_MM:
             gained = it - 1
         if worst > best_worst:
@@ -345,7 +345,7 @@ def _refine_group(pos: Positioners, graph: NeighbourGraph, q: np.ndarray, group:
         # OSQP meets bounds only to its tolerance: clip into the joint ranges.
         q[1:-1, group] = np.clip(res.x[:n_var].reshape(interior, g, 2),
                                  rng[None, :, :, 0], rng[None, :, :, 1])
-    rows, _, worst = _clearance_rows(pos, q, pairs, need, local, st, var, n_var)
+    rows, _, worst = _clearance_rows(pos, q, pairs, need, local, st, n_var)
     if rows is None:
         return q, st.iterations, True
     if worst > best_worst:
@@ -391,7 +391,7 @@ def _step_rows(k_count: int, g: int, qg: np.ndarray, step: np.ndarray, var):
 
 
 def _clearance_rows(pos: Positioners, q: np.ndarray, pairs: np.ndarray, need: np.ndarray,
-                    local: dict, st: RefineSettings, var, n_var: int, always: bool = False):
+                    local: dict, st: RefineSettings, n_var: int, always: bool = False):
     """Linearised clearance rows (>= need (P,) mm) for near pairs at knots and
     midpoints, their lower bounds, and the worst true clearance (mm); rows None
     when every true clearance already meets half its need (unless ``always``).
@@ -512,7 +512,7 @@ def _slow_group(pos: Positioners, graph: NeighbourGraph, q: np.ndarray, group: n
     z = sp.csc_matrix
     for _ in range(iterations):
         x_cur = q[1:-1, group].reshape(-1)
-        c_rows, c_lo, _ = _clearance_rows(pos, q, pairs, need, local, st, var, n_var,
+        c_rows, c_lo, _ = _clearance_rows(pos, q, pairs, need, local, st, n_var,
                                           always=True)
         n_c = c_rows.shape[0]
         eye_c = sp.identity(n_c, format="csc")

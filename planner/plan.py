@@ -455,11 +455,15 @@ def _schedule_grid(scenario: Scenario, graph: NeighbourGraph, start: np.ndarray,
         else:
             return None, detail, r
     q = res.q
-    if factor > 1.0:    # faster than the grid: slow down where clearance allows
-        q, slowed, qps = slow_down(pos, graph, q, step, RefineSettings(
-            margin_mm=settings.margin_mm, eps=WINDOW_EPS))
-        detail += f"; {slowed} positioners slowed towards the grid's speed ({qps} QPs)"
     times = knot_times(pos, q, st.timing.limit_margin, h0=np.diff(r.times))
+    if factor > 1.0:    # faster than the grid: slow down where clearance allows
+        slow, slowed, qps = slow_down(pos, graph, q, step, RefineSettings(
+            margin_mm=settings.margin_mm, eps=WINDOW_EPS))
+        slow_times = knot_times(pos, slow, st.timing.limit_margin, h0=np.diff(r.times))
+        detail += (f"; {slowed} positioners slowed towards the grid's speed ({qps} QPs, "
+                   f"{times[-1]:.2f} -> {slow_times[-1]:.2f} s)")
+        if slow_times[-1] < times[-1]:   # (the acceleration limits might still stretch it)
+            q, times = slow, slow_times
     return (times, q), detail + "; knots retimed", r
 
 

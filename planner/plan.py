@@ -9,7 +9,8 @@ Stages (each timed in the result):
    independently (:mod:`planner.verify`): ``direct``, every positioner on its
    straight joint-space line under one common Ruckig time scaling (makespan
    within the limit margin of the lower bound), which succeeds where straight
-   moves do not interfere; ``scheduled``, a space-time schedule of Ruckig-timed
+   moves do not interfere (rejected without verification when arms overlap at
+   a knot or halfway between); ``scheduled``, a space-time schedule of Ruckig-timed
    motions (:mod:`planner.schedule`) whose remaining conflicts are removed by
    SCP refinement in time windows (:func:`planner.refine.refine_windows`),
    after which only the intervals that break a limit get longer;
@@ -46,7 +47,8 @@ from .export import CommandTable, table_from_grid, write_commands
 from .fields import FieldSettings
 from .geometry import DEG, forward_kinematics, pair_clearance
 from .neighbours import NeighbourGraph, neighbour_graph
-from .refine import RefineSettings, knot_times, refine, refine_windows, slow_down
+from .refine import (RefineSettings, clearances, knot_times, refine, refine_windows,
+                     slow_down)
 from .rollout import RolloutSettings, build_rollout, run_rollout
 from .scenario import Positioners, Scenario
 from .simplify import SimplifyResult, SimplifySettings, simplify
@@ -298,8 +300,15 @@ def _goals_reached(scenario: Scenario, table: CommandTable, goal: np.ndarray) ->
 
 def _direct(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarray,
             st: PlanSettings, cache: dict) -> tuple[CommandTable | None, str]:
-    times, q = synchronous_segment(scenario.positioners, scenario.start, goal, st.timing)
-    return table_from_grid(scenario.positioners.ids, times, q), "straight joint-space moves"
+    pos = scenario.positioners
+    times, q = synchronous_segment(pos, scenario.start, goal, st.timing)
+    # Arms that overlap at a knot or halfway between (the motors interpolate
+    # linearly) fail verification for sure: no need to run it.
+    crossed = int((clearances(pos, q, graph.pairs) < 0).any(axis=0).sum()) \
+        if len(graph.pairs) else 0
+    if crossed:
+        return None, f"straight joint-space moves: {crossed} pairs overlap"
+    return table_from_grid(pos.ids, times, q), "straight joint-space moves"
 
 
 #: Joint motion (deg) between knots of the refinement's warm start, at most.

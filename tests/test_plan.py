@@ -10,7 +10,7 @@ import pytest
 from planner import load_scenario
 from planner.cli import main
 from planner.export import read_commands, write_commands
-from planner.plan import PlanStatus, plan
+from planner.plan import PlanSettings, PlanStatus, plan
 from planner.scenario import scenario_from_json
 from planner.verify import verify
 
@@ -32,6 +32,17 @@ def test_direct_plans_are_complete_verified_and_near_the_bound(name):
     # coarse-knot table may beat the jerk-limited (Ruckig) bound slightly.
     assert 0.95 * r.lower_bound_s <= r.makespan_s <= 1.01 * r.lower_bound_s
     assert REPORT_KEYS <= set(r.report(s))
+
+
+def test_direct_moves_that_overlap_are_rejected_before_verification():
+    """The swap's straight moves drive the arms through each other: the knot
+    check turns them down without the verifier's time (and without its entry)."""
+    s = load_scenario(SCENARIOS / "swap-2.json")
+    r = plan(s, PlanSettings(strategies=("direct", "scheduled")))
+    direct = r.attempts[0]
+    assert direct.strategy == "direct" and not direct.ok
+    assert "1 pairs overlap" in direct.detail
+    assert "verify_direct" not in r.timings_s and r.status is PlanStatus.COMPLETE
 
 
 def test_unreachable_and_colliding_targets_get_reasons(doc):

@@ -331,19 +331,14 @@ def _refine_group(pos: Positioners, graph: NeighbourGraph, q: np.ndarray, group:
         p_all = sp.block_diag([p_mat, sp.csc_matrix((n_c, n_c))]).tocsc()
         lin = np.concatenate([c_base - 2 * st.warm_weight * x_warm,
                               np.full(n_c, SLACK_PENALTY)])
-        solver = osqp.OSQP()
-        solver.setup(P=p_all, q=lin, A=a_mat, l=lo, u=hi, eps_abs=st.eps, eps_rel=st.eps,
-                     max_iter=20000, polishing=True, verbose=False)
-        solver.warm_start(x=np.concatenate([x_cur, np.zeros(n_c)]))
-        res = solver.solve(raise_error=False)
-        status = str(res.info.status).lower()
-        if "solved" not in status or "unsolved" in status or res.x is None \
-                or not np.all(np.isfinite(res.x)):
+        x, status = _solve(p_all, lin, a_mat, lo, hi, np.concatenate([x_cur, np.zeros(n_c)]),
+                           st.eps)
+        if x is None:
             log.debug("group of %d: QP %d ended with status %r", g, it, status)
             return best_q, it, best_worst >= 0
         q = q.copy()
         # OSQP meets bounds only to its tolerance: clip into the joint ranges.
-        q[1:-1, group] = np.clip(res.x[:n_var].reshape(interior, g, 2),
+        q[1:-1, group] = np.clip(x[:n_var].reshape(interior, g, 2),
                                  rng[None, :, :, 0], rng[None, :, :, 1])
     rows, _, worst = _clearance_rows(pos, q, pairs, need, local, st, n_var)
     if rows is None:
@@ -494,12 +489,9 @@ def _slow_group(pos: Positioners, graph: NeighbourGraph, q: np.ndarray, group: n
     k_count, g = q.shape[0], len(group)
     interior, n_t = k_count - 2, k_count - 1
     su = _group_setup(pos, graph, q, group, st)
-    local, in_group, pairs, need, n_var, var = (su.local, su.in_group, su.pairs, su.need,
-                                                su.n_var, su.var)
-    p_mat, c_base, x_warm, rng = su.p_mat, su.c_base, su.x_warm, su.rng
-    lo_rng, hi_rng = su.lo_rng, su.hi_rng
+    in_group, pairs, need = su.in_group, su.pairs, su.need
     step = step_max[group]
-    s_rows, s_lo, s_hi = _step_rows(k_count, g, q[:, group], step, var)
+    s_rows, s_lo, s_hi = _step_rows(k_count, g, q[:, group], step, su.var)
     # Step row r is interval r // 2g, joint step[a, j]: |step| <= step[a, j] tau_k.
     r_step = np.tile(step.reshape(-1), n_t)
     tau = sp.csc_matrix((r_step, (np.arange(len(r_step)), np.arange(len(r_step)) // (2 * g))),
@@ -509,43 +501,15 @@ def _slow_group(pos: Positioners, graph: NeighbourGraph, q: np.ndarray, group: n
     cost0 = cost
     trust = st.trust_deg
     qps = 0
-    z = sp.csc_matrix
     for _ in range(iterations):
-        x_cur = q[1:-1, group].reshape(-1)
-        c_rows, c_lo, _ = _clearance_rows(pos, q, pairs, need, local, st, n_var,
-                                          always=True)
-        n_c = c_rows.shape[0]
-        eye_c = sp.identity(n_c, format="csc")
-        n_s = s_rows.shape[0]
-        # variables: x, then tau (K-1,) per interval, then the clearance slacks
-        a_mat = sp.vstack([
-            sp.hstack([sp.identity(n_var, format="csc"), z((n_var, n_t)), z((n_var, n_c))]),
-            sp.hstack([s_rows, -tau, z((n_s, n_c))]),
-            sp.hstack([s_rows, tau, z((n_s, n_c))]),
-            sp.hstack([c_rows, z((n_c, n_t)), eye_c]),
-            sp.hstack([z((n_t, n_var)), sp.identity(n_t, format="csc"), z((n_t, n_c))]),
-            sp.hstack([z((n_c, n_var + n_t)), eye_c])]).tocsc()
-        lo = np.concatenate([np.maximum(lo_rng, x_cur - trust), np.full(n_s, -np.inf),
-                             s_lo + r_step, c_lo, floor, np.zeros(n_c)])
-        hi = np.concatenate([np.minimum(hi_rng, x_cur + trust), s_hi - r_step,
-                             np.full(n_s + n_c + n_t + n_c, np.inf)])
-        lin = np.concatenate([c_base - 2 * st.warm_weight * x_warm, np.full(n_t, TIME_PENALTY),
-                              np.full(n_c, SLACK_PENALTY)])
-        solver = osqp.OSQP()
-        solver.setup(P=sp.block_diag([p_mat, z((n_t + n_c, n_t + n_c))]).tocsc(), q=lin,
-                     A=a_mat, l=lo, u=hi, eps_abs=st.eps, eps_rel=st.eps, max_iter=20000,
-                     polishing=True, verbose=False)
-        solver.warm_start(x=np.concatenate([x_cur, np.maximum(floor, _ratios(q, group, step_max)),
-                                            np.zeros(n_c)]))
-        res = solver.solve(raise_error=False)
+        x = _slow_qp(pos, q, group, su, st, (s_rows, s_lo + r_step, s_hi - r_step, tau), floor,
+                     np.maximum(floor, _ratios(q, group, step_max)), trust)
         qps += 1
-        status = str(res.info.status).lower()
-        if "solved" not in status or "unsolved" in status or res.x is None \
-                or not np.all(np.isfinite(res.x)):
+        if x is None:
             break
         q_try = q.copy()
-        q_try[1:-1, group] = np.clip(res.x[:n_var].reshape(interior, g, 2),
-                                     rng[None, :, :, 0], rng[None, :, :, 1])
+        q_try[1:-1, group] = np.clip(x[:su.n_var].reshape(interior, g, 2),
+                                     su.rng[None, :, :, 0], su.rng[None, :, :, 1])
         clear = clearances(pos, q_try, pairs, _exact_below(st))
         cost_try = float(np.maximum(floor, _ratios(q_try, group, step_max)).sum())
         log.debug("slow group %d: QP %d cost %.2f -> %.2f, min clearance %.3f mm", g, qps,
@@ -559,6 +523,55 @@ def _slow_group(pos: Positioners, graph: NeighbourGraph, q: np.ndarray, group: n
         if cost <= floor.sum() + 1e-3:
             break
     return q, qps, cost < cost0 - 0.5
+
+
+def _slow_qp(pos: Positioners, q: np.ndarray, group: np.ndarray, su: _Group,
+             st: RefineSettings, steps: tuple, floor: np.ndarray, tau0: np.ndarray,
+             trust: float) -> np.ndarray | None:
+    """One QP of :func:`_slow_group` around q: the new variables (x, then tau (K-1,)
+    per interval, at least ``floor``, then the clearance slacks), or None where
+    OSQP fails. ``steps``: the step rows, the bounds of |step| - step_max tau, and
+    tau's matrix; ``tau0``: tau's warm start."""
+    s_rows, lo_s, hi_s, tau = steps
+    n_var, n_s, n_t = su.n_var, s_rows.shape[0], len(floor)
+    x_cur = q[1:-1, group].reshape(-1)
+    c_rows, c_lo, _ = _clearance_rows(pos, q, su.pairs, su.need, su.local, st, n_var,
+                                      always=True)
+    n_c = c_rows.shape[0]
+    eye_c = sp.identity(n_c, format="csc")
+    z = sp.csc_matrix
+    a_mat = sp.vstack([
+        sp.hstack([sp.identity(n_var, format="csc"), z((n_var, n_t)), z((n_var, n_c))]),
+        sp.hstack([s_rows, -tau, z((n_s, n_c))]),
+        sp.hstack([s_rows, tau, z((n_s, n_c))]),
+        sp.hstack([c_rows, z((n_c, n_t)), eye_c]),
+        sp.hstack([z((n_t, n_var)), sp.identity(n_t, format="csc"), z((n_t, n_c))]),
+        sp.hstack([z((n_c, n_var + n_t)), eye_c])]).tocsc()
+    lo = np.concatenate([np.maximum(su.lo_rng, x_cur - trust), np.full(n_s, -np.inf), lo_s,
+                         c_lo, floor, np.zeros(n_c)])
+    hi = np.concatenate([np.minimum(su.hi_rng, x_cur + trust), hi_s,
+                         np.full(n_s + n_c + n_t + n_c, np.inf)])
+    lin = np.concatenate([su.c_base - 2 * st.warm_weight * su.x_warm,
+                          np.full(n_t, TIME_PENALTY), np.full(n_c, SLACK_PENALTY)])
+    x, _ = _solve(sp.block_diag([su.p_mat, z((n_t + n_c, n_t + n_c))]).tocsc(), lin, a_mat,
+                  lo, hi, np.concatenate([x_cur, tau0, np.zeros(n_c)]), st.eps)
+    return x
+
+
+def _solve(p_all: sp.csc_matrix, lin: np.ndarray, a_mat: sp.csc_matrix, lo: np.ndarray,
+           hi: np.ndarray, x0: np.ndarray, eps: float) -> tuple[np.ndarray | None, str]:
+    """OSQP on one QP, warm-started at x0: the solution (None unless solved and
+    finite) and the status."""
+    solver = osqp.OSQP()
+    solver.setup(P=p_all, q=lin, A=a_mat, l=lo, u=hi, eps_abs=eps, eps_rel=eps,
+                 max_iter=20000, polishing=True, verbose=False)
+    solver.warm_start(x=x0)
+    res = solver.solve(raise_error=False)
+    status = str(res.info.status).lower()
+    if "solved" not in status or "unsolved" in status or res.x is None \
+            or not np.all(np.isfinite(res.x)):
+        return None, status
+    return res.x, status
 
 
 def knot_times(pos: Positioners, q: np.ndarray, margin: float = 0.995,

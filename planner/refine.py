@@ -53,6 +53,11 @@ STALL_PATIENCE, STALL_GAIN_MM, STALL_DEPTH_MM = 6, 0.01, 1.0
 #: positioners takes ~0.5 s. (Narrow groups keep going: on moons-1000-s1 they
 #: came apart after up to 17 QPs, and giving up at 12 cost the field 1.35x -> 1.9x.)
 WIDE_DEEP_PATIENCE = 16
+#: In a hasty window refinement, a narrow group that may still be widened gives up
+#: when it is still deeper than STALL_DEPTH_MM after NARROW_DEEP_PATIENCE QPs: on
+#: sdss5-2500-s1 its widened group then gets clear at the grid's speed (1.27x the
+#: bound instead of 1.66x after the 2x try); moons-1000-s1 needs more than 20.
+NARROW_DEEP_PATIENCE = 25
 
 
 @dataclass(frozen=True)
@@ -224,7 +229,8 @@ def _refine_one(pos: Positioners, graph: NeighbourGraph, q: np.ndarray, group: n
     group with its neighbours, all free; unless ``patient``, both give up where
     they stall (runs in a worker process, too)."""
     q_new, its, good = _refine_group(pos, graph, q, group, st, step_max, hold,
-                                     None if patient or not can_widen else STALL_PATIENCE)
+                                     *((None, None) if patient or not can_widen
+                                       else (STALL_PATIENCE, NARROW_DEEP_PATIENCE)))
     size, widened = len(group), not good and can_widen
     if widened:
         wider = np.union1d(group, np.concatenate([graph.neighbours(int(r)) for r in group]))

@@ -28,8 +28,7 @@ import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
 from .errors import SettingsError
-from .geometry import (capsule_distance_gradient, forward_kinematics, pair_clearance,
-                       pair_distance_bounded)
+from .geometry import capsule_distance_gradient, forward_kinematics, pair_clearance
 from .neighbours import NeighbourGraph
 from .scenario import Positioners
 from .workers import Workers
@@ -121,11 +120,15 @@ def clearances(pos: Positioners, q: np.ndarray, pairs: np.ndarray,
     chunk = max(1, CHUNK_ELEMENTS // max(len(pairs), len(rows), 1))
     for h0 in range(0, n_h, chunk):
         h = np.arange(h0, min(n_h, h0 + chunk))
-        # h = 2k is knot k, h = 2k + 1 the midpoint after it (0.5 (a + a) == a exactly)
-        qq = 0.5 * (q[h // 2][:, rows] + q[(h + 1) // 2][:, rows])
-        elbow, tip = forward_kinematics(sub, qq)
+        elbow, tip = forward_kinematics(sub, _sample_poses(q, h, rows))
         out[h0:h0 + len(h)] = pair_clearance(sub, elbow, tip, local, exact_below=exact_below)
     return out
+
+
+def _sample_poses(q: np.ndarray, h: np.ndarray, rows: np.ndarray) -> np.ndarray:
+    """(H, R, 2) deg: the poses of ``rows`` at samples h of q (K, N, 2): h = 2k is
+    knot k, h = 2k + 1 the midpoint after it (0.5 (a + a) == a exactly)."""
+    return 0.5 * (q[h // 2][:, rows] + q[(h + 1) // 2][:, rows])
 
 
 def _exact_below(st: RefineSettings) -> float:
@@ -402,13 +405,9 @@ def _clearance_rows(pos: Positioners, q: np.ndarray, pairs: np.ndarray, need: np
     rows_used, pl = np.unique(pairs, return_inverse=True)
     pl = pl.reshape(pairs.shape)
     sub = pos.subset(rows_used)
-    n_h = 2 * k_count - 1
-    h_all = np.arange(n_h)    # h = 2k is knot k, h = 2k + 1 the midpoint after it
-    qq = 0.5 * (q[h_all // 2][:, rows_used] + q[(h_all + 1) // 2][:, rows_used])
+    qq = _sample_poses(q, np.arange(2 * k_count - 1), rows_used)
     elbow, tip = forward_kinematics(sub, qq)
-    both = pos.buffer[pairs[:, 0]] + pos.buffer[pairs[:, 1]]
-    d_all, _ = pair_distance_bounded(elbow, tip, pl, st.near_mm + both)
-    clear_all = d_all - pos.buffer[pairs[:, 0]] - pos.buffer[pairs[:, 1]]
+    clear_all = pair_clearance(sub, elbow, tip, pl, exact_below=st.near_mm)
     worst = float(clear_all.min(initial=np.inf))
     if not always and float((clear_all - 0.5 * need).min(initial=np.inf)) >= 0:
         return None, None, worst
@@ -422,11 +421,11 @@ def _clearance_rows(pos: Positioners, q: np.ndarray, pairs: np.ndarray, need: np
     member[list(local)] = list(local.values())
     const = dist.copy()
     cols, vals, owner = [], [], []
+    w = np.where(mid, 0.5, 1.0)
     for row, grad in ((i, dr_i), (j, dr_j)):
         a = member[row]
         for step in (0, 1):               # knot k, and k + 1 for a midpoint
             kk = k + step
-            w = np.where(mid, 0.5, 1.0)
             ok = (a >= 0) & (kk >= 1) & (kk <= k_count - 2) & (mid if step else True)
             for jj in range(2):
                 g_val = w * grad[:, jj]
@@ -503,13 +502,13 @@ def _slow_group(pos: Positioners, graph: NeighbourGraph, q: np.ndarray, group: n
     tau = sp.csc_matrix((r_step, (np.arange(len(r_step)), np.arange(len(r_step)) // (2 * g))),
                         shape=(len(r_step), n_t))
     floor = np.maximum(_ratios(q, ~in_group, step_max), 1.0)        # the others' ratios
-    cost = float(np.maximum(floor, _ratios(q, group, step_max)).sum())
-    cost0 = cost
+    tau_cur = np.maximum(floor, _ratios(q, group, step_max))        # each interval's, now
+    cost0 = cost = float(tau_cur.sum())
     trust = st.trust_deg
     qps = 0
     for _ in range(iterations):
         x = _slow_qp(pos, q, group, su, st, (s_rows, s_lo + r_step, s_hi - r_step, tau), floor,
-                     np.maximum(floor, _ratios(q, group, step_max)), trust)
+                     tau_cur, trust)
         qps += 1
         if x is None:
             break
@@ -517,7 +516,8 @@ def _slow_group(pos: Positioners, graph: NeighbourGraph, q: np.ndarray, group: n
         q_try[1:-1, group] = np.clip(x[:su.n_var].reshape(interior, g, 2),
                                      su.rng[None, :, :, 0], su.rng[None, :, :, 1])
         clear = clearances(pos, q_try, pairs, _exact_below(st))
-        cost_try = float(np.maximum(floor, _ratios(q_try, group, step_max)).sum())
+        tau_try = np.maximum(floor, _ratios(q_try, group, step_max))
+        cost_try = float(tau_try.sum())
         log.debug("slow group %d: QP %d cost %.2f -> %.2f, min clearance %.3f mm", g, qps,
                   cost, cost_try, float(clear.min(initial=np.inf)))
         if (clear - 0.5 * need).min(initial=np.inf) < 0 or cost_try > cost - 1e-3:
@@ -525,7 +525,7 @@ def _slow_group(pos: Positioners, graph: NeighbourGraph, q: np.ndarray, group: n
             if trust < 0.5:
                 break
             continue
-        q, cost = q_try, cost_try
+        q, tau_cur, cost = q_try, tau_try, cost_try
         if cost <= floor.sum() + 1e-3:
             break
     return q, qps, cost < cost0 - 0.5

@@ -304,11 +304,30 @@ def _direct(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarray,
     times, q = synchronous_segment(pos, scenario.start, goal, st.timing)
     # Arms that overlap at a knot or halfway between (the motors interpolate
     # linearly) fail verification for sure: no need to run it.
-    crossed = int((clearances(pos, q, graph.pairs) < 0).any(axis=0).sum()) \
-        if len(graph.pairs) else 0
-    if crossed:
-        return None, f"straight joint-space moves: {crossed} pairs overlap"
+    found = _overlap(pos, q, graph.pairs)
+    if found is not None:
+        return None, (f"straight joint-space moves: {found[1]} pairs overlap near "
+                      f"t = {times[found[0]]:.2f} s")
     return table_from_grid(pos.ids, times, q), "straight joint-space moves"
+
+
+#: Knots per chunk of :func:`_overlap`.
+OVERLAP_CHUNK = 8
+
+
+def _overlap(pos: Positioners, q: np.ndarray, pairs: np.ndarray) -> tuple[int, int] | None:
+    """Where arms of ``pairs`` overlap at a knot of q (K, N, 2) deg or halfway
+    between: (a knot near there, the pairs overlapping in its chunk of knots), or
+    None. Chunks are searched from the middle of the motion out (straight moves
+    meet mid-way, and a 10,000-positioner field is then told in a second)."""
+    if not len(pairs):
+        return None
+    starts = np.arange(0, max(len(q) - 1, 1), OVERLAP_CHUNK)
+    for k0 in starts[np.argsort(np.abs(starts + OVERLAP_CHUNK / 2 - len(q) / 2), kind="stable")]:
+        crossed = (clearances(pos, q[k0:k0 + OVERLAP_CHUNK + 1], pairs) < 0).any(axis=0)
+        if crossed.any():
+            return int(k0), int(crossed.sum())
+    return None
 
 
 #: Joint motion (deg) between knots of the refinement's warm start, at most.

@@ -7,10 +7,13 @@ import json
 import numpy as np
 import pytest
 
-from planner import load_scenario
+from planner import check, load_scenario
 from planner.cli import main
 from planner.export import read_commands, write_commands
-from planner.plan import PlanSettings, PlanStatus, plan
+from planner.neighbours import neighbour_graph
+from planner.plan import OVERLAP_CHUNK, PlanSettings, PlanStatus, _overlap, plan, resolve_goals
+from planner.refine import clearances
+from planner.timing import TimingSettings, synchronous_segment
 from planner.scenario import scenario_from_json
 from planner.verify import verify
 
@@ -41,7 +44,7 @@ def test_direct_moves_that_overlap_are_rejected_before_verification():
     r = plan(s, PlanSettings(strategies=("direct", "scheduled")))
     direct = r.attempts[0]
     assert direct.strategy == "direct" and not direct.ok
-    assert "1 pairs overlap" in direct.detail
+    assert "1 pairs overlap near t =" in direct.detail
     assert "verify_direct" not in r.timings_s and r.status is PlanStatus.COMPLETE
 
 
@@ -122,3 +125,20 @@ def test_the_schedule_grid_is_fine_enough_for_fast_arms():
         assert (dt == 0.1) == expect_default
         travel = ((pos.l_alpha + pos.l_beta) * pos.vmax[:, 0] + pos.l_beta * pos.vmax[:, 1]) * DEG
         assert np.all(travel * dt <= pos.buffer + 1e-12)   # an arm moves <= its buffer per step
+
+
+
+@pytest.mark.parametrize("name,crossed", [("swap-2", True), ("contention-7", False)])
+def test_the_overlap_search_agrees_with_every_clearance(name, crossed):
+    """Searched chunk by chunk from the middle out, the straight moves overlap
+    exactly where the clearances of every knot and midpoint say so."""
+    s = load_scenario(SCENARIOS / f"{name}.json")
+    g = neighbour_graph(s.positioners, s.fiducials)
+    goal, _ = resolve_goals(s, check(s, g), g)
+    _, q = synchronous_segment(s.positioners, s.start, goal, TimingSettings())
+    found = _overlap(s.positioners, q, g.pairs)
+    assert bool(clearances(s.positioners, q, g.pairs).min() < 0) is crossed is (found is not None)
+    if crossed:      # the knot it names is in a chunk where the arms do overlap
+        k0 = found[0]
+        chunk = clearances(s.positioners, q[k0:k0 + OVERLAP_CHUNK + 1], g.pairs)
+        assert (chunk < 0).any(axis=0).sum() == found[1] >= 1

@@ -13,7 +13,9 @@ Stages (each timed in the result):
    a knot or halfway between); ``scheduled``, a space-time schedule of Ruckig-timed
    motions (:mod:`planner.schedule`) whose remaining conflicts are removed by
    SCP refinement in time windows (:func:`planner.refine.refine_windows`),
-   after which only the intervals that break a limit get longer;
+   whose knots are then smoothed where they break the acceleration limits
+   (:func:`planner.refine.smooth`), after which only the intervals that still
+   break a limit get longer;
    ``scheduled-slack``, the same with deadlines going on from 1.2 to 1.35,
    1.5, 2 and 3 times the bound (only positioners still in conflict use the
    extra time; tried after ``refined-blend``); ``staged``, retract then extend
@@ -48,7 +50,7 @@ from .fields import FieldSettings
 from .geometry import DEG, forward_kinematics, pair_clearance
 from .neighbours import NeighbourGraph, neighbour_graph
 from .refine import (RefineSettings, clearances, knot_times, refine, refine_windows,
-                     slow_down)
+                     slow_down, smooth)
 from .rollout import RolloutSettings, build_rollout, run_rollout
 from .scenario import Positioners, Scenario
 from .simplify import SimplifyResult, SimplifySettings, simplify
@@ -483,15 +485,26 @@ def _schedule_grid(scenario: Scenario, graph: NeighbourGraph, start: np.ndarray,
         else:
             return None, detail, r
     q = res.q
-    times = knot_times(pos, q, st.timing.limit_margin, h0=np.diff(r.times))
+    h0 = np.diff(r.times)
+    refine_st = RefineSettings(margin_mm=settings.margin_mm, eps=WINDOW_EPS)
+    times = knot_times(pos, q, st.timing.limit_margin, h0=h0)
     if factor > 1.0:    # faster than the grid: slow down where clearance allows
-        slow, slowed, qps = slow_down(pos, graph, q, step, RefineSettings(
-            margin_mm=settings.margin_mm, eps=WINDOW_EPS))
-        slow_times = knot_times(pos, slow, st.timing.limit_margin, h0=np.diff(r.times))
+        slow, slowed, qps = slow_down(pos, graph, q, step, refine_st)
+        slow_times = knot_times(pos, slow, st.timing.limit_margin, h0=h0)
         detail += (f"; {slowed} positioners slowed towards the grid's speed ({qps} QPs, "
                    f"{times[-1]:.2f} -> {slow_times[-1]:.2f} s)")
         if slow_times[-1] < times[-1]:   # (the acceleration limits might still stretch it)
             q, times = slow, slow_times
+    # Where the refined knots break the acceleration limits at the grid's spacing,
+    # retiming stretches the intervals around them for everyone: smooth them first.
+    accel = pos.amax * settings.limit_margin * settings.dt_s ** 2
+    smoothed, rough, qps = smooth(pos, graph, q, accel, factor * step, refine_st)
+    if rough:
+        smooth_times = knot_times(pos, smoothed, st.timing.limit_margin, h0=h0)
+        detail += (f"; {rough} positioners smoothed to the acceleration limits ({qps} QPs, "
+                   f"{times[-1]:.2f} -> {smooth_times[-1]:.2f} s)")
+        if smooth_times[-1] < times[-1]:
+            q, times = smoothed, smooth_times
     return (times, q), detail + "; knots retimed", r
 
 

@@ -394,6 +394,31 @@ def _step_rows(k_count: int, g: int, qg: np.ndarray, step: np.ndarray, var):
     return (sp.csc_matrix((vals, (rows, cols)), shape=(r, n_var)), np.array(lo), np.array(hi))
 
 
+def _accel_rows(qg: np.ndarray, accel: np.ndarray) -> tuple[sp.csc_matrix, np.ndarray,
+                                                             np.ndarray]:
+    """|x_(k+1) - 2 x_k + x_(k-1)| <= accel (g, 2) at the interior knots k of qg
+    (K, g, 2) deg (the first and last knots fixed, folded into the bounds); the
+    variables are ordered as :meth:`_Group.var` orders them."""
+    k_count, g = qg.shape[:2]
+    width, interior = 2 * g, k_count - 2
+    rows = np.arange(interior * width)           # row r: centre knot r // width + 1
+    k = rows // width + 1
+    flat = qg.reshape(k_count, width)
+    r_all, c_all, v_all = [rows], [rows], [np.full(len(rows), -2.0)]
+    const = np.zeros(len(rows))
+    for side in (-1, 1):
+        kk = k + side
+        free = (kk >= 1) & (kk <= k_count - 2)
+        r_all.append(rows[free])
+        c_all.append(rows[free] + side * width)
+        v_all.append(np.ones(int(free.sum())))
+        const[~free] += flat[kk[~free], rows[~free] % width]
+    a_mat = sp.csc_matrix((np.concatenate(v_all), (np.concatenate(r_all), np.concatenate(c_all))),
+                          shape=(len(rows), interior * width))
+    bound = np.tile(accel.reshape(-1), interior)
+    return a_mat, -bound - const, bound - const
+
+
 def _clearance_rows(pos: Positioners, q: np.ndarray, pairs: np.ndarray, need: np.ndarray,
                     local: dict, st: RefineSettings, n_var: int, always: bool = False):
     """Linearised clearance rows (>= need (P,) mm) for near pairs at knots and
@@ -461,23 +486,43 @@ def slow_down(pos: Positioners, graph: NeighbourGraph, q: np.ndarray, step_max: 
     still meet half their need. Returns q, the positioners slowed, QPs solved."""
     st = settings or RefineSettings()
     fast = (np.abs(np.diff(q, axis=0)) - step_max[None]).max(axis=(0, 2), initial=0.0) > 1e-3
-    rows = np.flatnonzero(fast)
-    if not rows.size:
+    groups = _linked(graph, fast)
+    if not groups:
         return q, 0, 0
-    both = graph.pairs[fast[graph.pairs[:, 0]] & fast[graph.pairs[:, 1]]]
-    link = sp.coo_matrix((np.ones(len(both)), (both[:, 0], both[:, 1])), shape=(pos.n, pos.n))
-    _, label = connected_components(link, directed=False)
     q = q.copy()
     qps = 0
     for _ in range(SLOW_PASSES):   # again: a group sees the others' new speeds as its floor
         improved = False
-        for lab in np.unique(label[rows]):
-            q, its, better = _slow_group(pos, graph, q, rows[label[rows] == lab], step_max, st,
-                                         iterations)
+        for group in groups:
+            q, its, better = _slow_group(pos, graph, q, group, step_max, st, iterations)
             qps, improved = qps + its, improved or better
         if not improved:
             break
-    return q, len(rows), qps
+    return q, int(fast.sum()), qps
+
+
+def _linked(graph: NeighbourGraph, flagged: np.ndarray) -> list[np.ndarray]:
+    """The flagged rows (N,) bool, in groups linked by the pairs among them."""
+    rows = np.flatnonzero(flagged)
+    both = graph.pairs[flagged[graph.pairs[:, 0]] & flagged[graph.pairs[:, 1]]]
+    link = sp.coo_matrix((np.ones(len(both)), (both[:, 0], both[:, 1])),
+                         shape=(graph.n, graph.n))
+    _, label = connected_components(link, directed=False)
+    return [rows[label[rows] == lab] for lab in np.unique(label[rows])]
+
+
+def _attempt(pos: Positioners, q: np.ndarray, group: np.ndarray, x: np.ndarray, su: _Group,
+             st: RefineSettings, floor: np.ndarray | None = None
+             ) -> tuple[np.ndarray, np.ndarray | None, float]:
+    """q with the group's knots from the QP solution x (clipped into the joint
+    ranges), each pair's worst clearance (P,) mm if every one keeps its floor
+    (default: half its need; else None), and the worst of them (mm)."""
+    q_try = q.copy()
+    q_try[1:-1, group] = np.clip(x[:su.n_var].reshape(q.shape[0] - 2, len(group), 2),
+                                 su.rng[None, :, :, 0], su.rng[None, :, :, 1])
+    worst = clearances(pos, q_try, su.pairs, _exact_below(st)).min(axis=0, initial=np.inf)
+    floor = 0.5 * su.need if floor is None else floor
+    return q_try, (worst if (worst >= floor).all() else None), float(worst.min(initial=np.inf))
 
 
 def _ratios(q: np.ndarray, rows: np.ndarray | slice, step_max: np.ndarray) -> np.ndarray:
@@ -492,9 +537,9 @@ def _slow_group(pos: Positioners, graph: NeighbourGraph, q: np.ndarray, group: n
     """:func:`slow_down` of one group: q with its rows slowed, the QPs solved, and
     whether it shortened the motion."""
     k_count, g = q.shape[0], len(group)
-    interior, n_t = k_count - 2, k_count - 1
+    n_t = k_count - 1
     su = _group_setup(pos, graph, q, group, st)
-    in_group, pairs, need = su.in_group, su.pairs, su.need
+    in_group = su.in_group
     step = step_max[group]
     s_rows, s_lo, s_hi = _step_rows(k_count, g, q[:, group], step, su.var)
     # Step row r is interval r // 2g, joint step[a, j]: |step| <= step[a, j] tau_k.
@@ -512,15 +557,12 @@ def _slow_group(pos: Positioners, graph: NeighbourGraph, q: np.ndarray, group: n
         qps += 1
         if x is None:
             break
-        q_try = q.copy()
-        q_try[1:-1, group] = np.clip(x[:su.n_var].reshape(interior, g, 2),
-                                     su.rng[None, :, :, 0], su.rng[None, :, :, 1])
-        clear = clearances(pos, q_try, pairs, _exact_below(st))
+        q_try, kept, worst = _attempt(pos, q, group, x, su, st)
         tau_try = np.maximum(floor, _ratios(q_try, group, step_max))
         cost_try = float(tau_try.sum())
         log.debug("slow group %d: QP %d cost %.2f -> %.2f, min clearance %.3f mm", g, qps,
-                  cost, cost_try, float(clear.min(initial=np.inf)))
-        if (clear - 0.5 * need).min(initial=np.inf) < 0 or cost_try > cost - 1e-3:
+                  cost, cost_try, worst)
+        if kept is None or cost_try > cost - 1e-3:
             trust *= 0.5        # the linearisation went too far: a smaller step
             if trust < 0.5:
                 break
@@ -561,6 +603,102 @@ def _slow_qp(pos: Positioners, q: np.ndarray, group: np.ndarray, su: _Group,
                           np.full(n_t, TIME_PENALTY), np.full(n_c, SLACK_PENALTY)])
     x, _ = _solve(sp.block_diag([su.p_mat, z((n_t + n_c, n_t + n_c))]).tocsc(), lin, a_mat,
                   lo, hi, np.concatenate([x_cur, tau0, np.zeros(n_c)]), st.eps)
+    return x
+
+
+#: Linear penalty (per deg of second difference beyond its limit) in :func:`smooth`
+#: (clearance, at SLACK_PENALTY per mm, comes first).
+ACCEL_PENALTY = 10.0
+
+
+def smooth(pos: Positioners, graph: NeighbourGraph, q: np.ndarray, accel_max: np.ndarray,
+           step_max: np.ndarray, settings: RefineSettings | None = None, iterations: int = 4
+           ) -> tuple[np.ndarray, int, int]:
+    """Lower the second differences of a clear field trajectory q (K, N, 2) deg
+    that exceed accel_max (N, 2) deg (a_max h^2 at the grid's spacing h), which
+    retiming pays for by stretching the intervals around them for the whole
+    field: SCP on the positioners that exceed it (neighbours together, the
+    others fixed), steps within step_max (N, 2) deg, the excess paid for
+    linearly, clearances linearised as in :func:`refine`. An iterate is kept
+    only if it lowers the group's excess and each pair's true clearance still
+    meets half its need (or stays where it was, if that is less). Returns q,
+    the positioners smoothed, QPs solved."""
+    st = settings or RefineSettings()
+    rough = _excess(q, accel_max) > 1e-3
+    if not rough.any():
+        return q, 0, 0
+    q = q.copy()
+    qps = 0
+    for group in _linked(graph, rough):
+        q, its = _smooth_group(pos, graph, q, group, accel_max, step_max, st, iterations)
+        qps += its
+    return q, int(rough.sum()), qps
+
+
+def _excess(q: np.ndarray, accel_max: np.ndarray) -> np.ndarray:
+    """(N,) the sum over interior knots and joints of second difference over its
+    limit, less 1, where positive."""
+    ratio = np.abs(np.diff(q, n=2, axis=0)) / accel_max[None]
+    return np.maximum(ratio - 1.0, 0.0).sum(axis=(0, 2))
+
+
+def _smooth_group(pos: Positioners, graph: NeighbourGraph, q: np.ndarray, group: np.ndarray,
+                  accel_max: np.ndarray, step_max: np.ndarray, st: RefineSettings,
+                  iterations: int) -> tuple[np.ndarray, int]:
+    """:func:`smooth` of one group: q with its rows smoothed, and the QPs solved."""
+    su = _group_setup(pos, graph, q, group, st)
+    limits = (_step_rows(q.shape[0], len(group), q[:, group], step_max[group], su.var),
+              _accel_rows(q[:, group], accel_max[group]))
+    cost = float(_excess(q[:, group], accel_max[group]).sum())
+    # Each pair keeps half its need, or what it has if that is less.
+    clear = clearances(pos, q, su.pairs, _exact_below(st)).min(axis=0, initial=np.inf)
+    trust, qps = st.trust_deg, 0
+    while qps < iterations and cost > 1e-3 and trust >= 0.5:
+        x = _smooth_qp(pos, q, group, su, st, limits, trust)
+        qps += 1
+        if x is None:
+            break
+        q_try, kept, worst = _attempt(pos, q, group, x, su, st,
+                                      np.minimum(0.5 * su.need, np.maximum(clear, 0.0)))
+        cost_try = float(_excess(q_try[:, group], accel_max[group]).sum())
+        log.debug("smooth group %d: QP %d excess %.2f -> %.2f, min clearance %.3f mm",
+                  len(group), qps, cost, cost_try, worst)
+        if kept is not None and cost_try < cost - 1e-3:
+            q, cost, clear = q_try, cost_try, kept
+        else:
+            trust *= 0.5        # the linearisation went too far: a smaller step
+    return q, qps
+
+
+def _smooth_qp(pos: Positioners, q: np.ndarray, group: np.ndarray, su: _Group,
+               st: RefineSettings, limits: tuple, trust: float) -> np.ndarray | None:
+    """One QP of :func:`_smooth_group` around q: the new variables (x, then the
+    excess of each second difference, then the clearance slacks), or None where
+    OSQP fails. ``limits``: the step rows and the second-difference rows, each
+    with their bounds."""
+    (s_rows, s_lo, s_hi), (a_rows, a_lo, a_hi) = limits
+    n_var, n_s, n_a = su.n_var, s_rows.shape[0], a_rows.shape[0]
+    x_cur = q[1:-1, group].reshape(-1)
+    c_rows, c_lo, _ = _clearance_rows(pos, q, su.pairs, su.need, su.local, st, n_var,
+                                      always=True)
+    n_c = c_rows.shape[0]
+    eye_a, eye_c = sp.identity(n_a, format="csc"), sp.identity(n_c, format="csc")
+    z = sp.csc_matrix
+    a_mat = sp.vstack([
+        sp.hstack([sp.identity(n_var, format="csc"), z((n_var, n_a + n_c))]),
+        sp.hstack([s_rows, z((n_s, n_a + n_c))]),
+        sp.hstack([a_rows, -eye_a, z((n_a, n_c))]),
+        sp.hstack([a_rows, eye_a, z((n_a, n_c))]),
+        sp.hstack([c_rows, z((n_c, n_a)), eye_c]),
+        sp.hstack([z((n_a + n_c, n_var)), sp.identity(n_a + n_c, format="csc")])]).tocsc()
+    lo = np.concatenate([np.maximum(su.lo_rng, x_cur - trust), s_lo, np.full(n_a, -np.inf),
+                         a_lo, c_lo, np.zeros(n_a + n_c)])
+    hi = np.concatenate([np.minimum(su.hi_rng, x_cur + trust), s_hi, a_hi,
+                         np.full(n_a + n_c + n_a + n_c, np.inf)])
+    lin = np.concatenate([su.c_base - 2 * st.warm_weight * su.x_warm,
+                          np.full(n_a, ACCEL_PENALTY), np.full(n_c, SLACK_PENALTY)])
+    x, _ = _solve(sp.block_diag([su.p_mat, z((n_a + n_c, n_a + n_c))]).tocsc(), lin, a_mat,
+                  lo, hi, np.concatenate([x_cur, np.zeros(n_a + n_c)]), st.eps)
     return x
 
 

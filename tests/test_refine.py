@@ -9,7 +9,8 @@ from planner import check, load_scenario
 from planner.export import table_from_grid
 from planner.neighbours import neighbour_graph
 from planner.plan import PlanStatus, plan, resolve_goals
-from planner.refine import _groups, clearances, knot_times, refine, refine_windows, slow_down
+from planner.refine import (_excess, _groups, clearances, knot_times, refine, refine_windows,
+                            slow_down, smooth)
 from planner.verify import verify
 
 from conftest import SCENARIOS
@@ -142,3 +143,26 @@ def test_slow_down_shortens_the_retimed_motion_and_keeps_clearance():
     assert verify(s, table).ok
     unchanged, rows, qps = slow_down(pos, g, slowed, np.full_like(step, 360.0))
     assert rows == 0 and qps == 0 and unchanged is slowed
+
+
+def test_smooth_lowers_second_differences_over_the_limit_and_keeps_clearance():
+    """A refined swap whose second differences exceed a tighter limit: smooth
+    brings them down, the ends, the steps and the clearances kept (the table
+    still verifies); nothing to do below the limit."""
+    s = load_scenario(SCENARIOS / "swap-2.json")
+    pos = s.positioners
+    g = neighbour_graph(pos)
+    goal, _ = resolve_goals(s, check(s, g), g)
+    k = np.linspace(0, 1, 60)[:, None, None] ** 2     # slow start, fast finish
+    q = refine(pos, g, s.start[None] + k * (goal - s.start)[None]).q
+    accel = 0.5 * np.abs(np.diff(q, n=2, axis=0)).max(axis=0)        # (N, 2): half the peak
+    step = np.abs(np.diff(q, axis=0)).max(axis=0) + 1e-6
+    smoothed, rows, qps = smooth(pos, g, q, accel, step)
+    assert rows == 2 and qps >= 1
+    assert _excess(smoothed, accel).sum() < 0.5 * _excess(q, accel).sum()
+    np.testing.assert_array_equal(smoothed[[0, -1]], q[[0, -1]])
+    assert np.abs(np.diff(smoothed, axis=0)).max(axis=0).max() <= step.max() * (1 + 1e-2)
+    assert clearances(pos, smoothed, g.pairs).min() >= min(0.0, clearances(pos, q, g.pairs).min())
+    assert verify(s, table_from_grid(pos.ids, knot_times(pos, smoothed), smoothed)).ok
+    unchanged, rows, qps = smooth(pos, g, smoothed, np.full_like(accel, 360.0), step)
+    assert rows == 0 and qps == 0 and unchanged is smoothed

@@ -471,22 +471,23 @@ def _schedule_grid(scenario: Scenario, graph: NeighbourGraph, start: np.ndarray,
     if r.converged:
         return (r.times, r.q), detail, r
     step = pos.vmax * settings.limit_margin * settings.dt_s
+    refine_st = RefineSettings(margin_mm=settings.margin_mm, eps=WINDOW_EPS)
+    last = r.q
     with Workers(settings.workers) as workers:
-        for factor in WINDOW_STEP_FACTORS:
-            res = refine_windows(pos, graph, r.q,
-                                 RefineSettings(margin_mm=settings.margin_mm, eps=WINDOW_EPS),
+        for attempt, (factor, source) in enumerate(WINDOW_TRIES):
+            res = refine_windows(pos, graph, r.q if source == "schedule" else last, refine_st,
                                  pad=WINDOW_PAD, step_max=factor * step, workers=workers,
-                                 hasty=factor != WINDOW_STEP_FACTORS[-1])
-            detail += (f"; windows refined at {factor:g}x the grid's speed ({res.iterations} "
-                       f"QPs on groups {list(res.groups)[:10]}, min clearance "
-                       f"{res.min_clearance_mm:.3f} mm)")
+                                 hasty=attempt < len(WINDOW_TRIES) - 1)
+            last = res.q
+            detail += (f"; windows refined at {factor:g}x the grid's speed from the "
+                       f"{source} ({res.iterations} QPs on groups {list(res.groups)[:10]}, "
+                       f"min clearance {res.min_clearance_mm:.3f} mm)")
             if res.min_clearance_mm >= 0:
                 break
         else:
             return None, detail, r
     q = res.q
     h0 = np.diff(r.times)
-    refine_st = RefineSettings(margin_mm=settings.margin_mm, eps=WINDOW_EPS)
     times = knot_times(pos, q, st.timing.limit_margin, h0=h0)
     if factor > 1.0:    # faster than the grid: slow down where clearance allows
         slow, slowed, qps = slow_down(pos, graph, q, step, refine_st)
@@ -498,7 +499,7 @@ def _schedule_grid(scenario: Scenario, graph: NeighbourGraph, start: np.ndarray,
     # Where the refined knots break the acceleration limits at the grid's spacing,
     # retiming stretches the intervals around them for everyone: smooth them first.
     accel = pos.amax * settings.limit_margin * settings.dt_s ** 2
-    smoothed, rough, qps = smooth(pos, graph, q, accel, factor * step, refine_st)
+    smoothed, rough, qps = smooth(pos, graph, q, accel, step, refine_st)
     if rough:
         smooth_times = knot_times(pos, smoothed, st.timing.limit_margin, h0=h0)
         detail += (f"; {rough} positioners smoothed to the acceleration limits ({qps} QPs, "
@@ -561,11 +562,15 @@ def _staged(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarray,
 RETRY_STRETCH = (1.0, 1.1, 1.2, 1.35, 1.5, 2.0, 3.0)
 #: Knots each side of a collision that its refinement window spans.
 WINDOW_PAD = 40
-#: Joint steps allowed between the refined knots, in grid steps at full speed: at
+#: Window refinement tries: the joint steps allowed between the refined knots, in
+#: grid steps at full speed, and what the try starts from (the schedule, or the
+#: last try's knots: only its windows still in collision are refined again). At
 #: 1x the retiming has little to stretch (sdss5-500-s1: 1.32x the bound, where 2x
-#: gave 1.92x); 2x, tried next, has more room to get clear. All but the last try
-#: are hasty (groups give up where they stall; the last one backs them up).
-WINDOW_STEP_FACTORS = (1.0, 2.0)
+#: gave 1.92x); 2x has more room to get clear. From the last try, only the groups
+#: it left in collision move faster than the grid (sdss5 10,000, one pair left at
+#: 1x: clear in 21 s, 1.57x after slow_down, where 2x from the schedule gave
+#: 1.93x). All but the last try are hasty (groups give up where they stall).
+WINDOW_TRIES = ((1.0, "schedule"), (2.0, "last try"), (2.0, "schedule"))
 #: OSQP tolerance of the window refinement (1e-4 took 3-5x longer for the same
 #: clearance; the clearances are measured again after every QP).
 WINDOW_EPS = 1e-3

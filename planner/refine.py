@@ -609,6 +609,10 @@ def _slow_qp(pos: Positioners, q: np.ndarray, group: np.ndarray, su: _Group,
 #: Linear penalty (per deg of second difference beyond its limit) in :func:`smooth`
 #: (clearance, at SLACK_PENALTY per mm, comes first).
 ACCEL_PENALTY = 10.0
+#: :func:`smooth` leaves alone the positioners with steps beyond this many times
+#: step_max (they cannot keep it: :func:`slow_down` is for them); OSQP leaves
+#: steps a few per cent over their bound.
+SMOOTH_STEP_SLACK = 1.25
 
 
 def smooth(pos: Positioners, graph: NeighbourGraph, q: np.ndarray, accel_max: np.ndarray,
@@ -618,13 +622,15 @@ def smooth(pos: Positioners, graph: NeighbourGraph, q: np.ndarray, accel_max: np
     that exceed accel_max (N, 2) deg (a_max h^2 at the grid's spacing h), which
     retiming pays for by stretching the intervals around them for the whole
     field: SCP on the positioners that exceed it (neighbours together, the
-    others fixed), steps within step_max (N, 2) deg, the excess paid for
+    others fixed; not those with steps well beyond step_max (N, 2) deg, see
+    SMOOTH_STEP_SLACK), steps within step_max, the excess paid for
     linearly, clearances linearised as in :func:`refine`. An iterate is kept
     only if it lowers the group's excess and each pair's true clearance still
     meets half its need (or stays where it was, if that is less). Returns q,
     the positioners smoothed, QPs solved."""
     st = settings or RefineSettings()
-    rough = _excess(q, accel_max) > 1e-3
+    within = (np.abs(np.diff(q, axis=0)) <= SMOOTH_STEP_SLACK * step_max[None]).all(axis=(0, 2))
+    rough = (_excess(q, accel_max) > 1e-3) & within
     if not rough.any():
         return q, 0, 0
     q = q.copy()

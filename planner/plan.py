@@ -486,12 +486,26 @@ def _schedule_grid(scenario: Scenario, graph: NeighbourGraph, start: np.ndarray,
                 break
         else:
             return None, detail, r
-    q = res.q
-    h0 = np.diff(r.times)
-    times = knot_times(pos, q, st.timing.limit_margin, h0=h0)
-    if factor > 1.0:    # faster than the grid: slow down where clearance allows
+    times, q, more = _retimed(pos, graph, res.q, np.diff(r.times), factor * step, step,
+                              settings, st.timing.limit_margin, refine_st)
+    return (times, q), detail + more + "; knots retimed", r
+
+
+def _retimed(pos: Positioners, graph: NeighbourGraph, q: np.ndarray, h0: np.ndarray,
+             allowed: np.ndarray, step: np.ndarray, settings: ScheduleSettings, margin: float,
+             refine_st: RefineSettings) -> tuple[np.ndarray, np.ndarray, str]:
+    """Knot times (K,) s and knots (K, N, 2) deg of the clear refined grid q, the
+    schedule's intervals h0 (K-1,) s the shortest allowed: where its joint steps
+    were allowed beyond the grid's full-speed ``step`` (``allowed`` (N, 2) deg),
+    the fast positioners slowed (:func:`planner.refine.slow_down`); then knots
+    that break the acceleration limits at the grid's spacing smoothed
+    (:func:`planner.refine.smooth`); each kept if it retimes shorter. Also the
+    detail of what was done."""
+    times = knot_times(pos, q, margin, h0=h0)
+    detail = ""
+    if (allowed > step).any():     # faster than the grid: slow down where clearance allows
         slow, slowed, qps = slow_down(pos, graph, q, step, refine_st)
-        slow_times = knot_times(pos, slow, st.timing.limit_margin, h0=h0)
+        slow_times = knot_times(pos, slow, margin, h0=h0)
         detail += (f"; {slowed} positioners slowed towards the grid's speed ({qps} QPs, "
                    f"{times[-1]:.2f} -> {slow_times[-1]:.2f} s)")
         if slow_times[-1] < times[-1]:   # (the acceleration limits might still stretch it)
@@ -501,12 +515,12 @@ def _schedule_grid(scenario: Scenario, graph: NeighbourGraph, start: np.ndarray,
     accel = pos.amax * settings.limit_margin * settings.dt_s ** 2
     smoothed, rough, qps = smooth(pos, graph, q, accel, step, refine_st)
     if rough:
-        smooth_times = knot_times(pos, smoothed, st.timing.limit_margin, h0=h0)
+        smooth_times = knot_times(pos, smoothed, margin, h0=h0)
         detail += (f"; {rough} positioners smoothed to the acceleration limits ({qps} QPs, "
                    f"{times[-1]:.2f} -> {smooth_times[-1]:.2f} s)")
         if smooth_times[-1] < times[-1]:
             q, times = smoothed, smooth_times
-    return (times, q), detail + "; knots retimed", r
+    return times, q, detail
 
 
 #: Largest motion of a beta arm between schedule samples, in buffers (the schedule

@@ -90,8 +90,8 @@ def fit_exponent(rows: list[dict]) -> dict[str, tuple[float, str]]:
     for preset in sorted({r["preset"] for r in rows}):
         done = [r for r in rows if r["preset"] == preset and r["status"] == "complete"]
         big = [r for r in done if r["n"] >= FIT_FROM]
-        use = big if len(big) >= 2 else done
-        if len(use) >= 2:
+        use = big if len({r["n"] for r in big}) >= 2 else done
+        if len({r["n"] for r in use}) >= 2:     # (several seeds of one size fit nothing)
             n = np.log([r["n"] for r in use])
             t = np.log([r["wall_s"] for r in use])
             fits[preset] = (float(np.polyfit(n, t, 1)[0]),

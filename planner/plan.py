@@ -486,24 +486,24 @@ def _schedule_grid(scenario: Scenario, graph: NeighbourGraph, start: np.ndarray,
                 break
         else:
             return None, detail, r
-    times, q, more = _retimed(pos, graph, res.q, np.diff(r.times), factor * step, step,
-                              settings, st.timing.limit_margin, refine_st)
+    times, q, more = _retimed(pos, graph, res.q, np.diff(r.times), factor, step, settings,
+                              st.timing.limit_margin, refine_st)
     return (times, q), detail + more + "; knots retimed", r
 
 
 def _retimed(pos: Positioners, graph: NeighbourGraph, q: np.ndarray, h0: np.ndarray,
-             allowed: np.ndarray, step: np.ndarray, settings: ScheduleSettings, margin: float,
+             factor: float, step: np.ndarray, settings: ScheduleSettings, margin: float,
              refine_st: RefineSettings) -> tuple[np.ndarray, np.ndarray, str]:
     """Knot times (K,) s and knots (K, N, 2) deg of the clear refined grid q, the
     schedule's intervals h0 (K-1,) s the shortest allowed: where its joint steps
-    were allowed beyond the grid's full-speed ``step`` (``allowed`` (N, 2) deg),
-    the fast positioners slowed (:func:`planner.refine.slow_down`); then knots
+    were allowed ``factor`` times the grid's full-speed ``step`` (N, 2) deg and
+    that is more than 1, the fast positioners slowed (:func:`planner.refine.slow_down`); then knots
     that break the acceleration limits at the grid's spacing smoothed
     (:func:`planner.refine.smooth`); each kept if it retimes shorter. Also the
     detail of what was done."""
     times = knot_times(pos, q, margin, h0=h0)
     detail = ""
-    if (allowed > step).any():     # faster than the grid: slow down where clearance allows
+    if factor > 1.0:    # faster than the grid: slow down where clearance allows
         slow, slowed, qps = slow_down(pos, graph, q, step, refine_st)
         slow_times = knot_times(pos, slow, margin, h0=h0)
         detail += (f"; {slowed} positioners slowed towards the grid's speed ({qps} QPs, "

@@ -252,8 +252,9 @@ def _refine_one(pos: Positioners, graph: NeighbourGraph, q: np.ndarray, group: n
 class _Group(NamedTuple):
     """What the SCP of one group works with: its rows' local index, membership
     mask (N,), the pairs (P, 2) that involve it and their need (P,) mm, the
-    variable count (interior knots x rows x 2), the smoothness P and linear term,
-    the warm start x and the joint ranges (g, 2, 2) and their bounds per variable."""
+    variable count (interior knots x rows x 2: knot k in 1..K-2, member a, joint j
+    is variable ((k - 1) g + a) 2 + j), the smoothness P and linear term, the warm
+    start x and the joint ranges (g, 2, 2) and their bounds per variable."""
 
     local: dict
     in_group: np.ndarray
@@ -266,10 +267,6 @@ class _Group(NamedTuple):
     rng: np.ndarray
     lo_rng: np.ndarray
     hi_rng: np.ndarray
-
-    def var(self, k: int, a: int, j: int) -> int:
-        """Variable of knot k in 1..K-2, group member a, joint j."""
-        return ((k - 1) * len(self.local) + a) * 2 + j
 
 
 def _group_setup(pos: Positioners, graph: NeighbourGraph, q: np.ndarray, group: np.ndarray,
@@ -299,7 +296,7 @@ def _refine_group(pos: Positioners, graph: NeighbourGraph, q: np.ndarray, group:
     g = len(group)
     interior = k_count - 2
     su = _group_setup(pos, graph, q, group, st)
-    local, pairs, need, n_var, var = su.local, su.pairs, su.need, su.n_var, su.var
+    local, pairs, need, n_var = su.local, su.pairs, su.need, su.n_var
     p_mat, c_base, x_warm, rng = su.p_mat, su.c_base, su.x_warm, su.rng
     lo_rng, hi_rng = su.lo_rng, su.hi_rng
     if hold > 1:  # the knots next to the fixed ends are held too
@@ -310,7 +307,7 @@ def _refine_group(pos: Positioners, graph: NeighbourGraph, q: np.ndarray, group:
         hi_rng = np.where(held, x_warm, hi_rng)
     step = (np.full((g, 2), st.step_max_deg) if step_max is None
             else np.asarray(step_max, float)[group])
-    step_rows, step_lo, step_hi = _step_rows(k_count, g, q[:, group], step, var)
+    step_rows, step_lo, step_hi = _difference_rows(q[:, group], STEP, step)
     best_q, best_worst = q, -np.inf  # SCP with inexact QPs is not monotone: keep the best
     gained = 0          # the last QP after which the worst clearance rose enough
     for it in range(1, st.iterations + 1):
@@ -374,52 +371,37 @@ def _smoothness(k_count: int, g: int, qg: np.ndarray, w: float) -> tuple[sp.csc_
     return sp.triu(p_full).tocsc(), lin
 
 
-def _step_rows(k_count: int, g: int, qg: np.ndarray, step: np.ndarray, var):
-    """|x_(k+1) - x_k| <= step (g, 2) for k = 0..K-2 (endpoints fixed)."""
-    rows, cols, vals, lo, hi = [], [], [], [], []
-    r = 0
-    for k in range(k_count - 1):
-        for a in range(g):
-            for j in range(2):
-                const = 0.0
-                if k + 1 <= k_count - 2:
-                    rows.append(r), cols.append(var(k + 1, a, j)), vals.append(1.0)
-                else:
-                    const += qg[k + 1, a, j]
-                if k >= 1:
-                    rows.append(r), cols.append(var(k, a, j)), vals.append(-1.0)
-                else:
-                    const -= qg[k, a, j]
-                lo.append(-step[a, j] - const)
-                hi.append(step[a, j] - const)
-                r += 1
-    n_var = (k_count - 2) * g * 2
-    return (sp.csc_matrix((vals, (rows, cols)), shape=(r, n_var)), np.array(lo), np.array(hi))
+#: Joint-space differences bounded between knots, as (knot offset, coefficient):
+#: steps x_(k+1) - x_k, and second differences x_(k+1) - 2 x_k + x_(k-1).
+STEP, SECOND = ((0, -1.0), (1, 1.0)), ((-1, 1.0), (0, -2.0), (1, 1.0))
 
 
-def _accel_rows(qg: np.ndarray, accel: np.ndarray) -> tuple[sp.csc_matrix, np.ndarray,
-                                                             np.ndarray]:
-    """|x_(k+1) - 2 x_k + x_(k-1)| <= accel (g, 2) at the interior knots k of qg
-    (K, g, 2) deg (the first and last knots fixed, folded into the bounds); the
-    variables are ordered as :meth:`_Group.var` orders them."""
+def _difference_rows(qg: np.ndarray, stencil: tuple, bound: np.ndarray
+                     ) -> tuple[sp.csc_matrix, np.ndarray, np.ndarray]:
+    """|sum_o c_o x_(k+o)| <= bound (g, 2) for every knot k of qg (K, g, 2) deg
+    where the ``stencil`` ((o, c), ...) fits, rows ordered (k, member, joint) as
+    :class:`_Group` orders the variables; the first and last knots are fixed,
+    folded into the bounds. Returns the rows and their lower and upper bounds."""
     k_count, g = qg.shape[:2]
-    width, interior = 2 * g, k_count - 2
-    rows = np.arange(interior * width)           # row r: centre knot r // width + 1
-    k = rows // width + 1
+    width = 2 * g
+    offsets = [o for o, _ in stencil]
+    centres = np.arange(-min(offsets), k_count - max(offsets))
+    rows = np.arange(len(centres) * width)
+    k = centres[rows // width]
     flat = qg.reshape(k_count, width)
-    r_all, c_all, v_all = [rows], [rows], [np.full(len(rows), -2.0)]
+    r_all, c_all, v_all = [], [], []
     const = np.zeros(len(rows))
-    for side in (-1, 1):
-        kk = k + side
+    for o, c in stencil:
+        kk = k + o
         free = (kk >= 1) & (kk <= k_count - 2)
         r_all.append(rows[free])
-        c_all.append(rows[free] + side * width)
-        v_all.append(np.ones(int(free.sum())))
-        const[~free] += flat[kk[~free], rows[~free] % width]
+        c_all.append((kk[free] - 1) * width + rows[free] % width)
+        v_all.append(np.full(int(free.sum()), c))
+        const[~free] += c * flat[kk[~free], rows[~free] % width]
     a_mat = sp.csc_matrix((np.concatenate(v_all), (np.concatenate(r_all), np.concatenate(c_all))),
-                          shape=(len(rows), interior * width))
-    bound = np.tile(accel.reshape(-1), interior)
-    return a_mat, -bound - const, bound - const
+                          shape=(len(rows), (k_count - 2) * width))
+    lim = np.tile(np.asarray(bound, float).reshape(-1), len(centres))
+    return a_mat, -lim - const, lim - const
 
 
 def _clearance_rows(pos: Positioners, q: np.ndarray, pairs: np.ndarray, need: np.ndarray,
@@ -544,7 +526,7 @@ def _slow_group(pos: Positioners, graph: NeighbourGraph, q: np.ndarray, group: n
     su = _group_setup(pos, graph, q, group, st)
     in_group = su.in_group
     step = step_max[group]
-    s_rows, s_lo, s_hi = _step_rows(k_count, g, q[:, group], step, su.var)
+    s_rows, s_lo, s_hi = _difference_rows(q[:, group], STEP, step)
     # Step row r is interval r // 2g, joint step[a, j]: |step| <= step[a, j] tau_k.
     r_step = np.tile(step.reshape(-1), n_t)
     tau = sp.csc_matrix((r_step, (np.arange(len(r_step)), np.arange(len(r_step)) // (2 * g))),
@@ -656,8 +638,8 @@ def _smooth_group(pos: Positioners, graph: NeighbourGraph, q: np.ndarray, group:
                   iterations: int) -> tuple[np.ndarray, int]:
     """:func:`smooth` of one group: q with its rows smoothed, and the QPs solved."""
     su = _group_setup(pos, graph, q, group, st)
-    limits = (_step_rows(q.shape[0], len(group), q[:, group], step_max[group], su.var),
-              _accel_rows(q[:, group], accel_max[group]))
+    limits = (_difference_rows(q[:, group], STEP, step_max[group]),
+              _difference_rows(q[:, group], SECOND, accel_max[group]))
     cost = float(_excess(q[:, group], accel_max[group]).sum())
     # Each pair keeps half its need, or what it has if that is less.
     clear = clearances(pos, q, su.pairs, _exact_below(st)).min(axis=0, initial=np.inf)

@@ -9,7 +9,7 @@ from planner import check, load_scenario
 from planner.export import table_from_grid
 from planner.neighbours import neighbour_graph
 from planner.plan import PlanStatus, plan, resolve_goals
-from planner.refine import (_excess, _groups, clearances, knot_times, refine, refine_windows,
+from planner.refine import (SECOND, STEP, _difference_rows, _excess, _groups, clearances, knot_times, refine, refine_windows,
                             slow_down, smooth)
 from planner.verify import verify
 
@@ -166,3 +166,18 @@ def test_smooth_lowers_second_differences_over_the_limit_and_keeps_clearance():
     assert verify(s, table_from_grid(pos.ids, knot_times(pos, smoothed), smoothed)).ok
     unchanged, rows, qps = smooth(pos, g, smoothed, np.full_like(accel, 360.0), step)
     assert rows == 0 and qps == 0 and unchanged is smoothed
+
+
+@pytest.mark.parametrize("stencil,order", [(STEP, 1), (SECOND, 2)])
+def test_difference_rows_bound_the_steps_and_second_differences(stencil, order):
+    """The rows applied to the interior knots, with the fixed ends folded into the
+    bounds, give each difference's slack to its bound on either side."""
+    rng = np.random.default_rng(3)
+    qg = rng.random((9, 3, 2)) * 300.0
+    bound = rng.random((3, 2))
+    a_mat, lo, hi = _difference_rows(qg, stencil, bound)
+    x = qg[1:-1].reshape(-1)
+    diff = np.diff(qg, n=order, axis=0).reshape(-1)
+    lim = np.tile(bound.reshape(-1), len(qg) - order)
+    np.testing.assert_allclose(a_mat @ x - lo, diff + lim, atol=1e-9)
+    np.testing.assert_allclose(hi - a_mat @ x, lim - diff, atol=1e-9)

@@ -566,28 +566,43 @@ def _slow_qp(pos: Positioners, q: np.ndarray, group: np.ndarray, su: _Group,
     OSQP fails. ``steps``: the step rows, the bounds of |step| - step_max tau, and
     tau's matrix; ``tau0``: tau's warm start."""
     s_rows, lo_s, hi_s, tau = steps
-    n_var, n_s, n_t = su.n_var, s_rows.shape[0], len(floor)
+    inf = np.full(s_rows.shape[0], np.inf)
+    return _penalised_qp(pos, q, group, su, st, trust,
+                         [(s_rows, -tau, -inf, hi_s), (s_rows, tau, lo_s, inf)],
+                         floor, TIME_PENALTY, tau0)
+
+
+def _penalised_qp(pos: Positioners, q: np.ndarray, group: np.ndarray, su: _Group,
+                  st: RefineSettings, trust: float, blocks: list, e_lo: np.ndarray,
+                  e_penalty: float, e0: np.ndarray) -> np.ndarray | None:
+    """The QP that :func:`slow_down` and :func:`smooth` solve around q: variables x
+    (the group's knots, within the joint ranges and ``trust`` of q), E extra
+    variables e (at least ``e_lo`` (E,), paid ``e_penalty`` each, warm start ``e0``)
+    and one slack per linearised clearance row (paid SLACK_PENALTY); ``blocks``:
+    rows (a_x, a_e or None, lo, hi), lo <= a_x x + a_e e <= hi. The smoothness
+    objective of :func:`refine`. Returns the solution, or None where OSQP fails."""
+    n_var, n_e = su.n_var, len(e_lo)
     x_cur = q[1:-1, group].reshape(-1)
     c_rows, c_lo, _ = _clearance_rows(pos, q, su.pairs, su.need, su.local, st, n_var,
                                       always=True)
     n_c = c_rows.shape[0]
     eye_c = sp.identity(n_c, format="csc")
     z = sp.csc_matrix
-    a_mat = sp.vstack([
-        sp.hstack([sp.identity(n_var, format="csc"), z((n_var, n_t)), z((n_var, n_c))]),
-        sp.hstack([s_rows, -tau, z((n_s, n_c))]),
-        sp.hstack([s_rows, tau, z((n_s, n_c))]),
-        sp.hstack([c_rows, z((n_c, n_t)), eye_c]),
-        sp.hstack([z((n_t, n_var)), sp.identity(n_t, format="csc"), z((n_t, n_c))]),
-        sp.hstack([z((n_c, n_var + n_t)), eye_c])]).tocsc()
-    lo = np.concatenate([np.maximum(su.lo_rng, x_cur - trust), np.full(n_s, -np.inf), lo_s,
-                         c_lo, floor, np.zeros(n_c)])
-    hi = np.concatenate([np.minimum(su.hi_rng, x_cur + trust), hi_s,
-                         np.full(n_s + n_c + n_t + n_c, np.inf)])
+    a_mat = sp.vstack(
+        [sp.hstack([sp.identity(n_var, format="csc"), z((n_var, n_e)), z((n_var, n_c))])]
+        + [sp.hstack([a_x, z((a_x.shape[0], n_e)) if a_e is None else a_e,
+                      z((a_x.shape[0], n_c))]) for a_x, a_e, _, _ in blocks]
+        + [sp.hstack([c_rows, z((n_c, n_e)), eye_c]),
+           sp.hstack([z((n_e, n_var)), sp.identity(n_e, format="csc"), z((n_e, n_c))]),
+           sp.hstack([z((n_c, n_var + n_e)), eye_c])]).tocsc()
+    lo = np.concatenate([np.maximum(su.lo_rng, x_cur - trust)] + [b[2] for b in blocks]
+                        + [c_lo, e_lo, np.zeros(n_c)])
+    hi = np.concatenate([np.minimum(su.hi_rng, x_cur + trust)] + [b[3] for b in blocks]
+                        + [np.full(n_c + n_e + n_c, np.inf)])
     lin = np.concatenate([su.c_base - 2 * st.warm_weight * su.x_warm,
-                          np.full(n_t, TIME_PENALTY), np.full(n_c, SLACK_PENALTY)])
-    x, _ = _solve(sp.block_diag([su.p_mat, z((n_t + n_c, n_t + n_c))]).tocsc(), lin, a_mat,
-                  lo, hi, np.concatenate([x_cur, tau0, np.zeros(n_c)]), st.eps)
+                          np.full(n_e, e_penalty), np.full(n_c, SLACK_PENALTY)])
+    x, _ = _solve(sp.block_diag([su.p_mat, z((n_e + n_c, n_e + n_c))]).tocsc(), lin, a_mat,
+                  lo, hi, np.concatenate([x_cur, e0, np.zeros(n_c)]), st.eps)
     return x
 
 
@@ -668,29 +683,12 @@ def _smooth_qp(pos: Positioners, q: np.ndarray, group: np.ndarray, su: _Group,
     OSQP fails. ``limits``: the step rows and the second-difference rows, each
     with their bounds."""
     (s_rows, s_lo, s_hi), (a_rows, a_lo, a_hi) = limits
-    n_var, n_s, n_a = su.n_var, s_rows.shape[0], a_rows.shape[0]
-    x_cur = q[1:-1, group].reshape(-1)
-    c_rows, c_lo, _ = _clearance_rows(pos, q, su.pairs, su.need, su.local, st, n_var,
-                                      always=True)
-    n_c = c_rows.shape[0]
-    eye_a, eye_c = sp.identity(n_a, format="csc"), sp.identity(n_c, format="csc")
-    z = sp.csc_matrix
-    a_mat = sp.vstack([
-        sp.hstack([sp.identity(n_var, format="csc"), z((n_var, n_a + n_c))]),
-        sp.hstack([s_rows, z((n_s, n_a + n_c))]),
-        sp.hstack([a_rows, -eye_a, z((n_a, n_c))]),
-        sp.hstack([a_rows, eye_a, z((n_a, n_c))]),
-        sp.hstack([c_rows, z((n_c, n_a)), eye_c]),
-        sp.hstack([z((n_a + n_c, n_var)), sp.identity(n_a + n_c, format="csc")])]).tocsc()
-    lo = np.concatenate([np.maximum(su.lo_rng, x_cur - trust), s_lo, np.full(n_a, -np.inf),
-                         a_lo, c_lo, np.zeros(n_a + n_c)])
-    hi = np.concatenate([np.minimum(su.hi_rng, x_cur + trust), s_hi, a_hi,
-                         np.full(n_a + n_c + n_a + n_c, np.inf)])
-    lin = np.concatenate([su.c_base - 2 * st.warm_weight * su.x_warm,
-                          np.full(n_a, ACCEL_PENALTY), np.full(n_c, SLACK_PENALTY)])
-    x, _ = _solve(sp.block_diag([su.p_mat, z((n_a + n_c, n_a + n_c))]).tocsc(), lin, a_mat,
-                  lo, hi, np.concatenate([x_cur, np.zeros(n_a + n_c)]), st.eps)
-    return x
+    n_a = a_rows.shape[0]
+    eye_a, inf = sp.identity(n_a, format="csc"), np.full(n_a, np.inf)
+    return _penalised_qp(pos, q, group, su, st, trust,
+                         [(s_rows, None, s_lo, s_hi), (a_rows, -eye_a, -inf, a_hi),
+                          (a_rows, eye_a, a_lo, inf)], np.zeros(n_a), ACCEL_PENALTY,
+                         np.zeros(n_a))
 
 
 def _solve(p_all: sp.csc_matrix, lin: np.ndarray, a_mat: sp.csc_matrix, lo: np.ndarray,

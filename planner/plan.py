@@ -21,11 +21,14 @@ Stages (each timed in the result):
    extra time; tried after ``refined-blend``); ``staged``, retract then extend
    (a schedule from the folded pose to the start played backwards, then one
    from the folded pose to the goal, each with the slack deadlines: both start
-   folded, where the schedule is at its best; the makespan is their sum). On fields
+   folded, where the schedule is at its best; the makespan is their sum, and a
+   little more where they meet). On fields
    of at most ``whole_field_max`` positioners,
    whole-field SCP from three warm starts (half CAPF rollout and half straight
    lines, the rollout, the straight lines);
-4. the first candidate that verifies wins (see :data:`STRATEGIES`). If none
+4. the first candidate that verifies wins (see :data:`STRATEGIES`; on large
+   fields that mostly start unfolded ``staged`` comes second, see
+   :func:`strategy_order`). If none
    verifies, there is no plan (and nothing is written by the CLI).
 
 Status: COMPLETE (verified, every feasible target reached), INCOMPLETE (verified,
@@ -248,7 +251,7 @@ def plan(scenario: Scenario, settings: PlanSettings | None = None,
                                 f"start poses collide ({len(start_problems)} problems)", 0.0))
     # Work shared between strategies: the lower bound, the CAPF warm start.
     cache: dict[str, object] = {"lower_bound_s": bound}
-    for name in ([] if start_problems else st.strategies):
+    for name in ([] if start_problems else strategy_order(scenario, st)):
         if best is not None:
             break
         if name in WHOLE_FIELD and scenario.n > st.whole_field_max:
@@ -290,6 +293,31 @@ def plan(scenario: Scenario, settings: PlanSettings | None = None,
     status = PlanStatus.COMPLETE if not unreached else PlanStatus.INCOMPLETE
     return PlanResult(status, best[0], best[1], best[2], tuple(unreached), scenario.targets.m,
                       bound, tuple(attempts), timings, st, simplified)
+
+
+#: A positioner counts as unfolded at the start when its beta is this far (deg) or
+#: more below its range maximum (the folded pose).
+UNFOLDED_DEG = 10.0
+#: Share of unfolded positioners above which, on fields too large for the
+#: whole-field strategies, ``staged`` is tried right after ``direct``.
+UNFOLDED_SHARE = 0.5
+
+
+def strategy_order(scenario: Scenario, st: PlanSettings) -> tuple[str, ...]:
+    """The strategies of ``st`` in the order tried. On a field too large for the
+    whole-field strategies whose positioners mostly start unfolded, ``staged``
+    comes right after ``direct``: from such a start the schedule leaves more
+    conflicts than the window refinement removes (moons-batch1-0234: 32 pairs
+    left, ``scheduled`` and ``scheduled-slack`` failed after 562 s), while the
+    retract and the extend each start folded, where the schedule is at its best."""
+    order = st.strategies
+    beta_max = scenario.positioners.beta_range[:, 1]
+    unfolded = float(np.mean(scenario.start[:, 1] < beta_max - UNFOLDED_DEG)) if scenario.n else 0.0
+    if "staged" not in order or scenario.n <= st.whole_field_max or unfolded <= UNFOLDED_SHARE:
+        return order
+    rest = [name for name in order if name != "staged"]
+    at = 1 if rest[:1] == ["direct"] else 0
+    return tuple(rest[:at] + ["staged"] + rest[at:])
 
 
 def _goals_reached(scenario: Scenario, table: CommandTable, goal: np.ndarray) -> bool:
@@ -565,10 +593,24 @@ def _staged(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarray,
             return None, f"{label}: {detail}"
         phases.append((grid, f"{label}: {detail}"))
     (t_a, q_a), (t_b, q_b) = phases[0][0], phases[1][0]
-    times = np.concatenate([t_a[-1] - t_a[::-1], t_a[-1] + t_b[1:]])
-    q = np.concatenate([q_a[::-1], q_b[1:]])
+    times, q = joined(pos, (t_a[-1] - t_a[::-1], q_a[::-1]), (t_b, q_b), st.timing.limit_margin)
     return (table_from_grid(pos.ids, times, q),
-            f"{phases[0][1]}; {phases[1][1]}; retract {t_a[-1]:.2f} s + extend {t_b[-1]:.2f} s")
+            f"{phases[0][1]}; {phases[1][1]}; retract {t_a[-1]:.2f} s + extend {t_b[-1]:.2f} s"
+            f" = {times[-1]:.2f} s")
+
+
+def joined(pos: Positioners, first: tuple[np.ndarray, np.ndarray],
+           second: tuple[np.ndarray, np.ndarray], margin: float
+           ) -> tuple[np.ndarray, np.ndarray]:
+    """Knot times (K,) s and knots (K, N, 2) deg of grid ``first`` (times from 0,
+    knots) followed by grid ``second``, which starts where ``first`` ends. Each
+    keeps the limits at its own knots, but the knot they share is neither's: the
+    intervals next to it get longer where the acceleration there breaks a limit
+    (times x ``margin``; the path is the same)."""
+    (t_a, q_a), (t_b, q_b) = first, second
+    times = np.concatenate([t_a, t_a[-1] + t_b[1:] - t_b[0]])
+    q = np.concatenate([q_a, q_b[1:]])
+    return knot_times(pos, q, margin, h0=np.diff(times)), q
 
 
 #: Deadlines (x the lower bound) of the schedule's second try: the first try's,

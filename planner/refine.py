@@ -729,7 +729,7 @@ def knot_times(pos: Positioners, q: np.ndarray, margin: float = 0.995,
         if not np.any(ratio > 1.0):
             break
         grow = np.ones_like(h)
-        f = np.sqrt(np.maximum(ratio, 1.0)) * (1.0 + 1e-3)
+        f = np.where(ratio > 1.0, np.sqrt(ratio) * (1.0 + 1e-3), 1.0)
         np.maximum.at(grow, np.arange(len(ratio)), f)
         np.maximum.at(grow, np.arange(1, len(ratio) + 1), f)
         h *= grow

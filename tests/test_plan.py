@@ -115,6 +115,36 @@ def test_staged_plans_retract_to_the_folded_pose_then_extend():
     assert folded.any() and not folded[0] and not folded[-1]
 
 
+@pytest.mark.parametrize("name, second", [("moons-batch1-0234", "staged"),
+                                          ("moons-batch1-0052", "scheduled"),
+                                          ("sdss5-0500", "scheduled")])
+def test_large_fields_that_start_unfolded_try_staged_second(name, second):
+    from planner.plan import STRATEGIES, strategy_order
+    order = strategy_order(load_scenario(SCENARIOS / f"{name}.json"), PlanSettings())
+    assert order[:2] == ("direct", second) and sorted(order) == sorted(STRATEGIES)
+
+
+def test_joined_phases_keep_the_acceleration_limits_where_they_meet():
+    from planner.plan import joined
+    pos = load_scenario(SCENARIOS / "headon-2.json").positioners
+    # Two grids at full alpha speed, the second going back: each has zero
+    # acceleration at its own knots, but the shared knot reverses at once.
+    h = 0.1
+    step = pos.vmax[:, 0] * 0.99 * h
+    there = np.zeros((11, pos.n, 2))
+    there[:, :, 0] = np.arange(11)[:, None] * step[None]
+    back = there[::-1].copy()
+    times, q = joined(pos, (np.arange(11) * h, there), (np.arange(11) * h, back), 0.995)
+    assert np.array_equal(q, np.concatenate([there, back[1:]]))
+    v = np.diff(q, axis=0) / np.diff(times)[:, None, None]
+    a = np.diff(v, axis=0) / ((times[2:] - times[:-2]) / 2)[:, None, None]
+    assert (np.abs(v) <= pos.vmax[None]).all() and (np.abs(a) <= pos.amax[None]).all()
+    naive = np.diff(np.diff(q[9:12, :, 0], axis=0), axis=0)[0] / h**2
+    assert (np.abs(naive) > pos.amax[:, 0]).all()       # what the plain concatenation had
+    h_new = np.diff(times)
+    assert np.allclose(h_new[:7], h) and np.allclose(h_new[-7:], h)   # only near the junction
+
+
 def test_the_schedule_grid_is_fine_enough_for_fast_arms():
     from planner import GenerateSettings, generate
     from planner.geometry import DEG

@@ -26,7 +26,8 @@ Stages (each timed in the result):
    of at most ``whole_field_max`` positioners,
    whole-field SCP from three warm starts (half CAPF rollout and half straight
    lines, the rollout, the straight lines);
-4. the first candidate that verifies wins (see :data:`STRATEGIES`; on large
+4. the first candidate that verifies wins (but see :data:`SHORT_ENOUGH`; the
+   order is :data:`STRATEGIES`, except that on large
    fields that mostly start unfolded ``staged`` comes second, see
    :func:`strategy_order`). If none
    verifies, there is no plan (and nothing is written by the CLI).
@@ -252,7 +253,7 @@ def plan(scenario: Scenario, settings: PlanSettings | None = None,
     # Work shared between strategies: the lower bound, the CAPF warm start.
     cache: dict[str, object] = {"lower_bound_s": bound}
     for name in ([] if start_problems else strategy_order(scenario, st)):
-        if best is not None:
+        if best is not None and not _worth_more(scenario, st, best[0], bound):
             break
         if name in WHOLE_FIELD and scenario.n > st.whole_field_max:
             attempts.append(Attempt(name, False, float("nan"), f"skipped: {scenario.n} "
@@ -274,7 +275,7 @@ def plan(scenario: Scenario, settings: PlanSettings | None = None,
                                 detail if ok else f"{detail}; verification failed: "
                                 f"{len(result.violations)} violations",
                                 time.perf_counter() - ts))
-        if ok:
+        if ok and (best is None or table.makespan_s < best[0].makespan_s):
             best = (table, result, name)
     simplified = None
     if best is not None and st.simplify.active:
@@ -293,6 +294,20 @@ def plan(scenario: Scenario, settings: PlanSettings | None = None,
     status = PlanStatus.COMPLETE if not unreached else PlanStatus.INCOMPLETE
     return PlanResult(status, best[0], best[1], best[2], tuple(unreached), scenario.targets.m,
                       bound, tuple(attempts), timings, st, simplified)
+
+
+#: Makespan (x the lower bound) under which the first verified plan wins. Above it,
+#: on fields of at most ``whole_field_max`` positioners (where every strategy
+#: takes seconds to a minute or two), the remaining strategies are tried too and
+#: the shortest verified plan wins (moons-batch1-0052: refined-blend 2.84x, then
+#: scheduled-slack 2.21x).
+SHORT_ENOUGH = 1.5
+
+
+def _worth_more(scenario: Scenario, st: PlanSettings, table: CommandTable,
+                bound: float) -> bool:
+    """Whether strategies after the one that gave the verified ``table`` are tried."""
+    return scenario.n <= st.whole_field_max and table.makespan_s > SHORT_ENOUGH * bound
 
 
 #: A positioner counts as unfolded at the start when its beta is this far (deg) or

@@ -115,6 +115,31 @@ def test_staged_plans_retract_to_the_folded_pose_then_extend():
     assert folded.any() and not folded[0] and not folded[-1]
 
 
+def test_a_plan_far_above_the_bound_lets_the_next_strategies_try(monkeypatch):
+    import sys
+    from planner.export import table_from_grid
+    module = sys.modules["planner.plan"]
+    s = load_scenario(SCENARIOS / "headon-2.json")
+    calls = []
+
+    def slowed(factor):
+        def strategy(scenario, graph, goal, st, cache):
+            calls.append(factor)
+            times, q = synchronous_segment(scenario.positioners, scenario.start, goal, st.timing)
+            return table_from_grid(scenario.positioners.ids, times * factor, q), f"x{factor}"
+        return strategy
+
+    monkeypatch.setitem(module._STRATEGY, "direct", slowed(3.0))
+    monkeypatch.setitem(module._STRATEGY, "scheduled", slowed(2.0))
+    monkeypatch.setitem(module._STRATEGY, "staged", slowed(1.2))
+    monkeypatch.setitem(module._STRATEGY, "refined", slowed(1.1))
+    r = plan(s, PlanSettings(strategies=("direct", "scheduled", "staged", "refined")))
+    # 3x and 2x are above SHORT_ENOUGH: go on; 1.2x is short enough: stop there.
+    assert calls == [3.0, 2.0, 1.2] and r.strategy == "staged"
+    assert [a.ok for a in r.attempts] == [True, True, True]
+    assert r.makespan_s == pytest.approx(1.2 * r.attempts[0].makespan_s / 3.0)
+
+
 @pytest.mark.parametrize("name, second", [("moons-batch1-0234", "staged"),
                                           ("moons-batch1-0052", "scheduled"),
                                           ("sdss5-0500", "scheduled")])

@@ -247,6 +247,7 @@ def plan(scenario: Scenario, settings: PlanSettings | None = None,
     timings["lower_bound"] = time.perf_counter() - t1
     attempts: list[Attempt] = []
     best: tuple[CommandTable, VerifyResult, str] | None = None
+    partial = None      # a verified table that leaves some positioners short of their goals
     if start_problems:
         attempts.append(Attempt("none", False, float("nan"),
                                 f"start poses collide ({len(start_problems)} problems)", 0.0))
@@ -270,13 +271,19 @@ def plan(scenario: Scenario, settings: PlanSettings | None = None,
         stage(f"verify {name}")
         result = verify(scenario, table, st.verify)
         timings[f"verify_{name}"] = time.perf_counter() - tv
-        ok = result.ok and _goals_reached(scenario, table, goal)
-        attempts.append(Attempt(name, ok, table.makespan_s,
-                                detail if ok else f"{detail}; verification failed: "
-                                f"{len(result.violations)} violations",
-                                time.perf_counter() - ts))
+        short = _short_of_goal(scenario, table, goal)
+        ok = result.ok and not len(short)
+        attempts.append(Attempt(name, ok, table.makespan_s, detail + (
+            "" if ok else f"; verified, but {len(short)} positioners end short of their goals"
+            if result.ok else f"; verification failed: {len(result.violations)} violations"),
+            time.perf_counter() - ts))
         if ok and (best is None or table.makespan_s < best[0].makespan_s):
             best = (table, result, name)
+        elif result.ok and not ok and (partial is None or len(short) < len(partial[3])):
+            partial = (table, result, name, short)
+    if best is None and partial is not None:   # the verified plan that reaches most
+        best = partial[:3]
+        unreached = _left_short(scenario, partial[2], partial[3], unreached)
     simplified = None
     if best is not None and st.simplify.active:
         ts = time.perf_counter()
@@ -335,12 +342,27 @@ def strategy_order(scenario: Scenario, st: PlanSettings) -> tuple[str, ...]:
     return tuple(rest[:at] + ["staged"] + rest[at:])
 
 
-def _goals_reached(scenario: Scenario, table: CommandTable, goal: np.ndarray) -> bool:
+def _short_of_goal(scenario: Scenario, table: CommandTable, goal: np.ndarray) -> np.ndarray:
+    """Rows of the positioners whose last knot in ``table`` is not their goal."""
     last = table.q_deg[table.offsets[1:] - 1]
     order = np.argsort(table.ids)
     ids_sorted = table.ids[order]
     rows = order[np.searchsorted(ids_sorted, scenario.positioners.ids)]
-    return bool(np.allclose(last[rows], goal, atol=1e-6))
+    return np.flatnonzero(~np.isclose(last[rows], goal, atol=1e-6).all(axis=1))
+
+
+def _left_short(scenario: Scenario, strategy: str, short: np.ndarray,
+                unreached: list[Unreached]) -> list[Unreached]:
+    """``unreached`` and the positioners with targets that the verified plan of
+    ``strategy`` leaves short of their goals (``no_path``)."""
+    has_target = np.zeros(scenario.n, dtype=bool)
+    has_target[scenario.targets.index] = True
+    known = {u.positioner for u in unreached}
+    ids = scenario.positioners.ids
+    more = [Unreached(int(ids[i]), "no_path", f"no strategy found a verified plan that reaches "
+                      f"it; the {strategy} plan leaves it short of its target")
+            for i in short if has_target[i] and int(ids[i]) not in known]
+    return sorted(unreached + more, key=lambda u: u.positioner)
 
 
 def _direct(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarray,
@@ -490,8 +512,8 @@ def _scheduled_once(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarray,
     previous = cache.get("schedule")
     resume = (previous if previous is not None and previous.stretch == first[-1]
               and settings.stretch[:len(first)] == first else None)
-    grid, detail, result = _schedule_grid(scenario, graph, scenario.start, goal, st, settings,
-                                          cache["lower_bound_s"], resume)
+    grid, detail, result, _ = _schedule_grid(scenario, graph, scenario.start, goal, st,
+                                             settings, cache["lower_bound_s"], resume)
     cache["schedule"] = result
     if grid is None:
         return None, detail
@@ -501,18 +523,21 @@ def _scheduled_once(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarray,
 def _schedule_grid(scenario: Scenario, graph: NeighbourGraph, start: np.ndarray,
                    goal: np.ndarray, st: PlanSettings, settings: ScheduleSettings,
                    bound_s: float, resume: ScheduleResult | None = None
-                   ) -> tuple[tuple[np.ndarray, np.ndarray] | None, str, ScheduleResult]:
+                   ) -> tuple[tuple[np.ndarray, np.ndarray] | None, str, ScheduleResult,
+                              np.ndarray]:
     """The schedule from ``start`` to ``goal`` (N, 2) deg as knot times (K,) s and
     angles (K, N, 2) deg, its conflicts refined in windows and the knots retimed
     where a limit broke (None where refinement left collisions); its detail; the
-    schedule itself (``resume``: see :func:`planner.schedule.schedule`)."""
+    schedule itself (``resume``: see :func:`planner.schedule.schedule`); the rows
+    the refinement left in collision."""
+    none = np.zeros(0, dtype=np.int64)
     pos = scenario.positioners
     settings = replace(settings, dt_s=schedule_dt(pos, settings.dt_s))
     r = schedule(pos, graph, scenario.fiducials, start, goal, bound_s, settings, resume)
     detail = _schedule_detail(r) + f", grid {settings.dt_s:g} s" + (
         "" if resume is None else f" (went on from x{resume.stretch:g})")
     if r.converged:
-        return (r.times, r.q), detail, r
+        return (r.times, r.q), detail, r, none
     step = pos.vmax * settings.limit_margin * settings.dt_s
     refine_st = RefineSettings(margin_mm=settings.margin_mm, eps=WINDOW_EPS)
     last = r.q
@@ -528,10 +553,11 @@ def _schedule_grid(scenario: Scenario, graph: NeighbourGraph, start: np.ndarray,
             if res.min_clearance_mm >= 0:
                 break
         else:
-            return None, detail, r
+            crossed = (clearances(pos, res.q, graph.pairs) < 0).any(axis=0)
+            return None, detail, r, np.unique(graph.pairs[crossed])
     times, q, more = _retimed(pos, graph, res.q, np.diff(r.times), factor, step, settings,
                               st.timing.limit_margin, refine_st)
-    return (times, q), detail + more + "; knots retimed", r
+    return (times, q), detail + more + "; knots retimed", r, none
 
 
 def _retimed(pos: Positioners, graph: NeighbourGraph, q: np.ndarray, h0: np.ndarray,
@@ -593,25 +619,67 @@ def _staged(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarray,
             st: PlanSettings, cache: dict) -> tuple[CommandTable | None, str]:
     """Retract, then extend: a schedule from the folded pose to the start, played
     backwards (everybody folds), then one from the folded pose to the goal. Both
-    start folded, where the schedule is at its best; the makespan is the sum."""
+    start folded, where the schedule is at its best; the makespan is the sum.
+    Where a phase's refinement leaves positioners in collision, they stay where
+    that phase starts them (at their starts, or folded) and the phases are
+    planned again (STAGED_ROUNDS in all): a verified plan that leaves them short
+    of their goals."""
     pos = scenario.positioners
-    fold = folded_pose(scenario)
-    elbow, tip = forward_kinematics(pos, fold)
+    elbow, tip = forward_kinematics(pos, folded_pose(scenario))
     if (pair_clearance(pos, elbow, tip, graph.pairs) < 0).any():
         return None, "folded poses collide"
-    phases = []
-    for label, target in (("retract", scenario.start), ("extend", goal)):
-        grid, detail, _ = _schedule_grid(scenario, graph, fold, target, st,
-                                         replace(st.schedule, stretch=RETRY_STRETCH),
-                                         lower_bound_s(pos, fold, target))
-        if grid is None:
-            return None, f"{label}: {detail}"
-        phases.append((grid, f"{label}: {detail}"))
-    (t_a, q_a), (t_b, q_b) = phases[0][0], phases[1][0]
+    stay_start = np.zeros(pos.n, dtype=bool)      # they never retract
+    stay_fold = np.zeros(pos.n, dtype=bool)       # they retract but never extend
+    notes: list[str] = []
+    retracted = None                              # (its stay_start, grid, detail)
+    for round_ in range(STAGED_ROUNDS):
+        fold = _staying_fold(scenario, graph, stay_start)
+        target = np.where((stay_fold & ~stay_start)[:, None], fold, goal)
+        if retracted is None or not np.array_equal(retracted[0], stay_start):
+            grid, detail, _, left = _schedule_grid(scenario, graph, fold, scenario.start, st,
+                                                   replace(st.schedule, stretch=RETRY_STRETCH),
+                                                   lower_bound_s(pos, fold, scenario.start))
+            if grid is None:
+                if not len(left) or round_ == STAGED_ROUNDS - 1:
+                    return None, "; ".join(notes + [f"retract: {detail}"])
+                stay_start[left] = True
+                notes.append(f"retract left {len(left)} positioners in collision: they stay "
+                             f"on their starts")
+                continue
+            retracted = (stay_start.copy(), grid, f"retract: {detail}")
+        grid, detail, _, left = _schedule_grid(scenario, graph, fold, target, st,
+                                               replace(st.schedule, stretch=RETRY_STRETCH),
+                                               lower_bound_s(pos, fold, target))
+        if grid is not None:
+            break
+        if not len(left) or round_ == STAGED_ROUNDS - 1:
+            return None, "; ".join(notes + [retracted[2], f"extend: {detail}"])
+        stay_fold[left] = True
+        notes.append(f"extend left {len(left)} positioners in collision: they stay folded")
+    (t_a, q_a), (t_b, q_b) = retracted[1], grid
     times, q = joined(pos, (t_a[-1] - t_a[::-1], q_a[::-1]), (t_b, q_b), st.timing.limit_margin)
     return (table_from_grid(pos.ids, times, q),
-            f"{phases[0][1]}; {phases[1][1]}; retract {t_a[-1]:.2f} s + extend {t_b[-1]:.2f} s"
-            f" = {times[-1]:.2f} s")
+            "; ".join(notes + [retracted[2], f"extend: {detail}"])
+            + f"; retract {t_a[-1]:.2f} s + extend {t_b[-1]:.2f} s = {times[-1]:.2f} s")
+
+
+#: Rounds of ``staged`` (see :func:`_staged`).
+STAGED_ROUNDS = 3
+
+
+def _staying_fold(scenario: Scenario, graph: NeighbourGraph, stay: np.ndarray) -> np.ndarray:
+    """(N, 2) deg: the folded pose, but rows ``stay`` (updated in place) on their
+    starts; a folded neighbour that collides with a start pose stays too."""
+    fold = folded_pose(scenario)
+    pos = scenario.positioners
+    for _ in range(pos.n):
+        fold[stay] = scenario.start[stay]
+        elbow, tip = forward_kinematics(pos, fold)
+        bad = graph.pairs[pair_clearance(pos, elbow, tip, graph.pairs) < 0].ravel()
+        if not len(bad):
+            break
+        stay[bad] = True
+    return fold
 
 
 def joined(pos: Positioners, first: tuple[np.ndarray, np.ndarray],

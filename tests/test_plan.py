@@ -140,6 +140,47 @@ def test_a_plan_far_above_the_bound_lets_the_next_strategies_try(monkeypatch):
     assert r.makespan_s == pytest.approx(1.2 * r.attempts[0].makespan_s / 3.0)
 
 
+def test_a_verified_plan_short_of_some_goals_is_kept_when_none_is_complete(monkeypatch):
+    import sys
+    from planner.export import table_from_grid
+    module = sys.modules["planner.plan"]
+    s = load_scenario(SCENARIOS / "contention-7.json")
+
+    def leaves(row):
+        def strategy(scenario, graph, goal, st, cache):
+            goal = goal.copy()
+            goal[row] = scenario.start[row]        # this one never moves
+            times, q = synchronous_segment(scenario.positioners, scenario.start, goal, st.timing)
+            return table_from_grid(scenario.positioners.ids, times, q), f"leaves row {row}"
+        return strategy
+
+    monkeypatch.setitem(module._STRATEGY, "direct", leaves(2))
+    r = plan(s, PlanSettings(strategies=("direct",)))
+    assert r.status is PlanStatus.INCOMPLETE and r.strategy == "direct"
+    assert verify(s, r.table).ok
+    pid = int(s.positioners.ids[2])
+    assert [(u.positioner, u.reason) for u in r.unreached] == [(pid, "no_path")]
+    assert "direct plan leaves it short" in r.unreached[0].detail
+    assert not r.attempts[0].ok and "1 positioners end short" in r.attempts[0].detail
+    # a complete plan found later wins over the one that leaves a positioner short
+    monkeypatch.setitem(module._STRATEGY, "scheduled", module._direct)
+    r = plan(s, PlanSettings(strategies=("direct", "scheduled")))
+    assert r.status is PlanStatus.COMPLETE and r.strategy == "scheduled" and not r.unreached
+
+
+def test_positioners_that_stay_unfolded_keep_folded_neighbours_they_touch_with_them():
+    import sys
+    module = sys.modules["planner.plan"]
+    s = load_scenario(SCENARIOS / "moons-batch1-0234.json")
+    graph = neighbour_graph(s.positioners, s.fiducials)
+    stay = np.zeros(s.n, dtype=bool)
+    stay[95] = True           # its tip reaches to 0.5 mm of 106's base
+    fold = module._staying_fold(s, graph, stay)
+    assert np.flatnonzero(stay).tolist() == [95, 106]
+    assert np.array_equal(fold[stay], s.start[stay])
+    assert (clearances(s.positioners, fold[None], graph.pairs) >= 0).all()
+
+
 @pytest.mark.parametrize("name, second", [("moons-batch1-0234", "staged"),
                                           ("moons-batch1-0052", "scheduled"),
                                           ("sdss5-0500", "scheduled")])

@@ -256,6 +256,8 @@ def plan(scenario: Scenario, settings: PlanSettings | None = None,
     for name in ([] if start_problems else strategy_order(scenario, st)):
         if best is not None and not _worth_more(scenario, st, best[0], bound):
             break
+        if best is None and partial is not None and _large_and_unfolded(scenario, st):
+            break   # the schedule from such a start leaves more (see strategy_order)
         if name in WHOLE_FIELD and scenario.n > st.whole_field_max:
             attempts.append(Attempt(name, False, float("nan"), f"skipped: {scenario.n} "
                                     f"positioners > whole_field_max {st.whole_field_max}", 0.0))
@@ -331,15 +333,23 @@ def strategy_order(scenario: Scenario, st: PlanSettings) -> tuple[str, ...]:
     comes right after ``direct``: from such a start the schedule leaves more
     conflicts than the window refinement removes (moons-batch1-0234: 32 pairs
     left, ``scheduled`` and ``scheduled-slack`` failed after 562 s), while the
-    retract and the extend each start folded, where the schedule is at its best."""
+    retract and the extend each start folded, where the schedule is at its best.
+    On such a field a ``staged`` plan that leaves some positioners short of their
+    goals also ends the search."""
     order = st.strategies
-    beta_max = scenario.positioners.beta_range[:, 1]
-    unfolded = float(np.mean(scenario.start[:, 1] < beta_max - UNFOLDED_DEG)) if scenario.n else 0.0
-    if "staged" not in order or scenario.n <= st.whole_field_max or unfolded <= UNFOLDED_SHARE:
+    if "staged" not in order or not _large_and_unfolded(scenario, st):
         return order
     rest = [name for name in order if name != "staged"]
     at = 1 if rest[:1] == ["direct"] else 0
     return tuple(rest[:at] + ["staged"] + rest[at:])
+
+
+def _large_and_unfolded(scenario: Scenario, st: PlanSettings) -> bool:
+    """Whether the field has more than ``whole_field_max`` positioners, more than
+    UNFOLDED_SHARE of them unfolded at the start."""
+    beta_max = scenario.positioners.beta_range[:, 1]
+    unfolded = float(np.mean(scenario.start[:, 1] < beta_max - UNFOLDED_DEG)) if scenario.n else 0.0
+    return scenario.n > st.whole_field_max and unfolded > UNFOLDED_SHARE
 
 
 def _short_of_goal(scenario: Scenario, table: CommandTable, goal: np.ndarray) -> np.ndarray:

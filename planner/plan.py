@@ -646,20 +646,23 @@ def _staged(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarray,
         fold = _staying_fold(scenario, graph, stay_start)
         target = np.where((stay_fold & ~stay_start)[:, None], fold, goal)
         if retracted is None or not np.array_equal(retracted[0], stay_start):
-            grid, detail, _, left = _schedule_grid(scenario, graph, fold, scenario.start, st,
-                                                   replace(st.schedule, stretch=RETRY_STRETCH),
-                                                   lower_bound_s(pos, fold, scenario.start))
-            if grid is None:
-                if not len(left) or round_ == STAGED_ROUNDS - 1:
-                    return None, "; ".join(notes + [f"retract: {detail}"])
-                stay_start[left] = True
-                notes.append(f"retract left {len(left)} positioners in collision: they stay "
+            # The two phases are independent: the retract runs in a worker meanwhile.
+            with Workers(st.schedule.workers) as pool:
+                job = (pool.submit(_phase, scenario, graph, st, fold, scenario.start)
+                       if pool.parallel(2) else None)
+                grid, detail, left = _phase(scenario, graph, st, fold, target)
+                r_grid, r_detail, r_left = (job.result() if job is not None else
+                                            _phase(scenario, graph, st, fold, scenario.start))
+            if r_grid is None:
+                if not len(r_left) or round_ == STAGED_ROUNDS - 1:
+                    return None, "; ".join(notes + [f"retract: {r_detail}"])
+                stay_start[r_left] = True
+                notes.append(f"retract left {len(r_left)} positioners in collision: they stay "
                              f"on their starts")
                 continue
-            retracted = (stay_start.copy(), grid, f"retract: {detail}")
-        grid, detail, _, left = _schedule_grid(scenario, graph, fold, target, st,
-                                               replace(st.schedule, stretch=RETRY_STRETCH),
-                                               lower_bound_s(pos, fold, target))
+            retracted = (stay_start.copy(), r_grid, f"retract: {r_detail}")
+        else:
+            grid, detail, left = _phase(scenario, graph, st, fold, target)
         if grid is not None:
             break
         if not len(left) or round_ == STAGED_ROUNDS - 1:
@@ -671,6 +674,17 @@ def _staged(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarray,
     return (table_from_grid(pos.ids, times, q),
             "; ".join(notes + [retracted[2], f"extend: {detail}"])
             + f"; retract {t_a[-1]:.2f} s + extend {t_b[-1]:.2f} s = {times[-1]:.2f} s")
+
+
+def _phase(scenario: Scenario, graph: NeighbourGraph, st: PlanSettings, start: np.ndarray,
+           goal: np.ndarray) -> tuple[tuple[np.ndarray, np.ndarray] | None, str, np.ndarray]:
+    """One phase of ``staged``: the schedule grid from ``start`` to ``goal`` with the
+    slack deadlines, its detail, and the rows it left in collision (see
+    :func:`_schedule_grid`; runs in a worker process too)."""
+    grid, detail, _, left = _schedule_grid(scenario, graph, start, goal, st,
+                                           replace(st.schedule, stretch=RETRY_STRETCH),
+                                           lower_bound_s(scenario.positioners, start, goal))
+    return grid, detail, left
 
 
 #: Rounds of ``staged`` (see :func:`_staged`).

@@ -532,14 +532,17 @@ def _scheduled_once(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarray,
 
 def _schedule_grid(scenario: Scenario, graph: NeighbourGraph, start: np.ndarray,
                    goal: np.ndarray, st: PlanSettings, settings: ScheduleSettings,
-                   bound_s: float, resume: ScheduleResult | None = None
+                   bound_s: float, resume: ScheduleResult | None = None,
+                   rest: np.ndarray | None = None
                    ) -> tuple[tuple[np.ndarray, np.ndarray] | None, str, ScheduleResult,
                               np.ndarray]:
     """The schedule from ``start`` to ``goal`` (N, 2) deg as knot times (K,) s and
     angles (K, N, 2) deg, its conflicts refined in windows and the knots retimed
-    where a limit broke (None where refinement left collisions); its detail; the
-    schedule itself (``resume``: see :func:`planner.schedule.schedule`); the rows
-    the refinement left in collision."""
+    where a limit broke; its detail; the schedule itself (``resume``: see
+    :func:`planner.schedule.schedule`); the rows left resting. Where refinement
+    leaves collisions: None, or with ``rest`` (N, 2) deg, the try that left the
+    fewest positioners in collision with those resting on ``rest`` throughout
+    (and any that then collide with them, in turn)."""
     none = np.zeros(0, dtype=np.int64)
     pos = scenario.positioners
     settings = replace(settings, dt_s=schedule_dt(pos, settings.dt_s))
@@ -551,6 +554,8 @@ def _schedule_grid(scenario: Scenario, graph: NeighbourGraph, start: np.ndarray,
     step = pos.vmax * settings.limit_margin * settings.dt_s
     refine_st = RefineSettings(margin_mm=settings.margin_mm, eps=WINDOW_EPS)
     last = r.q
+    tries = []
+    resting = none
     with Workers(settings.workers) as workers:
         for attempt, (factor, source) in enumerate(WINDOW_TRIES):
             res = refine_windows(pos, graph, r.q if source == "schedule" else last, refine_st,
@@ -560,14 +565,42 @@ def _schedule_grid(scenario: Scenario, graph: NeighbourGraph, start: np.ndarray,
             detail += (f"; windows refined at {factor:g}x the grid's speed from the "
                        f"{source} ({res.iterations} QPs on groups {list(res.groups)[:10]}, "
                        f"min clearance {res.min_clearance_mm:.3f} mm)")
+            final = res.q
             if res.min_clearance_mm >= 0:
                 break
+            if rest is not None:
+                tries.append((len(_crossed(pos, graph, res.q)), attempt, factor, res.q))
         else:
-            crossed = (clearances(pos, res.q, graph.pairs) < 0).any(axis=0)
-            return None, detail, r, np.unique(graph.pairs[crossed])
-    times, q, more = _retimed(pos, graph, res.q, np.diff(r.times), factor, step, settings,
+            if rest is None:
+                return None, detail, r, none
+            _, _, factor, final = min(tries, key=lambda t: t[:2])
+            final, resting = _resting(pos, graph, final, rest)
+            detail += (f"; {len(resting)} positioners left resting (the {factor:g}x try's "
+                       f"knots): {pos.ids[resting][:20].tolist()}")
+    times, q, more = _retimed(pos, graph, final, np.diff(r.times), factor, step, settings,
                               st.timing.limit_margin, refine_st)
-    return (times, q), detail + more + "; knots retimed", r, none
+    return (times, q), detail + more + "; knots retimed", r, resting
+
+
+def _crossed(pos: Positioners, graph: NeighbourGraph, q: np.ndarray) -> np.ndarray:
+    """Rows in collision somewhere on grid q (K, N, 2) deg (knots and midpoints)."""
+    return np.unique(graph.pairs[(clearances(pos, q, graph.pairs) < 0).any(axis=0)])
+
+
+def _resting(pos: Positioners, graph: NeighbourGraph, q: np.ndarray, rest: np.ndarray
+             ) -> tuple[np.ndarray, np.ndarray]:
+    """Grid q (K, N, 2) deg with the rows in collision resting on ``rest`` (N, 2)
+    deg throughout, and any that then collide with them too, in turn; and those
+    rows. (Everyone resting on ``rest`` is clear: it is a phase's start or end.)"""
+    q = q.copy()
+    resting = np.zeros(pos.n, dtype=bool)
+    for _ in range(pos.n):
+        rows = _crossed(pos, graph, q)
+        if not len(rows):
+            break
+        resting[rows] = True
+        q[:, rows] = rest[rows][None]
+    return q, np.flatnonzero(resting)
 
 
 def _retimed(pos: Positioners, graph: NeighbourGraph, q: np.ndarray, h0: np.ndarray,
@@ -630,80 +663,49 @@ def _staged(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarray,
     """Retract, then extend: a schedule from the folded pose to the start, played
     backwards (everybody folds), then one from the folded pose to the goal. Both
     start folded, where the schedule is at its best; the makespan is the sum.
-    Where a phase's refinement leaves positioners in collision, they stay where
-    that phase starts them (at their starts, or folded) and the phases are
-    planned again (STAGED_ROUNDS in all): a verified plan that leaves them short
-    of their goals."""
+    The two run side by side. Where a phase's refinement leaves positioners in
+    collision, they rest where the phase starts them (on their starts, or
+    folded; see :func:`_schedule_grid`): a verified plan that leaves them short
+    of their goals. If the retract left some on their starts, the extend is
+    planned again with them there."""
     pos = scenario.positioners
-    elbow, tip = forward_kinematics(pos, folded_pose(scenario))
+    fold = folded_pose(scenario)
+    elbow, tip = forward_kinematics(pos, fold)
     if (pair_clearance(pos, elbow, tip, graph.pairs) < 0).any():
         return None, "folded poses collide"
-    stay_start = np.zeros(pos.n, dtype=bool)      # they never retract
-    stay_fold = np.zeros(pos.n, dtype=bool)       # they retract but never extend
-    notes: list[str] = []
-    retracted = None                              # (its stay_start, grid, detail)
-    for round_ in range(STAGED_ROUNDS):
-        fold = _staying_fold(scenario, graph, stay_start)
-        target = np.where((stay_fold & ~stay_start)[:, None], fold, goal)
-        if retracted is None or not np.array_equal(retracted[0], stay_start):
-            # The two phases are independent: the retract runs in a worker meanwhile.
-            with Workers(st.schedule.workers) as pool:
-                job = (pool.submit(_phase, scenario, graph, st, fold, scenario.start)
-                       if pool.parallel(2) else None)
-                grid, detail, left = _phase(scenario, graph, st, fold, target)
-                r_grid, r_detail, r_left = (job.result() if job is not None else
-                                            _phase(scenario, graph, st, fold, scenario.start))
-            if r_grid is None:
-                if not len(r_left) or round_ == STAGED_ROUNDS - 1:
-                    return None, "; ".join(notes + [f"retract: {r_detail}"])
-                stay_start[r_left] = True
-                notes.append(f"retract left {len(r_left)} positioners in collision: they stay "
-                             f"on their starts")
-                continue
-            retracted = (stay_start.copy(), r_grid, f"retract: {r_detail}")
-        else:
-            grid, detail, left = _phase(scenario, graph, st, fold, target)
-        if grid is not None:
-            break
-        if not len(left) or round_ == STAGED_ROUNDS - 1:
-            return None, "; ".join(notes + [retracted[2], f"extend: {detail}"])
-        stay_fold[left] = True
-        notes.append(f"extend left {len(left)} positioners in collision: they stay folded")
-    (t_a, q_a), (t_b, q_b) = retracted[1], grid
+    with Workers(st.schedule.workers) as pool:
+        job = (pool.submit(_phase, scenario, graph, st, fold, scenario.start, scenario.start)
+               if pool.parallel(2) else None)
+        extended = _phase(scenario, graph, st, fold, goal, fold)
+        retracted = (job.result() if job is not None else
+                     _phase(scenario, graph, st, fold, scenario.start, scenario.start))
+    (t_a, q_a), r_detail, unfolded = retracted
+    notes = [f"retract: {r_detail}"]
+    if len(unfolded):       # they stay on their starts: the extend starts them there
+        fold[unfolded] = scenario.start[unfolded]
+        goal = goal.copy()
+        goal[unfolded] = scenario.start[unfolded]
+        notes.append(f"extend planned again with {len(unfolded)} positioners unfolded")
+        extended = _phase(scenario, graph, st, fold, goal, fold)
+    (t_b, q_b), e_detail, _ = extended
     times, q = joined(pos, (t_a[-1] - t_a[::-1], q_a[::-1]), (t_b, q_b), st.timing.limit_margin)
     return (table_from_grid(pos.ids, times, q),
-            "; ".join(notes + [retracted[2], f"extend: {detail}"])
+            "; ".join(notes + [f"extend: {e_detail}"])
             + f"; retract {t_a[-1]:.2f} s + extend {t_b[-1]:.2f} s = {times[-1]:.2f} s")
 
 
 def _phase(scenario: Scenario, graph: NeighbourGraph, st: PlanSettings, start: np.ndarray,
-           goal: np.ndarray) -> tuple[tuple[np.ndarray, np.ndarray] | None, str, np.ndarray]:
+           goal: np.ndarray, rest: np.ndarray
+           ) -> tuple[tuple[np.ndarray, np.ndarray], str, np.ndarray]:
     """One phase of ``staged``: the schedule grid from ``start`` to ``goal`` with the
-    slack deadlines, its detail, and the rows it left in collision (see
-    :func:`_schedule_grid`; runs in a worker process too)."""
-    grid, detail, _, left = _schedule_grid(scenario, graph, start, goal, st,
-                                           replace(st.schedule, stretch=RETRY_STRETCH),
-                                           lower_bound_s(scenario.positioners, start, goal))
-    return grid, detail, left
-
-
-#: Rounds of ``staged`` (see :func:`_staged`).
-STAGED_ROUNDS = 3
-
-
-def _staying_fold(scenario: Scenario, graph: NeighbourGraph, stay: np.ndarray) -> np.ndarray:
-    """(N, 2) deg: the folded pose, but rows ``stay`` (updated in place) on their
-    starts; a folded neighbour that collides with a start pose stays too."""
-    fold = folded_pose(scenario)
-    pos = scenario.positioners
-    for _ in range(pos.n):
-        fold[stay] = scenario.start[stay]
-        elbow, tip = forward_kinematics(pos, fold)
-        bad = graph.pairs[pair_clearance(pos, elbow, tip, graph.pairs) < 0].ravel()
-        if not len(bad):
-            break
-        stay[bad] = True
-    return fold
+    slack deadlines, positioners it leaves in collision resting on ``rest``; its
+    detail; the rows left resting (see :func:`_schedule_grid`; runs in a worker
+    process too)."""
+    grid, detail, _, resting = _schedule_grid(scenario, graph, start, goal, st,
+                                              replace(st.schedule, stretch=RETRY_STRETCH),
+                                              lower_bound_s(scenario.positioners, start, goal),
+                                              rest=rest)
+    return grid, detail, resting
 
 
 def joined(pos: Positioners, first: tuple[np.ndarray, np.ndarray],

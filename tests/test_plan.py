@@ -168,17 +168,20 @@ def test_a_verified_plan_short_of_some_goals_is_kept_when_none_is_complete(monke
     assert r.status is PlanStatus.COMPLETE and r.strategy == "scheduled" and not r.unreached
 
 
-def test_positioners_that_stay_unfolded_keep_folded_neighbours_they_touch_with_them():
+@pytest.mark.parametrize("name, crossed", [("swap-2", 2), ("contention-7", 0)])
+def test_positioners_left_in_collision_rest_on_the_phase_start(name, crossed):
     import sys
     module = sys.modules["planner.plan"]
-    s = load_scenario(SCENARIOS / "moons-batch1-0234.json")
+    s = load_scenario(SCENARIOS / f"{name}.json")
     graph = neighbour_graph(s.positioners, s.fiducials)
-    stay = np.zeros(s.n, dtype=bool)
-    stay[95] = True           # its tip reaches to 0.5 mm of 106's base
-    fold = module._staying_fold(s, graph, stay)
-    assert np.flatnonzero(stay).tolist() == [95, 106]
-    assert np.array_equal(fold[stay], s.start[stay])
-    assert (clearances(s.positioners, fold[None], graph.pairs) >= 0).all()
+    goal, _ = resolve_goals(s, check(s, graph), graph)
+    _, q = synchronous_segment(s.positioners, s.start, goal, TimingSettings())
+    rested, rows = module._resting(s.positioners, graph, q, s.start)
+    assert len(rows) == crossed
+    assert (clearances(s.positioners, rested, graph.pairs) >= 0).all()
+    assert np.array_equal(rested[:, rows], np.broadcast_to(s.start[rows], rested[:, rows].shape))
+    others = np.setdiff1d(np.arange(s.n), rows)
+    assert np.array_equal(rested[:, others], q[:, others])
 
 
 @pytest.mark.parametrize("name, second", [("moons-batch1-0234", "staged"),

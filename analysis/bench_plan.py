@@ -64,7 +64,8 @@ def main(argv: list[str] | None = None) -> int:
         row = run(make())
         rows.append(row)
         print(" ".join(f"{row[c]!s:>14}" for c in COLUMNS), flush=True)
-    _write(rows, Path(args.out), " ".join([""] + (argv if argv is not None else sys.argv[1:])))
+        # (written after every field: a long run stopped early keeps what it measured)
+        _write(rows, Path(args.out), " ".join([""] + (argv if argv is not None else sys.argv[1:])))
     return 0
 
 

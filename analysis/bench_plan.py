@@ -23,8 +23,9 @@ from planner.plan import plan
 
 ROOT = Path(__file__).resolve().parent.parent
 #: schedule_s: the ``scheduled`` strategy's time (tried or not); winner_s: the
-#: winning strategy's (its verification apart); tried: the strategies run.
-COLUMNS = ("field", "n", "status", "strategy", "makespan_s", "lower_bound_s", "ratio",
+#: winning strategy's (its verification apart); tried: the strategies run; reached:
+#: targets reached / targets.
+COLUMNS = ("field", "n", "status", "reached", "strategy", "makespan_s", "lower_bound_s", "ratio",
            "schedule_s", "winner_s", "verify_s", "total_s", "tried")
 
 
@@ -35,6 +36,7 @@ def run(scenario) -> dict[str, object]:
     ratio = r.makespan_s / r.lower_bound_s if r.table is not None else float("nan")
     verify_s = sum(v for k, v in r.timings_s.items() if k.startswith("verify"))
     return {"field": scenario.name, "n": scenario.n, "status": r.status.value,
+            "reached": f"{r.targets - len(r.unreached)}/{r.targets}",
             "strategy": r.strategy or "-", "makespan_s": round(r.makespan_s, 2),
             "lower_bound_s": round(r.lower_bound_s, 2), "ratio": round(ratio, 3),
             "schedule_s": round(r.timings_s.get("scheduled", float("nan")), 2),

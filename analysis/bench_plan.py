@@ -60,6 +60,7 @@ def main(argv: list[str] | None = None) -> int:
               for name in args.bundled]
     fields += [lambda p=p, n=n, s=s: generate(GenerateSettings(preset=p, n=n, seed=s))
                for p in args.presets for n in args.sizes for s in args.seeds]
+    command = " ".join([""] + (argv if argv is not None else sys.argv[1:]))
     rows = []
     print(" ".join(f"{c:>14}" for c in COLUMNS))
     for make in fields:
@@ -67,7 +68,7 @@ def main(argv: list[str] | None = None) -> int:
         rows.append(row)
         print(" ".join(f"{row[c]!s:>14}" for c in COLUMNS), flush=True)
         # (written after every field: a long run stopped early keeps what it measured)
-        _write(rows, Path(args.out), " ".join([""] + (argv if argv is not None else sys.argv[1:])))
+        _write(rows, Path(args.out), command)
     return 0
 
 

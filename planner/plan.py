@@ -569,7 +569,7 @@ def _schedule_grid(scenario: Scenario, graph: NeighbourGraph, start: np.ndarray,
             if res.min_clearance_mm >= 0:
                 break
             if rest is not None:
-                tries.append((len(_crossed(pos, graph, res.q)), attempt, factor, res.q))
+                tries.append((len(_crossed(graph, res.clearance)), attempt, factor, res.q))
         else:
             if rest is None:
                 return None, detail, r, none
@@ -582,9 +582,10 @@ def _schedule_grid(scenario: Scenario, graph: NeighbourGraph, start: np.ndarray,
     return (times, q), detail + more + "; knots retimed", r, resting
 
 
-def _crossed(pos: Positioners, graph: NeighbourGraph, q: np.ndarray) -> np.ndarray:
-    """Rows in collision somewhere on grid q (K, N, 2) deg (knots and midpoints)."""
-    return np.unique(graph.pairs[(clearances(pos, q, graph.pairs) < 0).any(axis=0)])
+def _crossed(graph: NeighbourGraph, clear: np.ndarray) -> np.ndarray:
+    """Rows in collision somewhere, given the clearances (2K - 1, P) mm of
+    ``graph.pairs`` at a grid's knots and midpoints (see :func:`clearances`)."""
+    return np.unique(graph.pairs[(clear < 0).any(axis=0)])
 
 
 def _resting(pos: Positioners, graph: NeighbourGraph, q: np.ndarray, rest: np.ndarray
@@ -595,7 +596,7 @@ def _resting(pos: Positioners, graph: NeighbourGraph, q: np.ndarray, rest: np.nd
     q = q.copy()
     resting = np.zeros(pos.n, dtype=bool)
     for _ in range(pos.n):
-        rows = _crossed(pos, graph, q)
+        rows = _crossed(graph, clearances(pos, q, graph.pairs))
         if not len(rows):
             break
         resting[rows] = True

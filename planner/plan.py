@@ -358,7 +358,7 @@ def _short_of_goal(scenario: Scenario, table: CommandTable, goal: np.ndarray) ->
     order = np.argsort(table.ids)
     ids_sorted = table.ids[order]
     rows = order[np.searchsorted(ids_sorted, scenario.positioners.ids)]
-    return np.flatnonzero(~np.isclose(last[rows], goal, atol=1e-6).all(axis=1))
+    return _unreached_rows(last[rows], goal)
 
 
 def _left_short(scenario: Scenario, strategy: str, short: np.ndarray,
@@ -480,14 +480,24 @@ def _refined_straight(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarra
 def _refine_from(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarray,
                  st: PlanSettings, q0: np.ndarray, label: str
                  ) -> tuple[CommandTable | None, str]:
-    result = refine(scenario.positioners, graph, q0)
+    grid, detail = _refine_grid(scenario.positioners, graph, q0, st)
+    if grid is None:
+        return None, detail
+    return table_from_grid(scenario.positioners.ids, *grid), f"{label}, {detail}"
+
+
+def _refine_grid(pos: Positioners, graph: NeighbourGraph, q0: np.ndarray, st: PlanSettings
+                 ) -> tuple[tuple[np.ndarray, np.ndarray] | None, str]:
+    """Warm start q0 (K, N, 2) deg refined (:func:`planner.refine.refine`) and
+    timed to the limits: knot times (K,) s and knots, or None where collisions
+    are left; and the detail."""
+    result = refine(pos, graph, q0)
     if result.min_clearance_mm < 0:  # (margins not quite met are for verify() to judge)
         return None, (f"refinement left collisions (min clearance {result.min_clearance_mm:.3f} "
                       f"mm after {result.iterations} QPs on groups of {list(result.groups)[:10]})")
-    times = knot_times(scenario.positioners, result.q, st.timing.limit_margin)
-    return (table_from_grid(scenario.positioners.ids, times, result.q),
-            f"{label}, {result.iterations} QPs on {len(result.groups)} groups, "
-            f"{len(result.q)} knots")
+    times = knot_times(pos, result.q, st.timing.limit_margin)
+    return (times, result.q), (f"{result.iterations} QPs on {len(result.groups)} groups, "
+                               f"{len(result.q)} knots")
 
 
 def _schedule_detail(r: ScheduleResult) -> str:
@@ -682,6 +692,7 @@ def _staged(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarray,
                      _phase(scenario, graph, st, fold, scenario.start, scenario.start))
     (t_a, q_a), r_detail, unfolded = retracted
     notes = [f"retract: {r_detail}"]
+    goal_in = goal
     if len(unfolded):       # they stay on their starts: the extend starts them there
         fold[unfolded] = scenario.start[unfolded]
         goal = goal.copy()
@@ -689,10 +700,66 @@ def _staged(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarray,
         notes.append(f"extend planned again with {len(unfolded)} positioners unfolded")
         extended = _phase(scenario, graph, st, fold, goal, fold)
     (t_b, q_b), e_detail, _ = extended
+    notes.append(f"extend: {e_detail}")
     times, q = joined(pos, (t_a[-1] - t_a[::-1], q_a[::-1]), (t_b, q_b), st.timing.limit_margin)
-    return (table_from_grid(pos.ids, times, q),
-            "; ".join(notes + [f"extend: {e_detail}"])
-            + f"; retract {t_a[-1]:.2f} s + extend {t_b[-1]:.2f} s = {times[-1]:.2f} s")
+    sums = f"retract {t_a[-1]:.2f} s + extend {t_b[-1]:.2f} s"
+    times, q, tail = _tail(scenario, graph, st, (times, q), goal_in)
+    if tail:
+        notes.append(tail)
+        sums += f" + tail {times[-1] - t_a[-1] - t_b[-1]:.2f} s"
+    return table_from_grid(pos.ids, times, q), "; ".join(notes) + f"; {sums} = {times[-1]:.2f} s"
+
+
+#: Neighbour hops around the positioners a grid leaves short of their goals that
+#: the tail's warm start moves (the rest of the field stays where the grid ends,
+#: and the refinement moves only groups in conflict).
+TAIL_HOPS = 2
+
+
+def _tail(scenario: Scenario, graph: NeighbourGraph, st: PlanSettings,
+          grid: tuple[np.ndarray, np.ndarray], goal: np.ndarray
+          ) -> tuple[np.ndarray, np.ndarray, str]:
+    """Grid (times (K,) s, knots (K, N, 2) deg) followed, where it leaves
+    positioners short of ``goal`` (N, 2) deg, by a tail that brings them home:
+    a CAPF rollout of their neighbourhood from where the grid ends (else half
+    of it and half the straight line, else the straight line) refined with the
+    rest of the field fixed where the grid ends. The first clear one is kept.
+    Also its detail ("" if nothing was short). On moons-batch2-1006, five
+    positioners the schedule left interlocked got home this way where a tail
+    schedule got one."""
+    times, q = grid
+    short = _unreached_rows(q[-1], goal)
+    if not len(short):
+        return times, q, ""
+    pos, end = scenario.positioners, q[-1]
+    rows = short
+    for _ in range(TAIL_HOPS):
+        rows = np.union1d(rows, graph.pairs[np.isin(graph.pairs, rows).any(axis=1)])
+    local = replace(scenario.subset(rows), start=end[rows])
+    rolled = warm_start(local, neighbour_graph(local.positioners, local.fiducials), goal[rows])
+    starts = (("CAPF", rolled), ("blend", 0.5 * (rolled + straight_start(local, goal[rows],
+                                                                         len(rolled)))),
+              ("straight", straight_start(local, goal[rows], len(rolled))))
+    detail = f"tail for {len(short)} positioners short of their goals ({len(rows)} around them)"
+    best = None
+    for label, warm in starts:
+        q0 = np.repeat(end[None], len(warm), axis=0)
+        q0[:, rows] = warm
+        refined, more = _refine_grid(pos, graph, q0, st)
+        detail += f"; from the {label} warm start: {more}"
+        if refined is not None:
+            detail += f" ({refined[0][-1]:.2f} s)"
+            if best is None or refined[0][-1] < best[0][-1]:
+                best = refined
+    if best is None:
+        return times, q, detail + "; not kept"
+    times, q = joined(pos, (times, q), best, st.timing.limit_margin)
+    return times, q, detail
+
+
+def _unreached_rows(end: np.ndarray, goal: np.ndarray) -> np.ndarray:
+    """Rows whose pose ``end`` (N, 2) deg is not ``goal`` (N, 2) deg."""
+    return np.flatnonzero(~np.isclose(end, goal, atol=1e-6).all(axis=1))
 
 
 def _phase(scenario: Scenario, graph: NeighbourGraph, st: PlanSettings, start: np.ndarray,

@@ -184,6 +184,24 @@ def test_positioners_left_in_collision_rest_on_the_phase_start(name, crossed):
     assert np.array_equal(rested[:, others], q[:, others])
 
 
+def test_a_tail_phase_brings_home_the_positioners_a_grid_left_short():
+    import sys
+    module = sys.modules["planner.plan"]
+    s = load_scenario(SCENARIOS / "swap-2.json")
+    graph = neighbour_graph(s.positioners, s.fiducials)
+    goal, _ = resolve_goals(s, check(s, graph), graph)
+    # a grid that leaves both on their starts (crossing straight moves collide)
+    rest = (np.array([0.0, 1.0]), np.repeat(s.start[None], 2, axis=0))
+    times, q, detail = module._tail(s, graph, PlanSettings(), rest, goal)
+    assert detail.startswith("tail for 2 positioners short of their goals")
+    assert np.allclose(q[:2], s.start) and np.allclose(q[-1], goal)
+    assert times[1] == pytest.approx(1.0) and (np.diff(times) > 0).all()
+    assert (clearances(s.positioners, q, graph.pairs) >= 0).all()
+    # nothing short: the grid is returned as it is
+    done = (np.array([0.0, 1.0]), np.stack([s.start, goal]))
+    assert module._tail(s, graph, PlanSettings(), done, goal)[2] == ""
+
+
 @pytest.mark.parametrize("name, second", [("moons-batch1-0234", "staged"),
                                           ("moons-batch1-0052", "scheduled"),
                                           ("sdss5-0500", "scheduled")])

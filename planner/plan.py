@@ -22,7 +22,8 @@ Stages (each timed in the result):
    (a schedule from the folded pose to the start played backwards, then one
    from the folded pose to the goal, each with the slack deadlines: both start
    folded, where the schedule is at its best; the makespan is their sum, and a
-   little more where they meet). On fields
+   little more where they meet; positioners a phase leaves short of their goals
+   get a refined tail, :func:`_tail`). On fields
    of at most ``whole_field_max`` positioners,
    whole-field SCP from three warm starts (half CAPF rollout and half straight
    lines, the rollout, the straight lines);

@@ -168,7 +168,8 @@ def refine(pos: Positioners, graph: NeighbourGraph, q_warm: np.ndarray,
            settings: RefineSettings | None = None,
            step_max: np.ndarray | None = None, hold: int = 1,
            clear: np.ndarray | None = None, widen: int = 0,
-           workers: Workers | None = None, patient: bool = True) -> RefineResult:
+           workers: Workers | None = None, patient: bool = True,
+           widen_deep: bool = True) -> RefineResult:
     """Remove the collisions of the field trajectory q_warm (K, N, 2) deg (its
     first and last knots are kept) by SCP on each group of colliding positioners.
     ``step_max`` (N, 2) deg, if given, replaces the settings' step bound per
@@ -177,8 +178,9 @@ def refine(pos: Positioners, graph: NeighbourGraph, q_warm: np.ndarray,
     trajectory). ``clear``: the clearances of q_warm (:func:`clearances`), if
     known; afterwards only the pairs of the groups refined are measured again.
     Up to ``widen`` groups that stay in collision are refined again together
-    with their neighbours (all free to move); unless ``patient``, groups give up
-    early where they stall (see STALL_PATIENCE). With ``workers``, the groups are
+    with their neighbours (all free to move), but unless ``widen_deep`` not those
+    still deeper than STALL_DEPTH_MM in collision; unless ``patient``, groups
+    give up early where they stall (see STALL_PATIENCE). With ``workers``, the groups are
     refined side by side, each against the others as they were (the clearances
     measured afterwards judge the whole)."""
     t0 = time.perf_counter()
@@ -191,7 +193,8 @@ def refine(pos: Positioners, graph: NeighbourGraph, q_warm: np.ndarray,
     groups = _groups(bad, pos.n)
     if workers is not None and workers.parallel(len(groups)):
         futures = [workers.submit(_refine_one, pos, graph, q, group, st, step_max, hold,
-                                  k < widen, patient) for k, group in enumerate(groups)]
+                                  k < widen, patient, widen_deep)
+                   for k, group in enumerate(groups)]
         outcomes = [f.result() for f in futures]
         for out in outcomes:
             q[:, out.group] = out.q
@@ -200,7 +203,7 @@ def refine(pos: Positioners, graph: NeighbourGraph, q_warm: np.ndarray,
         for group in groups:    # one after another, each against those refined before
             used = sum(out.widened for out in outcomes)
             outcomes.append(_refine_one(pos, graph, q, group, st, step_max, hold, used < widen,
-                                        patient))
+                                        patient, widen_deep))
             q[:, outcomes[-1].group] = outcomes[-1].q
     moved = np.zeros(pos.n, dtype=bool)
     for out in outcomes:
@@ -230,17 +233,20 @@ class _GroupOutcome:
 
 def _refine_one(pos: Positioners, graph: NeighbourGraph, q: np.ndarray, group: np.ndarray,
                 st: RefineSettings, step_max: np.ndarray | None, hold: int,
-                can_widen: bool, patient: bool) -> _GroupOutcome:
+                can_widen: bool, patient: bool, widen_deep: bool = True) -> _GroupOutcome:
     """SCP on ``group``; if it stays in collision and ``can_widen``, again on the
     group with its neighbours, all free; unless ``patient``, both give up where
     they stall (runs in a worker process, too)."""
-    q_new, its, good = _refine_group(pos, graph, q, group, st, step_max, hold,
-                                     *((None, None) if patient or not can_widen
-                                       else (STALL_PATIENCE, NARROW_DEEP_PATIENCE)))
-    size, widened = len(group), not good and can_widen
+    q_new, its, good, worst = _refine_group(pos, graph, q, group, st, step_max, hold,
+                                            *((None, None) if patient or not can_widen
+                                              else (STALL_PATIENCE, NARROW_DEEP_PATIENCE)))
+    # A narrow group still deeper than STALL_DEPTH_MM wants a longer window more
+    # than more positioners; unless ``widen_deep`` it is not widened.
+    deep = not widen_deep and worst < -STALL_DEPTH_MM
+    size, widened = len(group), not good and can_widen and not deep
     if widened:
         wider = np.union1d(group, np.concatenate([graph.neighbours(int(r)) for r in group]))
-        q_wide, its_wide, good = _refine_group(
+        q_wide, its_wide, good, _ = _refine_group(
             pos, graph, q, wider, st, step_max, hold,
             *((None, None) if patient else (STALL_PATIENCE, WIDE_DEEP_PATIENCE)))
         its, size = its + its_wide, len(wider)
@@ -286,9 +292,10 @@ def _group_setup(pos: Positioners, graph: NeighbourGraph, q: np.ndarray, group: 
 def _refine_group(pos: Positioners, graph: NeighbourGraph, q: np.ndarray, group: np.ndarray,
                   st: RefineSettings, step_max: np.ndarray | None = None, hold: int = 1,
                   patience: int | None = None, deep_patience: int | None = None
-                  ) -> tuple[np.ndarray, int, bool]:
-    """SCP on ``group`` (the others fixed): the refined q, the QPs solved, and
-    whether every clearance holds. ``patience``: give up after that many QPs in a
+                  ) -> tuple[np.ndarray, int, bool, float]:
+    """SCP on ``group`` (the others fixed): the refined q, the QPs solved,
+    whether every clearance holds, and the worst clearance (mm) of the group's
+    pairs in the q returned. ``patience``: give up after that many QPs in a
     row that do not raise the worst clearance by STALL_GAIN_MM (once within
     STALL_DEPTH_MM of contact); ``deep_patience``: give up after that many QPs
     if it is still deeper than that."""
@@ -318,13 +325,13 @@ def _refine_group(pos: Positioners, graph: NeighbourGraph, q: np.ndarray, group:
         if worst > best_worst:
             best_q, best_worst = q, worst
         if c_rows is None:
-            return q, it - 1, True
+            return q, it - 1, True, worst
         if deep_patience is not None and best_worst < -STALL_DEPTH_MM \
                 and it - 1 >= deep_patience:
-            return best_q, it - 1, False
+            return best_q, it - 1, False, best_worst
         if patience is not None and it - 1 - gained >= patience:
             log.debug("group of %d: stalled at %.3f mm after %d QPs", g, best_worst, it - 1)
-            return best_q, it - 1, best_worst >= 0
+            return best_q, it - 1, best_worst >= 0, best_worst
         # One slack per clearance row (penalised linearly) keeps every QP feasible.
         n_c = c_rows.shape[0]
         eye_c = sp.identity(n_c, format="csc")
@@ -344,17 +351,17 @@ def _refine_group(pos: Positioners, graph: NeighbourGraph, q: np.ndarray, group:
                            st.eps)
         if x is None:
             log.debug("group of %d: QP %d ended with status %r", g, it, status)
-            return best_q, it, best_worst >= 0
+            return best_q, it, best_worst >= 0, best_worst
         q = q.copy()
         # OSQP meets bounds only to its tolerance: clip into the joint ranges.
         q[1:-1, group] = np.clip(x[:n_var].reshape(interior, g, 2),
                                  rng[None, :, :, 0], rng[None, :, :, 1])
     rows, _, worst = _clearance_rows(pos, q, pairs, need, local, st, n_var)
     if rows is None:
-        return q, st.iterations, True
+        return q, st.iterations, True, worst
     if worst > best_worst:
         best_q, best_worst = q, worst
-    return best_q, st.iterations, best_worst >= 0
+    return best_q, st.iterations, best_worst >= 0, best_worst
 
 
 def _smoothness(k_count: int, g: int, qg: np.ndarray, w: float) -> tuple[sp.csc_matrix, np.ndarray]:
@@ -757,7 +764,12 @@ def refine_windows(pos: Positioners, graph: NeighbourGraph, q: np.ndarray,
     ``workers`` refine the windows side by side (their budgets of widened groups
     split evenly), or the groups of a lone window. ``hasty``: in all rounds but
     the last, groups give up where they stall (see STALL_PATIENCE), for a first
-    try that a more patient one backs up."""
+    try that a more patient one backs up; and in the rounds between the first
+    and the last, groups still deep in collision are not widened (their wider
+    window comes next: on sdss5-500-s1 the widened groups of the first two
+    rounds all failed after 16 QPs each, about 25 s a round, and those of the
+    last got clear in 5-10; widening in the first round is what clears
+    moons-500-s1 at 1x)."""
     t0 = time.perf_counter()
     st = settings or RefineSettings()
     q = q.copy()
@@ -772,14 +784,17 @@ def refine_windows(pos: Positioners, graph: NeighbourGraph, q: np.ndarray,
         args = [(pos, graph, q[lo:hi + 1], st, step_max, 2, clear[2 * lo:2 * hi + 1])
                 for lo, hi in windows]
         patient = not hasty or round_ == rounds - 1   # no wider window comes after it
+        widen_deep = patient or round_ == 0
         if workers is not None and workers.parallel(len(windows)):
             shares = np.diff(np.linspace(0, widen, len(windows) + 1).round()).astype(int)
-            parts = [f.result() for f in [workers.submit(refine, *a, int(share), None, patient)
+            parts = [f.result() for f in [workers.submit(refine, *a, int(share), None, patient,
+                                                         widen_deep)
                                            for a, share in zip(args, shares, strict=True)]]
         else:
             parts = []
             for a in args:
-                parts.append(refine(*a, widen - sum(p.widened for p in parts), workers, patient))
+                parts.append(refine(*a, widen - sum(p.widened for p in parts), workers, patient,
+                                    widen_deep))
         for (lo, hi), part in zip(windows, parts, strict=True):
             widen -= part.widened
             q[lo:hi + 1] = part.q

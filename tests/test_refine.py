@@ -181,3 +181,19 @@ def test_difference_rows_bound_the_steps_and_second_differences(stencil, order):
     lim = np.tile(bound.reshape(-1), len(qg) - order)
     np.testing.assert_allclose(a_mat @ x - lo, diff + lim, atol=1e-9)
     np.testing.assert_allclose(hi - a_mat @ x, lim - diff, atol=1e-9)
+
+
+@pytest.mark.parametrize("widen_deep", [True, False])
+def test_a_hasty_group_deep_in_collision_is_widened_only_where_allowed(widen_deep):
+    from planner.refine import STALL_DEPTH_MM, RefineSettings, _refine_one
+    from planner.timing import TimingSettings, synchronous_segment
+    s = load_scenario(SCENARIOS / "swap-2.json")
+    graph = neighbour_graph(s.positioners, s.fiducials)
+    goal, _ = resolve_goals(s, check(s, graph), graph)
+    _, q = synchronous_segment(s.positioners, s.start, goal, TimingSettings())
+    assert clearances(s.positioners, q, graph.pairs).min() < -STALL_DEPTH_MM
+    # one QP cannot pull the crossing arms apart: the narrow group ends deep
+    out = _refine_one(s.positioners, graph, q, np.array([0, 1]), RefineSettings(iterations=1),
+                      None, 1, can_widen=True, patient=False, widen_deep=widen_deep)
+    assert not out.ok and out.widened is widen_deep
+    assert out.iterations == (2 if widen_deep else 1)

@@ -32,6 +32,12 @@ class NeighbourGraph:
         """Rows of the neighbours of positioner row ``i``."""
         return self.indices[self.indptr[i]:self.indptr[i + 1]]
 
+    def with_neighbours(self, rows: np.ndarray) -> np.ndarray:
+        """Sorted rows ``rows`` and the rows of all their neighbours."""
+        rows = np.asarray(rows, dtype=np.int64)
+        return np.union1d(rows, np.concatenate([self.neighbours(int(r)) for r in rows]
+                                               + [rows[:0]]))
+
     @property
     def degree(self) -> np.ndarray:
         """(N,) number of neighbours of each positioner."""

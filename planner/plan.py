@@ -721,11 +721,12 @@ def _tail(scenario: Scenario, graph: NeighbourGraph, st: PlanSettings,
           grid: tuple[np.ndarray, np.ndarray], goal: np.ndarray
           ) -> tuple[np.ndarray, np.ndarray, str]:
     """Grid (times (K,) s, knots (K, N, 2) deg) followed, where it leaves
-    positioners short of ``goal`` (N, 2) deg, by a tail that brings them home:
-    a CAPF rollout of their neighbourhood from where the grid ends (else half
-    of it and half the straight line, else the straight line) refined with the
-    rest of the field fixed where the grid ends. The first clear one is kept.
-    Also its detail ("" if nothing was short). On moons-batch2-1006, five
+    positioners short of ``goal`` (N, 2) deg, by a tail that brings them home.
+    Three warm starts from where the grid ends, for those positioners and
+    TAIL_HOPS of neighbours: a CAPF rollout, half of it and half the straight
+    lines, the straight lines; each refined with the rest of the field fixed
+    there. The shortest clear one is joined on (none clear: the grid as it is).
+    Also the detail ("" if nothing was short). On moons-batch2-1006, five
     positioners the schedule left interlocked got home this way where a tail
     schedule got one."""
     times, q = grid
@@ -735,12 +736,11 @@ def _tail(scenario: Scenario, graph: NeighbourGraph, st: PlanSettings,
     pos, end = scenario.positioners, q[-1]
     rows = short
     for _ in range(TAIL_HOPS):
-        rows = np.union1d(rows, graph.pairs[np.isin(graph.pairs, rows).any(axis=1)])
+        rows = graph.with_neighbours(rows)
     local = replace(scenario.subset(rows), start=end[rows])
     rolled = warm_start(local, neighbour_graph(local.positioners, local.fiducials), goal[rows])
-    starts = (("CAPF", rolled), ("blend", 0.5 * (rolled + straight_start(local, goal[rows],
-                                                                         len(rolled)))),
-              ("straight", straight_start(local, goal[rows], len(rolled))))
+    straight = straight_start(local, goal[rows], len(rolled))
+    starts = (("CAPF", rolled), ("blend", 0.5 * (rolled + straight)), ("straight", straight))
     detail = f"tail for {len(short)} positioners short of their goals ({len(rows)} around them)"
     best = None
     for label, warm in starts:

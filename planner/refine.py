@@ -245,7 +245,7 @@ def _refine_one(pos: Positioners, graph: NeighbourGraph, q: np.ndarray, group: n
     deep = not widen_deep and worst < -STALL_DEPTH_MM
     size, widened = len(group), not good and can_widen and not deep
     if widened:
-        wider = np.union1d(group, np.concatenate([graph.neighbours(int(r)) for r in group]))
+        wider = graph.with_neighbours(group)
         q_wide, its_wide, good, _ = _refine_group(
             pos, graph, q, wider, st, step_max, hold,
             *((None, None) if patient else (STALL_PATIENCE, WIDE_DEEP_PATIENCE)))

@@ -11,6 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .scenario import RANGE_TOL_DEG, Positioners
+from . import kernels
 
 DEG = np.pi / 180.0
 #: A target this far (mm) outside the reachable annulus still counts as on its edge.
@@ -165,8 +166,10 @@ def segment_closest(p0: np.ndarray, p1: np.ndarray, q0: np.ndarray,
 
 def segment_distance(p0: np.ndarray, p1: np.ndarray, q0: np.ndarray,
                      q1: np.ndarray) -> np.ndarray:
-    """Distance (...) mm between segments p0-p1 and q0-q1."""
-    return segment_closest(p0, p1, q0, q1)[0]
+    """Distance (...) mm between segments p0-p1 and q0-q1 (arrays (..., 2) mm,
+    broadcast): :func:`planner.kernels.segment_distance`, compiled (the same
+    distance as :func:`segment_closest`'s, in one pass)."""
+    return kernels.segment_distance(p0, p1, q0, q1)
 
 
 def point_segment_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:

@@ -28,14 +28,13 @@ import numpy as np
 from ruckig import Synchronization
 
 from .errors import SettingsError
-from .geometry import DEG, point_segment_distance, segment_distance
+from .geometry import DEG, point_segment_distance
+from .kernels import blocked_poses
 from .scenario import Positioners
 from .timing import _rest_to_rest
 
 log = logging.getLogger(__name__)
 
-#: Added to the midpoint screen's reach (mm): float32 rounding stays far below it.
-SCREEN_SLACK_MM = 1e-3
 #: Masks of one joint's part of a joint-space move.
 EYE = (np.array([1.0, 0.0]), np.array([0.0, 1.0]))
 #: Moves taken off the frontier together (their clearances tested in one call).
@@ -144,43 +143,27 @@ class RestToRest:
         return [self.cache[k] for k in keys]
 
 
-@dataclass(frozen=True)
-class _Screen:
-    """The neighbours' arm midpoints mid (T, m, 2) mm in float32, and reach2 (m,):
-    the squared midpoint distance under which a pair may be too close (half
-    lengths plus the limit, a little more for float32 rounding)."""
-
-    mid: np.ndarray
-    reach2: np.ndarray
-
-
-def _screen(pos: Positioners, i: int, obs: Obstacles) -> _Screen:
-    reach = obs.limit + 0.5 * (pos.l_beta[i] + obs.l_beta) + SCREEN_SLACK_MM
-    return _Screen((0.5 * (obs.elbow + obs.tip)).astype(np.float32),
-                   (reach * reach).astype(np.float32))
+def _screen(pos: Positioners, i: int, obs: Obstacles) -> np.ndarray:
+    """(m,) mm^2: the squared midpoint distance under which row i's arm and each
+    neighbour's may be too close (half lengths plus the limit)."""
+    reach = obs.limit + 0.5 * (pos.l_beta[i] + obs.l_beta)
+    return reach * reach
 
 
 def _blocked(pos: Positioners, i: int, q: np.ndarray, steps: np.ndarray, obs: Obstacles,
-             screen: _Screen) -> np.ndarray:
-    """(S,) bool: pose q (S, 2) of row i at grid steps (S,) violates a clearance.
-    Pairs whose arm midpoints are further apart than ``screen`` allows cannot be
-    too close (float32 test); the others get the exact segment distance."""
+             reach2: np.ndarray) -> np.ndarray:
+    """(S,) bool: pose q (S, 2) of row i at grid steps (S,) violates a clearance
+    (neighbours: :func:`planner.kernels.blocked_poses`, screened by ``reach2``
+    from :func:`_screen`; fiducials)."""
     a = (q[:, 0] + pos.alpha_offset[i]) * DEG
     ab = a + q[:, 1] * DEG
     elbow = pos.base[i] + pos.l_alpha[i] * np.column_stack([np.cos(a), np.sin(a)])
     tip = elbow + pos.l_beta[i] * np.column_stack([np.cos(ab), np.sin(ab)])
-    k = np.minimum(steps, len(screen.mid) - 1)
-    bad = np.zeros(len(q), dtype=bool)
     if obs.limit.size:
-        mid = (0.5 * (elbow + tip)).astype(np.float32)
-        other = screen.mid[k]                                          # (S, m, 2)
-        gx, gy = mid[:, None, 0] - other[..., 0], mid[:, None, 1] - other[..., 1]
-        s_idx, m_idx = np.nonzero(gx * gx + gy * gy < screen.reach2)
-        if len(s_idx):
-            kk = k[s_idx]
-            d = segment_distance(elbow[s_idx], tip[s_idx], obs.elbow[kk, m_idx],
-                                 obs.tip[kk, m_idx])
-            bad[s_idx[d < obs.limit[m_idx]]] = True
+        k = np.minimum(steps, len(obs.elbow) - 1)
+        bad = blocked_poses(elbow, tip, k, obs.elbow, obs.tip, obs.limit, reach2)
+    else:
+        bad = np.zeros(len(q), dtype=bool)
     if obs.fid_limit.size:
         d = point_segment_distance(obs.fid_xy[None], elbow[:, None], tip[:, None])
         bad |= (d < obs.fid_limit[None]).any(axis=1)
@@ -208,14 +191,14 @@ def search_path(pos: Positioners, i: int, start: np.ndarray, goal: np.ndarray,
               for p in (start, goal))
     pieces = profiles or RestToRest(pos, i, dt, limit_margin)
     flat = grid.reshape(-1, 2)
-    screen = _screen(pos, i, obs)
+    reach2 = _screen(pos, i, obs)
     every_step = np.arange(horizon)
     rest: dict[tuple[int, int], np.ndarray] = {}    # waypoint -> clear at each step (T,)
 
     def rest_ok(w: tuple[int, int]) -> np.ndarray:
         if w not in rest:
             rest[w] = ~_blocked(pos, i, np.repeat(grid[w][None], horizon, axis=0), every_step,
-                                obs, screen)
+                                obs, reach2)
         return rest[w]
 
     # clear_after[t]: the goal pose stays clear from step t to the end.
@@ -298,7 +281,7 @@ def search_path(pos: Positioners, i: int, start: np.ndarray, goal: np.ndarray,
             q = np.concatenate([p.samples() for p in tested])
             steps = np.concatenate([p.k0 + np.arange(len(p.prof)) for p in tested])
             owner = np.repeat(np.arange(len(tested)), [len(p.prof) for p in tested])
-            bad = np.bincount(owner, weights=_blocked(pos, i, q, steps, obs, screen),
+            bad = np.bincount(owner, weights=_blocked(pos, i, q, steps, obs, reach2),
                               minlength=len(tested)) > 0
             for k, p, blocked in zip(moving, tested, bad, strict=True):
                 nxt = batch[k][2]

@@ -131,7 +131,8 @@ def clearances(pos: Positioners, q: np.ndarray, pairs: np.ndarray,
 def _sample_poses(q: np.ndarray, h: np.ndarray, rows: np.ndarray) -> np.ndarray:
     """(H, R, 2) deg: the poses of ``rows`` at samples h of q (K, N, 2): h = 2k is
     knot k, h = 2k + 1 the midpoint after it (0.5 (a + a) == a exactly)."""
-    return 0.5 * (q[h // 2][:, rows] + q[(h + 1) // 2][:, rows])
+    cols = rows[None, :]     # (index both axes at once: no copy of every row)
+    return 0.5 * (q[(h // 2)[:, None], cols] + q[((h + 1) // 2)[:, None], cols])
 
 
 def _exact_below(st: RefineSettings) -> float:

@@ -50,6 +50,7 @@ from ruckig import Synchronization
 from .errors import SettingsError
 from .geometry import (fiducial_clearance, forward_kinematics, pair_clearance,
                        point_segment_distance, segment_distance)
+from .kernels import closer_any
 from .lattice import LatticeSettings, Obstacles, RestToRest, latest_path, search_path
 from .neighbours import NeighbourGraph
 from .scenario import Fiducials, Positioners
@@ -887,20 +888,10 @@ def _closer(ea: np.ndarray, ta: np.ndarray, eb: np.ndarray, tb: np.ndarray,
             half: np.ndarray | float, limit: np.ndarray | float) -> np.ndarray:
     """(A, B) bool: arm a (elbow ea, tip ta (A, T, 2)) comes closer than limit[b]
     mm to arm b (eb, tb (B, T, 2)) at some sample; half[b]: the two arms' mean
-    length. Segments whose midpoints are further apart than half + limit cannot
-    be (the midpoint test, in float32, screens them out first)."""
-    half, limit = np.broadcast_to(half, len(eb)), np.broadcast_to(limit, len(eb))
-    ma = (0.5 * (ea + ta)).astype(np.float32)[:, None]                 # (A, 1, T, 2)
-    mb = (0.5 * (eb + tb)).astype(np.float32)[None]                    # (1, B, T, 2)
-    dx, dy = ma[..., 0] - mb[..., 0], ma[..., 1] - mb[..., 1]
-    reach = (half + limit)[None, :, None]
-    close = dx * dx + dy * dy < (reach * reach).astype(np.float32)    # (A, B, T)
-    a, b, t = np.nonzero(close)
-    flat = np.zeros(close.shape[0] * close.shape[1], dtype=np.int64)
-    if len(a):
-        bad = segment_distance(ea[a, t], ta[a, t], eb[b, t], tb[b, t]) < limit[b]
-        flat = np.bincount(a[bad] * close.shape[1] + b[bad], minlength=len(flat))
-    return flat.reshape(close.shape[:2]) > 0
+    length (see :func:`planner.kernels.closer_any`)."""
+    half = np.broadcast_to(np.asarray(half, dtype=float), len(eb))
+    limit = np.broadcast_to(np.asarray(limit, dtype=float), len(eb))
+    return closer_any(ea, ta, eb, tb, half, limit)
 
 
 def _prioritised(fld: _Field, prof: Profiles, state: _State, start: np.ndarray,

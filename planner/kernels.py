@@ -1,0 +1,114 @@
+"""Compiled (numba) kernels for the hot loops of the searches: exact distances
+between the 2-D segments of beta arms, and the "closer than a limit at some
+sample" test of candidate motions against their neighbours.
+
+Each kernel does in one pass, without temporaries, what the numpy expressions
+of :mod:`planner.geometry` do with a dozen; the first call compiles (about a
+second) and the result is cached beside this file.
+"""
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+#: Squared length (mm^2) below which a segment counts as a point.
+_POINT_MM2 = 1e-18
+
+
+@numba.njit(cache=True, inline="always")
+def _point_segment(px: float, py: float, ax: float, ay: float, bx: float, by: float) -> float:
+    dx, dy = bx - ax, by - ay
+    ux, uy = px - ax, py - ay
+    dd = dx * dx + dy * dy
+    # Divisors are never 0 (here or below): the compiler may evaluate both sides
+    # of a branch, and a NaN so made raises numpy's invalid-value warning.
+    t = min(max((ux * dx + uy * dy) / max(dd, _POINT_MM2), 0.0), 1.0)
+    return math.hypot(ux - t * dx, uy - t * dy)
+
+
+@numba.njit(cache=True)
+def segment_distance_xy(p0x: float, p0y: float, p1x: float, p1y: float,
+                        q0x: float, q0y: float, q1x: float, q1y: float) -> float:
+    """Distance (mm) between segments p0-p1 and q0-q1 in the plane: 0 where they
+    cross, else the least distance from an end point of one to the other (two
+    segments that do not cross are closest at an end point of one of them)."""
+    d1x, d1y = p1x - p0x, p1y - p0y
+    d2x, d2y = q1x - q0x, q1y - q0y
+    denom = d1x * d2y - d1y * d2x
+    safe = denom if denom != 0.0 else 1.0
+    rx, ry = q0x - p0x, q0y - p0y
+    s = (rx * d2y - ry * d2x) / safe
+    t = (rx * d1y - ry * d1x) / safe
+    if denom != 0.0 and 0.0 <= s <= 1.0 and 0.0 <= t <= 1.0:
+        return 0.0
+    return min(min(_point_segment(p0x, p0y, q0x, q0y, q1x, q1y),
+                   _point_segment(p1x, p1y, q0x, q0y, q1x, q1y)),
+               min(_point_segment(q0x, q0y, p0x, p0y, p1x, p1y),
+                   _point_segment(q1x, q1y, p0x, p0y, p1x, p1y)))
+
+
+@numba.vectorize(["float64(float64, float64, float64, float64, float64, float64, float64, "
+                  "float64)"], cache=True)
+def _segment_distance_ufunc(p0x, p0y, p1x, p1y, q0x, q0y, q1x, q1y):
+    return segment_distance_xy(p0x, p0y, p1x, p1y, q0x, q0y, q1x, q1y)
+
+
+def segment_distance(p0: np.ndarray, p1: np.ndarray, q0: np.ndarray, q1: np.ndarray
+                     ) -> np.ndarray:
+    """Distance (...) mm between segments p0-p1 and q0-q1 (arrays (..., 2) mm,
+    broadcast against each other)."""
+    p0, p1, q0, q1 = (np.asarray(x, dtype=float) for x in (p0, p1, q0, q1))
+    return _segment_distance_ufunc(p0[..., 0], p0[..., 1], p1[..., 0], p1[..., 1],
+                                   q0[..., 0], q0[..., 1], q1[..., 0], q1[..., 1])
+
+
+@numba.njit(cache=True)
+def closer_any(ea: np.ndarray, ta: np.ndarray, eb: np.ndarray, tb: np.ndarray,
+               half: np.ndarray, limit: np.ndarray) -> np.ndarray:
+    """(A, B) bool: arm a (elbow ea, tip ta (A, T, 2) mm) comes closer than
+    limit[b] mm to arm b (eb, tb (B, T, 2)) at some sample; half[b] (mm) bounds
+    the two arms' half lengths summed (segments whose midpoints are further apart
+    than half + limit cannot be closer). Stops at the first such sample."""
+    n_a, n_t, n_b = ea.shape[0], ea.shape[1], eb.shape[0]
+    out = np.zeros((n_a, n_b), dtype=np.bool_)
+    for b in range(n_b):
+        reach = half[b] + limit[b]
+        reach2 = reach * reach
+        for a in range(n_a):
+            for t in range(n_t):
+                mx = 0.5 * (ea[a, t, 0] + ta[a, t, 0] - eb[b, t, 0] - tb[b, t, 0])
+                my = 0.5 * (ea[a, t, 1] + ta[a, t, 1] - eb[b, t, 1] - tb[b, t, 1])
+                if mx * mx + my * my >= reach2:
+                    continue
+                d = segment_distance_xy(ea[a, t, 0], ea[a, t, 1], ta[a, t, 0], ta[a, t, 1],
+                                        eb[b, t, 0], eb[b, t, 1], tb[b, t, 0], tb[b, t, 1])
+                if d < limit[b]:
+                    out[a, b] = True
+                    break
+    return out
+
+
+@numba.njit(cache=True)
+def blocked_poses(elbow: np.ndarray, tip: np.ndarray, k: np.ndarray, obs_elbow: np.ndarray,
+                  obs_tip: np.ndarray, limit: np.ndarray, reach2: np.ndarray) -> np.ndarray:
+    """(S,) bool: arm pose s (elbow, tip (S, 2) mm) at grid step k[s] comes closer
+    than limit[j] mm to neighbour j's arm then (obs_elbow, obs_tip (T, m, 2)),
+    for some j; reach2[j] (mm^2): the squared midpoint distance beyond which it
+    cannot (half lengths plus the limit, squared)."""
+    n_s, n_m = elbow.shape[0], limit.shape[0]
+    out = np.zeros(n_s, dtype=np.bool_)
+    for s in range(n_s):
+        t = k[s]
+        for j in range(n_m):
+            mx = 0.5 * (elbow[s, 0] + tip[s, 0] - obs_elbow[t, j, 0] - obs_tip[t, j, 0])
+            my = 0.5 * (elbow[s, 1] + tip[s, 1] - obs_elbow[t, j, 1] - obs_tip[t, j, 1])
+            if mx * mx + my * my >= reach2[j]:
+                continue
+            if segment_distance_xy(elbow[s, 0], elbow[s, 1], tip[s, 0], tip[s, 1],
+                                   obs_elbow[t, j, 0], obs_elbow[t, j, 1],
+                                   obs_tip[t, j, 0], obs_tip[t, j, 1]) < limit[j]:
+                out[s] = True
+                break
+    return out

@@ -1,0 +1,53 @@
+"""The compiled kernels against the numpy geometry they stand in for."""
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from planner.geometry import segment_closest
+from planner.kernels import blocked_poses, closer_any
+
+
+def _arms(rng, n, t, centre):
+    elbow = centre + rng.uniform(-3.0, 3.0, (n, t, 2))
+    angle = rng.uniform(0.0, 2 * np.pi, (n, t))
+    tip = elbow + 15.0 * np.stack([np.cos(angle), np.sin(angle)], axis=-1)
+    return elbow, tip
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.floats(0.5, 6.0))
+def test_closer_any_matches_the_distances(seed, limit):
+    rng = np.random.default_rng(seed)
+    ea, ta = _arms(rng, 5, 7, np.array([0.0, 0.0]))
+    eb, tb = _arms(rng, 3, 7, np.array([22.4, 0.0]))
+    lim = limit * rng.uniform(0.5, 1.5, 3)
+    half = np.full(3, 15.0)         # both arms' half lengths
+    d = segment_closest(ea[:, None], ta[:, None], eb[None], tb[None])[0]    # (5, 3, 7)
+    expect = (d < lim[None, :, None]).any(axis=2)
+    assert np.array_equal(closer_any(ea, ta, eb, tb, half, lim), expect)
+
+
+def test_closer_any_sees_a_crossing_the_midpoints_hide():
+    # Two long arms crossing at their ends: midpoints 20 mm apart, distance 0.
+    ea = np.array([[[0.0, 0.0]]])
+    ta = np.array([[[20.0, 0.0]]])
+    eb = np.array([[[20.0, -10.0]]])
+    tb = np.array([[[20.0, 10.0]]])
+    assert closer_any(ea, ta, eb, tb, np.array([15.0]), np.array([0.1]))[0, 0]
+    # The same with a reach that is too short misses it: the screen is what it is.
+    assert not closer_any(ea, ta, eb, tb, np.array([1.0]), np.array([0.1]))[0, 0]
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 2**32 - 1))
+def test_blocked_poses_matches_the_distances(seed):
+    rng = np.random.default_rng(seed)
+    elbow, tip = (a[:, 0] for a in _arms(rng, 9, 1, np.array([0.0, 0.0])))
+    obs_e, obs_t = (np.moveaxis(a, 0, 1) for a in _arms(rng, 4, 6, np.array([20.0, 5.0])))
+    k = rng.integers(0, 6, 9)
+    limit = rng.uniform(0.5, 5.0, 4)
+    reach = limit + 15.0
+    d = segment_closest(elbow[:, None], tip[:, None], obs_e[k], obs_t[k])[0]   # (9, 4)
+    expect = (d < limit[None]).any(axis=1)
+    assert np.array_equal(blocked_poses(elbow, tip, k, obs_e, obs_t, limit, reach * reach),
+                          expect)

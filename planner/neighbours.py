@@ -38,6 +38,22 @@ class NeighbourGraph:
         return np.union1d(rows, np.concatenate([self.neighbours(int(r)) for r in rows]
                                                + [rows[:0]]))
 
+    def subgraph(self, rows: np.ndarray) -> tuple[NeighbourGraph, np.ndarray]:
+        """The graph of the positioners ``rows`` (sorted) alone, numbered 0 to
+        len(rows) - 1 in that order, and the index into ``pairs`` of each of its
+        pairs."""
+        rows = np.asarray(rows, dtype=np.int64)
+        local = np.full(self.n, -1, dtype=np.int64)
+        local[rows] = np.arange(len(rows))
+        a, b = local[self.pairs[:, 0]], local[self.pairs[:, 1]]
+        keep = np.flatnonzero((a >= 0) & (b >= 0))
+        pairs = np.column_stack([a[keep], b[keep]])     # still sorted: rows are
+        fid = local[self.fiducial_pairs[:, 0]]
+        fid_pairs = np.column_stack([fid, self.fiducial_pairs[:, 1]])[fid >= 0]
+        indptr, indices = _csr(len(rows), pairs)
+        return NeighbourGraph(n=len(rows), pairs=pairs, fiducial_pairs=fid_pairs,
+                              indptr=indptr, indices=indices), keep
+
     @property
     def degree(self) -> np.ndarray:
         """(N,) number of neighbours of each positioner."""

@@ -11,8 +11,11 @@ Stages (each timed in the result):
    within the limit margin of the lower bound), which succeeds where straight
    moves do not interfere (rejected without verification when arms overlap at
    a knot or halfway between); ``scheduled``, a space-time schedule of Ruckig-timed
-   motions (:mod:`planner.schedule`) whose remaining conflicts are removed by
-   SCP refinement in time windows (:func:`planner.refine.refine_windows`),
+   motions (:mod:`planner.schedule`; on large fields from the schedules of its
+   tiles, :mod:`planner.tiles`) whose remaining conflicts are removed by
+   SCP refinement in time windows (:func:`planner.refine.refine_windows`;
+   above ``whole_field_max`` positioners, those it leaves in collision rest
+   on their starts and get a tail, :func:`_tail`),
    whose knots are then smoothed where they break the acceleration limits
    (:func:`planner.refine.smooth`), after which only the intervals that still
    break a limit get longer;
@@ -59,6 +62,7 @@ from .refine import (RefineSettings, clearances, knot_times, refine, refine_wind
 from .rollout import RolloutSettings, build_rollout, run_rollout
 from .scenario import Positioners, Scenario
 from .simplify import SimplifyResult, SimplifySettings, simplify
+from .tiles import schedule_tiled
 from .schedule import FAMILIES, ScheduleResult, ScheduleSettings, schedule
 from .timing import TimingSettings, lower_bound_s, synchronous_segment
 from .verify import VerifyResult, VerifySettings, verify
@@ -512,7 +516,10 @@ def _scheduled(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarray,
                st: PlanSettings, cache: dict) -> tuple[CommandTable | None, str]:
     """The schedule on its own grid. Conflicts it leaves are refined in time
     windows, and then only the intervals where the refined knots break a limit
-    get longer (one common time per knot keeps the coordination)."""
+    get longer (one common time per knot keeps the coordination). On fields of
+    more than ``whole_field_max`` positioners, those the refinement leaves in
+    collision rest on their starts and are brought home by a tail
+    (:func:`_tail`) instead of failing the strategy."""
     return _scheduled_once(scenario, graph, goal, st, st.schedule, cache)
 
 
@@ -533,11 +540,18 @@ def _scheduled_once(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarray,
     previous = cache.get("schedule")
     resume = (previous if previous is not None and previous.stretch == first[-1]
               and settings.stretch[:len(first)] == first else None)
-    grid, detail, result, _ = _schedule_grid(scenario, graph, scenario.start, goal, st,
-                                             settings, cache["lower_bound_s"], resume)
+    # On fields too large for the whole-field strategies, positioners the window
+    # refinement leaves in collision rest on their starts and get a tail.
+    large = scenario.n > st.whole_field_max
+    grid, detail, result, resting = _schedule_grid(
+        scenario, graph, scenario.start, goal, st, settings, cache["lower_bound_s"], resume,
+        rest=scenario.start if large else None)
     cache["schedule"] = result
     if grid is None:
         return None, detail
+    if len(resting):
+        times, q, more = _tail(scenario, graph, st, grid, goal)
+        grid, detail = (times, q), f"{detail}; {more}"
     return table_from_grid(scenario.positioners.ids, *grid), detail
 
 
@@ -557,7 +571,9 @@ def _schedule_grid(scenario: Scenario, graph: NeighbourGraph, start: np.ndarray,
     none = np.zeros(0, dtype=np.int64)
     pos = scenario.positioners
     settings = replace(settings, dt_s=schedule_dt(pos, settings.dt_s))
-    r = schedule(pos, graph, scenario.fiducials, start, goal, bound_s, settings, resume)
+    r = (schedule_tiled(pos, graph, scenario.fiducials, start, goal, bound_s, settings)
+         if resume is None else
+         schedule(pos, graph, scenario.fiducials, start, goal, bound_s, settings, resume))
     detail = _schedule_detail(r) + f", grid {settings.dt_s:g} s" + (
         "" if resume is None else f" (went on from x{resume.stretch:g})")
     if r.converged:

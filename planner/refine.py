@@ -781,9 +781,10 @@ def refine_windows(pos: Positioners, graph: NeighbourGraph, q: np.ndarray,
         windows = _windows(clear, len(q), pad)
         if not windows:
             break
-        # Windows share no knot but their held ends: each is its own problem.
-        args = [(pos, graph, q[lo:hi + 1], st, step_max, 2, clear[2 * lo:2 * hi + 1])
-                for lo, hi in windows]
+        # Windows share no knot but their held ends: each is its own problem, on
+        # the positioners around its collisions only.
+        cuts = [_window_cut(pos, graph, q, clear, lo, hi, step_max) for lo, hi in windows]
+        args = [cut.args(st) for cut in cuts]
         patient = not hasty or round_ == rounds - 1   # no wider window comes after it
         widen_deep = patient or round_ == 0
         if workers is not None and workers.parallel(len(windows)):
@@ -796,16 +797,68 @@ def refine_windows(pos: Positioners, graph: NeighbourGraph, q: np.ndarray,
             for a in args:
                 parts.append(refine(*a, widen - sum(p.widened for p in parts), workers, patient,
                                     widen_deep))
-        for (lo, hi), part in zip(windows, parts, strict=True):
+        for (lo, hi), cut, part in zip(windows, cuts, parts, strict=True):
             widen -= part.widened
-            q[lo:hi + 1] = part.q
-            clear[2 * lo:2 * hi + 1] = part.clearance
+            q[lo:hi + 1, cut.rows] = part.q
+            clear[2 * lo:2 * hi + 1, cut.pair_index] = cut.measured(part.clearance)
             sizes.extend(part.groups)
             iterations += part.iterations
         pad *= 2
     final = float(clear.min(initial=np.inf))
     return RefineResult(q, final >= 0, tuple(sizes), iterations, final,
                         time.perf_counter() - t0, clear)
+
+
+#: Neighbour hops around the positioners in collision in a window that its
+#: problem holds: groups form from pairs that involve those positioners (one hop),
+#: a widened group takes its neighbours (two), whose neighbours it is checked
+#: against (three).
+WINDOW_HOPS = 3
+
+
+@dataclass(frozen=True)
+class _WindowCut:
+    """One window's problem: the field's rows (R,) it holds, their knots q (K, R, 2)
+    deg, its graph and the index into the field's pairs of each of its pairs,
+    their clearances clear (2K - 1, P) mm (infinite where a pair does not involve
+    a positioner in collision: those are no group's seed), step_max (R, 2) or None."""
+
+    pos: Positioners
+    graph: NeighbourGraph
+    rows: np.ndarray
+    pair_index: np.ndarray
+    q: np.ndarray
+    clear: np.ndarray
+    seen: np.ndarray
+    step_max: np.ndarray | None
+
+    def args(self, st: RefineSettings) -> tuple:
+        """The arguments of :func:`refine` up to ``clear``."""
+        return (self.pos, self.graph, self.q, st, self.step_max, 2, self.clear)
+
+    def measured(self, clear: np.ndarray) -> np.ndarray:
+        """The clearances (2K - 1, P) of the window's pairs after :func:`refine`:
+        those it did not measure again are as they were."""
+        return np.where(np.isinf(clear), self.seen, clear)
+
+
+def _window_cut(pos: Positioners, graph: NeighbourGraph, q: np.ndarray, clear: np.ndarray,
+                lo: int, hi: int, step_max: np.ndarray | None) -> _WindowCut:
+    """The problem of the window of knots lo..hi (see :class:`_WindowCut`): the
+    positioners in collision there and WINDOW_HOPS of neighbours, so that its
+    size does not grow with the field's."""
+    seen = clear[2 * lo:2 * hi + 1]
+    crossed = np.zeros(pos.n, dtype=bool)
+    crossed[graph.pairs[(seen < 0).any(axis=0)]] = True
+    rows = np.flatnonzero(crossed)
+    for _ in range(WINDOW_HOPS):
+        rows = graph.with_neighbours(rows)
+    sub, pair_index = graph.subgraph(rows)
+    seen = seen[:, pair_index]
+    seeds = crossed[graph.pairs[pair_index]].any(axis=1)
+    return _WindowCut(pos.subset(rows), sub, rows, pair_index, q[lo:hi + 1, rows],
+                      np.where(seeds[None], seen, np.inf), seen,
+                      None if step_max is None else np.asarray(step_max, float)[rows])
 
 
 def _windows(clear: np.ndarray, k_count: int, pad: int) -> list[list[int]]:

@@ -42,6 +42,7 @@ from __future__ import annotations
 
 import copy
 import logging
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -404,12 +405,17 @@ def _candidate_conflicts(fld: _Field, st: _State, i: int, elbow: np.ndarray, tip
 def schedule(pos: Positioners, graph: NeighbourGraph, fiducials: Fiducials,
              start: np.ndarray, goal: np.ndarray, lower_bound_s: float,
              settings: ScheduleSettings | None = None,
-             resume: ScheduleResult | None = None) -> ScheduleResult:
+             resume: ScheduleResult | None = None,
+             parts: Sequence[tuple[np.ndarray, ScheduleResult]] = ()) -> ScheduleResult:
     """Schedule every positioner from ``start`` to ``goal`` (N, 2) deg; see the
     module docstring. ``lower_bound_s`` sets the deadlines. ``resume``: a result
     of the same problem and settings but shorter deadlines; the search goes on
     from where it stopped with the deadlines of ``settings`` beyond its stretch
-    (the same result as a search run with all of them from the start)."""
+    (the same result as a search run with all of them from the start).
+    ``parts``: schedules (rows, result) of disjoint sets of rows covering the
+    field, each made with its rows alone (:mod:`planner.tiles`); the search goes
+    on from their union (where rows of different parts meet, they were not
+    checked against each other) from the longest deadline any part reached."""
     st_ = settings or ScheduleSettings()
     dt = st_.dt_s
     prof = build_profiles(pos, start, goal, dt, st_.limit_margin)
@@ -420,6 +426,12 @@ def schedule(pos: Positioners, graph: NeighbourGraph, fiducials: Fiducials,
         state, rng = copy.deepcopy(resume.continuation)
         iterations, stretch = resume.iterations, resume.stretch
         stretches = tuple(x for x in stretches if x > resume.stretch)
+    elif parts:
+        state = _united(fld, [(rows, r.continuation[0]) for rows, r in parts], first + 1)
+        rng = np.random.default_rng(st_.seed)
+        iterations = sum(r.iterations for _, r in parts)
+        stretch = max(r.stretch for _, r in parts)
+        stretches = tuple(x for x in stretches if x >= stretch)
     else:
         state = _initial_state(pos, fld, prof, start, goal, first + 1)
         rng = np.random.default_rng(st_.seed)
@@ -430,7 +442,7 @@ def schedule(pos: Positioners, graph: NeighbourGraph, fiducials: Fiducials,
         for stretch in stretches:
             deadline = max(first, int(np.ceil(stretch * lower_bound_s / dt - 1e-9)))
             state.grow(deadline + 1)
-            if stretch == st_.stretch[0]:
+            if stretch == st_.stretch[0] and not parts:
                 _prioritised(fld, prof, state, start, deadline, st_, rng)
                 log.debug("after the prioritised pass: %d pairs in conflict",
                           state.conflict.sum())
@@ -916,6 +928,28 @@ def _place(fld: _Field, prof: Profiles, state: _State, order: np.ndarray,
         if pick is not None:
             _apply(state, int(i), pick, nb[keep], pid[keep])
         placed[i] = True
+
+
+def _united(fld: _Field, parts: Sequence[tuple[np.ndarray, _State]], t_count: int) -> _State:
+    """One state of the whole field from the states of disjoint sets of rows
+    (each padded with its last samples to the longest), its conflicts counted
+    anew over every pair."""
+    t_count = max([t_count] + [len(part.q) for _, part in parts])
+    n = fld.pos.n
+    arrays = {name: np.empty((t_count, n, 2)) for name in ("q", "elbow", "tip")}
+    fid, family, end_s = (np.zeros(n, dtype=np.int64), np.zeros(n, dtype=np.int64),
+                          np.zeros(n))
+    for rows, part in parts:
+        part = copy.copy(part)
+        part.grow(t_count)
+        for name, a in arrays.items():
+            a[:, rows] = getattr(part, name)
+        fid[rows], family[rows], end_s[rows] = part.fid, part.family, part.end_s
+    state = _State(arrays["q"], arrays["elbow"], arrays["tip"],
+                   np.zeros(len(fld.pairs), dtype=bool), fid, np.zeros(n, dtype=np.int64),
+                   family, end_s)
+    _recount(fld, state)
+    return state
 
 
 def _recount(fld: _Field, state: _State) -> None:

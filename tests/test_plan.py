@@ -202,6 +202,38 @@ def test_a_tail_phase_brings_home_the_positioners_a_grid_left_short():
     assert module._tail(s, graph, PlanSettings(), done, goal)[2] == ""
 
 
+def test_on_large_fields_scheduled_rests_what_refinement_leaves_and_adds_a_tail(monkeypatch):
+    """Where no window try gets clear, a field above whole_field_max keeps the
+    schedule for the rest, rests the colliding positioners on their starts and
+    brings them home with a tail (instead of failing the strategy)."""
+    import sys
+    from planner.refine import RefineResult
+    from planner.schedule import ScheduleResult
+    module = sys.modules["planner.plan"]
+    s = load_scenario(SCENARIOS / "swap-2.json")
+    graph = neighbour_graph(s.positioners, s.fiducials)
+    goal, _ = resolve_goals(s, check(s, graph), graph)
+    k = 40     # straight lines, which cross: a schedule that left them in conflict
+    q = s.start[None] + np.linspace(0.0, 1.0, k)[:, None, None] * (goal - s.start)[None]
+    crossed = ScheduleResult(False, np.arange(k) * 0.1, q, np.zeros(2, dtype=np.int64), 1.2,
+                             0, graph.pairs)
+    monkeypatch.setattr(module, "schedule_tiled", lambda *a, **kw: crossed)
+
+    def stuck(pos, graph, q, *a, **kw):     # a refinement that gets nothing clear
+        clear = clearances(pos, q, graph.pairs)
+        return RefineResult(q, False, (2,), 1, float(clear.min()), 0.0, clear)
+    monkeypatch.setattr(module, "refine_windows", stuck)
+    st = PlanSettings(strategies=("scheduled",), whole_field_max=1)
+    r = plan(s, st)
+    assert r.status is PlanStatus.COMPLETE, [a.detail for a in r.attempts]
+    detail = r.attempts[-1].detail
+    assert "2 positioners left resting" in detail and "tail for 2 positioners" in detail
+    assert verify(s, r.table).ok
+    # At or below whole_field_max the strategy fails instead (others come after it).
+    r = plan(s, PlanSettings(strategies=("scheduled",)))
+    assert r.status is PlanStatus.NO_PLAN
+
+
 @pytest.mark.parametrize("name, second", [("moons-batch1-0234", "staged"),
                                           ("moons-batch1-0052", "scheduled"),
                                           ("sdss5-0500", "scheduled")])

@@ -1,0 +1,74 @@
+"""Tiled scheduling of large fields: the field is cut into compact tiles of
+about TILE_SIZE positioners, each tile is scheduled on its own (side by side in
+worker processes), and the schedule of the whole field then goes on from their
+union, where only the seams between tiles are left to repair.
+
+The search inside a tile is the one of :func:`planner.schedule.schedule`, whose
+cost per positioner does not depend on the field's size; the tiles are
+independent, so they use every worker. The cut depends only on the bases, not
+on the number of workers: one scenario gives one plan on any machine.
+"""
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+
+from .neighbours import NeighbourGraph, neighbour_graph
+from .scenario import Fiducials, Positioners
+from .schedule import ScheduleResult, ScheduleSettings, schedule
+from .workers import Workers
+
+#: Positioners per tile, about; fields of fewer than twice as many are not cut.
+TILE_SIZE = 1000
+
+
+def tile_rows(base: np.ndarray, count: int) -> list[np.ndarray]:
+    """Rows of ``base`` (N, 2) mm cut into ``count`` (at most N) compact tiles of sizes that
+    differ by at most one: recursive cuts across the longer side of each piece,
+    at the split that gives its halves their share of the tiles."""
+    def cut(rows: np.ndarray, k: int) -> list[np.ndarray]:
+        if k <= 1:
+            return [np.sort(rows)]
+        xy = base[rows]
+        axis = int(np.argmax(np.ptp(xy, axis=0)))
+        order = rows[np.argsort(xy[:, axis], kind="stable")]
+        half = k // 2
+        at = int(round(len(rows) * half / k))
+        return cut(order[:at], half) + cut(order[at:], k - half)
+    return cut(np.arange(len(base)), max(1, min(count, len(base))))
+
+
+def tile_count(n: int) -> int:
+    """Tiles of a field of ``n`` positioners (1: not cut)."""
+    return 1 if n < 2 * TILE_SIZE else int(round(n / TILE_SIZE))
+
+
+def schedule_tiled(pos: Positioners, graph: NeighbourGraph, fiducials: Fiducials,
+                   start: np.ndarray, goal: np.ndarray, lower_bound_s: float,
+                   settings: ScheduleSettings) -> ScheduleResult:
+    """:func:`planner.schedule.schedule` of the whole field, from the schedules
+    of its tiles (:func:`tile_count` of them; one: the plain search). The tiles
+    use the field's deadlines (``lower_bound_s``) and run in ``settings.workers``
+    processes."""
+    count = tile_count(pos.n)
+    if count == 1:
+        return schedule(pos, graph, fiducials, start, goal, lower_bound_s, settings)
+    tiles = tile_rows(pos.base, count)
+    alone = replace(settings, workers=1)
+    with Workers(settings.workers) as pool:
+        args = [(pos.subset(rows), fiducials, start[rows], goal[rows], lower_bound_s, alone)
+                for rows in tiles]
+        if pool.parallel(len(tiles)):
+            results = [job.result() for job in [pool.submit(_tile_job, *a) for a in args]]
+        else:
+            results = [_tile_job(*a) for a in args]
+    return schedule(pos, graph, fiducials, start, goal, lower_bound_s, settings,
+                    parts=list(zip(tiles, results, strict=True)))
+
+
+def _tile_job(pos: Positioners, fiducials: Fiducials, start: np.ndarray, goal: np.ndarray,
+              lower_bound_s: float, settings: ScheduleSettings) -> ScheduleResult:
+    """The schedule of one tile on its own (runs in a worker process)."""
+    graph = neighbour_graph(pos, fiducials)
+    return schedule(pos, graph, fiducials, start, goal, lower_bound_s, settings)

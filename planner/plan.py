@@ -14,8 +14,8 @@ Stages (each timed in the result):
    motions (:mod:`planner.schedule`; on large fields from the schedules of its
    tiles, :mod:`planner.tiles`) whose remaining conflicts are removed by
    SCP refinement in time windows (:func:`planner.refine.refine_windows`;
-   above ``whole_field_max`` positioners, those it leaves in collision rest
-   on their starts and get a tail, :func:`_tail`),
+   from TAIL_FIELD_MIN positioners, those it leaves in collision rest on
+   their starts and get a tail, :func:`_tail`),
    whose knots are then smoothed where they break the acceleration limits
    (:func:`planner.refine.smooth`), after which only the intervals that still
    break a limit get longer;
@@ -517,35 +517,45 @@ def _scheduled(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarray,
     """The schedule on its own grid. Conflicts it leaves are refined in time
     windows, and then only the intervals where the refined knots break a limit
     get longer (one common time per knot keeps the coordination). On fields of
-    more than ``whole_field_max`` positioners, those the refinement leaves in
+    TAIL_FIELD_MIN positioners or more, those the refinement leaves in
     collision rest on their starts and are brought home by a tail
     (:func:`_tail`) instead of failing the strategy."""
-    return _scheduled_once(scenario, graph, goal, st, st.schedule, cache)
+    return _scheduled_once(scenario, graph, goal, st, st.schedule, cache,
+                           scenario.n >= TAIL_FIELD_MIN)
 
 
 def _scheduled_slack(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarray,
                      st: PlanSettings, cache: dict) -> tuple[CommandTable | None, str]:
     """The same with the deadlines of RETRY_STRETCH (more room to wait), going on
-    from where ``scheduled`` stopped when it ran."""
+    from where ``scheduled`` stopped when it ran; on fields of more than
+    ``whole_field_max`` positioners, with the rest and tail of ``scheduled``'s
+    largest fields."""
     return _scheduled_once(scenario, graph, goal, st,
-                           replace(st.schedule, stretch=RETRY_STRETCH), cache)
+                           replace(st.schedule, stretch=RETRY_STRETCH), cache,
+                           scenario.n > st.whole_field_max)
+
+
+#: Positioners from which ``scheduled`` rests what its window refinement leaves in
+#: collision and adds a tail, rather than leave it to ``scheduled-slack``: on
+#: sdss5 10,000 the slack schedule got from 26 pairs to 14 at twice the bound in
+#: four minutes; on moons 2,500 it got clear, at 2.13x where the tail gave 3.06x.
+TAIL_FIELD_MIN = 5000
 
 
 def _scheduled_once(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarray,
-                    st: PlanSettings, settings: ScheduleSettings, cache: dict
-                    ) -> tuple[CommandTable | None, str]:
+                    st: PlanSettings, settings: ScheduleSettings, cache: dict,
+                    tail: bool) -> tuple[CommandTable | None, str]:
+    """A schedule, refined and retimed; with ``tail``, positioners the refinement
+    leaves in collision rest on their starts and get a tail (:func:`_tail`)."""
     # Go on from the first try's schedule when these deadlines extend its own and it
     # stopped at its last one.
     first = st.schedule.stretch
     previous = cache.get("schedule")
     resume = (previous if previous is not None and previous.stretch == first[-1]
               and settings.stretch[:len(first)] == first else None)
-    # On fields too large for the whole-field strategies, positioners the window
-    # refinement leaves in collision rest on their starts and get a tail.
-    large = scenario.n > st.whole_field_max
     grid, detail, result, resting = _schedule_grid(
         scenario, graph, scenario.start, goal, st, settings, cache["lower_bound_s"], resume,
-        rest=scenario.start if large else None)
+        rest=scenario.start if tail else None)
     cache["schedule"] = result
     if grid is None:
         return None, detail

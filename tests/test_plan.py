@@ -203,9 +203,10 @@ def test_a_tail_phase_brings_home_the_positioners_a_grid_left_short():
 
 
 def test_on_large_fields_scheduled_rests_what_refinement_leaves_and_adds_a_tail(monkeypatch):
-    """Where no window try gets clear, a field above whole_field_max keeps the
-    schedule for the rest, rests the colliding positioners on their starts and
-    brings them home with a tail (instead of failing the strategy)."""
+    """Where no window try gets clear, a field of TAIL_FIELD_MIN positioners or
+    more keeps the schedule for the rest, rests the colliding positioners on
+    their starts and brings them home with a tail (instead of failing the
+    strategy); so does ``scheduled-slack`` above whole_field_max."""
     import sys
     from planner.refine import RefineResult
     from planner.schedule import ScheduleResult
@@ -223,15 +224,19 @@ def test_on_large_fields_scheduled_rests_what_refinement_leaves_and_adds_a_tail(
         clear = clearances(pos, q, graph.pairs)
         return RefineResult(q, False, (2,), 1, float(clear.min()), 0.0, clear)
     monkeypatch.setattr(module, "refine_windows", stuck)
-    st = PlanSettings(strategies=("scheduled",), whole_field_max=1)
-    r = plan(s, st)
+    monkeypatch.setattr(module, "TAIL_FIELD_MIN", 2)
+    r = plan(s, PlanSettings(strategies=("scheduled",)))
     assert r.status is PlanStatus.COMPLETE, [a.detail for a in r.attempts]
     detail = r.attempts[-1].detail
     assert "2 positioners left resting" in detail and "tail for 2 positioners" in detail
     assert verify(s, r.table).ok
-    # At or below whole_field_max the strategy fails instead (others come after it).
-    r = plan(s, PlanSettings(strategies=("scheduled",)))
-    assert r.status is PlanStatus.NO_PLAN
+    # Below TAIL_FIELD_MIN the strategy fails instead (others come after it) ...
+    monkeypatch.setattr(module, "TAIL_FIELD_MIN", 3)
+    assert plan(s, PlanSettings(strategies=("scheduled",))).status is PlanStatus.NO_PLAN
+    # ... and scheduled-slack rests and adds the tail above whole_field_max.
+    r = plan(s, PlanSettings(strategies=("scheduled-slack",), whole_field_max=1))
+    assert r.status is PlanStatus.COMPLETE and "tail for 2 positioners" in r.attempts[-1].detail
+    assert plan(s, PlanSettings(strategies=("scheduled-slack",))).status is PlanStatus.NO_PLAN
 
 
 @pytest.mark.parametrize("name, second", [("moons-batch1-0234", "staged"),

@@ -259,8 +259,8 @@ def plan(scenario: Scenario, settings: PlanSettings | None = None,
     # Work shared between strategies: the lower bound, the CAPF warm start.
     cache: dict[str, object] = {"lower_bound_s": bound}
     for name in ([] if start_problems else strategy_order(scenario, st)):
-        if best is not None and not _worth_more(scenario, st, best[0], bound):
-            break
+        if best is not None and not _worth_more(scenario, st, best[0], bound, best[2], name):
+            continue
         if best is None and partial is not None and _large_and_unfolded(scenario, st):
             break   # the schedule from such a start leaves more (see strategy_order)
         if name in WHOLE_FIELD and scenario.n > st.whole_field_max:
@@ -314,14 +314,26 @@ def plan(scenario: Scenario, settings: PlanSettings | None = None,
 #: on fields of at most ``whole_field_max`` positioners (where every strategy
 #: takes seconds to a minute or two), the remaining strategies are tried too and
 #: the shortest verified plan wins (moons-batch1-0052: refined-blend 2.84x, then
-#: scheduled-slack 2.21x).
+#: scheduled-slack 2.21x); on larger fields, below TAIL_FIELD_MIN, a ``scheduled``
+#: plan above it lets ``scheduled-slack`` try (see :func:`_worth_more`).
 SHORT_ENOUGH = 1.5
 
 
 def _worth_more(scenario: Scenario, st: PlanSettings, table: CommandTable,
-                bound: float) -> bool:
-    """Whether strategies after the one that gave the verified ``table`` are tried."""
-    return scenario.n <= st.whole_field_max and table.makespan_s > SHORT_ENOUGH * bound
+                bound: float, made_by: str, name: str) -> bool:
+    """Whether strategy ``name`` is tried after the verified ``table`` strategy
+    ``made_by`` gave: where the table is over SHORT_ENOUGH times the bound, on
+    fields of at most ``whole_field_max`` positioners any strategy; on larger
+    ones below TAIL_FIELD_MIN only ``scheduled-slack`` after ``scheduled`` (it
+    goes on from that search: on sdss5-500-s1, where the window refinement
+    needed twice the grid's speed and ``scheduled`` gave 1.71x, it gave 1.25x
+    in 56 s more)."""
+    if table.makespan_s <= SHORT_ENOUGH * bound:
+        return False
+    if scenario.n <= st.whole_field_max:
+        return True
+    return (scenario.n < TAIL_FIELD_MIN and made_by == "scheduled"
+            and name == "scheduled-slack")
 
 
 #: A positioner counts as unfolded at the start when its beta is this far (deg) or

@@ -296,3 +296,21 @@ def test_the_overlap_search_agrees_with_every_clearance(name, crossed):
         k0 = found[0]
         chunk = clearances(s.positioners, q[k0:k0 + OVERLAP_CHUNK + 1], g.pairs)
         assert (chunk < 0).any(axis=0).sum() == found[1] >= 1
+
+
+def test_which_strategies_a_long_plan_lets_try_after_it():
+    """Over 1.5x the bound: on small fields every later strategy; on fields up to
+    TAIL_FIELD_MIN only the slack schedule after ``scheduled``; beyond, none."""
+    import sys
+    from types import SimpleNamespace
+    module = sys.modules["planner.plan"]
+    st = PlanSettings()
+    long, short = SimpleNamespace(makespan_s=1.6), SimpleNamespace(makespan_s=1.4)
+    worth = lambda n, table, made_by, name: module._worth_more(  # noqa: E731
+        SimpleNamespace(n=n), st, table, 1.0, made_by, name)
+    assert worth(100, long, "scheduled", "staged") and not worth(100, short, "scheduled", "staged")
+    assert worth(500, long, "scheduled", "scheduled-slack")
+    assert not worth(500, long, "scheduled", "staged")
+    assert not worth(500, long, "staged", "scheduled-slack")    # (a random-start field)
+    assert not worth(500, short, "scheduled", "scheduled-slack")
+    assert not worth(module.TAIL_FIELD_MIN, long, "scheduled", "scheduled-slack")

@@ -763,7 +763,9 @@ def refine_windows(pos: Positioners, graph: NeighbourGraph, q: np.ndarray,
     windows twice as wide each time. Up to ``widen`` groups in all that stay in
     collision are refined again with their neighbours free (see :func:`refine`).
     ``workers`` refine the windows side by side (their budgets of widened groups
-    split evenly), or the groups of a lone window. ``hasty``: in all rounds but
+    split evenly), or the groups of a lone window. Each window's problem holds
+    only the positioners in collision in it and WINDOW_HOPS of neighbours (see
+    :func:`_window_cut`), so its size does not grow with the field's. ``hasty``: in all rounds but
     the last, groups give up where they stall (see STALL_PATIENCE), for a first
     try that a more patient one backs up; and in the rounds between the first
     and the last, groups still deep in collision are not widened (their wider
@@ -820,8 +822,9 @@ WINDOW_HOPS = 3
 class _WindowCut:
     """One window's problem: the field's rows (R,) it holds, their knots q (K, R, 2)
     deg, its graph and the index into the field's pairs of each of its pairs,
-    their clearances clear (2K - 1, P) mm (infinite where a pair does not involve
-    a positioner in collision: those are no group's seed), step_max (R, 2) or None."""
+    their clearances as measured, seen (2K - 1, P) mm, and as :func:`refine` gets
+    them, clear (infinite where a pair does not involve a positioner in
+    collision: those are no group's seed), step_max (R, 2) or None."""
 
     pos: Positioners
     graph: NeighbourGraph

@@ -185,3 +185,15 @@ def test_interior_degree(preset, expected):
     p = PRESETS[preset]
     g = neighbour_graph(positioners_for(p, hex_layout(61, p.pitch)))
     assert g.degree[0] == expected
+
+
+def test_a_subgraph_is_the_graph_of_its_positioners_alone():
+    from planner.generate import GenerateSettings, generate
+    s = generate(GenerateSettings("sdss5", 200, seed=1))
+    g = neighbour_graph(s.positioners, s.fiducials)
+    rows = g.with_neighbours(g.with_neighbours(np.array([10, 150])))
+    sub, index = g.subgraph(rows)
+    alone = neighbour_graph(s.positioners.subset(rows), s.fiducials)
+    for name in ("pairs", "indptr", "indices", "fiducial_pairs"):
+        assert np.array_equal(getattr(sub, name), getattr(alone, name)), name
+    assert np.array_equal(rows[sub.pairs], g.pairs[index])

@@ -197,3 +197,25 @@ def test_a_hasty_group_deep_in_collision_is_widened_only_where_allowed(widen_dee
                       None, 1, can_widen=True, patient=False, widen_deep=widen_deep)
     assert not out.ok and out.widened is widen_deep
     assert out.iterations == (2 if widen_deep else 1)
+
+
+def test_a_window_problem_holds_the_positioners_in_collision_and_three_hops():
+    import sys
+    from planner.generate import GenerateSettings, generate
+    module = sys.modules["planner.refine"]
+    s = generate(GenerateSettings("sdss5", 300, seed=2))
+    g = neighbour_graph(s.positioners, s.fiducials)
+    q = np.repeat(s.start[None], 5, axis=0)
+    clear = np.full((9, len(g.pairs)), 3.0)
+    clear[4, 7] = -1.0                      # one pair in collision at knot 2
+    cut = module._window_cut(s.positioners, g, q, clear, 1, 3, None)
+    crossed = g.pairs[7]
+    rows = crossed
+    for _ in range(3):
+        rows = g.with_neighbours(rows)
+    assert np.array_equal(cut.rows, rows) and len(rows) < s.n
+    assert np.array_equal(cut.rows[cut.graph.pairs], g.pairs[cut.pair_index])
+    # Only pairs with a positioner in collision seed groups; the rest read as clear.
+    seeds = np.isin(g.pairs[cut.pair_index], crossed).any(axis=1)
+    assert np.isfinite(cut.clear[:, seeds]).all() and np.isinf(cut.clear[:, ~seeds]).all()
+    assert np.array_equal(cut.measured(cut.clear), clear[2:7, cut.pair_index])

@@ -609,7 +609,7 @@ def _schedule_grid(scenario: Scenario, graph: NeighbourGraph, start: np.ndarray,
         for attempt, (factor, source) in enumerate(WINDOW_TRIES):
             res = refine_windows(pos, graph, r.q if source == "schedule" else last, refine_st,
                                  pad=WINDOW_PAD, step_max=factor * step, workers=workers,
-                                 hasty=attempt < len(WINDOW_TRIES) - 1)
+                                 hasty=attempt == 0)
             last = res.q
             detail += (f"; windows refined at {factor:g}x the grid's speed from the "
                        f"{source} ({res.iterations} QPs on groups {list(res.groups)[:10]}, "
@@ -841,7 +841,9 @@ WINDOW_PAD = 40
 #: gave 1.92x); 2x has more room to get clear. From the last try, only the groups
 #: it left in collision move faster than the grid (sdss5 10,000, one pair left at
 #: 1x: clear in 21 s, 1.57x after slow_down, where 2x from the schedule gave
-#: 1.93x). All but the last try are hasty (groups give up where they stall).
+#: 1.93x). Only the first try is hasty (groups give up where they stall): on the
+#: tiled sdss5 10,000 schedule a hasty 2x try from the last one left a pair
+#: crossed after 26 s, where a patient one got clear in 14 s.
 WINDOW_TRIES = ((1.0, "schedule"), (2.0, "last try"), (2.0, "schedule"))
 #: OSQP tolerance of the window refinement (1e-4 took 3-5x longer for the same
 #: clearance; the clearances are measured again after every QP).

@@ -765,8 +765,8 @@ def refine_windows(pos: Positioners, graph: NeighbourGraph, q: np.ndarray,
     ``workers`` refine the windows side by side (their budgets of widened groups
     split evenly), or the groups of a lone window. Each window's problem holds
     only the positioners in collision in it and WINDOW_HOPS of neighbours (see
-    :func:`_window_cut`), so its size does not grow with the field's. ``hasty``: in all rounds but
-    the last, groups give up where they stall (see STALL_PATIENCE), for a first
+    :func:`_window_cut`), so its size does not grow with the field's.
+    ``hasty``: in all rounds but the last, groups give up where they stall (see STALL_PATIENCE), for a first
     try that a more patient one backs up; and in the rounds between the first
     and the last, groups still deep in collision are not widened (their wider
     window comes next: on sdss5-500-s1 the widened groups of the first two

@@ -14,7 +14,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from .neighbours import NeighbourGraph, neighbour_graph
+from .neighbours import NeighbourGraph
 from .scenario import Fiducials, Positioners
 from .schedule import ScheduleResult, ScheduleSettings, schedule
 from .workers import Workers
@@ -57,18 +57,11 @@ def schedule_tiled(pos: Positioners, graph: NeighbourGraph, fiducials: Fiducials
     tiles = tile_rows(pos.base, count)
     alone = replace(settings, workers=1)
     with Workers(settings.workers) as pool:
-        args = [(pos.subset(rows), fiducials, start[rows], goal[rows], lower_bound_s, alone)
-                for rows in tiles]
+        args = [(pos.subset(rows), graph.subgraph(rows)[0], fiducials, start[rows], goal[rows],
+                 lower_bound_s, alone) for rows in tiles]
         if pool.parallel(len(tiles)):
-            results = [job.result() for job in [pool.submit(_tile_job, *a) for a in args]]
+            results = [job.result() for job in [pool.submit(schedule, *a) for a in args]]
         else:
-            results = [_tile_job(*a) for a in args]
+            results = [schedule(*a) for a in args]
     return schedule(pos, graph, fiducials, start, goal, lower_bound_s, settings,
                     parts=list(zip(tiles, results, strict=True)))
-
-
-def _tile_job(pos: Positioners, fiducials: Fiducials, start: np.ndarray, goal: np.ndarray,
-              lower_bound_s: float, settings: ScheduleSettings) -> ScheduleResult:
-    """The schedule of one tile on its own (runs in a worker process)."""
-    graph = neighbour_graph(pos, fiducials)
-    return schedule(pos, graph, fiducials, start, goal, lower_bound_s, settings)

@@ -17,7 +17,7 @@ Stages (each timed in the result):
    from TAIL_FIELD_MIN positioners, those it leaves in collision rest on
    their starts and get a tail, :func:`_tail`),
    whose knots are then smoothed where they break the acceleration limits
-   (:func:`planner.refine.smooth`), after which only the intervals that still
+   (:func:`planner.speedup.smooth`), after which only the intervals that still
    break a limit get longer;
    ``scheduled-slack``, the same with deadlines going on from 1.2 to 1.35,
    1.5, 2 and 3 times the bound (only positioners still in conflict use the
@@ -57,11 +57,11 @@ from .export import CommandTable, table_from_grid, write_commands
 from .fields import FieldSettings
 from .geometry import DEG, forward_kinematics, pair_clearance
 from .neighbours import NeighbourGraph, neighbour_graph
-from .refine import (RefineSettings, clearances, knot_times, refine, refine_windows,
-                     slow_down, smooth)
+from .refine import RefineSettings, clearances, knot_times, refine, refine_windows
 from .rollout import RolloutSettings, build_rollout, run_rollout
 from .scenario import Positioners, Scenario
 from .simplify import SimplifyResult, SimplifySettings, simplify
+from .speedup import slow_down, smooth
 from .tiles import schedule_tiled
 from .schedule import FAMILIES, ScheduleResult, ScheduleSettings, schedule
 from .timing import TimingSettings, lower_bound_s, synchronous_segment
@@ -626,8 +626,8 @@ def _schedule_grid(scenario: Scenario, graph: NeighbourGraph, start: np.ndarray,
             final, resting = _resting(pos, graph, final, rest)
             detail += (f"; {len(resting)} positioners left resting (the {factor:g}x try's "
                        f"knots): {pos.ids[resting][:20].tolist()}")
-    times, q, more = _retimed(pos, graph, final, np.diff(r.times), factor, step, settings,
-                              st.timing.limit_margin, refine_st)
+        times, q, more = _retimed(pos, graph, final, np.diff(r.times), factor, step, settings,
+                                  st.timing.limit_margin, refine_st, workers)
     return (times, q), detail + more + "; knots retimed", r, resting
 
 
@@ -655,18 +655,20 @@ def _resting(pos: Positioners, graph: NeighbourGraph, q: np.ndarray, rest: np.nd
 
 def _retimed(pos: Positioners, graph: NeighbourGraph, q: np.ndarray, h0: np.ndarray,
              factor: float, step: np.ndarray, settings: ScheduleSettings, margin: float,
-             refine_st: RefineSettings) -> tuple[np.ndarray, np.ndarray, str]:
+             refine_st: RefineSettings, workers: Workers | None = None
+             ) -> tuple[np.ndarray, np.ndarray, str]:
     """Knot times (K,) s and knots (K, N, 2) deg of the clear refined grid q, the
     schedule's intervals h0 (K-1,) s the shortest allowed: where its joint steps
     were allowed ``factor`` times the grid's full-speed ``step`` (N, 2) deg and
-    that is more than 1, the fast positioners slowed (:func:`planner.refine.slow_down`); then knots
+    that is more than 1, the fast positioners slowed (:func:`planner.speedup.slow_down`); then knots
     that break the acceleration limits at the grid's spacing smoothed
-    (:func:`planner.refine.smooth`); each kept if it retimes shorter. Also the
+    (:func:`planner.speedup.smooth`, ``workers`` as there); each kept if it retimes
+    shorter. Also the
     detail of what was done."""
     times = knot_times(pos, q, margin, h0=h0)
     detail = ""
     if factor > 1.0:    # faster than the grid: slow down where clearance allows
-        slow, slowed, qps = slow_down(pos, graph, q, step, refine_st)
+        slow, slowed, qps = slow_down(pos, graph, q, step, refine_st, workers=workers)
         slow_times = knot_times(pos, slow, margin, h0=h0)
         detail += (f"; {slowed} positioners slowed towards the grid's speed ({qps} QPs, "
                    f"{times[-1]:.2f} -> {slow_times[-1]:.2f} s)")
@@ -675,7 +677,7 @@ def _retimed(pos: Positioners, graph: NeighbourGraph, q: np.ndarray, h0: np.ndar
     # Where the refined knots break the acceleration limits at the grid's spacing,
     # retiming stretches the intervals around them for everyone: smooth them first.
     accel = pos.amax * settings.limit_margin * settings.dt_s ** 2
-    smoothed, rough, qps = smooth(pos, graph, q, accel, step, refine_st)
+    smoothed, rough, qps = smooth(pos, graph, q, accel, step, refine_st, workers=workers)
     if rough:
         smooth_times = knot_times(pos, smoothed, margin, h0=h0)
         detail += (f"; {rough} positioners smoothed to the acceleration limits ({qps} QPs, "

@@ -9,9 +9,11 @@ from planner import check, load_scenario
 from planner.export import table_from_grid
 from planner.neighbours import neighbour_graph
 from planner.plan import PlanStatus, plan, resolve_goals
-from planner.refine import (SECOND, STEP, _difference_rows, _excess, _groups, clearances, knot_times, refine, refine_windows,
-                            slow_down, smooth)
+from planner.refine import (SECOND, STEP, _difference_rows, _groups, clearances, knot_times, refine,
+                            refine_windows)
+from planner.speedup import _excess, slow_down, smooth
 from planner.verify import verify
+from planner.workers import Workers
 
 from conftest import SCENARIOS
 
@@ -104,7 +106,6 @@ def test_refine_windows_fixes_a_collision_and_leaves_the_rest_alone():
 def test_refine_windows_in_worker_processes_match_one_after_another():
     """Two swaps, one early and one late in the grid: the two windows refined by
     two worker processes give what refining them one after another gives."""
-    from planner.workers import Workers
     s = load_scenario(SCENARIOS / "swap-2.json")
     g = neighbour_graph(s.positioners)
     goal, _ = resolve_goals(s, check(s, g), g)
@@ -219,3 +220,32 @@ def test_a_window_problem_holds_the_positioners_in_collision_and_three_hops():
     seeds = np.isin(g.pairs[cut.pair_index], crossed).any(axis=1)
     assert np.isfinite(cut.clear[:, seeds]).all() and np.isinf(cut.clear[:, ~seeds]).all()
     assert np.array_equal(cut.measured(cut.clear), clear[2:7, cut.pair_index])
+
+
+def test_slow_down_and_smooth_give_the_same_plan_in_workers():
+    """Two positioners far apart are two groups: each is refined on its own cut of
+    the field, and the workers give what one process gives (not run there when
+    there is one group)."""
+    s = load_scenario(SCENARIOS / "sdss5-0500.json")
+    pos = s.positioners
+    g = neighbour_graph(pos)
+    rows = np.array([0, int(np.argmax(np.linalg.norm(pos.base - pos.base[0], axis=1)))])
+    k = np.linspace(0, 1, 40)[:, None]
+    q = np.repeat(s.start[None], len(k), axis=0)
+    # One fast at the finish, the other at the start.
+    q[:, rows[0]] += k ** 2 * [60.0, -40.0]
+    q[:, rows[1]] += (1 - (1 - k) ** 2) * [90.0, -60.0]
+    accel = np.full((pos.n, 2), 360.0)
+    accel[rows] = 0.5 * np.abs(np.diff(q[:, rows], n=2, axis=0)).max(axis=0)
+    step = np.full((pos.n, 2), 360.0)
+    step[rows] = 0.5 * np.abs(np.diff(q[:, rows], axis=0)).max(axis=0)
+    for fn, limits in ((smooth, (accel, step + 360.0)), (slow_down, (step,))):
+        alone, count, qps = fn(pos, g, q, *limits)
+        with Workers(2) as workers:
+            side, count2, qps2 = fn(pos, g, q, *limits, workers=workers)
+            assert workers.executor is not None, "no worker process ran"
+        assert count == count2 == 2 and qps == qps2 >= 2
+        np.testing.assert_array_equal(alone, side)
+        others = np.setdiff1d(np.arange(pos.n), rows)
+        np.testing.assert_array_equal(side[:, others], q[:, others])
+        assert not np.array_equal(side[:, rows], q[:, rows])

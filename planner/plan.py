@@ -531,9 +531,11 @@ def _scheduled(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarray,
     get longer (one common time per knot keeps the coordination). On fields of
     TAIL_FIELD_MIN positioners or more, those the refinement leaves in
     collision rest on their starts and are brought home by a tail
-    (:func:`_tail`) instead of failing the strategy."""
-    return _scheduled_once(scenario, graph, goal, st, st.schedule, cache,
-                           scenario.n >= TAIL_FIELD_MIN)
+    (:func:`_tail`) instead of failing the strategy, after the window tries of
+    TAIL_WINDOW_TRIES."""
+    tail = scenario.n >= TAIL_FIELD_MIN
+    return _scheduled_once(scenario, graph, goal, st, st.schedule, cache, tail,
+                           TAIL_WINDOW_TRIES if tail else WINDOW_TRIES)
 
 
 def _scheduled_slack(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarray,
@@ -556,9 +558,10 @@ TAIL_FIELD_MIN = 5000
 
 def _scheduled_once(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarray,
                     st: PlanSettings, settings: ScheduleSettings, cache: dict,
-                    tail: bool) -> tuple[CommandTable | None, str]:
-    """A schedule, refined and retimed; with ``tail``, positioners the refinement
-    leaves in collision rest on their starts and get a tail (:func:`_tail`)."""
+                    tail: bool, tries: tuple | None = None) -> tuple[CommandTable | None, str]:
+    """A schedule, refined and retimed (``tries``: the window tries, default
+    WINDOW_TRIES); with ``tail``, positioners the refinement leaves in collision
+    rest on their starts and get a tail (:func:`_tail`)."""
     # Go on from the first try's schedule when these deadlines extend its own and it
     # stopped at its last one.
     first = st.schedule.stretch
@@ -567,7 +570,7 @@ def _scheduled_once(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarray,
               and settings.stretch[:len(first)] == first else None)
     grid, detail, result, resting = _schedule_grid(
         scenario, graph, scenario.start, goal, st, settings, cache["lower_bound_s"], resume,
-        rest=scenario.start if tail else None)
+        rest=scenario.start if tail else None, tries=tries)
     cache["schedule"] = result
     if grid is None:
         return None, detail
@@ -580,13 +583,14 @@ def _scheduled_once(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarray,
 def _schedule_grid(scenario: Scenario, graph: NeighbourGraph, start: np.ndarray,
                    goal: np.ndarray, st: PlanSettings, settings: ScheduleSettings,
                    bound_s: float, resume: ScheduleResult | None = None,
-                   rest: np.ndarray | None = None
+                   rest: np.ndarray | None = None, tries: tuple | None = None
                    ) -> tuple[tuple[np.ndarray, np.ndarray] | None, str, ScheduleResult,
                               np.ndarray]:
     """The schedule from ``start`` to ``goal`` (N, 2) deg as knot times (K,) s and
     angles (K, N, 2) deg, its conflicts refined in windows and the knots retimed
     where a limit broke; its detail; the schedule itself (``resume``: see
-    :func:`planner.schedule.schedule`); the rows left resting. Where refinement
+    :func:`planner.schedule.schedule`); the rows left resting. ``tries``: the
+    window tries (default WINDOW_TRIES). Where refinement
     leaves collisions: None, or with ``rest`` (N, 2) deg, the try that left the
     fewest positioners in collision with those resting on ``rest`` throughout
     (and any that then collide with them, in turn)."""
@@ -603,26 +607,29 @@ def _schedule_grid(scenario: Scenario, graph: NeighbourGraph, start: np.ndarray,
     step = pos.vmax * settings.limit_margin * settings.dt_s
     refine_st = RefineSettings(margin_mm=settings.margin_mm, eps=WINDOW_EPS)
     last = r.q
-    tries = []
+    tried = []
     resting = none
     with Workers(settings.workers) as workers:
-        for attempt, (factor, source) in enumerate(WINDOW_TRIES):
+        for attempt, (factor, source) in enumerate(tries or WINDOW_TRIES):
             res = refine_windows(pos, graph, r.q if source == "schedule" else last, refine_st,
                                  pad=WINDOW_PAD, step_max=factor * step, workers=workers,
                                  hasty=attempt == 0)
             last = res.q
+            crossed = len(_crossed(graph, res.clearance))
             detail += (f"; windows refined at {factor:g}x the grid's speed from the "
                        f"{source} ({res.iterations} QPs on groups {list(res.groups)[:10]}, "
-                       f"min clearance {res.min_clearance_mm:.3f} mm)")
+                       f"min clearance {res.min_clearance_mm:.3f} mm"
+                       + (f", {crossed} positioners in collision" if crossed else "")
+                       + f", {res.wall_time_s:.0f} s)")
             final = res.q
             if res.min_clearance_mm >= 0:
                 break
             if rest is not None:
-                tries.append((len(_crossed(graph, res.clearance)), attempt, factor, res.q))
+                tried.append((crossed, attempt, factor, res.q))
         else:
             if rest is None:
                 return None, detail, r, none
-            _, _, factor, final = min(tries, key=lambda t: t[:2])
+            _, _, factor, final = min(tried, key=lambda t: t[:2])
             final, resting = _resting(pos, graph, final, rest)
             detail += (f"; {len(resting)} positioners left resting (the {factor:g}x try's "
                        f"knots): {pos.ids[resting][:20].tolist()}")
@@ -847,6 +854,12 @@ WINDOW_PAD = 40
 #: tiled sdss5 10,000 schedule a hasty 2x try from the last one left a pair
 #: crossed after 26 s, where a patient one got clear in 14 s.
 WINDOW_TRIES = ((1.0, "schedule"), (2.0, "last try"), (2.0, "schedule"))
+#: The window tries of ``scheduled`` on fields of TAIL_FIELD_MIN positioners or
+#: more, where what they leave in collision rests and gets a tail: not the third,
+#: which refines every window of the field again from the schedule (nextgen
+#: 26,000: the three tries left 1.1, 0.9 and 1.0 mm of overlap after 4,187, 791
+#: and 3,464 QPs, and 21 positioners rested).
+TAIL_WINDOW_TRIES = WINDOW_TRIES[:2]
 #: OSQP tolerance of the window refinement (1e-4 took 3-5x longer for the same
 #: clearance; the clearances are measured again after every QP).
 WINDOW_EPS = 1e-3

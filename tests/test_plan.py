@@ -220,7 +220,10 @@ def test_on_large_fields_scheduled_rests_what_refinement_leaves_and_adds_a_tail(
                              0, graph.pairs)
     monkeypatch.setattr(module, "schedule_tiled", lambda *a, **kw: crossed)
 
+    tries = []
+
     def stuck(pos, graph, q, *a, **kw):     # a refinement that gets nothing clear
+        tries.append(kw["step_max"])
         clear = clearances(pos, q, graph.pairs)
         return RefineResult(q, False, (2,), 1, float(clear.min()), 0.0, clear)
     monkeypatch.setattr(module, "refine_windows", stuck)
@@ -229,10 +232,14 @@ def test_on_large_fields_scheduled_rests_what_refinement_leaves_and_adds_a_tail(
     assert r.status is PlanStatus.COMPLETE, [a.detail for a in r.attempts]
     detail = r.attempts[-1].detail
     assert "2 positioners left resting" in detail and "tail for 2 positioners" in detail
+    assert "2 positioners in collision" in detail
     assert verify(s, r.table).ok
+    assert len(tries) == len(module.TAIL_WINDOW_TRIES) == 2     # not the third
     # Below TAIL_FIELD_MIN the strategy fails instead (others come after it) ...
     monkeypatch.setattr(module, "TAIL_FIELD_MIN", 3)
+    tries.clear()
     assert plan(s, PlanSettings(strategies=("scheduled",))).status is PlanStatus.NO_PLAN
+    assert len(tries) == len(module.WINDOW_TRIES) == 3
     # ... and scheduled-slack rests and adds the tail above whole_field_max.
     r = plan(s, PlanSettings(strategies=("scheduled-slack",), whole_field_max=1))
     assert r.status is PlanStatus.COMPLETE and "tail for 2 positioners" in r.attempts[-1].detail

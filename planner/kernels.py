@@ -1,6 +1,7 @@
 """Compiled (numba) kernels for the hot loops of the searches: exact distances
 between the 2-D segments of beta arms, and the "closer than a limit at some
-sample" test of candidate motions against their neighbours.
+sample" test of candidate motions against their neighbours; and the formatting
+of command-table rows (:func:`format_rows`, what ``printf`` would write).
 
 Each kernel does in one pass, without temporaries, what the numpy expressions
 of :mod:`planner.geometry` do with a dozen; the first call compiles (about a
@@ -112,3 +113,88 @@ def blocked_poses(elbow: np.ndarray, tip: np.ndarray, k: np.ndarray, obs_elbow: 
                 out[s] = True
                 break
     return out
+
+
+#: Veltkamp's splitting factor for doubles (2^27 + 1).
+_SPLIT = 134217729.0
+
+
+@numba.njit(cache=True, inline="always")
+def _two_product(a: float, b: float) -> tuple[float, float]:
+    """p, e with p = fl(a b) and p + e = a b exactly (Dekker)."""
+    p = a * b
+    c = _SPLIT * a
+    ah = c - (c - a)
+    al = a - ah
+    c = _SPLIT * b
+    bh = c - (c - b)
+    bl = b - bh
+    return p, ((ah * bh - p) + ah * bl + al * bh) + al * bl
+
+
+@numba.njit(cache=True)
+def _write_int(out: np.ndarray, at: int, k: int, width: int) -> int:
+    """Digits of k >= 0 at out[at:], at least ``width`` of them (zero-padded)."""
+    n = 0
+    tmp = k
+    while True:
+        n += 1
+        tmp //= 10
+        if tmp == 0:
+            break
+    n = max(n, width)
+    for i in range(n - 1, -1, -1):
+        out[at + i] = 48 + k % 10
+        k //= 10
+    return at + n
+
+
+@numba.njit(cache=True)
+def _write_fixed(out: np.ndarray, at: int, x: float, decimals: int, scale: float,
+                 unit: int) -> int:
+    """x with ``decimals`` decimals, rounded to nearest (ties to even) on its
+    exact value, as C's ``%.<decimals>f`` (a sign on negative values and -0)."""
+    if x < 0.0 or (x == 0.0 and math.copysign(1.0, x) < 0.0):
+        out[at] = 45
+        at += 1
+    p, e = _two_product(abs(x), scale)      # |x| 10^decimals = p + e exactly
+    k = np.rint(p)
+    r = (p - k) + e                         # the rest, exact (p - k is)
+    whole = int(k)                          # (integers: above 2^53 doubles skip some)
+    while r > 0.5:
+        whole += 1
+        r -= 1.0
+    while r < -0.5:
+        whole -= 1
+        r += 1.0
+    if abs(r) == 0.5 and whole % 2 == 1:    # a tie: to the even neighbour
+        whole += 1 if r > 0.0 else -1
+    at = _write_int(out, at, whole // unit, 1)
+    if decimals > 0:
+        out[at] = 46
+        at = _write_int(out, at + 1, whole % unit, decimals)
+    return at
+
+
+@numba.njit(cache=True)
+def format_rows(ids: np.ndarray, values: np.ndarray, decimals: int, out: np.ndarray) -> int:
+    """Rows ``id,v_0,...,v_m`` (ids (R,) int64, values (R, m) float64, each value
+    as ``%.<decimals>f``), one per line, into out (uint8, at least
+    (22 + m (20 + decimals)) R bytes for values below 1e18); returns the bytes
+    written. (|values| 10^decimals must stay below 2^63.)"""
+    scale = 10.0 ** decimals
+    unit = 10 ** decimals
+    at = 0
+    for r in range(len(ids)):
+        k = ids[r]
+        if k < 0:
+            out[at] = 45
+            at += 1
+            k = -k
+        at = _write_int(out, at, k, 1)
+        for j in range(values.shape[1]):
+            out[at] = 44
+            at = _write_fixed(out, at + 1, values[r, j], decimals, scale, unit)
+        out[at] = 10
+        at += 1
+    return at

@@ -4,7 +4,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from planner.geometry import segment_closest
-from planner.kernels import blocked_poses, closer_any
+from planner.kernels import blocked_poses, closer_any, format_rows
 
 
 def _arms(rng, n, t, centre):
@@ -51,3 +51,18 @@ def test_blocked_poses_matches_the_distances(seed):
     expect = (d < limit[None]).any(axis=1)
     assert np.array_equal(blocked_poses(elbow, tip, k, obs_e, obs_t, limit, reach * reach),
                           expect)
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.lists(st.floats(min_value=-1e9, max_value=1e9, allow_nan=False), min_size=3,
+                max_size=30),
+       st.integers(min_value=-10, max_value=10**12), st.integers(min_value=0, max_value=8))
+def test_rows_are_formatted_as_printf_would(values, first_id, decimals):
+    """Every value as C's %.<d>f (correct rounding, ties to even, -0), ids as %d."""
+    values = np.array(values[:len(values) // 3 * 3]).reshape(-1, 3)
+    values[0] = [2.0 ** -7, -0.0, -1e-12]     # an exact tie at 6 decimals, and signed zeros
+    ids = first_id + np.arange(len(values), dtype=np.int64)
+    out = np.empty(len(values) * (22 + 3 * (20 + decimals) + 20), dtype=np.uint8)
+    used = format_rows(ids, values, decimals, out)
+    fmt = f"%d,%.{decimals}f,%.{decimals}f,%.{decimals}f\n"
+    assert out[:used].tobytes().decode() == "".join(fmt % (i, *v) for i, v in zip(ids, values, strict=True))

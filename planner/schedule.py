@@ -142,14 +142,31 @@ class ScheduleSettings:
 class Profiles:
     """Every positioner's pieces (rows of :data:`PIECES`), normalised and sampled:
     s (P, N, L) path parameter in [0, 1] at t = k dt_s after the piece starts (1
-    from the last column on); steps (P, N) int grid steps after which the piece has
-    ended; duration (P, N) s exact; delta (P, N, 2) deg added to the joints."""
+    from the last column on), or None: each row sampled when first asked for
+    (:meth:`samples`, from ``limits``, the normalised velocity, acceleration and
+    jerk limits (P N,) of each piece); steps (P, N) int grid steps after which
+    the piece has ended; duration (P, N) s exact; delta (P, N, 2) deg added to
+    the joints."""
 
     dt_s: float
-    s: np.ndarray
+    s: np.ndarray | None
     steps: np.ndarray
     duration: np.ndarray
     delta: np.ndarray
+    limits: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+    sampled: dict = field(default_factory=dict, repr=False, compare=False)
+
+    def samples(self, i: int) -> np.ndarray:
+        """(P, L_i) row i's pieces sampled as in ``s`` (L_i: until each has ended)."""
+        if self.s is not None:
+            return self.s[:, i]
+        if i not in self.sampled:
+            dofs = np.arange(len(self.steps)) * self.steps.shape[1] + i
+            moving = self.duration[:, i] > 0
+            tr = _rest_to_rest(np.zeros(len(dofs)), moving.astype(float),
+                               *(lim[dofs] for lim in self.limits), Synchronization.No)
+            self.sampled[i] = _sampled(tr, self.steps[:, i], moving, self.dt_s)
+        return self.sampled[i]
 
 
 @dataclass(frozen=True)
@@ -182,8 +199,35 @@ class ScheduleResult:
 
 
 def build_profiles(pos: Positioners, start: np.ndarray, goal: np.ndarray,
-                   dt_s: float, limit_margin: float) -> Profiles:
-    """Ruckig profiles of every piece of every positioner (one Ruckig call)."""
+                   dt_s: float, limit_margin: float, sample: bool = True) -> Profiles:
+    """Ruckig profiles of every piece of every positioner (one Ruckig call);
+    unless ``sample``, each row is sampled only when a search first asks for it
+    (see :class:`Profiles`: the sampling of every row of a large field takes
+    seconds, and a search that goes on from tiles moves few of them)."""
+    delta = _piece_deltas(pos, start, goal)                    # (P, N, 2)
+    rows = len(delta)
+    dq = np.abs(delta).reshape(-1, 2)
+    moving = dq > 1e-9
+    any_moving = moving.any(axis=1)
+
+    def limit(lim: np.ndarray) -> np.ndarray:
+        per_joint = np.where(moving, np.tile(lim, (rows, 1)) * limit_margin
+                             / np.where(moving, dq, 1.0), np.inf)
+        return np.where(any_moving, per_joint.min(axis=1), 1.0)
+
+    limits = (limit(pos.vmax), limit(pos.amax), limit(pos.jmax))
+    tr = _rest_to_rest(np.zeros(len(dq)), any_moving.astype(float), *limits,
+                       Synchronization.No)
+    duration = np.where(any_moving, np.asarray(tr.independent_min_durations), 0.0)
+    steps = np.ceil(duration / dt_s - 1e-9).astype(np.int64)
+    n = pos.n
+    s = _sampled(tr, steps, any_moving, dt_s).reshape(rows, n, -1) if sample else None
+    return Profiles(dt_s, s, steps.reshape(rows, n), duration.reshape(rows, n), delta,
+                    None if sample else limits)
+
+
+def _piece_deltas(pos: Positioners, start: np.ndarray, goal: np.ndarray) -> np.ndarray:
+    """(P, N, 2) deg: what each piece of :data:`PIECES` adds to the joints."""
     fold_beta = pos.beta_range[:, 1]
     zero = np.zeros(pos.n)
 
@@ -206,32 +250,21 @@ def build_profiles(pos: Positioners, start: np.ndarray, goal: np.ndarray,
         escape = start.copy()
         escape[:, j] = away
         pieces += [escape - start, goal - escape]
-    delta = np.stack(pieces)                                   # (P, N, 2)
-    rows = len(delta)
-    dq = np.abs(delta).reshape(-1, 2)
-    moving = dq > 1e-9
-    any_moving = moving.any(axis=1)
+    return np.stack(pieces)
 
-    def limit(lim: np.ndarray) -> np.ndarray:
-        per_joint = np.where(moving, np.tile(lim, (rows, 1)) * limit_margin
-                             / np.where(moving, dq, 1.0), np.inf)
-        return np.where(any_moving, per_joint.min(axis=1), 1.0)
 
-    target = any_moving.astype(float)
-    tr = _rest_to_rest(np.zeros(len(dq)), target, limit(pos.vmax), limit(pos.amax),
-                       limit(pos.jmax), Synchronization.No)
-    duration = np.where(any_moving, np.asarray(tr.independent_min_durations), 0.0)
-    steps = np.ceil(duration / dt_s - 1e-9).astype(np.int64)
+def _sampled(tr, steps: np.ndarray, moving: np.ndarray, dt_s: float) -> np.ndarray:
+    """(D, L) the path parameters of the D DOFs of Ruckig trajectory ``tr`` (from
+    0 to 1 where ``moving``, else resting at 0) at the grid steps, until each
+    has ended after ``steps`` (D,) (then at its end)."""
     length = int(steps.max(initial=0)) + 2
-    s = np.empty((len(dq), length))                                    # (P N, L), in place
+    s = np.empty((len(steps), length))                                 # in place
     for k in range(length):
         s[:, k] = tr.at_time(k * dt_s)[0]
     np.clip(s, 0.0, 1.0, out=s)
-    np.copyto(s, target[:, None], where=np.arange(length)[None] >= steps[:, None])
-    s[~any_moving] = 0.0
-    n = pos.n
-    return Profiles(dt_s, s.reshape(rows, n, length), steps.reshape(rows, n),
-                    duration.reshape(rows, n), delta)
+    np.copyto(s, moving.astype(float)[:, None], where=np.arange(length)[None] >= steps[:, None])
+    s[~moving] = 0.0
+    return s
 
 
 def _delays(slack: int, step: int, count: int) -> np.ndarray:
@@ -290,7 +323,8 @@ def trajectories(prof: Profiles, pos: Positioners, i: int, q0: np.ndarray, m: Mo
                  t_count: int) -> np.ndarray:
     """(K, T, 2) deg: the candidate motions of row i sampled at steps 0..T-1."""
     k = np.arange(t_count)
-    length = prof.s.shape[2]
+    samples = prof.samples(i)                                           # (P, L)
+    length = samples.shape[1]
     q = np.broadcast_to(np.asarray(q0, float), (len(m.kind), t_count, 2)).copy()
     for slot in range(SLOTS):
         kind = m.kind[:, slot]
@@ -299,7 +333,7 @@ def trajectories(prof: Profiles, pos: Positioners, i: int, q0: np.ndarray, m: Mo
             continue
         kk = np.maximum(kind, 0)
         idx = k[None] - m.start[:, slot, None]                               # (K, T)
-        s = prof.s[kk[:, None], i, np.clip(idx, 0, length - 1)]
+        s = samples[kk[:, None], np.clip(idx, 0, length - 1)]
         s = np.where(idx >= 0, s, 0.0) * used[:, None]
         q += s[..., None] * prof.delta[kk, i][:, None, :]
     lo, hi = pos.joint_range[i, :, 0], pos.joint_range[i, :, 1]
@@ -418,7 +452,9 @@ def schedule(pos: Positioners, graph: NeighbourGraph, fiducials: Fiducials,
     checked against each other) from the longest deadline any part reached."""
     st_ = settings or ScheduleSettings()
     dt = st_.dt_s
-    prof = build_profiles(pos, start, goal, dt, st_.limit_margin)
+    # Only a search from scratch needs every row sampled (for the first picks).
+    prof = build_profiles(pos, start, goal, dt, st_.limit_margin,
+                          sample=resume is None and not parts)
     fld = _field(pos, graph, fiducials, start, goal, st_.margin_mm)
     first = int(prof.steps[LINE].max(initial=0))
     stretches = st_.stretch

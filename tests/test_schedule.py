@@ -60,6 +60,21 @@ def test_every_motion_ends_on_its_goal_within_limits_and_deadline(seed):
         assert np.all(np.abs(a) <= pos.amax[i] * (1 + 1e-6))
 
 
+def test_rows_sampled_when_asked_for_are_the_rows_sampled_at_once():
+    """A search that goes on from tiles samples each row's pieces only when it
+    asks for them: the same samples, to as many steps as each row needs."""
+    s, _, goal = _setup("sdss5-0500")
+    eager = build_profiles(s.positioners, s.start, goal, DT, 0.995)
+    lazy = build_profiles(s.positioners, s.start, goal, DT, 0.995, sample=False)
+    assert lazy.s is None and not lazy.sampled
+    np.testing.assert_array_equal(lazy.steps, eager.steps)
+    for i in (0, 7, s.n - 1):
+        row = lazy.samples(i)
+        np.testing.assert_array_equal(row, eager.s[:, i, :row.shape[1]])
+        assert np.all(eager.s[:, i, row.shape[1]:] == row[:, -1:])   # at the end after
+    assert sorted(lazy.sampled) == [0, 7, s.n - 1]
+
+
 def test_profiles_are_one_ruckig_time_optimal_move_per_piece():
     s, _, goal = _setup("contention-7")
     prof = build_profiles(s.positioners, s.start, goal, DT, 1.0)

@@ -35,11 +35,11 @@ def cluster():
         yield c
 
 
-def _moons(folder: Path, seeds=MOONS_SEEDS) -> list[Path]:
+def _moons(folder: Path, seeds=MOONS_SEEDS, n: int = 30) -> list[Path]:
     paths = []
     for seed in seeds:
-        path = folder / f"moons30-s{seed}.json"
-        write_scenario(generate(GenerateSettings("moons", 30, seed=seed)), path)
+        path = folder / f"moons{n}-s{seed}.json"
+        write_scenario(generate(GenerateSettings("moons", n, seed=seed)), path)
         paths.append(path)
     return paths
 
@@ -119,7 +119,9 @@ def test_a_lost_worker_loses_no_finished_field(cluster, tmp_path):
 
 
 def test_interrupted_batch_resumes_without_redoing_fields(tmp_path):
-    paths = _moons(tmp_path)
+    # Fields of 80 (about 1 s each): of 30 (0.2 s) the batch could finish them all
+    # before the interrupt arrives.
+    paths = _moons(tmp_path, n=80)
     out = tmp_path / "out"
     cmd = [sys.executable, "-m", "planner.cli", "batch", *map(str, paths), "--out", str(out),
            "--workers", "1", "-q"]

@@ -127,7 +127,8 @@ def test_interrupted_batch_resumes_without_redoing_fields(tmp_path):
            "--workers", "1", "-q"]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     deadline = time.monotonic() + 90
-    while not (out / field_name(paths[0]) / "report.json").exists():
+    # Interrupt once the first field (in whatever order they run) is written.
+    while not any((out / field_name(p) / "report.json").exists() for p in paths):
         assert proc.poll() is None and time.monotonic() < deadline
         time.sleep(0.05)
     proc.send_signal(signal.SIGINT)

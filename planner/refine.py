@@ -13,10 +13,10 @@ solved again around each new iterate until the true clearances (checked at knots
 and midpoints) hold. Time comes afterwards from one common time per knot for the
 whole field (:func:`knot_times`), which keeps the configuration path, so what was
 collision-free as a path stays collision-free in time. :func:`refine_windows`
-refines only time windows around a trajectory's collisions; :func:`slow_down`
-and :func:`smooth` then take back what the retiming would otherwise stretch
-(joint steps beyond the grid's, second differences beyond the acceleration
-limits), by SCP on the positioners concerned.
+refines only time windows around a trajectory's collisions; :mod:`planner.speedup`
+then takes back what the retiming would otherwise stretch (joint steps beyond
+the grid's, second differences beyond the acceleration limits), by SCP with the
+same QP on the positioners concerned.
 """
 from __future__ import annotations
 

@@ -122,6 +122,9 @@ def test_interrupted_batch_resumes_without_redoing_fields(tmp_path):
     # Fields of 80 (about 1 s each): of 30 (0.2 s) the batch could finish them all
     # before the interrupt arrives.
     paths = _moons(tmp_path, n=80)
+    # Compile (and cache) the kernels first: on a clean checkout the batch's first
+    # field would compile them, and the others then finish before the interrupt.
+    assert main(["plan", str(paths[0]), "--out", str(tmp_path / "warm"), "-q"]) == 0
     out = tmp_path / "out"
     cmd = [sys.executable, "-m", "planner.cli", "batch", *map(str, paths), "--out", str(out),
            "--workers", "1", "-q"]

@@ -62,33 +62,47 @@ def slow_down(pos: Positioners, graph: NeighbourGraph, q: np.ndarray, step_max: 
     qps = 0
     for _ in range(SLOW_PASSES):
         ratio = (np.abs(np.diff(q, axis=0)) / step_max[None]).max(axis=2)    # (K-1, N)
-
-        def floor(group: np.ndarray, ratio: np.ndarray = ratio) -> tuple:
-            others = np.ones(pos.n, dtype=bool)
-            others[group] = False
-            return (np.maximum(ratio[:, others].max(axis=1, initial=0.0), 1.0), st,
-                    iterations)
-        q, outs = _run_groups(_slow_group, pos, graph, q, groups, workers, (step_max,), floor)
+        q, outs = _run_groups(_slow_group, pos, graph, q, groups, workers, (step_max,),
+                              [(floor, st, iterations) for floor in _floors(ratio, groups)])
         qps += sum(its for its, _ in outs)
         if not any(better for _, better in outs):
             break
     return q, int(fast.sum()), qps
 
 
+def _floors(ratio: np.ndarray, groups: list[np.ndarray]) -> list[np.ndarray]:
+    """Each group's floor (K-1,): per interval the largest ``ratio`` (K-1, N) of
+    the rows outside it, at least 1. From each interval's largest few ratios (one
+    more than the largest group has rows), found once for every group."""
+    m = min(ratio.shape[1], max(len(g) for g in groups) + 1)
+    top = np.argpartition(-ratio, m - 1, axis=1)[:, :m]                 # (K-1, m) rows
+    order = np.argsort(-np.take_along_axis(ratio, top, axis=1), axis=1, kind="stable")
+    top = np.take_along_axis(top, order, axis=1)                        # largest first
+    values = np.take_along_axis(ratio, top, axis=1)
+    floors = []
+    for group in groups:
+        outside = ~np.isin(top, group)
+        first = np.argmax(outside, axis=1)          # the largest ratio outside the group
+        best = np.where(outside.any(axis=1), values[np.arange(len(top)), first], 0.0)
+        floors.append(np.maximum(best, 1.0))
+    return floors
+
+
 def _run_groups(job, pos: Positioners, graph: NeighbourGraph, q: np.ndarray,
                 groups: list[np.ndarray], workers: Workers | None, limits: tuple,
-                extra) -> tuple[np.ndarray, list]:
-    """``job(pos, graph, q, group, *limits, *extra(group))`` for each group on its
+                extras: list[tuple]) -> tuple[np.ndarray, list]:
+    """``job(pos, graph, q, group, *limits, *extra)`` for each group and its extra
+    arguments (``extras``, in the order of ``groups``) on its
     own cut of the field: the group's rows and their neighbours (the rows its
     pairs involve), with ``limits`` ((N, 2) arrays) cut to them; in the workers
     where there are several groups. Returns q (K, N, 2) with each group's rows as
     its job left them (the first of its results), and each job's other results."""
     cuts = []
-    for group in groups:
+    for group, extra in zip(groups, extras, strict=True):
         rows = graph.with_neighbours(group)
         cuts.append((pos.subset(rows), graph.subgraph(rows)[0], q[:, rows],
                      np.searchsorted(rows, group), *(np.asarray(lim)[rows] for lim in limits),
-                     *extra(group)))
+                     *extra))
     if workers is not None and workers.parallel(len(cuts)):
         outs = [f.result() for f in [workers.submit(job, *args) for args in cuts]]
     else:
@@ -245,8 +259,9 @@ def smooth(pos: Positioners, graph: NeighbourGraph, q: np.ndarray, accel_max: np
     rough = (_excess(q, accel_max) > 1e-3) & within
     if not rough.any():
         return q, 0, 0
-    q, outs = _run_groups(_smooth_group, pos, graph, q, _linked(graph, rough), workers,
-                          (accel_max, step_max), lambda group: (st, iterations))
+    groups = _linked(graph, rough)
+    q, outs = _run_groups(_smooth_group, pos, graph, q, groups, workers,
+                          (accel_max, step_max), [(st, iterations)] * len(groups))
     return q, int(rough.sum()), sum(its for its, in outs)
 
 

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from planner import check, load_scenario
 from planner.export import table_from_grid
@@ -11,7 +13,7 @@ from planner.neighbours import neighbour_graph
 from planner.plan import PlanStatus, plan, resolve_goals
 from planner.refine import (SECOND, STEP, _difference_rows, _groups, clearances, knot_times, refine,
                             refine_windows)
-from planner.speedup import _excess, slow_down, smooth
+from planner.speedup import _excess, _floors, slow_down, smooth
 from planner.verify import verify
 from planner.workers import Workers
 
@@ -249,3 +251,19 @@ def test_slow_down_and_smooth_give_the_same_plan_in_workers():
         others = np.setdiff1d(np.arange(pos.n), rows)
         np.testing.assert_array_equal(side[:, others], q[:, others])
         assert not np.array_equal(side[:, rows], q[:, rows])
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(0, 2**32 - 1))
+def test_each_groups_floor_is_the_largest_ratio_outside_it(seed):
+    """slow_down's floors, found once from each interval's largest ratios, are
+    what the rows outside each group give (ties and groups of any size)."""
+    rng = np.random.default_rng(seed)
+    n, k = int(rng.integers(1, 30)), int(rng.integers(1, 10))
+    ratio = rng.choice([0.5, 1.0, 2.0, 3.0], size=(k, n)) if seed % 2 else rng.uniform(0, 3, (k, n))
+    rows = rng.permutation(n)[:int(rng.integers(1, n + 1))]
+    groups = [np.sort(g) for g in np.array_split(rows, int(rng.integers(1, len(rows) + 1)))]
+    for group, floor in zip(groups, _floors(ratio, groups), strict=True):
+        others = np.setdiff1d(np.arange(n), group)
+        np.testing.assert_array_equal(
+            floor, np.maximum(ratio[:, others].max(axis=1, initial=0.0), 1.0))

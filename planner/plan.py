@@ -816,9 +816,12 @@ def _phase(scenario: Scenario, graph: NeighbourGraph, st: PlanSettings, start: n
     """One phase of ``staged``: the schedule grid from ``start`` to ``goal`` with the
     slack deadlines, positioners it leaves in collision resting on ``rest``; its
     detail; the rows left resting (see :func:`_schedule_grid`; runs in a worker
-    process too)."""
-    grid, detail, _, resting = _schedule_grid(scenario, graph, start, goal, st,
-                                              replace(st.schedule, stretch=RETRY_STRETCH),
+    process too). Without park-and-pass moves: on moons-batch2-1006 they left
+    more pairs at the last deadline (retract 21 and extend 16, against 23 and
+    13), 6 + 11 positioners resting against 3 + 3, and a tail that failed
+    (990 of 1,006 reached, where the plan without them is complete)."""
+    settings = replace(st.schedule, stretch=RETRY_STRETCH, park_poses=0)
+    grid, detail, _, resting = _schedule_grid(scenario, graph, start, goal, st, settings,
                                               lower_bound_s(scenario.positioners, start, goal),
                                               rest=rest)
     return grid, detail, resting

@@ -26,7 +26,8 @@ The search (:func:`schedule`), per deadline:
    neighbours as they are now (earliest arrival, else latest departure); else
    it ignores its conflict partners and they re-plan around it (they arrive
    first or leave last); else the pair and the neighbours whose motions cross
-   its start or goal poses are re-planned one after another;
+   its start or goal poses are re-planned one after another; else one of the
+   pair parks out of the way while the other passes (park and pass);
 4. if conflicts remain, pair moves (two re-picked from their families jointly)
    and cluster moves (six re-picked in turn, in a few orders).
 
@@ -43,7 +44,7 @@ from __future__ import annotations
 import copy
 import logging
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from ruckig import Synchronization
@@ -52,7 +53,8 @@ from .errors import SettingsError
 from .geometry import (fiducial_clearance, forward_kinematics, pair_clearance,
                        point_segment_distance, segment_distance)
 from .kernels import closer_any
-from .lattice import LatticeSettings, Obstacles, RestToRest, latest_path, search_path
+from .lattice import (LatticePath, LatticeSettings, Obstacles, RestToRest, lattice_values,
+                      latest_path, search_path)
 from .neighbours import NeighbourGraph
 from .scenario import Fiducials, Positioners
 from .timing import _rest_to_rest
@@ -94,6 +96,11 @@ SLOTS = 4
 PARALLEL_MIN = 8
 #: Rounds of lattice searches over the positioners still in conflict, at most.
 LATTICE_ROUNDS = 3
+#: Lattice spacing (deg) of the park poses of park-and-pass moves, and the room
+#: (mm) they keep beyond the clearance needed.
+PARK_STEP_DEG, PARK_ROOM_MM = 30.0, 0.5
+#: Where a search's obstacles stand while they do not count (mm).
+FAR_MM = 1e6
 #: Cost of a fiducial conflict, in conflicting neighbours (a fiducial cannot move).
 FIDUCIAL_WEIGHT = 100.0
 
@@ -108,7 +115,8 @@ class ScheduleSettings:
     seed; limit_margin: fraction of the motor limits used; lattice: settings of
     the lattice search for positioners the families leave in conflict; workers:
     processes that run lattice searches of positioners that are not neighbours
-    at once (1: none started)."""
+    at once (1: none started); park_poses: park poses a park-and-pass move
+    tries per pair and order (0: no such moves)."""
 
     dt_s: float = 0.1
     margin_mm: float = 0.1
@@ -121,6 +129,7 @@ class ScheduleSettings:
     limit_margin: float = 0.995
     lattice: LatticeSettings = field(default_factory=LatticeSettings)
     workers: int = 2
+    park_poses: int = 3
 
     def __post_init__(self) -> None:
         for name in ("dt_s", "delay_step_s", "limit_margin"):
@@ -131,6 +140,8 @@ class ScheduleSettings:
         if not self.stretch or any(s < 1.0 for s in self.stretch) or \
                 list(self.stretch) != sorted(self.stretch):
             raise SettingsError("stretch", self.stretch, "must be increasing factors >= 1")
+        if self.park_poses < 0:
+            raise SettingsError("park_poses", self.park_poses, "must be >= 0")
         if self.workers < 1:
             raise SettingsError("workers", self.workers, "must be >= 1")
         if self.max_delays < 1 or self.sweeps < 1:
@@ -541,7 +552,8 @@ def _lattice_moves(fld: _Field, state: _State, start: np.ndarray, goal: np.ndarr
     or goal poses (up to CLUSTER_SIZE) re-planned one after another (those not
     yet re-planned count as resting on their starts), in two orders (longest
     move first, and the reverse), and in time's mirror image
-    (latest departures; those not yet re-planned rest on their goals). A move is
+    (latest departures; those not yet re-planned rest on their goals); then,
+    for pairs still in conflict, park-and-pass moves (either row parks). A move is
     kept only if every search in it succeeds. Repeated while conflicts go away.
     With a pool, positioners alone that are not neighbours are searched at once
     first. ``profiles``: each row's rest-to-rest pieces, kept between searches
@@ -550,26 +562,82 @@ def _lattice_moves(fld: _Field, state: _State, start: np.ndarray, goal: np.ndarr
     failed: set = set()     # searches that found nothing, by what they saw
     none = np.zeros(0, dtype=np.int64)
 
-    def search(i: int, skip: np.ndarray = none, resting: np.ndarray = none,
-               latest: bool = False) -> bool:
-        """Row i's lattice path, ignoring rows ``skip``; rows ``resting`` count as
-        resting throughout on their starts (on their goals if ``latest``);
-        ``latest``: the path that leaves last (else the one that arrives first)."""
-        key = _search_key(fld, state, i, skip, resting, latest)
+    def find(i: int, skip: np.ndarray = none, resting: np.ndarray = none,
+             latest: bool = False, origin: np.ndarray | None = None,
+             target: np.ndarray | None = None, after: int = 0):
+        """Row i's lattice path (or None), ignoring rows ``skip``; rows ``resting``
+        count as resting throughout on their starts (on their goals if
+        ``latest``); ``latest``: the path that leaves last (else the one that
+        arrives first); from ``origin`` to ``target`` (default its start and
+        goal), leaving ``origin`` no earlier than step ``after`` and clear of the
+        neighbours from then on only."""
+        origin = start[i] if origin is None else origin
+        target = goal[i] if target is None else target
+        key = _search_key(fld, state, i, skip, resting, latest) + (
+            tuple(origin), tuple(target), after)
         if key in failed:
-            return False
+            return None
         searches[0] += 1
         obs = _obstacles(fld, state, i, skip, resting, goal if latest else start)
         if i not in profiles:
             profiles[i] = RestToRest(fld.pos, i, settings.dt_s, settings.limit_margin)
-        path = (latest_path if latest else search_path)(
-            fld.pos, i, start[i], goal[i], obs, settings.dt_s, deadline, len(state.q),
-            settings.lattice, settings.limit_margin, profiles=profiles[i])
+        if latest:
+            path = latest_path(fld.pos, i, origin, target, obs, settings.dt_s, deadline,
+                               len(state.q), settings.lattice, settings.limit_margin,
+                               profiles=profiles[i])
+        else:
+            path = search_path(fld.pos, i, origin, target, _from_step(obs, after),
+                               settings.dt_s, deadline, len(state.q), settings.lattice,
+                               settings.limit_margin, earliest_move=after,
+                               profiles=profiles[i])
         if path is None:
             failed.add(key)
-            return False
-        take(i, path)
-        return True
+        return path
+
+    def search(i: int, skip: np.ndarray = none, resting: np.ndarray = none,
+               latest: bool = False) -> bool:
+        """:func:`find`'s path for row i, taken if there is one."""
+        path = find(i, skip, resting, latest)
+        if path is not None:
+            take(i, path)
+        return path is not None
+
+    def park_and_pass(first: int, second: int) -> bool:
+        """Row ``second`` moves to a park pose (:func:`_park_poses`, nearest
+        first, ``park_poses`` of them) while ``first`` rests on its start; ``first`` then moves clear of
+        everyone (``second`` parked); and ``second`` goes on from its park pose
+        to its goal once it has arrived there, clear of ``first``'s new motion.
+        It makes the swaps and the sweeps (``first``'s move sweeps over
+        ``second``'s start or goal) that a path of one row at a time cannot,
+        since each waits for the other. Skipped when ``first`` finds no path
+        even ignoring ``second``, or was tried with the pair's neighbours as
+        they are."""
+        key = ("park", first, second, hash(state.q[:, _around(fld, first, second)].tobytes()))
+        if not settings.park_poses or key in failed \
+                or find(first, skip=np.array([second])) is None:
+            return False    # tried as things are, or no path even through row second
+        for park in _park_poses(fld, second, start, goal, settings.park_poses):
+            to_park = find(second, resting=np.array([first]), target=park)
+            if to_park is None:
+                continue
+            take(second, to_park)
+            passing = find(first)
+            if passing is None:
+                continue
+            take(first, passing)
+            moving = np.flatnonzero((to_park.q != park[None]).any(axis=1))
+            parked = int(moving[-1]) + 1 if len(moving) else 0
+            on = find(second, origin=park, after=parked)
+            if on is None:
+                continue
+            q = np.concatenate([to_park.q[:parked], on.q[parked:]])
+            take(second, LatticePath(q, to_park.start_s, on.end_s,
+                                     to_park.pieces + on.pieces, 0))
+            log.debug("park and pass: row %d parks at %s while row %d passes", second,
+                      np.round(park, 1).tolist(), first)
+            return True
+        failed.add(key)
+        return False
 
     def take(i: int, path) -> None:
         nb, pid = fld.neighbours(i)
@@ -648,9 +716,65 @@ def _lattice_moves(fld: _Field, state: _State, start: np.ndarray, goal: np.ndarr
                         search(int(j), resting=order[k + 1:], latest=late)
                         for k, j in enumerate(order))):
                     break
+        for a, b in fld.pairs[state.conflict]:
+            if state.conflict[_pair_index(fld, int(a), int(b))]:
+                for first, second in ((int(a), int(b)), (int(b), int(a))):
+                    if attempt(np.array([a, b]), lambda f=first, s=second: [
+                            park_and_pass(f, s)]):
+                        break
         if int(state.count.sum()) in (0, before):
             break
     return searches[0]
+
+
+def _around(fld: _Field, a: int, b: int) -> np.ndarray:
+    """The neighbours of rows a and b, but a and b."""
+    return np.setdiff1d(np.union1d(fld.neighbours(a)[0], fld.neighbours(b)[0]), [a, b])
+
+
+def _from_step(obs: Obstacles, k: int) -> Obstacles:
+    """``obs`` with the neighbours' arms out of reach before grid step k."""
+    if k <= 0:
+        return obs
+    elbow, tip = obs.elbow.copy(), obs.tip.copy()
+    elbow[:k], tip[:k] = FAR_MM, FAR_MM
+    return replace(obs, elbow=elbow, tip=tip)
+
+
+def _swaps(fld: _Field, a: int, b: int, start: np.ndarray, goal: np.ndarray
+           ) -> list[tuple[int, int]]:
+    """The orders (first, second) of rows a, b where ``first``'s goal pose leaves
+    ``second``'s start pose less than their clearance: ``second`` must leave
+    before ``first`` arrives."""
+    pos = fld.pos
+    rows = np.array([a, b, b, a])
+    q = np.stack([goal[a], start[b], goal[b], start[a]])
+    elbow, tip = forward_kinematics(pos.subset(rows), q)
+    d = segment_distance(elbow[0::2], tip[0::2], elbow[1::2], tip[1::2])
+    limit = fld.need[_pair_index(fld, a, b)] + pos.buffer[a] + pos.buffer[b]
+    return [order for order, close in zip(((a, b), (b, a)), d < limit, strict=True) if close]
+
+
+def _park_poses(fld: _Field, i: int, start: np.ndarray, goal: np.ndarray, count: int
+                ) -> list[np.ndarray]:
+    """Up to ``count`` lattice poses (2,) deg of row i where its arm keeps
+    PARK_ROOM_MM more than the clearance needed from every neighbour's arm at
+    its start and at its goal, the quickest to reach from row i's start first."""
+    pos = fld.pos
+    lo, hi = pos.joint_range[i, :, 0], pos.joint_range[i, :, 1]
+    axes = [lattice_values(lo[j], hi[j], PARK_STEP_DEG, ()) for j in range(2)]
+    poses = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 2)
+    elbow, tip = forward_kinematics(pos.subset(np.full(len(poses), i)), poses)
+    nb, pid = fld.neighbours(i)
+    limit = fld.need[pid] + pos.buffer[i] + pos.buffer[nb] + PARK_ROOM_MM
+    clear = np.ones(len(poses), dtype=bool)
+    for q in (start, goal):
+        e, t = forward_kinematics(pos.subset(nb), q[nb])
+        d = segment_distance(elbow[:, None], tip[:, None], e[None], t[None])   # (S, m)
+        clear &= (d >= limit[None]).all(axis=1)
+    poses = poses[clear]
+    time = (np.abs(poses - start[i]) / pos.vmax[i]).max(axis=1)
+    return list(poses[np.argsort(time, kind="stable")][:count])
 
 
 def _search_key(fld: _Field, state: _State, i: int, skip: np.ndarray, resting: np.ndarray,

@@ -11,9 +11,10 @@ from hypothesis import strategies as st
 
 from planner import check, load_scenario
 from planner.export import table_from_grid
+from planner.geometry import forward_kinematics, segment_distance
 from planner.generate import GenerateSettings, generate
 from planner.neighbours import neighbour_graph
-from planner.plan import PlanStatus, plan, resolve_goals
+from planner.plan import PlanStatus, plan, resolve_goals, schedule_dt
 from planner.schedule import (FAMILIES, LINE, ScheduleSettings, build_profiles, motions,
                               schedule, trajectories)
 from planner.timing import lower_bound_s
@@ -160,3 +161,46 @@ def test_a_resumed_schedule_equals_one_run_from_the_start():
     assert resumed.converged and resumed.stretch == whole.stretch
     np.testing.assert_array_equal(resumed.q, whole.q)
     assert resumed.iterations == whole.iterations
+
+
+def test_a_park_and_pass_clears_a_pair_single_searches_leave():
+    """nextgen 40 seed 31: without park-and-pass moves a pair stays in conflict at
+    every deadline; with them one row parks while the other passes, the search
+    converges and the plan verifies (the row's two searched legs join into one
+    motion that keeps the limits and the clearances)."""
+    s = generate(GenerateSettings(preset="nextgen", n=40, seed=31))
+    g = neighbour_graph(s.positioners, s.fiducials)
+    goal, _ = resolve_goals(s, check(s, g), g)
+    bound = lower_bound_s(s.positioners, s.start, goal)
+    parked, unparked = (schedule(s.positioners, g, s.fiducials, s.start, goal, bound,
+                                 ScheduleSettings(dt_s=schedule_dt(s.positioners, DT),
+                                                  workers=1, park_poses=k))
+                        for k in (3, 0))
+    assert not unparked.converged and len(unparked.conflicts)
+    assert parked.converged
+    result = verify(s, table_from_grid(s.positioners.ids, parked.times, parked.q))
+    assert result.ok, result.violations[:3]
+
+
+def test_park_poses_keep_clear_of_the_neighbours_ends():
+    """Every park pose offered to a row keeps more than the clearance needed from
+    each neighbour's start and goal poses (so parking there is never the conflict)."""
+    mod = sys.modules["planner.schedule"]
+    s = generate(GenerateSettings(preset="nextgen", n=40, seed=31))
+    pos = s.positioners
+    g = neighbour_graph(pos, s.fiducials)
+    goal, _ = resolve_goals(s, check(s, g), g)
+    fld = mod._field(pos, g, s.fiducials, s.start, goal, 0.1)
+    offered = 0
+    for b in np.unique(g.pairs[:20, 1]):
+        poses = mod._park_poses(fld, int(b), s.start, goal, 3)
+        assert len(poses) <= 3
+        offered += len(poses)
+        nb, pid = fld.neighbours(int(b))
+        limit = fld.need[pid] + pos.buffer[b] + pos.buffer[nb]
+        for park in poses:
+            e, t = forward_kinematics(pos.subset(np.array([b])), park[None])
+            for q in (s.start, goal):
+                en, tn = forward_kinematics(pos.subset(nb), q[nb])
+                assert (segment_distance(e, t, en, tn) >= limit).all()
+    assert offered

@@ -140,9 +140,12 @@ def _plot(rows: list[dict], path: Path) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--presets", nargs="*", default=["sdss5", "moons"])
+    ap.add_argument("--presets", nargs="*", default=None,
+                    help="presets run at --sizes (default: sdss5 moons)")
     ap.add_argument("--sizes", nargs="*", type=int, default=[250, 500, 1000, 2500, 5000, 10000])
-    ap.add_argument("--nextgen-sizes", nargs="*", type=int, default=[26000])
+    ap.add_argument("--nextgen-sizes", nargs="*", type=int, default=None,
+                    help="sizes of the nextgen fields (default: 26000 when --presets is "
+                         "not given, none when it is)")
     ap.add_argument("--seeds", nargs="*", type=int, default=[1])
     ap.add_argument("--timeout", type=float, default=1800.0, help="per field, s")
     ap.add_argument("--max-size", nargs="*", default=[], metavar="PRESET=N",
@@ -153,9 +156,12 @@ def main(argv: list[str] | None = None) -> int:
         cap = {p: int(n) for p, n in (item.split("=") for item in args.max_size)}
     except ValueError:
         ap.error(f"--max-size takes PRESET=N, got {args.max_size}")
-    jobs = [(p, n, s) for p in args.presets for n in args.sizes for s in args.seeds
+    presets = ["sdss5", "moons"] if args.presets is None else args.presets
+    nextgen = args.nextgen_sizes if args.nextgen_sizes is not None else (
+        [26000] if args.presets is None else [])
+    jobs = [(p, n, s) for p in presets for n in args.sizes for s in args.seeds
             if n <= cap.get(p, n)]
-    jobs += [("nextgen", n, s) for n in args.nextgen_sizes for s in args.seeds]
+    jobs += [("nextgen", n, s) for n in nextgen for s in args.seeds]
     rows: list[dict] = []
     with tempfile.TemporaryDirectory(prefix="bench-scale-") as work:
         for preset, n, seed in jobs:

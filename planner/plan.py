@@ -19,6 +19,9 @@ Stages (each timed in the result):
    whose knots are then smoothed where they break the acceleration limits
    (:func:`planner.speedup.smooth`), after which only the intervals that still
    break a limit get longer;
+   ``scheduled-reseeded``, the same search started again with the next seed
+   (a restart: the search's outcome depends on its path; tried only after a
+   ``scheduled`` plan over SHORT_ENOUGH, on fields of up to RESEED_MAX);
    ``scheduled-slack``, the same with deadlines going on from 1.2 to 1.35,
    1.5, 2 and 3 times the bound (only positioners still in conflict use the
    extra time; tried after ``refined-blend``); ``staged``, retract then extend
@@ -70,8 +73,8 @@ from .workers import Workers
 
 #: Every strategy, in the order tried; the first that verifies wins (``direct``,
 #: when it verifies, is within the limit margin of the lower bound).
-STRATEGIES = ("direct", "scheduled", "refined-blend", "scheduled-slack", "staged", "refined",
-              "refined-straight")
+STRATEGIES = ("direct", "scheduled", "scheduled-reseeded", "refined-blend", "scheduled-slack",
+              "staged", "refined", "refined-straight")
 #: Whole-field SCP strategies: tried only up to ``PlanSettings.whole_field_max``
 #: positioners (minutes per try above ~100).
 WHOLE_FIELD = ("refined-blend", "refined", "refined-straight")
@@ -263,6 +266,8 @@ def plan(scenario: Scenario, settings: PlanSettings | None = None,
             continue
         if best is None and partial is not None and _large_and_unfolded(scenario, st):
             break   # the schedule from such a start leaves more (see strategy_order)
+        if name == "scheduled-reseeded" and scenario.n > RESEED_MAX:
+            continue
         if name in WHOLE_FIELD and scenario.n > st.whole_field_max:
             attempts.append(Attempt(name, False, float("nan"), f"skipped: {scenario.n} "
                                     f"positioners > whole_field_max {st.whole_field_max}", 0.0))
@@ -323,17 +328,20 @@ def _worth_more(scenario: Scenario, st: PlanSettings, table: CommandTable,
                 bound: float, made_by: str, name: str) -> bool:
     """Whether strategy ``name`` is tried after the verified ``table`` strategy
     ``made_by`` gave: where the table is over SHORT_ENOUGH times the bound, on
-    fields of at most ``whole_field_max`` positioners any strategy; on larger
-    ones below TAIL_FIELD_MIN only ``scheduled-slack`` after ``scheduled`` (it
-    goes on from that search: on sdss5-500-s1, where the window refinement
-    needed twice the grid's speed and ``scheduled`` gave 1.71x, it gave 1.25x
-    in 56 s more)."""
+    fields of at most ``whole_field_max`` positioners any strategy (but
+    ``scheduled-reseeded`` only up to RESEED_MAX); on larger ones below
+    TAIL_FIELD_MIN, after a ``scheduled`` plan, ``scheduled-reseeded`` (up to
+    RESEED_MAX) and ``scheduled-slack`` (it goes on from that search: on
+    sdss5-500-s1, where the window refinement needed twice the grid's speed
+    and ``scheduled`` gave 1.71x, it gave 1.25x in 56 s more)."""
     if table.makespan_s <= SHORT_ENOUGH * bound:
+        return False
+    if name == "scheduled-reseeded" and scenario.n > RESEED_MAX:
         return False
     if scenario.n <= st.whole_field_max:
         return True
-    return (scenario.n < TAIL_FIELD_MIN and made_by == "scheduled"
-            and name == "scheduled-slack")
+    return (scenario.n < TAIL_FIELD_MIN and made_by in ("scheduled", "scheduled-reseeded")
+            and name in ("scheduled-reseeded", "scheduled-slack"))
 
 
 #: A positioner counts as unfolded at the start when its beta is this far (deg) or
@@ -536,6 +544,27 @@ def _scheduled(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarray,
     tail = scenario.n >= TAIL_FIELD_MIN
     return _scheduled_once(scenario, graph, goal, st, st.schedule, cache, tail,
                            TAIL_WINDOW_TRIES if tail else WINDOW_TRIES)
+
+
+#: Positioners up to which ``scheduled-reseeded`` runs (a fresh search takes
+#: about 20 s at 1,000, 45 s at 2,500).
+RESEED_MAX = 1000
+
+
+def _scheduled_reseeded(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarray,
+                        st: PlanSettings, cache: dict) -> tuple[CommandTable | None, str]:
+    """``scheduled`` from scratch with the next seed of its random choices: a
+    restart of the local search, whose outcome depends on its path (on
+    nextgen-200-s2 seed 0 leaves one pair in conflict at every deadline and
+    plans at 1.56x in 84 s; seeds 1 and 2 plan at 1.21x in 10 s). Only the
+    first window try (at the grid's speed): a restart pays where its schedule
+    is nearly clear (on moons-batch1-0106 all three tries failed, 64 s). It
+    leaves the search that ``scheduled-slack`` goes on from as it was."""
+    settings = replace(st.schedule, seed=st.schedule.seed + 1)
+    table, detail = _scheduled_once(scenario, graph, goal, replace(st, schedule=settings),
+                                    settings, {"lower_bound_s": cache["lower_bound_s"]},
+                                    False, WINDOW_TRIES[:1])
+    return table, f"seed {settings.seed}: {detail}"
 
 
 def _scheduled_slack(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarray,
@@ -867,6 +896,7 @@ TAIL_WINDOW_TRIES = WINDOW_TRIES[:2]
 #: clearance; the clearances are measured again after every QP).
 WINDOW_EPS = 1e-3
 
-_STRATEGY = {"direct": _direct, "scheduled": _scheduled, "scheduled-slack": _scheduled_slack,
+_STRATEGY = {"direct": _direct, "scheduled": _scheduled, "scheduled-reseeded": _scheduled_reseeded,
+             "scheduled-slack": _scheduled_slack,
              "staged": _staged, "refined": _refined, "refined-blend": _refined_blend,
              "refined-straight": _refined_straight}

@@ -307,7 +307,8 @@ def test_the_overlap_search_agrees_with_every_clearance(name, crossed):
 
 def test_which_strategies_a_long_plan_lets_try_after_it():
     """Over 1.5x the bound: on small fields every later strategy; on fields up to
-    TAIL_FIELD_MIN only the slack schedule after ``scheduled``; beyond, none."""
+    TAIL_FIELD_MIN only the restart with the next seed (up to RESEED_MAX) and
+    the slack schedule after ``scheduled``; beyond, none."""
     import sys
     from types import SimpleNamespace
     module = sys.modules["planner.plan"]
@@ -321,3 +322,31 @@ def test_which_strategies_a_long_plan_lets_try_after_it():
     assert not worth(500, long, "staged", "scheduled-slack")    # (a random-start field)
     assert not worth(500, short, "scheduled", "scheduled-slack")
     assert not worth(module.TAIL_FIELD_MIN, long, "scheduled", "scheduled-slack")
+    # the restart with the next seed: after a long `scheduled` plan, up to RESEED_MAX
+    assert worth(500, long, "scheduled", "scheduled-reseeded")
+    assert worth(500, long, "scheduled-reseeded", "scheduled-slack")
+    assert not worth(500, short, "scheduled", "scheduled-reseeded")
+    assert not worth(module.RESEED_MAX + 1, long, "scheduled", "scheduled-reseeded")
+    assert worth(100, long, "scheduled", "scheduled-reseeded")
+
+
+def test_the_reseeded_schedule_starts_afresh_with_the_next_seed(monkeypatch):
+    """``scheduled-reseeded`` runs the schedule from scratch (no resume) with seed
+    + 1, and leaves the search ``scheduled-slack`` goes on from in the cache."""
+    import sys
+    from planner.generate import GenerateSettings, generate
+    from planner.timing import lower_bound_s
+    module = sys.modules["planner.plan"]
+    seen = []
+    real = module.schedule_tiled
+    monkeypatch.setattr(module, "schedule_tiled",
+                        lambda *a: seen.append(a[-1].seed) or real(*a))
+    s = generate(GenerateSettings(preset="sdss5", n=30, seed=2))
+    g = neighbour_graph(s.positioners, s.fiducials)
+    goal, _ = resolve_goals(s, check(s, g), g)
+    earlier = object()
+    cache = {"lower_bound_s": lower_bound_s(s.positioners, s.start, goal), "schedule": earlier}
+    table, detail = module._scheduled_reseeded(s, g, goal, PlanSettings(), cache)
+    assert seen == [PlanSettings().schedule.seed + 1] and detail.startswith("seed 1: ")
+    assert cache["schedule"] is earlier
+    assert table is not None and verify(s, table).ok

@@ -613,8 +613,7 @@ def _lattice_moves(fld: _Field, state: _State, start: np.ndarray, goal: np.ndarr
         even ignoring ``second``, or was tried with the pair's neighbours as
         they are."""
         key = ("park", first, second, hash(state.q[:, _around(fld, first, second)].tobytes()))
-        if not settings.park_poses or key in failed \
-                or find(first, skip=np.array([second])) is None:
+        if key in failed or find(first, skip=np.array([second])) is None:
             return False    # tried as things are, or no path even through row second
         for park in _park_poses(fld, second, start, goal, settings.park_poses):
             to_park = find(second, resting=np.array([first]), target=park)
@@ -716,7 +715,7 @@ def _lattice_moves(fld: _Field, state: _State, start: np.ndarray, goal: np.ndarr
                         search(int(j), resting=order[k + 1:], latest=late)
                         for k, j in enumerate(order))):
                     break
-        for a, b in fld.pairs[state.conflict]:
+        for a, b in fld.pairs[state.conflict] if settings.park_poses else ():
             if state.conflict[_pair_index(fld, int(a), int(b))]:
                 for first, second in ((int(a), int(b)), (int(b), int(a))):
                     if attempt(np.array([a, b]), lambda f=first, s=second: [
@@ -739,20 +738,6 @@ def _from_step(obs: Obstacles, k: int) -> Obstacles:
     elbow, tip = obs.elbow.copy(), obs.tip.copy()
     elbow[:k], tip[:k] = FAR_MM, FAR_MM
     return replace(obs, elbow=elbow, tip=tip)
-
-
-def _swaps(fld: _Field, a: int, b: int, start: np.ndarray, goal: np.ndarray
-           ) -> list[tuple[int, int]]:
-    """The orders (first, second) of rows a, b where ``first``'s goal pose leaves
-    ``second``'s start pose less than their clearance: ``second`` must leave
-    before ``first`` arrives."""
-    pos = fld.pos
-    rows = np.array([a, b, b, a])
-    q = np.stack([goal[a], start[b], goal[b], start[a]])
-    elbow, tip = forward_kinematics(pos.subset(rows), q)
-    d = segment_distance(elbow[0::2], tip[0::2], elbow[1::2], tip[1::2])
-    limit = fld.need[_pair_index(fld, a, b)] + pos.buffer[a] + pos.buffer[b]
-    return [order for order, close in zip(((a, b), (b, a)), d < limit, strict=True) if close]
 
 
 def _park_poses(fld: _Field, i: int, start: np.ndarray, goal: np.ndarray, count: int

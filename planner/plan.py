@@ -66,7 +66,7 @@ from .scenario import Positioners, Scenario
 from .simplify import SimplifyResult, SimplifySettings, simplify
 from .speedup import slow_down, smooth
 from .tiles import schedule_tiled
-from .schedule import FAMILIES, ScheduleResult, ScheduleSettings, schedule
+from .schedule import FAMILIES, ScheduleResult, ScheduleSettings, rested, schedule
 from .timing import TimingSettings, lower_bound_s, synchronous_segment
 from .verify import VerifyResult, VerifySettings, verify
 from .workers import Workers
@@ -612,25 +612,29 @@ def _scheduled_once(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarray,
 def _schedule_grid(scenario: Scenario, graph: NeighbourGraph, start: np.ndarray,
                    goal: np.ndarray, st: PlanSettings, settings: ScheduleSettings,
                    bound_s: float, resume: ScheduleResult | None = None,
-                   rest: np.ndarray | None = None, tries: tuple | None = None
-                   ) -> tuple[tuple[np.ndarray, np.ndarray] | None, str, ScheduleResult,
+                   rest: np.ndarray | None = None, tries: tuple | None = None,
+                   part: ScheduleResult | None = None) -> tuple[tuple[np.ndarray, np.ndarray] | None, str, ScheduleResult,
                               np.ndarray]:
     """The schedule from ``start`` to ``goal`` (N, 2) deg as knot times (K,) s and
     angles (K, N, 2) deg, its conflicts refined in windows and the knots retimed
     where a limit broke; its detail; the schedule itself (``resume``: see
     :func:`planner.schedule.schedule`); the rows left resting. ``tries``: the
-    window tries (default WINDOW_TRIES). Where refinement
+    window tries (default WINDOW_TRIES). ``part``: a schedule of the whole field
+    the search goes on from (``parts`` there), instead of one from scratch. Where refinement
     leaves collisions: None, or with ``rest`` (N, 2) deg, the try that left the
     fewest positioners in collision with those resting on ``rest`` throughout
     (and any that then collide with them, in turn)."""
     none = np.zeros(0, dtype=np.int64)
     pos = scenario.positioners
     settings = replace(settings, dt_s=schedule_dt(pos, settings.dt_s))
-    r = (schedule_tiled(pos, graph, scenario.fiducials, start, goal, bound_s, settings)
-         if resume is None else
-         schedule(pos, graph, scenario.fiducials, start, goal, bound_s, settings, resume))
+    if resume is None and part is None:
+        r = schedule_tiled(pos, graph, scenario.fiducials, start, goal, bound_s, settings)
+    else:
+        r = schedule(pos, graph, scenario.fiducials, start, goal, bound_s, settings, resume,
+                     parts=() if part is None else [(np.arange(pos.n), part)])
+    went_on = resume or part
     detail = _schedule_detail(r) + f", grid {settings.dt_s:g} s" + (
-        "" if resume is None else f" (went on from x{resume.stretch:g})")
+        "" if went_on is None else f" (went on from x{went_on.stretch:g})")
     if r.converged:
         return (r.times, r.q), detail, r, none
     step = pos.vmax * settings.limit_margin * settings.dt_s
@@ -754,8 +758,12 @@ def _staged(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarray,
     The two run side by side. Where a phase's refinement leaves positioners in
     collision, they rest where the phase starts them (on their starts, or
     folded; see :func:`_schedule_grid`): a verified plan that leaves them short
-    of their goals. If the retract left some on their starts, the extend is
-    planned again with them there."""
+    of their goals. If the retract left some on their starts, the extend's
+    search goes on from where it stopped with them resting there
+    (:func:`planner.schedule.rested`; on moons-batch2-1006, three of them: 22 s,
+    where the search from scratch took 140 s and left as many pairs), those
+    whose goals they cover ending folded (:func:`_clear_ends`) for the tail to
+    take home."""
     pos = scenario.positioners
     fold = folded_pose(scenario)
     elbow, tip = forward_kinematics(pos, fold)
@@ -767,16 +775,20 @@ def _staged(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarray,
         extended = _phase(scenario, graph, st, fold, goal, fold)
         retracted = (job.result() if job is not None else
                      _phase(scenario, graph, st, fold, scenario.start, scenario.start))
-    (t_a, q_a), r_detail, unfolded = retracted
+    (t_a, q_a), r_detail, _, unfolded = retracted
     notes = [f"retract: {r_detail}"]
     goal_in = goal
     if len(unfolded):       # they stay on their starts: the extend starts them there
         fold[unfolded] = scenario.start[unfolded]
         goal = goal.copy()
         goal[unfolded] = scenario.start[unfolded]
-        notes.append(f"extend planned again with {len(unfolded)} positioners unfolded")
-        extended = _phase(scenario, graph, st, fold, goal, fold)
-    (t_b, q_b), e_detail, _ = extended
+        goal, waiting = _clear_ends(pos, graph, goal, fold, unfolded)
+        notes.append(f"extend planned again with {len(unfolded)} positioners unfolded"
+                     + (f" and {len(waiting)} whose goals they cover left folded"
+                        if len(waiting) else ""))
+        extended = _phase(scenario, graph, st, fold, goal, fold,
+                          rested(pos, extended[2], unfolded, scenario.start))
+    (t_b, q_b), e_detail, _, _ = extended
     notes.append(f"extend: {e_detail}")
     times, q = joined(pos, (t_a[-1] - t_a[::-1], q_a[::-1]), (t_b, q_b), st.timing.limit_margin)
     sums = f"retract {t_a[-1]:.2f} s + extend {t_b[-1]:.2f} s"
@@ -785,6 +797,28 @@ def _staged(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarray,
         notes.append(tail)
         sums += f" + tail {times[-1] - t_a[-1] - t_b[-1]:.2f} s"
     return table_from_grid(pos.ids, times, q), "; ".join(notes) + f"; {sums} = {times[-1]:.2f} s"
+
+
+def _clear_ends(pos: Positioners, graph: NeighbourGraph, goal: np.ndarray, rest: np.ndarray,
+                fixed: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``goal`` (N, 2) deg where the end poses collide (rows ``fixed`` rest on
+    theirs): the other rows of each colliding pair end on ``rest`` (N, 2) deg
+    instead, in turn until none collide (or only fixed rows do); and those rows.
+    A schedule's goals must be clear of each other: it allows what its ends
+    allow, and no refinement can clear it."""
+    goal = goal.copy()
+    held = np.zeros(pos.n, dtype=bool)
+    held[fixed] = True
+    for _ in range(pos.n):
+        elbow, tip = forward_kinematics(pos, goal)
+        rows = np.unique(graph.pairs[pair_clearance(pos, elbow, tip, graph.pairs) < 0])
+        rows = rows[~held[rows]]
+        if not len(rows):
+            break
+        held[rows] = True
+        goal[rows] = rest[rows]
+    held[fixed] = False
+    return goal, np.flatnonzero(held)
 
 
 #: Neighbour hops around the positioners a grid leaves short of their goals that
@@ -801,23 +835,40 @@ def _tail(scenario: Scenario, graph: NeighbourGraph, st: PlanSettings,
     Three warm starts from where the grid ends, for those positioners and
     TAIL_HOPS of neighbours: a CAPF rollout, half of it and half the straight
     lines, the straight lines; each refined with the rest of the field fixed
-    there. The shortest clear one is joined on (none clear: the grid as it is).
+    there. The shortest clear one is joined on; where none is clear, the same
+    with TAIL_HOPS + 1 (none clear: the grid as it is).
     Also the detail ("" if nothing was short). On moons-batch2-1006, five
     positioners the schedule left interlocked got home this way where a tail
-    schedule got one."""
+    schedule got one; four others got home only with three hops."""
     times, q = grid
     short = _unreached_rows(q[-1], goal)
     if not len(short):
         return times, q, ""
-    pos, end = scenario.positioners, q[-1]
+    detail = f"tail for {len(short)} positioners short of their goals"
+    for hops in (TAIL_HOPS, TAIL_HOPS + 1):
+        best, more = _tail_from(scenario, graph, st, q[-1], goal, short, hops)
+        detail += more
+        if best is not None:
+            times, q = joined(scenario.positioners, (times, q), best, st.timing.limit_margin)
+            return times, q, detail
+    return times, q, detail + "; not kept"
+
+
+def _tail_from(scenario: Scenario, graph: NeighbourGraph, st: PlanSettings, end: np.ndarray,
+               goal: np.ndarray, short: np.ndarray, hops: int
+               ) -> tuple[tuple[np.ndarray, np.ndarray] | None, str]:
+    """The shortest clear tail (times (K,) s, knots (K, N, 2) deg, or None) from
+    ``end`` (N, 2) deg of rows ``short`` and ``hops`` of neighbours, of the
+    three warm starts of :func:`_tail`; and its detail."""
+    pos = scenario.positioners
     rows = short
-    for _ in range(TAIL_HOPS):
+    for _ in range(hops):
         rows = graph.with_neighbours(rows)
     local = replace(scenario.subset(rows), start=end[rows])
     rolled = warm_start(local, neighbour_graph(local.positioners, local.fiducials), goal[rows])
     straight = straight_start(local, goal[rows], len(rolled))
     starts = (("CAPF", rolled), ("blend", 0.5 * (rolled + straight)), ("straight", straight))
-    detail = f"tail for {len(short)} positioners short of their goals ({len(rows)} around them)"
+    detail = f"; {len(rows)} around them ({hops} hops)"
     best = None
     for label, warm in starts:
         q0 = np.repeat(end[None], len(warm), axis=0)
@@ -828,10 +879,7 @@ def _tail(scenario: Scenario, graph: NeighbourGraph, st: PlanSettings,
             detail += f" ({refined[0][-1]:.2f} s)"
             if best is None or refined[0][-1] < best[0][-1]:
                 best = refined
-    if best is None:
-        return times, q, detail + "; not kept"
-    times, q = joined(pos, (times, q), best, st.timing.limit_margin)
-    return times, q, detail
+    return best, detail
 
 
 def _unreached_rows(end: np.ndarray, goal: np.ndarray) -> np.ndarray:
@@ -840,20 +888,20 @@ def _unreached_rows(end: np.ndarray, goal: np.ndarray) -> np.ndarray:
 
 
 def _phase(scenario: Scenario, graph: NeighbourGraph, st: PlanSettings, start: np.ndarray,
-           goal: np.ndarray, rest: np.ndarray
-           ) -> tuple[tuple[np.ndarray, np.ndarray], str, np.ndarray]:
+           goal: np.ndarray, rest: np.ndarray, part: ScheduleResult | None = None
+           ) -> tuple[tuple[np.ndarray, np.ndarray], str, ScheduleResult, np.ndarray]:
     """One phase of ``staged``: the schedule grid from ``start`` to ``goal`` with the
-    slack deadlines, positioners it leaves in collision resting on ``rest``; its
-    detail; the rows left resting (see :func:`_schedule_grid`; runs in a worker
-    process too). Without park-and-pass moves: on moons-batch2-1006 they left
-    more pairs at the last deadline (retract 21 and extend 16, against 23 and
-    13), 6 + 11 positioners resting against 3 + 3, and a tail that failed
-    (990 of 1,006 reached, where the plan without them is complete)."""
+    slack deadlines (going on from ``part``, if given: see :func:`_schedule_grid`),
+    positioners it leaves in collision resting on ``rest``; its detail; the
+    schedule; the rows left resting (runs in a worker process too). Without
+    park-and-pass moves: on moons-batch2-1006 they left more pairs at the last
+    deadline (retract 21 and extend 16, against 23 and 13), 6 + 11 positioners
+    resting against 3 + 3, and a tail that failed (990 of 1,006 reached, where
+    the plan without them is complete)."""
     settings = replace(st.schedule, stretch=RETRY_STRETCH, park_poses=0)
-    grid, detail, _, resting = _schedule_grid(scenario, graph, start, goal, st, settings,
-                                              lower_bound_s(scenario.positioners, start, goal),
-                                              rest=rest)
-    return grid, detail, resting
+    return _schedule_grid(scenario, graph, start, goal, st, settings,
+                          lower_bound_s(scenario.positioners, start, goal), rest=rest,
+                          part=part)
 
 
 def joined(pos: Positioners, first: tuple[np.ndarray, np.ndarray],

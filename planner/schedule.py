@@ -511,6 +511,20 @@ def schedule(pos: Positioners, graph: NeighbourGraph, fiducials: Fiducials,
     return _result(state, fld, goal, dt, stretch, iterations, rng)
 
 
+def rested(pos: Positioners, result: ScheduleResult, rows: np.ndarray, pose: np.ndarray
+           ) -> ScheduleResult:
+    """``result`` with ``rows`` resting on ``pose`` (N, 2) deg throughout, the
+    others as they were: a part for :func:`schedule` (``parts``) of the same
+    field where those rows start and end on ``pose`` (which must be clear of the
+    fiducials). Its conflicts are counted anew there."""
+    state = copy.deepcopy(result.continuation[0])
+    state.q[:, rows] = pose[rows][None]
+    elbow, tip = forward_kinematics(pos.subset(rows), pose[rows])
+    state.elbow[:, rows], state.tip[:, rows] = elbow[None], tip[None]
+    state.fid[rows], state.family[rows], state.end_s[rows] = 0, FAMILIES.index("line"), 0.0
+    return replace(result, converged=False, continuation=(state, result.continuation[1]))
+
+
 def _pair_moves(fld: _Field, prof: Profiles, state: _State, start: np.ndarray, deadline: int,
                 settings: ScheduleSettings, rng: np.random.Generator) -> int:
     """A pair move (else a cluster move) for every pair in conflict; returns the count."""

@@ -350,3 +350,38 @@ def test_the_reseeded_schedule_starts_afresh_with_the_next_seed(monkeypatch):
     assert seen == [PlanSettings().schedule.seed + 1] and detail.startswith("seed 1: ")
     assert cache["schedule"] is earlier
     assert table is not None and verify(s, table).ok
+
+
+def test_ends_covered_by_rows_left_on_their_starts_wait_on_their_folds():
+    """_clear_ends: where a row that stays on its start covers a neighbour's goal,
+    the neighbour ends folded instead (and any whose goal that covers, in turn);
+    the other goals are kept, and the ends are then clear of each other."""
+    import sys
+    from planner.generate import GenerateSettings, generate
+    from planner.geometry import forward_kinematics, pair_clearance
+    mod = sys.modules["planner.plan"]
+    s = generate(GenerateSettings(preset="moons", n=200, seed=1, start="random"))
+    pos = s.positioners
+    g = neighbour_graph(pos, s.fiducials)
+    goal, _ = resolve_goals(s, check(s, g), g)
+    fold = mod.folded_pose(s)
+
+    def overlaps(q):
+        elbow, tip = forward_kinematics(pos, q)
+        return g.pairs[pair_clearance(pos, elbow, tip, g.pairs) < 0]
+    covering = []
+    for i in range(pos.n):      # rows whose start covers a neighbour's goal
+        q = goal.copy()
+        q[i] = s.start[i]
+        if len(overlaps(q)):
+            covering.append(i)
+    assert len(covering) >= 2
+    fixed = np.array(covering[:2])
+    held = goal.copy()
+    held[fixed] = s.start[fixed]
+    ends, waiting = mod._clear_ends(pos, g, held, fold, fixed)
+    assert len(waiting) and not np.isin(waiting, fixed).any()
+    assert not len(overlaps(ends))
+    np.testing.assert_array_equal(ends[waiting], fold[waiting])
+    others = np.setdiff1d(np.arange(pos.n), waiting)
+    np.testing.assert_array_equal(ends[others], held[others])

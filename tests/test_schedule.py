@@ -15,6 +15,7 @@ from planner.geometry import forward_kinematics, segment_distance
 from planner.generate import GenerateSettings, generate
 from planner.neighbours import neighbour_graph
 from planner.plan import PlanStatus, plan, resolve_goals, schedule_dt
+from planner.refine import clearances
 from planner.schedule import (FAMILIES, LINE, ScheduleSettings, build_profiles, motions,
                               schedule, trajectories)
 from planner.timing import lower_bound_s
@@ -204,3 +205,39 @@ def test_park_poses_keep_clear_of_the_neighbours_ends():
                 en, tn = forward_kinematics(pos.subset(nb), q[nb])
                 assert (segment_distance(e, t, en, tn) >= limit).all()
     assert offered
+
+
+def test_a_schedule_goes_on_with_rows_left_resting():
+    """rested(): rows of a converged schedule rest on their starts; the search goes
+    on from it (as a part of the field where those rows start and end there) and
+    removes the conflicts that resting made (those rows may move aside and back)."""
+    mod = sys.modules["planner.schedule"]
+    sc = generate(GenerateSettings(preset="moons", n=50, seed=2))
+    pos = sc.positioners
+    g = neighbour_graph(pos, sc.fiducials)
+    goal, _ = resolve_goals(sc, check(sc, g), g)
+    st_ = ScheduleSettings(workers=1)
+    bound = lower_bound_s(pos, sc.start, goal)
+    first = schedule(pos, g, sc.fiducials, sc.start, goal, bound, st_)
+    assert first.converged
+    def collides_resting(i, q):
+        q = q.copy()
+        q[:, i] = sc.start[i]
+        return (clearances(pos, q, g.pairs[(g.pairs == i).any(axis=1)]) < 0).any()
+    # Rows whose start collides with the others' motions, but not with their goals.
+    rows = np.array([i for i in range(pos.n) if collides_resting(i, first.q)
+                     and not collides_resting(i, goal[None])][:3])
+    assert len(rows) == 3
+    part = mod.rested(pos, first, rows, sc.start)
+    assert first.continuation[0].q[-1, rows].tolist() == goal[rows].tolist()   # untouched
+    goal2 = goal.copy()
+    goal2[rows] = sc.start[rows]
+    naive = verify(sc, table_from_grid(pos.ids, first.times, part.continuation[0].q[
+        :len(first.times)]))
+    assert not naive.ok                 # resting there collides with the others' motions
+    went_on = schedule(pos, g, sc.fiducials, sc.start, goal2,
+                       lower_bound_s(pos, sc.start, goal2), st_, parts=[(np.arange(pos.n), part)])
+    assert went_on.converged
+    np.testing.assert_allclose(went_on.q[[0, -1]], np.stack([sc.start, goal2]))
+    result = verify(sc, table_from_grid(pos.ids, went_on.times, went_on.q))
+    assert result.ok, result.violations[:3]

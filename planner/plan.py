@@ -543,7 +543,7 @@ def _scheduled(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarray,
     TAIL_WINDOW_TRIES."""
     tail = scenario.n >= TAIL_FIELD_MIN
     return _scheduled_once(scenario, graph, goal, st, st.schedule, cache, tail,
-                           TAIL_WINDOW_TRIES if tail else WINDOW_TRIES)
+                           TAIL_WINDOW_TRIES if tail else WINDOW_TRIES, quick=not tail)
 
 
 #: Positioners up to which ``scheduled-reseeded`` runs (a fresh search takes
@@ -563,7 +563,7 @@ def _scheduled_reseeded(scenario: Scenario, graph: NeighbourGraph, goal: np.ndar
     settings = replace(st.schedule, seed=st.schedule.seed + 1)
     table, detail = _scheduled_once(scenario, graph, goal, replace(st, schedule=settings),
                                     settings, {"lower_bound_s": cache["lower_bound_s"]},
-                                    False, WINDOW_TRIES[:1])
+                                    False, WINDOW_TRIES[:1], quick=True)
     return table, f"seed {settings.seed}: {detail}"
 
 
@@ -575,7 +575,7 @@ def _scheduled_slack(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarray
     largest fields."""
     return _scheduled_once(scenario, graph, goal, st,
                            replace(st.schedule, stretch=RETRY_STRETCH), cache,
-                           scenario.n > st.whole_field_max)
+                           scenario.n > st.whole_field_max, quick=scenario.n < TAIL_FIELD_MIN)
 
 
 #: Positioners from which ``scheduled`` rests what its window refinement leaves in
@@ -587,10 +587,12 @@ TAIL_FIELD_MIN = 5000
 
 def _scheduled_once(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarray,
                     st: PlanSettings, settings: ScheduleSettings, cache: dict,
-                    tail: bool, tries: tuple | None = None) -> tuple[CommandTable | None, str]:
+                    tail: bool, tries: tuple | None = None, quick: bool = False
+                    ) -> tuple[CommandTable | None, str]:
     """A schedule, refined and retimed (``tries``: the window tries, default
-    WINDOW_TRIES); with ``tail``, positioners the refinement leaves in collision
-    rest on their starts and get a tail (:func:`_tail`)."""
+    WINDOW_TRIES; ``quick``: the quick try first, see :func:`_windowed`); with
+    ``tail``, positioners the refinement leaves in collision rest on their
+    starts and get a tail (:func:`_tail`)."""
     # Go on from the first try's schedule when these deadlines extend its own and it
     # stopped at its last one.
     first = st.schedule.stretch
@@ -599,7 +601,7 @@ def _scheduled_once(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarray,
               and settings.stretch[:len(first)] == first else None)
     grid, detail, result, resting = _schedule_grid(
         scenario, graph, scenario.start, goal, st, settings, cache["lower_bound_s"], resume,
-        rest=scenario.start if tail else None, tries=tries)
+        rest=scenario.start if tail else None, tries=tries, quick=quick)
     cache["schedule"] = result
     if grid is None:
         return None, detail
@@ -613,14 +615,16 @@ def _schedule_grid(scenario: Scenario, graph: NeighbourGraph, start: np.ndarray,
                    goal: np.ndarray, st: PlanSettings, settings: ScheduleSettings,
                    bound_s: float, resume: ScheduleResult | None = None,
                    rest: np.ndarray | None = None, tries: tuple | None = None,
-                   part: ScheduleResult | None = None) -> tuple[tuple[np.ndarray, np.ndarray] | None, str, ScheduleResult,
+                   part: ScheduleResult | None = None, quick: bool = False
+                   ) -> tuple[tuple[np.ndarray, np.ndarray] | None, str, ScheduleResult,
                               np.ndarray]:
     """The schedule from ``start`` to ``goal`` (N, 2) deg as knot times (K,) s and
     angles (K, N, 2) deg, its conflicts refined in windows and the knots retimed
     where a limit broke; its detail; the schedule itself (``resume``: see
     :func:`planner.schedule.schedule`); the rows left resting. ``tries``: the
     window tries (default WINDOW_TRIES). ``part``: a schedule of the whole field
-    the search goes on from (``parts`` there), instead of one from scratch. Where refinement
+    the search goes on from (``parts`` there), instead of one from scratch.
+    ``quick``: a quick try first (see :func:`_windowed`). Where refinement
     leaves collisions: None, or with ``rest`` (N, 2) deg, the try that left the
     fewest positioners in collision with those resting on ``rest`` throughout
     (and any that then collide with them, in turn)."""
@@ -637,38 +641,74 @@ def _schedule_grid(scenario: Scenario, graph: NeighbourGraph, start: np.ndarray,
         "" if went_on is None else f" (went on from x{went_on.stretch:g})")
     if r.converged:
         return (r.times, r.q), detail, r, none
+    with Workers(settings.workers) as workers:
+        grid, more, resting = _windowed(pos, graph, r, st, settings, rest, tries, quick, workers)
+    return grid, detail + more, r, resting
+
+
+def _window_detail(factor: float, source: str, res, crossed: int) -> str:
+    return (f"; windows refined at {factor:g}x the grid's speed from the {source} "
+            f"({res.iterations} QPs on groups {list(res.groups)[:10]}, "
+            f"min clearance {res.min_clearance_mm:.3f} mm"
+            + (f", {crossed} positioners in collision" if crossed else "")
+            + f", {res.wall_time_s:.0f} s)")
+
+
+def _windowed(pos: Positioners, graph: NeighbourGraph, r: ScheduleResult, st: PlanSettings,
+              settings: ScheduleSettings, rest: np.ndarray | None, tries: tuple | None,
+              quick: bool, workers: Workers
+              ) -> tuple[tuple[np.ndarray, np.ndarray] | None, str, np.ndarray]:
+    """Schedule r's conflicts refined in windows and its knots retimed (see
+    :func:`_schedule_grid`): the grid (or None), the detail, the rows left
+    resting. With ``quick``, first the quick try (QUICK_TRY), kept if it retimes
+    within QUICK_SLACK of the schedule's makespan; else the shorter of it and
+    what the tries give."""
+    none = np.zeros(0, dtype=np.int64)
     step = pos.vmax * settings.limit_margin * settings.dt_s
     refine_st = RefineSettings(margin_mm=settings.margin_mm, eps=WINDOW_EPS)
+    retime = lambda q, factor: _retimed(  # noqa: E731
+        pos, graph, q, np.diff(r.times), factor, step, settings, st.timing.limit_margin,
+        refine_st, workers)
+    detail, fallback = "", None
+    if quick:
+        res = refine_windows(pos, graph, r.q, refine_st, pad=WINDOW_PAD,
+                             step_max=QUICK_TRY * step, workers=workers, hasty=True)
+        detail += _window_detail(QUICK_TRY, "schedule", res, len(_crossed(graph, res.clearance)))
+        if res.min_clearance_mm >= 0:
+            times, q, more = retime(res.q, QUICK_TRY)
+            if times[-1] <= QUICK_SLACK * r.times[-1]:
+                return (times, q), detail + more + "; knots retimed", none
+            fallback = ((times, q), more + f"; knots retimed ({times[-1]:.2f} s, over "
+                        f"{QUICK_SLACK:g}x the schedule's {r.times[-1]:.2f} s)")
+            detail += fallback[1]
     last = r.q
     tried = []
     resting = none
-    with Workers(settings.workers) as workers:
-        for attempt, (factor, source) in enumerate(tries or WINDOW_TRIES):
-            res = refine_windows(pos, graph, r.q if source == "schedule" else last, refine_st,
-                                 pad=WINDOW_PAD, step_max=factor * step, workers=workers,
-                                 hasty=attempt == 0)
-            last = res.q
-            crossed = len(_crossed(graph, res.clearance))
-            detail += (f"; windows refined at {factor:g}x the grid's speed from the "
-                       f"{source} ({res.iterations} QPs on groups {list(res.groups)[:10]}, "
-                       f"min clearance {res.min_clearance_mm:.3f} mm"
-                       + (f", {crossed} positioners in collision" if crossed else "")
-                       + f", {res.wall_time_s:.0f} s)")
-            final = res.q
-            if res.min_clearance_mm >= 0:
-                break
-            if rest is not None:
-                tried.append((crossed, attempt, factor, res.q))
-        else:
-            if rest is None:
-                return None, detail, r, none
-            _, _, factor, final = min(tried, key=lambda t: t[:2])
-            final, resting = _resting(pos, graph, final, rest)
-            detail += (f"; {len(resting)} positioners left resting (the {factor:g}x try's "
-                       f"knots): {pos.ids[resting][:20].tolist()}")
-        times, q, more = _retimed(pos, graph, final, np.diff(r.times), factor, step, settings,
-                                  st.timing.limit_margin, refine_st, workers)
-    return (times, q), detail + more + "; knots retimed", r, resting
+    for attempt, (factor, source) in enumerate(tries or WINDOW_TRIES):
+        res = refine_windows(pos, graph, r.q if source == "schedule" else last, refine_st,
+                             pad=WINDOW_PAD, step_max=factor * step, workers=workers,
+                             hasty=attempt == 0)
+        last = res.q
+        crossed = len(_crossed(graph, res.clearance))
+        detail += _window_detail(factor, source, res, crossed)
+        final = res.q
+        if res.min_clearance_mm >= 0:
+            break
+        if rest is not None:
+            tried.append((crossed, attempt, factor, res.q))
+    else:
+        if fallback is not None:
+            return fallback[0], detail + "; the quick try kept", none
+        if rest is None:
+            return None, detail, none
+        _, _, factor, final = min(tried, key=lambda t: t[:2])
+        final, resting = _resting(pos, graph, final, rest)
+        detail += (f"; {len(resting)} positioners left resting (the {factor:g}x try's "
+                   f"knots): {pos.ids[resting][:20].tolist()}")
+    times, q, more = retime(final, factor)
+    if fallback is not None and fallback[0][0][-1] < times[-1]:
+        return fallback[0], detail + more + f" ({times[-1]:.2f} s); the quick try kept", none
+    return (times, q), detail + more + "; knots retimed", resting
 
 
 def _crossed(graph: NeighbourGraph, clear: np.ndarray) -> np.ndarray:
@@ -940,6 +980,16 @@ WINDOW_TRIES = ((1.0, "schedule"), (2.0, "last try"), (2.0, "schedule"))
 #: 26,000: the three tries left 1.1, 0.9 and 1.0 mm of overlap after 4,187, 791
 #: and 3,464 QPs, and 21 positioners rested).
 TAIL_WINDOW_TRIES = WINDOW_TRIES[:2]
+#: The quick window try of fields below TAIL_FIELD_MIN (``scheduled`` and its
+#: variants, not ``staged``'s phases): the joint steps allowed, in grid steps at
+#: full speed, from the schedule, hasty; kept when it retimes (slowed down
+#: towards the grid's speed) within QUICK_SLACK of the schedule's own makespan,
+#: else the WINDOW_TRIES follow and the shorter plan is kept. Where a pair or
+#: two are left, a 2x try gets clear in a few QPs where the 1x try works for
+#: half a minute and stalls (sdss5-500-s3: 1x, 28 s, then 2x from its knots,
+#: 0 s).
+QUICK_TRY = 2.0
+QUICK_SLACK = 1.02
 #: OSQP tolerance of the window refinement (1e-4 took 3-5x longer for the same
 #: clearance; the clearances are measured again after every QP).
 WINDOW_EPS = 1e-3

@@ -239,7 +239,7 @@ def test_on_large_fields_scheduled_rests_what_refinement_leaves_and_adds_a_tail(
     monkeypatch.setattr(module, "TAIL_FIELD_MIN", 3)
     tries.clear()
     assert plan(s, PlanSettings(strategies=("scheduled",))).status is PlanStatus.NO_PLAN
-    assert len(tries) == len(module.WINDOW_TRIES) == 3
+    assert len(tries) == 1 + len(module.WINDOW_TRIES) == 4      # the quick try first
     # ... and scheduled-slack rests and adds the tail above whole_field_max.
     r = plan(s, PlanSettings(strategies=("scheduled-slack",), whole_field_max=1))
     assert r.status is PlanStatus.COMPLETE and "tail for 2 positioners" in r.attempts[-1].detail
@@ -385,3 +385,40 @@ def test_ends_covered_by_rows_left_on_their_starts_wait_on_their_folds():
     np.testing.assert_array_equal(ends[waiting], fold[waiting])
     others = np.setdiff1d(np.arange(pos.n), waiting)
     np.testing.assert_array_equal(ends[others], held[others])
+
+
+@pytest.mark.parametrize("quick_s, slow_s, kept", [(3.95, None, "quick"), (4.5, 4.2, "tries"),
+                                                   (4.5, 4.8, "quick")])
+def test_the_quick_window_try_is_kept_when_it_retimes_short(monkeypatch, quick_s, slow_s, kept):
+    """_windowed: the quick 2x try is kept, without the tries, where it retimes
+    within QUICK_SLACK of the schedule's makespan; else the tries run and the
+    shorter plan wins."""
+    import sys
+    from planner.refine import RefineResult
+    from planner.schedule import ScheduleResult, ScheduleSettings
+    module = sys.modules["planner.plan"]
+    s = load_scenario(SCENARIOS / "swap-2.json")
+    graph = neighbour_graph(s.positioners, s.fiducials)
+    k = 40
+    q = np.repeat(s.start[None], k, axis=0)
+    r = ScheduleResult(False, np.arange(k) * 0.1, q, np.zeros(2, dtype=np.int64), 1.2, 0,
+                       graph.pairs)      # makespan 3.9 s
+    steps = []
+
+    def clear(pos, graph, q, *a, **kw):
+        steps.append(float(kw["step_max"].max() / (pos.vmax.max() * 0.995 * 0.1)))
+        c = np.ones((2 * len(q) - 1, len(graph.pairs)))
+        return RefineResult(q, True, (2,), 1, 1.0, 0.0, c)
+
+    def retimed(pos, graph, q, h0, factor, *a):
+        makespan = quick_s if factor == module.QUICK_TRY else slow_s
+        return np.linspace(0.0, makespan, len(q)), q, f" ({factor:g}x)"
+    monkeypatch.setattr(module, "refine_windows", clear)
+    monkeypatch.setattr(module, "_retimed", retimed)
+    monkeypatch.setattr(module, "WINDOW_TRIES", ((1.0, "schedule"),))
+    grid, detail, resting = module._windowed(s.positioners, graph, r, PlanSettings(),
+                                             ScheduleSettings(), None, None, True, None)
+    assert steps[0] == pytest.approx(module.QUICK_TRY)
+    assert len(steps) == (1 if quick_s <= module.QUICK_SLACK * 3.9 else 2)
+    assert grid[0][-1] == pytest.approx(quick_s if kept == "quick" else slow_s)
+    assert ("the quick try kept" in detail) == (kept == "quick" and len(steps) == 2)

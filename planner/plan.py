@@ -660,9 +660,10 @@ def _windowed(pos: Positioners, graph: NeighbourGraph, r: ScheduleResult, st: Pl
               ) -> tuple[tuple[np.ndarray, np.ndarray] | None, str, np.ndarray]:
     """Schedule r's conflicts refined in windows and its knots retimed (see
     :func:`_schedule_grid`): the grid (or None), the detail, the rows left
-    resting. With ``quick``, first the quick try (QUICK_TRY), kept if it retimes
-    within QUICK_SLACK of the schedule's makespan; else the shorter of it and
-    what the tries give."""
+    resting. With ``quick``, where the schedule left at most QUICK_PAIRS pairs
+    in conflict, the quick try (QUICK_TRY) first, kept if it retimes within
+    QUICK_SLACK of the schedule's makespan; else the shorter of it and what the
+    tries give."""
     none = np.zeros(0, dtype=np.int64)
     step = pos.vmax * settings.limit_margin * settings.dt_s
     refine_st = RefineSettings(margin_mm=settings.margin_mm, eps=WINDOW_EPS)
@@ -670,17 +671,13 @@ def _windowed(pos: Positioners, graph: NeighbourGraph, r: ScheduleResult, st: Pl
         pos, graph, q, np.diff(r.times), factor, step, settings, st.timing.limit_margin,
         refine_st, workers)
     detail, fallback = "", None
-    if quick:
-        res = refine_windows(pos, graph, r.q, refine_st, pad=WINDOW_PAD,
-                             step_max=QUICK_TRY * step, workers=workers, hasty=True)
-        detail += _window_detail(QUICK_TRY, "schedule", res, len(_crossed(graph, res.clearance)))
-        if res.min_clearance_mm >= 0:
-            times, q, more = retime(res.q, QUICK_TRY)
-            if times[-1] <= QUICK_SLACK * r.times[-1]:
-                return (times, q), detail + more + "; knots retimed", none
-            fallback = ((times, q), more + f"; knots retimed ({times[-1]:.2f} s, over "
-                        f"{QUICK_SLACK:g}x the schedule's {r.times[-1]:.2f} s)")
-            detail += fallback[1]
+    if quick and len(r.conflicts) <= QUICK_PAIRS:
+        fallback, detail = _quick_try(pos, graph, r, refine_st, step, retime, workers)
+        if fallback is not None and fallback[0][-1] <= QUICK_SLACK * r.times[-1]:
+            return fallback, detail + "; knots retimed", none
+        detail += "" if fallback is None else (
+            f"; knots retimed ({fallback[0][-1]:.2f} s, over {QUICK_SLACK:g}x the "
+            f"schedule's {r.times[-1]:.2f} s)")
     last = r.q
     tried = []
     resting = none
@@ -698,7 +695,7 @@ def _windowed(pos: Positioners, graph: NeighbourGraph, r: ScheduleResult, st: Pl
             tried.append((crossed, attempt, factor, res.q))
     else:
         if fallback is not None:
-            return fallback[0], detail + "; the quick try kept", none
+            return fallback, detail + "; the quick try kept", none
         if rest is None:
             return None, detail, none
         _, _, factor, final = min(tried, key=lambda t: t[:2])
@@ -706,9 +703,24 @@ def _windowed(pos: Positioners, graph: NeighbourGraph, r: ScheduleResult, st: Pl
         detail += (f"; {len(resting)} positioners left resting (the {factor:g}x try's "
                    f"knots): {pos.ids[resting][:20].tolist()}")
     times, q, more = retime(final, factor)
-    if fallback is not None and fallback[0][0][-1] < times[-1]:
-        return fallback[0], detail + more + f" ({times[-1]:.2f} s); the quick try kept", none
+    if fallback is not None and fallback[0][-1] < times[-1]:
+        return fallback, detail + more + f" ({times[-1]:.2f} s); the quick try kept", none
     return (times, q), detail + more + "; knots retimed", resting
+
+
+def _quick_try(pos: Positioners, graph: NeighbourGraph, r: ScheduleResult,
+               refine_st: RefineSettings, step: np.ndarray, retime: Callable, workers: Workers
+               ) -> tuple[tuple[np.ndarray, np.ndarray] | None, str]:
+    """The quick try (QUICK_TRY x the grid's ``step`` from schedule r, hasty),
+    retimed: times (K,) s and knots (K, N, 2) deg, or None where it leaves
+    collisions; and its detail."""
+    res = refine_windows(pos, graph, r.q, refine_st, pad=WINDOW_PAD,
+                         step_max=QUICK_TRY * step, workers=workers, hasty=True)
+    detail = _window_detail(QUICK_TRY, "schedule", res, len(_crossed(graph, res.clearance)))
+    if res.min_clearance_mm < 0:
+        return None, detail
+    times, q, more = retime(res.q, QUICK_TRY)
+    return (times, q), detail + more
 
 
 def _crossed(graph: NeighbourGraph, clear: np.ndarray) -> np.ndarray:
@@ -981,14 +993,17 @@ WINDOW_TRIES = ((1.0, "schedule"), (2.0, "last try"), (2.0, "schedule"))
 #: and 3,464 QPs, and 21 positioners rested).
 TAIL_WINDOW_TRIES = WINDOW_TRIES[:2]
 #: The quick window try of fields below TAIL_FIELD_MIN (``scheduled`` and its
-#: variants, not ``staged``'s phases): the joint steps allowed, in grid steps at
-#: full speed, from the schedule, hasty; kept when it retimes (slowed down
-#: towards the grid's speed) within QUICK_SLACK of the schedule's own makespan,
-#: else the WINDOW_TRIES follow and the shorter plan is kept. Where a pair or
-#: two are left, a 2x try gets clear in a few QPs where the 1x try works for
-#: half a minute and stalls (sdss5-500-s3: 1x, 28 s, then 2x from its knots,
-#: 0 s).
+#: variants, not ``staged``'s phases) where the schedule left at most
+#: QUICK_PAIRS pairs in conflict, before WINDOW_TRIES: the joint steps allowed,
+#: in grid steps at full speed, from the schedule, hasty; kept when it retimes
+#: (slowed down towards the grid's speed) within QUICK_SLACK of the schedule's
+#: own makespan, else the tries follow and the shorter plan is kept
+#: (sdss5-0500, one pair: 3 QPs, 1.122x, where the 1x try needs a widened group
+#: of 20 and gives 1.144x; SDSS-V 500 seed 3, two pairs: 0 s, but 13% over the
+#: schedule, the tries' plan 8.5%). Not on more pairs: on sdss5 2,500 it took
+#: 20 s on six groups and retimed 30% over, where the 1x try got clear in 10 s.
 QUICK_TRY = 2.0
+QUICK_PAIRS = 2
 QUICK_SLACK = 1.02
 #: OSQP tolerance of the window refinement (1e-4 took 3-5x longer for the same
 #: clearance; the clearances are measured again after every QP).

@@ -387,12 +387,15 @@ def test_ends_covered_by_rows_left_on_their_starts_wait_on_their_folds():
     np.testing.assert_array_equal(ends[others], held[others])
 
 
-@pytest.mark.parametrize("quick_s, slow_s, kept", [(3.95, None, "quick"), (4.5, 4.2, "tries"),
-                                                   (4.5, 4.8, "quick")])
-def test_the_quick_window_try_is_kept_when_it_retimes_short(monkeypatch, quick_s, slow_s, kept):
-    """_windowed: the quick 2x try is kept, without the tries, where it retimes
-    within QUICK_SLACK of the schedule's makespan; else the tries run and the
-    shorter plan wins."""
+@pytest.mark.parametrize("quick_s, slow_s, kept, pairs", [
+    (3.95, None, "quick", 2), (4.5, 4.2, "tries", 2), (4.5, 4.8, "quick", 2),
+    (None, 4.2, "tries", 0)])
+def test_the_quick_window_try_is_kept_when_it_retimes_short(monkeypatch, quick_s, slow_s,
+                                                            kept, pairs):
+    """_windowed: where the schedule leaves at most QUICK_PAIRS pairs, the quick
+    2x try from the schedule comes first and is kept, without the tries, if it
+    retimes within QUICK_SLACK of the schedule's makespan; else the tries run
+    and the shorter plan wins. With more pairs, only the tries run."""
     import sys
     from planner.refine import RefineResult
     from planner.schedule import ScheduleResult, ScheduleSettings
@@ -402,23 +405,23 @@ def test_the_quick_window_try_is_kept_when_it_retimes_short(monkeypatch, quick_s
     k = 40
     q = np.repeat(s.start[None], k, axis=0)
     r = ScheduleResult(False, np.arange(k) * 0.1, q, np.zeros(2, dtype=np.int64), 1.2, 0,
-                       graph.pairs)      # makespan 3.9 s
-    steps = []
+                       graph.pairs)      # makespan 3.9 s, one pair left
+    steps, makespans = [], [m for m in (quick_s, slow_s) if m is not None]
 
-    def clear(pos, graph, q, *a, **kw):
-        steps.append(float(kw["step_max"].max() / (pos.vmax.max() * 0.995 * 0.1)))
-        c = np.ones((2 * len(q) - 1, len(graph.pairs)))
-        return RefineResult(q, True, (2,), 1, 1.0, 0.0, c)
+    def refined(pos, graph, q, *a, **kw):   # every try gets clear
+        steps.append(round(float(kw["step_max"].max() / (pos.vmax.max() * 0.995 * 0.1)), 6))
+        return RefineResult(q, True, (2,), 1, 1.0, 0.0,
+                            np.ones((2 * len(q) - 1, len(graph.pairs))))
 
-    def retimed(pos, graph, q, h0, factor, *a):
-        makespan = quick_s if factor == module.QUICK_TRY else slow_s
-        return np.linspace(0.0, makespan, len(q)), q, f" ({factor:g}x)"
-    monkeypatch.setattr(module, "refine_windows", clear)
+    def retimed(pos, graph, q, *a):
+        return np.linspace(0.0, makespans.pop(0), len(q)), q, ""
+    monkeypatch.setattr(module, "refine_windows", refined)
     monkeypatch.setattr(module, "_retimed", retimed)
-    monkeypatch.setattr(module, "WINDOW_TRIES", ((1.0, "schedule"),))
+    monkeypatch.setattr(module, "QUICK_PAIRS", pairs - 1)
     grid, detail, resting = module._windowed(s.positioners, graph, r, PlanSettings(),
                                              ScheduleSettings(), None, None, True, None)
-    assert steps[0] == pytest.approx(module.QUICK_TRY)
-    assert len(steps) == (1 if quick_s <= module.QUICK_SLACK * 3.9 else 2)
+    quick_only = quick_s is not None and quick_s <= module.QUICK_SLACK * 3.9
+    assert steps == ([module.QUICK_TRY] if quick_only else [1.0] if quick_s is None
+                     else [module.QUICK_TRY, 1.0])
     assert grid[0][-1] == pytest.approx(quick_s if kept == "quick" else slow_s)
     assert ("the quick try kept" in detail) == (kept == "quick" and len(steps) == 2)

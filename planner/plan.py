@@ -711,11 +711,13 @@ def _windowed(pos: Positioners, graph: NeighbourGraph, r: ScheduleResult, st: Pl
 def _quick_try(pos: Positioners, graph: NeighbourGraph, r: ScheduleResult,
                refine_st: RefineSettings, step: np.ndarray, retime: Callable, workers: Workers
                ) -> tuple[tuple[np.ndarray, np.ndarray] | None, str]:
-    """The quick try (QUICK_TRY x the grid's ``step`` from schedule r, hasty),
-    retimed: times (K,) s and knots (K, N, 2) deg, or None where it leaves
+    """The quick try (QUICK_TRY x the grid's ``step`` from schedule r, hasty, one
+    round, no group widened: on nextgen-200-s2's restart, widened groups of 22
+    took 18 s where the 1x try then got clear in 3 s), retimed: times (K,) s and knots (K, N, 2) deg, or None where it leaves
     collisions; and its detail."""
     res = refine_windows(pos, graph, r.q, refine_st, pad=WINDOW_PAD,
-                         step_max=QUICK_TRY * step, workers=workers, hasty=True)
+                         step_max=QUICK_TRY * step, rounds=1, widen=0, workers=workers,
+                         hasty=True)
     detail = _window_detail(QUICK_TRY, "schedule", res, len(_crossed(graph, res.clearance)))
     if res.min_clearance_mm < 0:
         return None, detail

@@ -837,7 +837,7 @@ def _staged(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarray,
         goal = goal.copy()
         goal[unfolded] = scenario.start[unfolded]
         goal, waiting = _clear_ends(pos, graph, goal, fold, unfolded)
-        notes.append(f"extend planned again with {len(unfolded)} positioners unfolded"
+        notes.append(f"extend went on with {len(unfolded)} positioners left unfolded"
                      + (f" and {len(waiting)} whose goals they cover left folded"
                         if len(waiting) else ""))
         extended = _phase(scenario, graph, st, fold, goal, fold,

@@ -636,7 +636,7 @@ def _schedule_grid(scenario: Scenario, graph: NeighbourGraph, start: np.ndarray,
     else:
         r = schedule(pos, graph, scenario.fiducials, start, goal, bound_s, settings, resume,
                      parts=() if part is None else [(np.arange(pos.n), part)])
-    went_on = resume or part
+    went_on = resume if resume is not None else part
     detail = _schedule_detail(r) + f", grid {settings.dt_s:g} s" + (
         "" if went_on is None else f" (went on from x{went_on.stretch:g})")
     if r.converged:
@@ -713,8 +713,8 @@ def _quick_try(pos: Positioners, graph: NeighbourGraph, r: ScheduleResult,
                ) -> tuple[tuple[np.ndarray, np.ndarray] | None, str]:
     """The quick try (QUICK_TRY x the grid's ``step`` from schedule r, hasty, one
     round, no group widened: on nextgen-200-s2's restart, widened groups of 22
-    took 18 s where the 1x try then got clear in 3 s), retimed: times (K,) s and knots (K, N, 2) deg, or None where it leaves
-    collisions; and its detail."""
+    took 18 s where the 1x try then got clear in 3 s), retimed: times (K,) s and
+    knots (K, N, 2) deg, or None where it leaves collisions; and its detail."""
     res = refine_windows(pos, graph, r.q, refine_st, pad=WINDOW_PAD,
                          step_max=QUICK_TRY * step, rounds=1, widen=0, workers=workers,
                          hasty=True)

@@ -1,6 +1,7 @@
 """Compiled (numba) kernels for the hot loops of the searches: exact distances
-between the 2-D segments of beta arms, and the "closer than a limit at some
-sample" test of candidate motions against their neighbours; and the formatting
+between the 2-D segments of beta arms (and from a point to one), and the
+"closer than a limit at some sample" test of candidate motions against their
+neighbours; and the formatting
 of command-table rows (:func:`format_rows`, what ``printf`` would write).
 
 Each kernel does in one pass, without temporaries, what the numpy expressions
@@ -19,7 +20,7 @@ _POINT_MM2 = 1e-18
 
 
 @numba.njit(cache=True, inline="always")
-def _point_segment(px: float, py: float, ax: float, ay: float, bx: float, by: float) -> float:
+def point_segment_xy(px: float, py: float, ax: float, ay: float, bx: float, by: float) -> float:
     dx, dy = bx - ax, by - ay
     ux, uy = px - ax, py - ay
     dd = dx * dx + dy * dy
@@ -44,10 +45,10 @@ def segment_distance_xy(p0x: float, p0y: float, p1x: float, p1y: float,
     t = (rx * d1y - ry * d1x) / safe
     if denom != 0.0 and 0.0 <= s <= 1.0 and 0.0 <= t <= 1.0:
         return 0.0
-    return min(min(_point_segment(p0x, p0y, q0x, q0y, q1x, q1y),
-                   _point_segment(p1x, p1y, q0x, q0y, q1x, q1y)),
-               min(_point_segment(q0x, q0y, p0x, p0y, p1x, p1y),
-                   _point_segment(q1x, q1y, p0x, p0y, p1x, p1y)))
+    return min(min(point_segment_xy(p0x, p0y, q0x, q0y, q1x, q1y),
+                   point_segment_xy(p1x, p1y, q0x, q0y, q1x, q1y)),
+               min(point_segment_xy(q0x, q0y, p0x, p0y, p1x, p1y),
+                   point_segment_xy(q1x, q1y, p0x, p0y, p1x, p1y)))
 
 
 @numba.vectorize(["float64(float64, float64, float64, float64, float64, float64, float64, "
@@ -88,30 +89,6 @@ def closer_any(ea: np.ndarray, ta: np.ndarray, eb: np.ndarray, tb: np.ndarray,
                 if d < limit[b]:
                     out[a, b] = True
                     break
-    return out
-
-
-@numba.njit(cache=True)
-def blocked_poses(elbow: np.ndarray, tip: np.ndarray, k: np.ndarray, obs_elbow: np.ndarray,
-                  obs_tip: np.ndarray, limit: np.ndarray, reach2: np.ndarray) -> np.ndarray:
-    """(S,) bool: arm pose s (elbow, tip (S, 2) mm) at grid step k[s] comes closer
-    than limit[j] mm to neighbour j's arm then (obs_elbow, obs_tip (T, m, 2)),
-    for some j; reach2[j] (mm^2): the squared midpoint distance beyond which it
-    cannot (half lengths plus the limit, squared)."""
-    n_s, n_m = elbow.shape[0], limit.shape[0]
-    out = np.zeros(n_s, dtype=np.bool_)
-    for s in range(n_s):
-        t = k[s]
-        for j in range(n_m):
-            mx = 0.5 * (elbow[s, 0] + tip[s, 0] - obs_elbow[t, j, 0] - obs_tip[t, j, 0])
-            my = 0.5 * (elbow[s, 1] + tip[s, 1] - obs_elbow[t, j, 1] - obs_tip[t, j, 1])
-            if mx * mx + my * my >= reach2[j]:
-                continue
-            if segment_distance_xy(elbow[s, 0], elbow[s, 1], tip[s, 0], tip[s, 1],
-                                   obs_elbow[t, j, 0], obs_elbow[t, j, 1],
-                                   obs_tip[t, j, 0], obs_tip[t, j, 1]) < limit[j]:
-                out[s] = True
-                break
     return out
 
 

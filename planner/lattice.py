@@ -10,7 +10,9 @@ steps (pieces start on those), cost the arrival time, heuristic the
 time-optimal straight move to the goal; a piece may span up to ``reach``
 lattice steps per joint, and every state may also go straight to the goal.
 A path is accepted when the positioner can then rest on its goal to the end of
-the horizon.
+the horizon. The search is compiled (numba; the first compiles it, cached
+beside this file); each positioner's lattice and pieces are kept between its
+searches (:class:`RestToRest`).
 
 Pieces start at rest on the grid and end at rest, so their samples (and waits
 between them) keep the secant velocity and finite-difference acceleration
@@ -18,18 +20,18 @@ limits the schedule's own pieces keep.
 """
 from __future__ import annotations
 
-import heapq
-import itertools
 import logging
+import math
 from dataclasses import dataclass
 from typing import NamedTuple
 
+import numba
 import numpy as np
 from ruckig import Synchronization
 
 from .errors import SettingsError
-from .geometry import DEG, point_segment_distance
-from .kernels import blocked_poses
+from .geometry import DEG
+from .kernels import point_segment_xy, segment_distance_xy
 from .scenario import Positioners
 from .timing import _rest_to_rest
 
@@ -89,24 +91,6 @@ class LatticePath:
     expansions: int
 
 
-class _Piece(NamedTuple):
-    """A rest-to-rest piece from pose ``origin`` to pose ``end`` (2,) deg, waypoint
-    ``target``: from grid step k0 to arrive, path parameter ``prof`` at the grid
-    steps between, exact duration (s)."""
-
-    target: tuple[int, int]
-    k0: int
-    arrive: int
-    origin: np.ndarray
-    end: np.ndarray
-    prof: np.ndarray
-    duration: float
-
-    def samples(self) -> np.ndarray:
-        """(arrive - k0 + 1, 2) deg at the grid steps k0..arrive."""
-        return self.origin[None] + self.prof[:, None] * (self.end - self.origin)[None]
-
-
 def lattice_values(lo: float, hi: float, step: float, extra: tuple[float, ...]) -> np.ndarray:
     """Sorted distinct lattice values of one joint in [lo, hi] (deg)."""
     values = np.concatenate([np.arange(lo, hi + 1e-9, step), [hi], extra])
@@ -116,14 +100,16 @@ def lattice_values(lo: float, hi: float, step: float, extra: tuple[float, ...]) 
 
 class RestToRest:
     """Rest-to-rest profiles of one positioner, by joint deltas (cached): samples
-    s (L + 1,) of the path parameter at grid steps, s[L] = 1, and the duration.
-    One may serve every search of that positioner on the same grid and limits."""
+    s (L + 1,) of the path parameter at grid steps, s[L] = 1, and the duration;
+    and the lattices of its last searches (LATTICES_KEPT). One may serve every
+    search of that positioner on the same grid and limits."""
 
     def __init__(self, pos: Positioners, i: int, dt: float, limit_margin: float) -> None:
         self.v, self.a, self.j = (lim[i] * limit_margin for lim in (pos.vmax, pos.amax,
                                                                     pos.jmax))
         self.dt = dt
         self.cache: dict[tuple[float, float], tuple[np.ndarray, float]] = {}
+        self.lattices: dict[tuple, _Lattice] = {}   # see :func:`_lattice`
 
     def get(self, deltas: np.ndarray) -> list[tuple[np.ndarray, float]]:
         keys = list(map(tuple, np.round(np.abs(deltas), 6).tolist()))
@@ -150,26 +136,6 @@ def _screen(pos: Positioners, i: int, obs: Obstacles) -> np.ndarray:
     return reach * reach
 
 
-def _blocked(pos: Positioners, i: int, q: np.ndarray, steps: np.ndarray, obs: Obstacles,
-             reach2: np.ndarray) -> np.ndarray:
-    """(S,) bool: pose q (S, 2) of row i at grid steps (S,) violates a clearance
-    (neighbours: :func:`planner.kernels.blocked_poses`, screened by ``reach2``
-    from :func:`_screen`; fiducials)."""
-    a = (q[:, 0] + pos.alpha_offset[i]) * DEG
-    ab = a + q[:, 1] * DEG
-    elbow = pos.base[i] + pos.l_alpha[i] * np.column_stack([np.cos(a), np.sin(a)])
-    tip = elbow + pos.l_beta[i] * np.column_stack([np.cos(ab), np.sin(ab)])
-    if obs.limit.size:
-        k = np.minimum(steps, len(obs.elbow) - 1)
-        bad = blocked_poses(elbow, tip, k, obs.elbow, obs.tip, obs.limit, reach2)
-    else:
-        bad = np.zeros(len(q), dtype=bool)
-    if obs.fid_limit.size:
-        d = point_segment_distance(obs.fid_xy[None], elbow[:, None], tip[:, None])
-        bad |= (d < obs.fid_limit[None]).any(axis=1)
-    return bad
-
-
 def search_path(pos: Positioners, i: int, start: np.ndarray, goal: np.ndarray,
                 obs: Obstacles, dt: float, deadline: int, horizon: int,
                 settings: LatticeSettings | None = None,
@@ -179,146 +145,162 @@ def search_path(pos: Positioners, i: int, start: np.ndarray, goal: np.ndarray,
     by grid step ``deadline`` and clear of ``obs`` until step ``horizon - 1``,
     resting on its start until step ``earliest_move`` at least; ``None`` when the
     search finds none within its budget. ``profiles``: row i's, for dt and
-    limit_margin (kept between searches; a new one if not given)."""
+    limit_margin (kept between searches; a new one if not given).
+
+    Lazy A* (compiled: :func:`_astar`): a move is tested only when it comes off
+    the frontier, BATCH at a time; states are (waypoint, time unit), closed on
+    arrival; from a state, a wait of one time unit, or a piece to each waypoint
+    within ``reach`` lattice steps per joint and to the goal; a state that cannot
+    arrive by the deadline even at each joint's own time-optimal speed is never
+    pushed."""
     st = settings or LatticeSettings()
-    w_steps = st.wait_steps
-    lo, hi = pos.joint_range[i, :, 0], pos.joint_range[i, :, 1]
-    axes = [lattice_values(lo[j], hi[j], st.step_deg, (start[j], goal[j]))
-            for j in range(2)]
-    grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1)         # (A, B, 2)
-    n_b = len(axes[1])
-    s0, g0 = (tuple(int(np.argmin(np.abs(axes[j] - p[j]))) for j in range(2))
-              for p in (start, goal))
     pieces = profiles or RestToRest(pos, i, dt, limit_margin)
-    flat = grid.reshape(-1, 2)
-    reach2 = _screen(pos, i, obs)
-    every_step = np.arange(horizon)
-    rest: dict[tuple[int, int], np.ndarray] = {}    # waypoint -> clear at each step (T,)
-
-    def rest_ok(w: tuple[int, int]) -> np.ndarray:
-        if w not in rest:
-            rest[w] = ~_blocked(pos, i, np.repeat(grid[w][None], horizon, axis=0), every_step,
-                                obs, reach2)
-        return rest[w]
-
+    lat = _lattice(pos, i, start, goal, st, pieces)
+    grid = lat.grid
+    s0 = _nearest(lat.axes, start)
+    geo = _geometry(pos, i, obs)
+    rest = np.zeros((len(grid), horizon), dtype=np.int8)
     # clear_after[t]: the goal pose stays clear from step t to the end.
-    clear_after = np.flip(np.logical_and.accumulate(np.flip(rest_ok(g0))))
-    if not rest_ok(s0)[0] or not clear_after[:deadline + 1].any():
+    clear_after = np.flip(np.logical_and.accumulate(np.flip(_rest_row(geo, grid, rest,
+                                                                      lat.g0))))
+    if not _rest_clear(geo, grid, rest, s0, 0) or not clear_after[:deadline + 1].any():
         return None     # blocked at the start, or the goal is not clear from any time
-    d_goal = flat - goal
-    to_goal = np.array([d for _, d in pieces.get(d_goal)]).reshape(grid.shape[:2])
-    heuristic = np.ceil(to_goal / (dt * w_steps) - 1e-9)
-    # Grid steps to the goal, at least: each joint's own time-optimal move (a chain
-    # of rest-to-rest pieces is no faster). A state that cannot arrive by the
-    # deadline even so is never pushed.
+    moves = lat.moves
+    search = (grid, lat.g0, int(deadline), int(st.wait_steps), int(earliest_move),
+              int(deadline) // st.wait_steps + 2, lat.heuristic, lat.fastest, moves.ptr,
+              moves.target, moves.profile, moves.bank, moves.bank_ptr, rest, clear_after)
+    found, chain, expansions, reached = _astar(search, geo, s0, st.max_expansions, BATCH,
+                                               lat.max_moves)
+    if not found:
+        log.debug("row %d: no lattice path (%d expansions, %d states reached)", i,
+                  expansions, reached)
+        return None
+    return _path(grid, moves, chain, start, goal, horizon, dt, expansions)
+
+
+class _Lattice(NamedTuple):
+    """A lattice of one positioner: its joint values axes (2 arrays), waypoints
+    grid (W, 2) deg (flat index a len(axes[1]) + b), the goal's g0; per
+    waypoint, the time units to the goal at least (heuristic (W,), by the
+    straight move), and the grid steps (fastest (W,) int, by each joint's own
+    time-optimal move: a chain of rest-to-rest pieces is no faster); its moves,
+    at most max_moves from a waypoint."""
+
+    axes: tuple[np.ndarray, np.ndarray]
+    grid: np.ndarray
+    g0: int
+    heuristic: np.ndarray
+    fastest: np.ndarray
+    moves: "_Moves"
+    max_moves: int
+
+
+def _nearest(axes: tuple[np.ndarray, np.ndarray], pose: np.ndarray) -> int:
+    """The waypoint nearest ``pose`` (2,) deg, joint by joint."""
+    return (int(np.argmin(np.abs(axes[0] - pose[0]))) * len(axes[1])
+            + int(np.argmin(np.abs(axes[1] - pose[1]))))
+
+
+#: Lattices each positioner's :class:`RestToRest` keeps (its searches forward and
+#: backward in time, between the same poses, share two).
+LATTICES_KEPT = 2
+
+
+def _lattice(pos: Positioners, i: int, start: np.ndarray, goal: np.ndarray,
+             st: LatticeSettings, pieces: RestToRest) -> _Lattice:
+    """Row i's lattice through ``start`` and ``goal`` (2,) deg (kept in ``pieces``)."""
+    lo, hi = pos.joint_range[i, :, 0], pos.joint_range[i, :, 1]
+    axes = tuple(lattice_values(lo[j], hi[j], st.step_deg, (start[j], goal[j]))
+                 for j in range(2))
+    key = (axes[0].tobytes(), axes[1].tobytes(), np.asarray(goal, float).tobytes(),
+           st.reach, st.wait_steps)
+    if key in pieces.lattices:
+        return pieces.lattices[key]
+    grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 2)
+    d_goal = grid - goal
+    to_goal = np.array([d for _, d in pieces.get(d_goal)])
     per_joint = [np.array([d for _, d in pieces.get(d_goal * mask)]) for mask in EYE]
-    fastest = np.ceil(np.maximum(*per_joint) / dt - 1e-6).astype(np.int64)
-    fastest = fastest.reshape(grid.shape[:2])
-
-    def hopeless(w: tuple[int, int], k: int) -> bool:
-        return max(k, earliest_move) + fastest[w] > deadline
-    offsets = [(da, db) for da in range(-st.reach, st.reach + 1)
-               for db in range(-st.reach, st.reach + 1) if da or db]
-
-    def clear(w: tuple[int, int], k0: int, k1: int) -> bool:
-        """Resting on w is clear from step k0 to k1."""
-        return bool(rest_ok(w)[min(k0, horizon - 1):min(k1, horizon - 1) + 1].all())
-
-    # Lazy A*: a move is tested only when it comes off the frontier (BATCH at a time,
-    # in one clearance test); states are (waypoint, time unit), closed on arrival.
-    # Frontier entries: (f, tie, state, previous state, piece or None for a wait).
-    parent: dict = {}       # state -> (previous state, piece or None); None at the start
-    counter = itertools.count()
-    frontier: list = []
-
-    moves: dict = {}    # waypoint -> [(target, profile, duration)], sorted by target
-
-    def moves_from(w: tuple[int, int]) -> list:
-        if w not in moves:
-            targets = sorted({(w[0] + da, w[1] + db) for da, db in offsets
-                              if 0 <= w[0] + da < len(axes[0]) and 0 <= w[1] + db < n_b}
-                             | {g0} - {w})
-            deltas = grid[tuple(np.array(targets, dtype=np.int64).reshape(-1, 2).T)] - grid[w]
-            moves[w] = [(t, prof, duration) for t, (prof, duration)
-                        in zip(targets, pieces.get(deltas), strict=True)]
-        return moves[w]
-
-    def push(state: tuple, w: tuple[int, int], c: int) -> None:
-        k0 = c * w_steps
-        if (c + 1) * w_steps <= deadline and (w, c + 1) not in parent \
-                and not hopeless(w, k0 + w_steps) and clear(w, k0, k0 + w_steps):
-            heapq.heappush(frontier, (c + 1 + heuristic[w], next(counter), (w, c + 1),
-                                      state, None))
-        if k0 < earliest_move:
-            return
-        for t, prof, duration in moves_from(w):
-            arrive = k0 + len(prof) - 1
-            if arrive > deadline:
-                continue
-            c1 = -(-arrive // w_steps)
-            done = t == g0 and clear_after[min(arrive, horizon - 1)]
-            if not done and hopeless(t, arrive):
-                continue
-            nxt = (t, c1, "done") if done else (t, c1)
-            if nxt not in parent:
-                piece = _Piece(t, k0, arrive, grid[w], grid[t], prof, duration)
-                heapq.heappush(frontier, (c1 + (0 if done else heuristic[t]), next(counter),
-                                          nxt, state, piece))
-
-    parent[(s0, 0)] = None
-    push((s0, 0), s0, 0)
-    expansions = 0
-    while frontier and expansions < st.max_expansions:
-        batch = []
-        while frontier and len(batch) < BATCH:
-            item = heapq.heappop(frontier)
-            if item[2] not in parent:
-                batch.append(item)
-        ok = [True] * len(batch)
-        moving = [k for k, item in enumerate(batch) if item[4] is not None]
-        if moving:
-            tested = [batch[k][4] for k in moving]
-            q = np.concatenate([p.samples() for p in tested])
-            steps = np.concatenate([p.k0 + np.arange(len(p.prof)) for p in tested])
-            owner = np.repeat(np.arange(len(tested)), [len(p.prof) for p in tested])
-            bad = np.bincount(owner, weights=_blocked(pos, i, q, steps, obs, reach2),
-                              minlength=len(tested)) > 0
-            for k, p, blocked in zip(moving, tested, bad, strict=True):
-                nxt = batch[k][2]
-                ok[k] = not blocked and (len(nxt) == 3 or clear(p.target, p.arrive,
-                                                                nxt[1] * w_steps))
-        for item, good in zip(batch, ok, strict=True):     # in frontier order
-            state = item[2]
-            if not good or state in parent:
-                continue
-            parent[state] = (item[3], item[4])
-            if len(state) == 3:
-                return _path(parent, state, start, goal, horizon, dt, expansions)
-            expansions += 1
-            push(state, state[0], state[1])
-    log.debug("row %d: no lattice path (%d expansions, %d states reached)", i, expansions,
-              len(parent))
-    return None
+    g0 = _nearest(axes, goal)
+    moves = _moves(grid, len(axes[0]), len(axes[1]), g0, st.reach, pieces)
+    lat = _Lattice(axes, grid, g0, np.ceil(to_goal / (pieces.dt * st.wait_steps) - 1e-9),
+                   np.ceil(np.maximum(*per_joint) / pieces.dt - 1e-6).astype(np.int64),
+                   moves, int(np.diff(moves.ptr).max()))
+    if len(pieces.lattices) >= LATTICES_KEPT:
+        pieces.lattices.pop(next(iter(pieces.lattices)))
+    pieces.lattices[key] = lat
+    return lat
 
 
-def _path(parent: dict, end, start: np.ndarray, goal: np.ndarray, horizon: int, dt: float,
-          expansions: int) -> LatticePath:
-    """Samples (T, 2) of the chain of pieces that ends at state ``end``."""
-    chain = []
-    node = end
-    while parent[node] is not None:
-        node, piece = parent[node]
-        if piece is not None:
-            chain.append(piece)
-    chain.reverse()
+class _Moves(NamedTuple):
+    """The moves of a lattice: those from waypoint w are ptr[w]:ptr[w + 1], to
+    waypoints target (M,) (ascending), from origin (M,), with rest-to-rest
+    profile (M,): path parameter bank[bank_ptr[p]:bank_ptr[p + 1]] at its grid
+    steps (the last 1), duration[p] s."""
+
+    ptr: np.ndarray
+    target: np.ndarray
+    origin: np.ndarray
+    profile: np.ndarray
+    bank: np.ndarray
+    bank_ptr: np.ndarray
+    duration: np.ndarray
+
+
+def _moves(grid: np.ndarray, n_a: int, n_b: int, g0: int, reach: int,
+           pieces: RestToRest) -> _Moves:
+    """Every waypoint's moves: to those within ``reach`` lattice steps per joint,
+    and to the goal g0 (waypoints are flat indices a n_b + b of ``grid``)."""
+    n_way = n_a * n_b
+    wa, wb = np.divmod(np.arange(n_way), n_b)
+    d = np.arange(-reach, reach + 1)
+    da, db = (x.ravel() for x in np.meshgrid(d, d, indexing="ij"))
+    da, db = da[(da != 0) | (db != 0)], db[(da != 0) | (db != 0)]
+    ta, tb = wa[:, None] + da[None], wb[:, None] + db[None]
+    inside = (ta >= 0) & (ta < n_a) & (tb >= 0) & (tb < n_b)
+    to_goal = np.where(np.arange(n_way) == g0, n_way, g0)
+    target = np.sort(np.column_stack([np.where(inside, ta * n_b + tb, n_way), to_goal]),
+                     axis=1)
+    target[:, 1:][target[:, 1:] == target[:, :-1]] = n_way     # the goal once
+    target = np.sort(target, axis=1)
+    valid = target < n_way
+    counts = valid.sum(axis=1)
+    origin = np.repeat(np.arange(n_way), counts)
+    target = target[valid]
+    keys, profile = np.unique(np.round(np.abs(grid[target] - grid[origin]), 6), axis=0,
+                              return_inverse=True)
+    found = pieces.get(keys)
+    bank_ptr = np.concatenate([[0], np.cumsum([len(p) for p, _ in found])])
+    return _Moves(np.concatenate([[0], np.cumsum(counts)]), target, origin,
+                  profile.reshape(-1), np.concatenate([p for p, _ in found]), bank_ptr,
+                  np.array([dur for _, dur in found]))
+
+
+def _geometry(pos: Positioners, i: int, obs: Obstacles) -> tuple:
+    """What :func:`_pose_blocked` needs of row i and its obstacles: (base x, y,
+    l_alpha, l_beta, alpha_offset), the neighbours' arms, limits and screening
+    distances (:func:`_screen`), the fiducials and their limits."""
+    arm = np.array([pos.base[i, 0], pos.base[i, 1], pos.l_alpha[i], pos.l_beta[i],
+                    pos.alpha_offset[i]], dtype=float)
+    c = lambda a: np.ascontiguousarray(a, dtype=float)  # noqa: E731
+    return (arm, c(obs.elbow), c(obs.tip), c(obs.limit), c(_screen(pos, i, obs)),
+            c(obs.fid_xy).reshape(-1, 2), c(obs.fid_limit))
+
+
+def _path(grid: np.ndarray, moves: _Moves, chain: np.ndarray, start: np.ndarray,
+          goal: np.ndarray, horizon: int, dt: float, expansions: int) -> LatticePath:
+    """Samples (T, 2) of the chain (K, 3) of moves (index, start step, arrival step)."""
     q = np.repeat(np.asarray(start, float)[None], horizon, axis=0)
-    for piece in chain:
-        q[piece.k0:piece.arrive + 1] = piece.samples()
-        q[piece.arrive + 1:] = piece.end
+    for m, k0, arrive in chain:
+        p = moves.profile[m]
+        origin, end = grid[moves.origin[m]], grid[moves.target[m]]
+        prof = moves.bank[moves.bank_ptr[p]:moves.bank_ptr[p + 1]]
+        q[k0:arrive + 1] = origin[None] + prof[:, None] * (end - origin)[None]
+        q[arrive + 1:] = end
     q[-1] = goal
-    start_s = chain[0].k0 * dt if chain else 0.0
-    end_s = chain[-1].k0 * dt + chain[-1].duration if chain else 0.0
-    return LatticePath(q, start_s, end_s, len(chain), expansions)
+    start_s = chain[0, 1] * dt if len(chain) else 0.0
+    end_s = chain[-1, 1] * dt + moves.duration[moves.profile[chain[-1, 0]]] if len(chain) \
+        else 0.0
+    return LatticePath(q, float(start_s), float(end_s), len(chain), expansions)
 
 
 def latest_path(pos: Positioners, i: int, start: np.ndarray, goal: np.ndarray,
@@ -340,3 +322,226 @@ def latest_path(pos: Positioners, i: int, start: np.ndarray, goal: np.ndarray,
     q[0] = start
     return LatticePath(q, last * dt - path.end_s, last * dt - path.start_s, path.pieces,
                        path.expansions)
+
+
+#: Cell states of the lazily filled rest table: not yet tested, clear, blocked.
+_UNKNOWN, _CLEAR, _BLOCKED = 0, 1, 2
+
+
+@numba.njit(cache=True)
+def _pose_blocked(geo, qa: float, qb: float, k: int) -> bool:
+    """Row pose (qa, qb) deg at grid step k comes closer than its limit to a
+    neighbour (``geo``: see :func:`_geometry`) or a fiducial."""
+    arm, obs_elbow, obs_tip, limit, reach2, fid_xy, fid_limit = geo
+    a = (qa + arm[4]) * DEG
+    ab = a + qb * DEG
+    ex = arm[0] + arm[2] * math.cos(a)
+    ey = arm[1] + arm[2] * math.sin(a)
+    tx = ex + arm[3] * math.cos(ab)
+    ty = ey + arm[3] * math.sin(ab)
+    t = min(k, obs_elbow.shape[0] - 1)
+    for j in range(limit.shape[0]):
+        mx = 0.5 * (ex + tx - obs_elbow[t, j, 0] - obs_tip[t, j, 0])
+        my = 0.5 * (ey + ty - obs_elbow[t, j, 1] - obs_tip[t, j, 1])
+        if mx * mx + my * my >= reach2[j]:
+            continue
+        if segment_distance_xy(ex, ey, tx, ty, obs_elbow[t, j, 0], obs_elbow[t, j, 1],
+                               obs_tip[t, j, 0], obs_tip[t, j, 1]) < limit[j]:
+            return True
+    for f in range(fid_limit.shape[0]):
+        if point_segment_xy(fid_xy[f, 0], fid_xy[f, 1], ex, ey, tx, ty) < fid_limit[f]:
+            return True
+    return False
+
+
+@numba.njit(cache=True)
+def _rest_clear(geo, grid: np.ndarray, rest: np.ndarray, w: int, k: int) -> bool:
+    """Resting on waypoint w is clear at grid step k (``rest`` (W, T) filled in)."""
+    if rest[w, k] == _UNKNOWN:
+        rest[w, k] = _BLOCKED if _pose_blocked(geo, grid[w, 0], grid[w, 1], k) else _CLEAR
+    return rest[w, k] == _CLEAR
+
+
+@numba.njit(cache=True)
+def _rest_row(geo, grid: np.ndarray, rest: np.ndarray, w: int) -> np.ndarray:
+    """(T,) bool: resting on waypoint w is clear at each grid step."""
+    out = np.empty(rest.shape[1], dtype=np.bool_)
+    for k in range(rest.shape[1]):
+        out[k] = _rest_clear(geo, grid, rest, w, k)
+    return out
+
+
+@numba.njit(cache=True)
+def _clear_from(geo, grid: np.ndarray, rest: np.ndarray, w: int, k0: int, k1: int) -> bool:
+    """Resting on waypoint w is clear from grid step k0 to k1 (both capped at the
+    horizon's last)."""
+    last = rest.shape[1] - 1
+    for k in range(min(k0, last), min(k1, last) + 1):
+        if not _rest_clear(geo, grid, rest, w, k):
+            return False
+    return True
+
+
+@numba.njit(cache=True)
+def _piece_blocked(geo, grid: np.ndarray, bank: np.ndarray, start: int, length: int,
+                   w: int, t: int, k0: int) -> bool:
+    """The piece from waypoint w to t leaving at step k0, path parameter
+    bank[start:start + length] at its steps, comes too close somewhere."""
+    for j in range(length):
+        s = bank[start + j]
+        qa = grid[w, 0] + s * (grid[t, 0] - grid[w, 0])
+        qb = grid[w, 1] + s * (grid[t, 1] - grid[w, 1])
+        if _pose_blocked(geo, qa, qb, k0 + j):
+            return True
+    return False
+
+
+@numba.njit(cache=True)
+def _less(e_f: np.ndarray, i: int, j: int) -> bool:
+    return e_f[i] < e_f[j] or (e_f[i] == e_f[j] and i < j)
+
+
+@numba.njit(cache=True)
+def _heap_push(heap: np.ndarray, size: int, e_f: np.ndarray, entry: int) -> int:
+    at = size
+    heap[at] = entry
+    while at > 0:
+        up = (at - 1) >> 1
+        if not _less(e_f, heap[at], heap[up]):
+            break
+        heap[at], heap[up] = heap[up], heap[at]
+        at = up
+    return size + 1
+
+
+@numba.njit(cache=True)
+def _heap_pop(heap: np.ndarray, size: int, e_f: np.ndarray) -> int:
+    top = heap[0]
+    size -= 1
+    heap[0] = heap[size]
+    at = 0
+    while True:
+        left, right, least = 2 * at + 1, 2 * at + 2, at
+        if left < size and _less(e_f, heap[left], heap[least]):
+            least = left
+        if right < size and _less(e_f, heap[right], heap[least]):
+            least = right
+        if least == at:
+            return top
+        heap[at], heap[least] = heap[least], heap[at]
+        at = least
+
+
+@numba.njit(cache=True)
+def _push(state: int, w: int, c: int, lat, geo, front, parent: np.ndarray) -> None:
+    """Frontier entries from ``state`` (waypoint w, time unit c): a wait, and each
+    move from w (see :func:`search_path`'s description of the search)."""
+    (grid, g0, deadline, w_steps, earliest_move, n_units, heuristic, fastest, mv_ptr,
+     mv_target, mv_prof, bank, bank_ptr, rest, clear_after) = lat
+    heap, e_f, e_state, e_prev, e_move, count = front
+    k0 = c * w_steps
+    nxt = w * n_units + c + 1
+    if (c + 1) * w_steps <= deadline and parent[nxt] == -1 \
+            and max(k0 + w_steps, earliest_move) + fastest[w] <= deadline \
+            and _clear_from(geo, grid, rest, w, k0, k0 + w_steps):
+        e = count[1]
+        e_f[e], e_state[e], e_prev[e], e_move[e] = c + 1 + heuristic[w], nxt, state, -1
+        count[0] = _heap_push(heap, count[0], e_f, e)
+        count[1] += 1
+    if k0 < earliest_move:
+        return
+    last = rest.shape[1] - 1
+    for m in range(mv_ptr[w], mv_ptr[w + 1]):
+        t = mv_target[m]
+        arrive = k0 + bank_ptr[mv_prof[m] + 1] - bank_ptr[mv_prof[m]] - 1
+        if arrive > deadline:
+            continue
+        c1 = -(-arrive // w_steps)
+        done = t == g0 and clear_after[min(arrive, last)]
+        if not done and max(arrive, earliest_move) + fastest[t] > deadline:
+            continue
+        nxt = grid.shape[0] * n_units + c1 if done else t * n_units + c1
+        if parent[nxt] == -1:
+            e = count[1]
+            e_f[e] = c1 + (0.0 if done else heuristic[t])
+            e_state[e], e_prev[e], e_move[e] = nxt, state, m
+            count[0] = _heap_push(heap, count[0], e_f, e)
+            count[1] += 1
+
+
+@numba.njit(cache=True)
+def _astar(lat, geo, s0: int, max_expansions: int, batch: int, max_moves: int):
+    """The lazy A* of :func:`search_path` over states (waypoint, time unit) and
+    the goal's "done" states (one per time unit, after all the others): the moves
+    (K, 3) int64 (move index, its start step, its arrival step) of the path
+    found, in order (None when there is none), the expansions and the states
+    reached."""
+    (grid, g0, deadline, w_steps, earliest_move, n_units, heuristic, fastest, mv_ptr,
+     mv_target, mv_prof, bank, bank_ptr, rest, clear_after) = lat
+    n_way = grid.shape[0]
+    parent = np.full(n_way * n_units + n_units, -1, dtype=np.int64)    # entry; -2 start
+    cap = (max_expansions + batch + 1) * (max_moves + 1)
+    heap = np.empty(cap, dtype=np.int64)
+    e_f = np.empty(cap)
+    e_state = np.empty(cap, dtype=np.int64)
+    e_prev = np.empty(cap, dtype=np.int64)
+    e_move = np.empty(cap, dtype=np.int64)
+    count = np.zeros(2, dtype=np.int64)     # heap size, entries
+    front = (heap, e_f, e_state, e_prev, e_move, count)
+    parent[s0 * n_units] = -2
+    reached = 1
+    _push(s0 * n_units, s0, 0, lat, geo, front, parent)
+    expansions = 0
+    taken = np.empty(batch, dtype=np.int64)
+    while count[0] > 0 and expansions < max_expansions:
+        size = 0
+        while count[0] > 0 and size < batch:
+            e = _heap_pop(heap, count[0], e_f)
+            count[0] -= 1
+            if parent[e_state[e]] == -1:
+                taken[size] = e
+                size += 1
+        for b in range(size):
+            e = taken[b]
+            state = e_state[e]
+            if parent[state] != -1:
+                continue
+            m = e_move[e]
+            if m >= 0:
+                w, t = e_prev[e] // n_units, mv_target[m]
+                k0 = (e_prev[e] % n_units) * w_steps
+                p = mv_prof[m]
+                length = bank_ptr[p + 1] - bank_ptr[p]
+                if _piece_blocked(geo, grid, bank, bank_ptr[p], length, w, t, k0):
+                    continue
+                if state < n_way * n_units and not _clear_from(
+                        geo, grid, rest, t, k0 + length - 1, (state % n_units) * w_steps):
+                    continue
+            parent[state] = e
+            reached += 1
+            if state >= n_way * n_units:
+                return True, _chain(parent, e_prev, e_move, state, n_units, w_steps,
+                                    bank_ptr, mv_prof), expansions, reached
+            expansions += 1
+            _push(state, state // n_units, state % n_units, lat, geo, front, parent)
+    return False, np.zeros((0, 3), dtype=np.int64), expansions, reached
+
+
+@numba.njit(cache=True)
+def _chain(parent: np.ndarray, e_prev: np.ndarray, e_move: np.ndarray, end: int,
+           n_units: int, w_steps: int, bank_ptr: np.ndarray, mv_prof: np.ndarray
+           ) -> np.ndarray:
+    """(K, 3) int64: the moves (index, start step, arrival step) on the way to ``end``."""
+    out = []
+    state = end
+    while parent[state] != -2:
+        e = parent[state]
+        if e_move[e] >= 0:
+            k0 = (e_prev[e] % n_units) * w_steps
+            p = mv_prof[e_move[e]]
+            out.append((e_move[e], k0, k0 + bank_ptr[p + 1] - bank_ptr[p] - 1))
+        state = e_prev[e]
+    chain = np.empty((len(out), 3), dtype=np.int64)
+    for k in range(len(out)):
+        chain[k, 0], chain[k, 1], chain[k, 2] = out[len(out) - 1 - k]
+    return chain

@@ -4,7 +4,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from planner.geometry import segment_closest
-from planner.kernels import blocked_poses, closer_any, format_rows
+from planner.kernels import closer_any, format_rows
 
 
 def _arms(rng, n, t, centre):
@@ -36,21 +36,6 @@ def test_closer_any_sees_a_crossing_the_midpoints_hide():
     assert closer_any(ea, ta, eb, tb, np.array([15.0]), np.array([0.1]))[0, 0]
     # The same with a reach that is too short misses it: the screen is what it is.
     assert not closer_any(ea, ta, eb, tb, np.array([1.0]), np.array([0.1]))[0, 0]
-
-
-@settings(max_examples=40, deadline=None)
-@given(st.integers(0, 2**32 - 1))
-def test_blocked_poses_matches_the_distances(seed):
-    rng = np.random.default_rng(seed)
-    elbow, tip = (a[:, 0] for a in _arms(rng, 9, 1, np.array([0.0, 0.0])))
-    obs_e, obs_t = (np.moveaxis(a, 0, 1) for a in _arms(rng, 4, 6, np.array([20.0, 5.0])))
-    k = rng.integers(0, 6, 9)
-    limit = rng.uniform(0.5, 5.0, 4)
-    reach = limit + 15.0
-    d = segment_closest(elbow[:, None], tip[:, None], obs_e[k], obs_t[k])[0]   # (9, 4)
-    expect = (d < limit[None]).any(axis=1)
-    assert np.array_equal(blocked_poses(elbow, tip, k, obs_e, obs_t, limit, reach * reach),
-                          expect)
 
 
 @settings(max_examples=300, deadline=None)

@@ -8,9 +8,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from planner import load_scenario
-from planner.geometry import forward_kinematics, segment_distance
-from planner.lattice import (LatticeSettings, Obstacles, lattice_values, latest_path,
-                             search_path)
+from planner.geometry import forward_kinematics, point_segment_distance, segment_distance
+from planner.lattice import (LatticeSettings, Obstacles, _geometry, _pose_blocked,
+                             lattice_values, latest_path, search_path)
 
 from conftest import SCENARIOS
 
@@ -97,3 +97,24 @@ def test_no_path_when_the_goal_stays_blocked(pair):
                     np.array([5.0]), pair.l_beta[1:], np.zeros((0, 2)), np.zeros(0))
     assert search_path(pair, 0, np.array([0.0, 180.0]), goal, obs, DT, horizon - 1,
                        horizon) is None
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1))
+def test_a_pose_is_blocked_where_the_distances_say(pair, seed):
+    """The compiled pose test against numpy's distances: to each neighbour's arm at
+    that step (the last step's after the obstacles end), and to fiducials."""
+    rng = np.random.default_rng(seed)
+    steps = 6
+    q_other = np.column_stack([rng.uniform(0, 360, steps), rng.uniform(0, 180, steps)])
+    obs = _obstacles(pair, q_other, float(rng.uniform(0.5, 8.0)))
+    fid = pair.base[0] + rng.uniform(-25.0, 25.0, (3, 2))
+    obs = Obstacles(obs.elbow, obs.tip, obs.limit, obs.l_beta, fid, rng.uniform(1.0, 4.0, 3))
+    geo = _geometry(pair, 0, obs)
+    for _ in range(10):
+        q = np.array([rng.uniform(0, 360), rng.uniform(0, 180)])
+        k = int(rng.integers(0, steps + 3))
+        e, t = forward_kinematics(pair, np.stack([q, q_other[min(k, steps - 1)]]))
+        near = segment_distance(e[0], t[0], e[1], t[1]) < obs.limit[0]
+        near |= bool((point_segment_distance(fid, e[0], t[0]) < obs.fid_limit).any())
+        assert _pose_blocked(geo, q[0], q[1], k) == near

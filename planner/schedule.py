@@ -96,6 +96,15 @@ SLOTS = 4
 PARALLEL_MIN = 8
 #: Rounds of lattice searches over the positioners still in conflict, at most.
 LATTICE_ROUNDS = 3
+#: The lattice of the searches that move late rows earlier at the end of a
+#: schedule: pieces that may span the whole alpha range, starting every 0.5 s
+#: (on sdss5-500-s2, three rows with alpha moves of 320-340 deg ended 3 s after
+#: the bound on chains of 60 deg rest-to-rest pieces; they end within 0.3 s of it
+#: with these).
+#: Rows this many neighbour hops from a row in conflict are not moved earlier
+#: (the window refinement works there).
+TIGHTEN_HOPS = 1
+TIGHTEN_LATTICE = LatticeSettings(step_deg=30.0, reach=12, wait_steps=5, max_expansions=2000)
 #: Lattice spacing (deg) of the park poses of park-and-pass moves, and the room
 #: (mm) they keep beyond the clearance needed.
 PARK_STEP_DEG, PARK_ROOM_MM = 30.0, 0.5
@@ -116,7 +125,9 @@ class ScheduleSettings:
     the lattice search for positioners the families leave in conflict; workers:
     processes that run lattice searches of positioners that are not neighbours
     at once (1: none started); park_poses: park poses a park-and-pass move
-    tries per pair and order (0: no such moves)."""
+    tries per pair and order (0: no such moves); tighten: the lattice of the
+    searches that move late rows earlier at the end (see :func:`_tighten`),
+    tighten_rows of them at most (0: none)."""
 
     dt_s: float = 0.1
     margin_mm: float = 0.1
@@ -130,6 +141,8 @@ class ScheduleSettings:
     lattice: LatticeSettings = field(default_factory=LatticeSettings)
     workers: int = 2
     park_poses: int = 3
+    tighten: LatticeSettings = field(default_factory=lambda: TIGHTEN_LATTICE)
+    tighten_rows: int = 20
 
     def __post_init__(self) -> None:
         for name in ("dt_s", "delay_step_s", "limit_margin"):
@@ -140,8 +153,9 @@ class ScheduleSettings:
         if not self.stretch or any(s < 1.0 for s in self.stretch) or \
                 list(self.stretch) != sorted(self.stretch):
             raise SettingsError("stretch", self.stretch, "must be increasing factors >= 1")
-        if self.park_poses < 0:
-            raise SettingsError("park_poses", self.park_poses, "must be >= 0")
+        if self.park_poses < 0 or self.tighten_rows < 0:
+            raise SettingsError("park_poses/tighten_rows", (self.park_poses, self.tighten_rows),
+                                "must be >= 0")
         if self.workers < 1:
             raise SettingsError("workers", self.workers, "must be >= 1")
         if self.max_delays < 1 or self.sweeps < 1:
@@ -506,6 +520,8 @@ def schedule(pos: Positioners, graph: NeighbourGraph, fiducials: Fiducials,
                           state.conflict.sum())
             if not (state.count > 0).any():
                 break
+        moved = _tighten(fld, state, start, goal, lower_bound_s, prof.duration[LINE], st_)
+        log.debug("tightened: %d rows end earlier", moved)
     finally:
         pool.close()
     return _result(state, fld, goal, dt, stretch, iterations, rng)
@@ -653,12 +669,7 @@ def _lattice_moves(fld: _Field, state: _State, start: np.ndarray, goal: np.ndarr
         return False
 
     def take(i: int, path) -> None:
-        nb, pid = fld.neighbours(i)
-        elbow, tip = forward_kinematics(fld.pos.subset(np.array([i])), path.q[:, None])
-        hit, fid = _candidate_conflicts(fld, state, i, elbow[None, :, 0], tip[None, :, 0],
-                                        nb, pid)
-        _apply(state, i, _Pick(path.q, elbow[:, 0], tip[:, 0], hit[0], int(fid[0]),
-                               LATTICE, path.end_s), nb, pid)
+        _take_path(fld, state, i, path)
 
     def alone_in_parallel() -> None:
         """Each positioner in conflict alone (earliest arrival, else latest
@@ -738,6 +749,41 @@ def _lattice_moves(fld: _Field, state: _State, start: np.ndarray, goal: np.ndarr
         if int(state.count.sum()) in (0, before):
             break
     return searches[0]
+
+
+def _take_path(fld: _Field, state: _State, i: int, path: LatticePath) -> None:
+    """Row i's motion becomes the lattice path ``path``."""
+    nb, pid = fld.neighbours(i)
+    elbow, tip = forward_kinematics(fld.pos.subset(np.array([i])), path.q[:, None])
+    hit, fid = _candidate_conflicts(fld, state, i, elbow[None, :, 0], tip[None, :, 0], nb, pid)
+    _apply(state, i, _Pick(path.q, elbow[:, 0], tip[:, 0], hit[0], int(fid[0]), LATTICE,
+                           path.end_s), nb, pid)
+
+
+def _tighten(fld: _Field, state: _State, start: np.ndarray, goal: np.ndarray, due_s: float,
+             line_s: np.ndarray, settings: ScheduleSettings) -> int:
+    """The rows out of conflict (and TIGHTEN_HOPS from it) that end after ``due_s``
+    and more than a grid step after their straight move would (line_s (N,) s),
+    the latest first
+    (``settings.tighten_rows`` of them), each moved to the lattice path
+    (``settings.tighten``) that arrives earliest, clear of everyone as they are,
+    where that is earlier than now. Returns the rows moved."""
+    none = np.zeros(0, dtype=np.int64)
+    dt = settings.dt_s
+    near = state.count > 0      # rows in conflict, and those TIGHTEN_HOPS from them
+    for _ in range(TIGHTEN_HOPS):
+        near[fld.pairs[near[fld.pairs].any(axis=1)].ravel()] = True
+    late = np.flatnonzero((state.end_s > due_s) & (state.end_s > line_s + dt) & ~near)
+    moved = 0
+    for i in late[np.argsort(-state.end_s[late], kind="stable")][:settings.tighten_rows]:
+        path = search_path(fld.pos, int(i), start[i], goal[i],
+                           _obstacles(fld, state, int(i), none, none, start), dt,
+                           int(np.ceil(state.end_s[i] / dt - 1e-9)) - 1, len(state.q),
+                           settings.tighten, settings.limit_margin)
+        if path is not None and path.end_s < state.end_s[i]:
+            _take_path(fld, state, int(i), path)
+            moved += 1
+    return moved
 
 
 def _around(fld: _Field, a: int, b: int) -> np.ndarray:

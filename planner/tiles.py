@@ -55,7 +55,7 @@ def schedule_tiled(pos: Positioners, graph: NeighbourGraph, fiducials: Fiducials
     if count == 1:
         return schedule(pos, graph, fiducials, start, goal, lower_bound_s, settings)
     tiles = tile_rows(pos.base, count)
-    alone = replace(settings, workers=1)
+    alone = replace(settings, workers=1, tighten_rows=0)   # (the search of the union does)
     with Workers(settings.workers) as pool:
         args = [(pos.subset(rows), graph.subgraph(rows)[0], fiducials, start[rows], goal[rows],
                  lower_bound_s, alone) for rows in tiles]

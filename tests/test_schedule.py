@@ -2,7 +2,9 @@
 the deadline; the search removes the conflicts of small fields; plans verify."""
 from __future__ import annotations
 
+import copy
 import sys
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -13,6 +15,7 @@ from planner import check, load_scenario
 from planner.export import table_from_grid
 from planner.geometry import forward_kinematics, segment_distance
 from planner.generate import GenerateSettings, generate
+from planner.lattice import LatticeSettings, search_path
 from planner.neighbours import neighbour_graph
 from planner.plan import PlanStatus, plan, resolve_goals, schedule_dt
 from planner.refine import clearances
@@ -241,3 +244,36 @@ def test_a_schedule_goes_on_with_rows_left_resting():
     np.testing.assert_allclose(went_on.q[[0, -1]], np.stack([sc.start, goal2]))
     result = verify(sc, table_from_grid(pos.ids, went_on.times, went_on.q))
     assert result.ok, result.violations[:3]
+
+
+def test_tightening_moves_a_late_row_earlier_and_keeps_everyone_clear():
+    """A row of a converged schedule given a late lattice path (leaving 5 s late, in
+    30 deg rest-to-rest pieces) ends well after its straight move would;
+    tightening gives it the earliest path of its long-reach lattice, and the
+    schedule stays conflict-free (the arms keep their clearances at every sample)."""
+    mod = sys.modules["planner.schedule"]
+    sc = generate(GenerateSettings(preset="sdss5", n=50, seed=1))
+    pos = sc.positioners
+    g = neighbour_graph(pos, sc.fiducials)
+    goal, _ = resolve_goals(sc, check(sc, g), g)
+    st_ = ScheduleSettings(workers=1, tighten_rows=0)
+    bound = lower_bound_s(pos, sc.start, goal)
+    first = schedule(pos, g, sc.fiducials, sc.start, goal, bound, st_)
+    assert first.converged
+    state = copy.deepcopy(first.continuation[0])
+    state.grow(len(state.q) + 100)
+    fld = mod._field(pos, g, sc.fiducials, sc.start, goal, st_.margin_mm)
+    none = np.zeros(0, dtype=np.int64)
+    i = int(np.argmax(np.abs(goal - sc.start)[:, 0]))       # the longest alpha move
+    slow = search_path(pos, i, sc.start[i], goal[i],
+                       mod._obstacles(fld, state, i, none, none, sc.start), st_.dt_s,
+                       len(state.q) - 1, len(state.q), LatticeSettings(reach=1),
+                       earliest_move=50)
+    mod._take_path(fld, state, i, slow)
+    line_s = build_profiles(pos, sc.start, goal, st_.dt_s, st_.limit_margin).duration[LINE]
+    assert state.count[i] == 0 and slow.end_s > line_s[i] + 2.0
+    moved = mod._tighten(fld, state, sc.start, goal, 0.0, line_s,
+                         replace(st_, tighten_rows=20))
+    assert moved >= 1 and state.end_s[i] < slow.end_s - 2.0
+    assert not state.count.any()
+    assert (clearances(pos, state.q, g.pairs) >= 0).all()

@@ -66,7 +66,7 @@ from .scenario import Positioners, Scenario
 from .simplify import SimplifyResult, SimplifySettings, simplify
 from .speedup import slow_down, smooth
 from .tiles import schedule_tiled
-from .schedule import FAMILIES, ScheduleResult, ScheduleSettings, rested, schedule
+from .schedule import FAMILIES, ScheduleResult, ScheduleSettings, rested, schedule, tighten
 from .timing import TimingSettings, lower_bound_s, synchronous_segment
 from .verify import VerifyResult, VerifySettings, verify
 from .workers import Workers
@@ -641,8 +641,11 @@ def _schedule_grid(scenario: Scenario, graph: NeighbourGraph, start: np.ndarray,
         "" if went_on is None else f" (went on from x{went_on.stretch:g})")
     if r.converged:
         return (r.times, r.q), detail, r, none
+    tightened = lambda q: tighten(pos, graph, scenario.fiducials, start, goal, q,  # noqa: E731
+                                  bound_s, settings)
     with Workers(settings.workers) as workers:
-        grid, more, resting = _windowed(pos, graph, r, st, settings, rest, tries, quick, workers)
+        grid, more, resting = _windowed(pos, graph, r, st, settings, rest, tries, quick, workers,
+                                        tightened)
     return grid, detail + more, r, resting
 
 
@@ -656,20 +659,30 @@ def _window_detail(factor: float, source: str, res, crossed: int) -> str:
 
 def _windowed(pos: Positioners, graph: NeighbourGraph, r: ScheduleResult, st: PlanSettings,
               settings: ScheduleSettings, rest: np.ndarray | None, tries: tuple | None,
-              quick: bool, workers: Workers
+              quick: bool, workers: Workers,
+              tighten: Callable[[np.ndarray], tuple[np.ndarray, int]] | None = None
               ) -> tuple[tuple[np.ndarray, np.ndarray] | None, str, np.ndarray]:
     """Schedule r's conflicts refined in windows and its knots retimed (see
     :func:`_schedule_grid`): the grid (or None), the detail, the rows left
-    resting. With ``quick``, where the schedule left at most QUICK_PAIRS pairs
+    resting. ``tighten``: the clear refined grid's late rows moved earlier
+    before the retiming (:func:`planner.schedule.tighten`). With ``quick``, where the schedule left at most QUICK_PAIRS pairs
     in conflict, the quick try (QUICK_TRY) first, kept if it retimes within
     QUICK_SLACK of the schedule's makespan; else the shorter of it and what the
     tries give."""
     none = np.zeros(0, dtype=np.int64)
     step = pos.vmax * settings.limit_margin * settings.dt_s
     refine_st = RefineSettings(margin_mm=settings.margin_mm, eps=WINDOW_EPS)
-    retime = lambda q, factor: _retimed(  # noqa: E731
-        pos, graph, q, np.diff(r.times), factor, step, settings, st.timing.limit_margin,
-        refine_st, workers)
+
+    def retime(q: np.ndarray, factor: float) -> tuple[np.ndarray, np.ndarray, str]:
+        h0 = np.diff(r.times)
+        q, moved = tighten(q) if tighten is not None else (q, 0)
+        if moved:       # the knots after everybody has arrived go
+            still = np.abs(q - q[-1:]).max(axis=(1, 2)) <= 1e-9
+            k = len(q) - int(np.argmin(still[::-1]))    # the first knot of the rest at the end
+            q, h0 = q[:k + 1], h0[:k]
+        times, q, more = _retimed(pos, graph, q, h0, factor, step, settings,
+                                  st.timing.limit_margin, refine_st, workers)
+        return times, q, (f"; {moved} late positioners moved earlier" if moved else "") + more
     detail, fallback = "", None
     if quick and len(r.conflicts) <= QUICK_PAIRS:
         fallback, detail = _quick_try(pos, graph, r, refine_st, step, retime, workers)

@@ -57,7 +57,7 @@ from .lattice import (LatticePath, LatticeSettings, Obstacles, RestToRest, latti
                       latest_path, search_path)
 from .neighbours import NeighbourGraph
 from .scenario import Fiducials, Positioners
-from .timing import _rest_to_rest
+from .timing import _rest_to_rest, min_durations
 from .workers import Workers
 
 log = logging.getLogger(__name__)
@@ -767,7 +767,7 @@ def _tighten(fld: _Field, state: _State, start: np.ndarray, goal: np.ndarray, du
     the latest first
     (``settings.tighten_rows`` of them), each moved to the lattice path
     (``settings.tighten``) that arrives earliest, clear of everyone as they are,
-    where that is earlier than now. Returns the rows moved."""
+    until one gets none earlier than now. Returns the rows moved."""
     none = np.zeros(0, dtype=np.int64)
     dt = settings.dt_s
     near = state.count > 0      # rows in conflict, and those TIGHTEN_HOPS from them
@@ -780,10 +780,31 @@ def _tighten(fld: _Field, state: _State, start: np.ndarray, goal: np.ndarray, du
                            _obstacles(fld, state, int(i), none, none, start), dt,
                            int(np.ceil(state.end_s[i] / dt - 1e-9)) - 1, len(state.q),
                            settings.tighten, settings.limit_margin)
-        if path is not None and path.end_s < state.end_s[i]:
-            _take_path(fld, state, int(i), path)
-            moved += 1
+        if path is None or path.end_s >= state.end_s[i]:
+            break       # the makespan is this row's end at least: no use going on
+        _take_path(fld, state, int(i), path)
+        moved += 1
     return moved
+
+
+def tighten(pos: Positioners, graph: NeighbourGraph, fiducials: Fiducials, start: np.ndarray,
+            goal: np.ndarray, q: np.ndarray, due_s: float, settings: ScheduleSettings
+            ) -> tuple[np.ndarray, int]:
+    """Grid q (T, N, 2) deg on the schedule's steps from ``start`` to ``goal``,
+    clear (a schedule whose conflicts were refined away), with its late rows moved
+    earlier as :func:`_tighten` does (none is in conflict now: that is where the
+    rows next to the refined windows get their turn); and the rows moved."""
+    fld = _field(pos, graph, fiducials, start, goal, settings.margin_mm)
+    elbow, tip = forward_kinematics(pos, q)
+    moving = (np.abs(q - q[-1:]) > 1e-9).any(axis=2)                     # (T, N)
+    last = len(q) - np.argmax(moving[::-1], axis=0)                      # after the last move
+    end_s = np.where(moving.any(axis=0), last * settings.dt_s, 0.0)
+    zeros = np.zeros(pos.n, dtype=np.int64)
+    state = _State(q.copy(), elbow, tip, np.zeros(len(fld.pairs), dtype=bool), zeros.copy(),
+                   zeros.copy(), zeros.copy(), end_s)
+    line_s = min_durations(pos, start, goal) / settings.limit_margin
+    moved = _tighten(fld, state, start, goal, due_s, line_s, settings)
+    return state.q, moved
 
 
 def _around(fld: _Field, a: int, b: int) -> np.ndarray:

@@ -272,8 +272,15 @@ def test_tightening_moves_a_late_row_earlier_and_keeps_everyone_clear():
     mod._take_path(fld, state, i, slow)
     line_s = build_profiles(pos, sc.start, goal, st_.dt_s, st_.limit_margin).duration[LINE]
     assert state.count[i] == 0 and slow.end_s > line_s[i] + 2.0
+    late_q = state.q.copy()
     moved = mod._tighten(fld, state, sc.start, goal, 0.0, line_s,
                          replace(st_, tighten_rows=20))
     assert moved >= 1 and state.end_s[i] < slow.end_s - 2.0
     assert not state.count.any()
     assert (clearances(pos, state.q, g.pairs) >= 0).all()
+    # The same on the grid alone (a refined schedule's): row i arrives as early.
+    q, moved = mod.tighten(pos, g, sc.fiducials, sc.start, goal, late_q, 0.0,
+                           replace(st_, tighten_rows=20))
+    arrived = np.flatnonzero(np.abs(q[:, i] - goal[i]).max(axis=1) > 1e-9)[-1] + 1
+    assert moved >= 1 and arrived * st_.dt_s <= state.end_s[i] + st_.dt_s
+    assert (clearances(pos, q, g.pairs) >= 0).all()

@@ -540,9 +540,11 @@ def _scheduled(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarray,
     TAIL_FIELD_MIN positioners or more, those the refinement leaves in
     collision rest on their starts and are brought home by a tail
     (:func:`_tail`) instead of failing the strategy, after the window tries of
-    TAIL_WINDOW_TRIES."""
+    TAIL_WINDOW_TRIES, and without tightening (on sdss5 5,000 and 10,000 it
+    moved nobody that set the makespan: the same plans, 8-16 s later)."""
     tail = scenario.n >= TAIL_FIELD_MIN
-    return _scheduled_once(scenario, graph, goal, st, st.schedule, cache, tail,
+    settings = replace(st.schedule, tighten_rows=0) if tail else st.schedule
+    return _scheduled_once(scenario, graph, goal, st, settings, cache, tail,
                            TAIL_WINDOW_TRIES if tail else WINDOW_TRIES, quick=not tail)
 
 
@@ -641,8 +643,8 @@ def _schedule_grid(scenario: Scenario, graph: NeighbourGraph, start: np.ndarray,
         "" if went_on is None else f" (went on from x{went_on.stretch:g})")
     if r.converged:
         return (r.times, r.q), detail, r, none
-    tightened = lambda q: tighten(pos, graph, scenario.fiducials, start, goal, q,  # noqa: E731
-                                  bound_s, settings)
+    tightened = None if not settings.tighten_rows else (
+        lambda q: tighten(pos, graph, scenario.fiducials, start, goal, q, bound_s, settings))
     with Workers(settings.workers) as workers:
         grid, more, resting = _windowed(pos, graph, r, st, settings, rest, tries, quick, workers,
                                         tightened)

@@ -266,9 +266,11 @@ def _moves(grid: np.ndarray, n_a: int, n_b: int, g0: int, reach: int,
     counts = valid.sum(axis=1)
     origin = np.repeat(np.arange(n_way), counts)
     target = target[valid]
-    keys, profile = np.unique(np.round(np.abs(grid[target] - grid[origin]), 6), axis=0,
-                              return_inverse=True)
-    found = pieces.get(keys)
+    # Each move's profile by its joint deltas rounded to 1e-6 deg (RestToRest's
+    # keys), as one int64 per move: np.unique on rows of floats takes 10x longer.
+    micro = np.rint(np.abs(grid[target] - grid[origin]) * 1e6).astype(np.int64)
+    codes, profile = np.unique(micro[:, 0] << 32 | micro[:, 1], return_inverse=True)
+    found = pieces.get(np.column_stack([codes >> 32, codes & 0xFFFFFFFF]) / 1e6)
     bank_ptr = np.concatenate([[0], np.cumsum([len(p) for p, _ in found])])
     return _Moves(np.concatenate([[0], np.cumsum(counts)]), target, origin,
                   profile.reshape(-1), np.concatenate([p for p, _ in found]), bank_ptr,

@@ -520,7 +520,8 @@ def schedule(pos: Positioners, graph: NeighbourGraph, fiducials: Fiducials,
                           state.conflict.sum())
             if not (state.count > 0).any():
                 break
-        moved = _tighten(fld, state, start, goal, lower_bound_s, prof.duration[LINE], st_)
+        moved = _tighten(fld, state, start, goal, lower_bound_s, prof.duration[LINE], st_,
+                         profiles)
         log.debug("tightened: %d rows end earlier", moved)
     finally:
         pool.close()
@@ -761,13 +762,16 @@ def _take_path(fld: _Field, state: _State, i: int, path: LatticePath) -> None:
 
 
 def _tighten(fld: _Field, state: _State, start: np.ndarray, goal: np.ndarray, due_s: float,
-             line_s: np.ndarray, settings: ScheduleSettings) -> int:
+             line_s: np.ndarray, settings: ScheduleSettings,
+             profiles: dict[int, RestToRest] | None = None) -> int:
     """The rows out of conflict (and TIGHTEN_HOPS from it) that end after ``due_s``
     and more than a grid step after their straight move would (line_s (N,) s),
     the latest first
     (``settings.tighten_rows`` of them), each moved to the lattice path
     (``settings.tighten``) that arrives earliest, clear of everyone as they are,
-    until one gets none earlier than now. Returns the rows moved."""
+    until one gets none earlier than now. ``profiles``: each row's pieces, as in
+    :func:`_lattice_moves` (filled in). Returns the rows moved."""
+    profiles = {} if profiles is None else profiles
     none = np.zeros(0, dtype=np.int64)
     dt = settings.dt_s
     near = state.count > 0      # rows in conflict, and those TIGHTEN_HOPS from them
@@ -776,13 +780,16 @@ def _tighten(fld: _Field, state: _State, start: np.ndarray, goal: np.ndarray, du
     late = np.flatnonzero((state.end_s > due_s) & (state.end_s > line_s + dt) & ~near)
     moved = 0
     for i in late[np.argsort(-state.end_s[late], kind="stable")][:settings.tighten_rows]:
-        path = search_path(fld.pos, int(i), start[i], goal[i],
-                           _obstacles(fld, state, int(i), none, none, start), dt,
+        i = int(i)
+        if i not in profiles:
+            profiles[i] = RestToRest(fld.pos, i, dt, settings.limit_margin)
+        path = search_path(fld.pos, i, start[i], goal[i],
+                           _obstacles(fld, state, i, none, none, start), dt,
                            int(np.ceil(state.end_s[i] / dt - 1e-9)) - 1, len(state.q),
-                           settings.tighten, settings.limit_margin)
+                           settings.tighten, settings.limit_margin, profiles=profiles[i])
         if path is None or path.end_s >= state.end_s[i]:
             break       # the makespan is this row's end at least: no use going on
-        _take_path(fld, state, int(i), path)
+        _take_path(fld, state, i, path)
         moved += 1
     return moved
 

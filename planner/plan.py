@@ -667,10 +667,11 @@ def _windowed(pos: Positioners, graph: NeighbourGraph, r: ScheduleResult, st: Pl
     """Schedule r's conflicts refined in windows and its knots retimed (see
     :func:`_schedule_grid`): the grid (or None), the detail, the rows left
     resting. ``tighten``: the clear refined grid's late rows moved earlier
-    before the retiming (:func:`planner.schedule.tighten`). With ``quick``, where the schedule left at most QUICK_PAIRS pairs
-    in conflict, the quick try (QUICK_TRY) first, kept if it retimes within
-    QUICK_SLACK of the schedule's makespan; else the shorter of it and what the
-    tries give."""
+    before the retiming (:func:`planner.schedule.tighten`; the knots after the
+    last move then go). With ``quick``, where the schedule left at most
+    QUICK_PAIRS pairs in conflict, the quick try (QUICK_TRY) first, kept if it
+    retimes within QUICK_SLACK of the schedule's makespan; else the shorter of
+    it and what the tries give."""
     none = np.zeros(0, dtype=np.int64)
     step = pos.vmax * settings.limit_margin * settings.dt_s
     refine_st = RefineSettings(margin_mm=settings.margin_mm, eps=WINDOW_EPS)

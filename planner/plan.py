@@ -667,8 +667,8 @@ def _windowed(pos: Positioners, graph: NeighbourGraph, r: ScheduleResult, st: Pl
     """Schedule r's conflicts refined in windows and its knots retimed (see
     :func:`_schedule_grid`): the grid (or None), the detail, the rows left
     resting. ``tighten``: the clear refined grid's late rows moved earlier
-    before the retiming (:func:`planner.schedule.tighten`; the knots after the
-    last move then go). With ``quick``, where the schedule left at most
+    before the retiming (:func:`planner.schedule.tighten`, which drops the knots
+    after the last move). With ``quick``, where the schedule left at most
     QUICK_PAIRS pairs in conflict, the quick try (QUICK_TRY) first, kept if it
     retimes within QUICK_SLACK of the schedule's makespan; else the shorter of
     it and what the tries give."""
@@ -677,14 +677,9 @@ def _windowed(pos: Positioners, graph: NeighbourGraph, r: ScheduleResult, st: Pl
     refine_st = RefineSettings(margin_mm=settings.margin_mm, eps=WINDOW_EPS)
 
     def retime(q: np.ndarray, factor: float) -> tuple[np.ndarray, np.ndarray, str]:
-        h0 = np.diff(r.times)
-        q, moved = tighten(q) if tighten is not None else (q, 0)
-        if moved:       # the knots after everybody has arrived go
-            still = np.abs(q - q[-1:]).max(axis=(1, 2)) <= 1e-9
-            k = len(q) - int(np.argmin(still[::-1]))    # the first knot of the rest at the end
-            q, h0 = q[:k + 1], h0[:k]
-        times, q, more = _retimed(pos, graph, q, h0, factor, step, settings,
-                                  st.timing.limit_margin, refine_st, workers)
+        q, moved = tighten(q) if tighten is not None else (q, 0)    # (maybe fewer knots)
+        times, q, more = _retimed(pos, graph, q, np.diff(r.times)[:len(q) - 1], factor, step,
+                                  settings, st.timing.limit_margin, refine_st, workers)
         return times, q, (f"; {moved} late positioners moved earlier" if moved else "") + more
     detail, fallback = "", None
     if quick and len(r.conflicts) <= QUICK_PAIRS:

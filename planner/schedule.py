@@ -96,14 +96,14 @@ SLOTS = 4
 PARALLEL_MIN = 8
 #: Rounds of lattice searches over the positioners still in conflict, at most.
 LATTICE_ROUNDS = 3
+#: Rows this many neighbour hops from a row in conflict are not moved earlier
+#: (the window refinement works there).
+TIGHTEN_HOPS = 1
 #: The lattice of the searches that move late rows earlier at the end of a
 #: schedule: pieces that may span the whole alpha range, starting every 0.5 s
 #: (on sdss5-500-s2, three rows with alpha moves of 320-340 deg ended 3 s after
 #: the bound on chains of 60 deg rest-to-rest pieces; they end within 0.3 s of it
 #: with these).
-#: Rows this many neighbour hops from a row in conflict are not moved earlier
-#: (the window refinement works there).
-TIGHTEN_HOPS = 1
 TIGHTEN_LATTICE = LatticeSettings(step_deg=30.0, reach=12, wait_steps=5, max_expansions=2000)
 #: Lattice spacing (deg) of the park poses of park-and-pass moves, and the room
 #: (mm) they keep beyond the clearance needed.
@@ -141,7 +141,7 @@ class ScheduleSettings:
     lattice: LatticeSettings = field(default_factory=LatticeSettings)
     workers: int = 2
     park_poses: int = 3
-    tighten: LatticeSettings = field(default_factory=lambda: TIGHTEN_LATTICE)
+    tighten: LatticeSettings = TIGHTEN_LATTICE
     tighten_rows: int = 20
 
     def __post_init__(self) -> None:
@@ -800,7 +800,8 @@ def tighten(pos: Positioners, graph: NeighbourGraph, fiducials: Fiducials, start
     """Grid q (T, N, 2) deg on the schedule's steps from ``start`` to ``goal``,
     clear (a schedule whose conflicts were refined away), with its late rows moved
     earlier as :func:`_tighten` does (none is in conflict now: that is where the
-    rows next to the refined windows get their turn); and the rows moved."""
+    rows next to the refined windows get their turn) and, where some moved, the
+    knots after everybody has arrived dropped; and the rows moved."""
     fld = _field(pos, graph, fiducials, start, goal, settings.margin_mm)
     elbow, tip = forward_kinematics(pos, q)
     moving = (np.abs(q - q[-1:]) > 1e-9).any(axis=2)                     # (T, N)
@@ -811,7 +812,11 @@ def tighten(pos: Positioners, graph: NeighbourGraph, fiducials: Fiducials, start
                    zeros.copy(), zeros.copy(), end_s)
     line_s = min_durations(pos, start, goal) / settings.limit_margin
     moved = _tighten(fld, state, start, goal, due_s, line_s, settings)
-    return state.q, moved
+    if not moved:
+        return state.q, 0
+    still = np.abs(state.q - state.q[-1:]).max(axis=(1, 2)) <= 1e-9
+    k = len(q) - int(np.argmin(still[::-1]))    # the first knot of the rest at the end
+    return state.q[:k + 1], moved
 
 
 def _around(fld: _Field, a: int, b: int) -> np.ndarray:

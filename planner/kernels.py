@@ -66,31 +66,133 @@ def segment_distance(p0: np.ndarray, p1: np.ndarray, q0: np.ndarray, q1: np.ndar
                                    q0[..., 0], q0[..., 1], q1[..., 0], q1[..., 1])
 
 
+#: Margin (mm) by which the arms stay further apart at a sample that
+#: :func:`closer_any` skips than at which it would look, against rounding.
+_SKIP_MARGIN_MM = 1e-9
+
+
+@numba.njit(cache=True)
+def _travel(e: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(A,), (A,) mm: the most the midpoint, and the most either end, of each arm
+    a (elbow e, tip t (A, T, 2)) moves between two samples (a little over,
+    against rounding)."""
+    mid = np.zeros(e.shape[0])
+    end = np.zeros(e.shape[0])
+    for a in range(e.shape[0]):
+        for k in range(e.shape[1] - 1):
+            ex, ey = e[a, k + 1, 0] - e[a, k, 0], e[a, k + 1, 1] - e[a, k, 1]
+            tx, ty = t[a, k + 1, 0] - t[a, k, 0], t[a, k + 1, 1] - t[a, k, 1]
+            mx, my = 0.5 * (ex + tx), 0.5 * (ey + ty)
+            mid[a] = max(mid[a], math.sqrt(mx * mx + my * my))
+            end[a] = max(end[a], math.sqrt(ex * ex + ey * ey), math.sqrt(tx * tx + ty * ty))
+        mid[a] = mid[a] * (1.0 + 1e-9) + 1e-12
+        end[a] = end[a] * (1.0 + 1e-9) + 1e-12
+    return mid, end
+
+
+@numba.njit(cache=True, inline="always")
+def _ahead(gap: float, rate: float, n_t: int) -> int:
+    """Samples after this one that a distance ``gap`` (mm) over its limit,
+    shrinking by at most ``rate`` (mm) a sample, surely stays over it."""
+    steps = (gap - _SKIP_MARGIN_MM) / rate
+    return int(min(steps, n_t)) if steps > 0.0 else 0
+
+
 @numba.njit(cache=True)
 def closer_any(ea: np.ndarray, ta: np.ndarray, eb: np.ndarray, tb: np.ndarray,
                half: np.ndarray, limit: np.ndarray) -> np.ndarray:
     """(A, B) bool: arm a (elbow ea, tip ta (A, T, 2) mm) comes closer than
     limit[b] mm to arm b (eb, tb (B, T, 2)) at some sample; half[b] (mm) bounds
     the two arms' half lengths summed (segments whose midpoints are further apart
-    than half + limit cannot be closer). Stops at the first such sample."""
+    than half + limit cannot be closer). Stops at the first such sample. After a
+    sample where the arms are apart by more than that, the samples that cannot
+    close the gap are skipped (every point of a segment moves at most as far as
+    its ends; the midpoint test by its midpoint's travel): none of them could be
+    closer, so the answer is that of looking at every sample."""
     n_a, n_t, n_b = ea.shape[0], ea.shape[1], eb.shape[0]
     out = np.zeros((n_a, n_b), dtype=np.bool_)
+    mid_a, end_a = _travel(ea, ta)
+    mid_b, end_b = _travel(eb, tb)
     for b in range(n_b):
         reach = half[b] + limit[b]
         reach2 = reach * reach
         for a in range(n_a):
-            for t in range(n_t):
+            t = 0
+            while t < n_t:
                 mx = 0.5 * (ea[a, t, 0] + ta[a, t, 0] - eb[b, t, 0] - tb[b, t, 0])
                 my = 0.5 * (ea[a, t, 1] + ta[a, t, 1] - eb[b, t, 1] - tb[b, t, 1])
-                if mx * mx + my * my >= reach2:
+                gap2 = mx * mx + my * my
+                if gap2 >= reach2:
+                    t += 1 + _ahead(math.sqrt(gap2) - reach, mid_a[a] + mid_b[b], n_t)
                     continue
                 d = segment_distance_xy(ea[a, t, 0], ea[a, t, 1], ta[a, t, 0], ta[a, t, 1],
                                         eb[b, t, 0], eb[b, t, 1], tb[b, t, 0], tb[b, t, 1])
                 if d < limit[b]:
                     out[a, b] = True
                     break
+                t += 1 + _ahead(d - limit[b], end_a[a] + end_b[b], n_t)
     return out
 
+
+@numba.njit(cache=True)
+def closer_rows(ea: np.ndarray, ta: np.ndarray, elbow: np.ndarray, tip: np.ndarray,
+                rows: np.ndarray, half: np.ndarray, limit: np.ndarray) -> np.ndarray:
+    """:func:`closer_any` against arms b = rows[b] of a field's arms elbow, tip
+    (T, N, 2) mm (each gathered once into a buffer, not by the caller)."""
+    n_t = ea.shape[1]
+    eb = np.empty((len(rows), n_t, 2))
+    tb = np.empty((len(rows), n_t, 2))
+    for b in range(len(rows)):
+        for t in range(n_t):
+            for c in range(2):
+                eb[b, t, c] = elbow[t, rows[b], c]
+                tb[b, t, c] = tip[t, rows[b], c]
+    return closer_any(ea, ta, eb, tb, half, limit)
+
+
+@numba.njit(cache=True)
+def motion_arms(samples: np.ndarray, delta: np.ndarray, q0: np.ndarray, kind: np.ndarray,
+                start: np.ndarray, t_count: int, lo: np.ndarray, hi: np.ndarray,
+                base: np.ndarray, offset: float, l_alpha: float, l_beta: float
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Joints q (K, T, 2) deg and arms elbow, tip (K, T, 2) mm of one positioner's
+    K candidate motions at steps 0..T-1: from q0 (2,) deg, piece kind[k, s] (-1:
+    none) of delta (P, 2) deg starting at step start[k, s], advanced as its path
+    parameter samples (P, L) (held at its last sample after L), each joint
+    clipped to [lo, hi]; then the forward kinematics of a positioner at base (2,)
+    mm with its alpha offset (deg) and arm lengths (mm). The same operations in
+    the same order as the numpy expressions of :func:`planner.schedule.trajectories`
+    and :func:`planner.geometry.forward_kinematics`, so the same values."""
+    n_k, n_s, length = kind.shape[0], kind.shape[1], samples.shape[1]
+    q = np.empty((n_k, t_count, 2))
+    elbow = np.empty((n_k, t_count, 2))
+    tip = np.empty((n_k, t_count, 2))
+    deg = np.pi / 180.0
+    for k in range(n_k):
+        for t in range(t_count):
+            qa, qb = q0[0], q0[1]
+            for s in range(n_s):
+                p = kind[k, s]
+                if p < 0:
+                    continue
+                idx = t - start[k, s]
+                if idx < 0:
+                    v = 0.0
+                else:
+                    v = samples[p, min(idx, length - 1)]
+                qa += v * delta[p, 0]
+                qb += v * delta[p, 1]
+            qa = min(max(qa, lo[0]), hi[0])
+            qb = min(max(qb, lo[1]), hi[1])
+            q[k, t, 0], q[k, t, 1] = qa, qb
+            a = (qa + offset) * deg
+            ab = a + qb * deg
+            ex = base[0] + l_alpha * math.cos(a)
+            ey = base[1] + l_alpha * math.sin(a)
+            elbow[k, t, 0], elbow[k, t, 1] = ex, ey
+            tip[k, t, 0] = ex + l_beta * math.cos(ab)
+            tip[k, t, 1] = ey + l_beta * math.sin(ab)
+    return q, elbow, tip
 
 #: Veltkamp's splitting factor for doubles (2^27 + 1).
 _SPLIT = 134217729.0

@@ -52,7 +52,7 @@ from ruckig import Synchronization
 from .errors import SettingsError
 from .geometry import (fiducial_clearance, forward_kinematics, pair_clearance,
                        point_segment_distance, segment_distance)
-from .kernels import closer_any
+from .kernels import closer_any, closer_rows, motion_arms
 from .lattice import (LatticePath, LatticeSettings, Obstacles, RestToRest, lattice_values,
                       latest_path, search_path)
 from .neighbours import NeighbourGraph
@@ -345,24 +345,13 @@ def motions(prof: Profiles, i: int, deadline: int, settings: ScheduleSettings) -
 
 
 def trajectories(prof: Profiles, pos: Positioners, i: int, q0: np.ndarray, m: Motions,
-                 t_count: int) -> np.ndarray:
-    """(K, T, 2) deg: the candidate motions of row i sampled at steps 0..T-1."""
-    k = np.arange(t_count)
-    samples = prof.samples(i)                                           # (P, L)
-    length = samples.shape[1]
-    q = np.broadcast_to(np.asarray(q0, float), (len(m.kind), t_count, 2)).copy()
-    for slot in range(SLOTS):
-        kind = m.kind[:, slot]
-        used = kind >= 0
-        if not used.any():
-            continue
-        kk = np.maximum(kind, 0)
-        idx = k[None] - m.start[:, slot, None]                               # (K, T)
-        s = samples[kk[:, None], np.clip(idx, 0, length - 1)]
-        s = np.where(idx >= 0, s, 0.0) * used[:, None]
-        q += s[..., None] * prof.delta[kk, i][:, None, :]
-    lo, hi = pos.joint_range[i, :, 0], pos.joint_range[i, :, 1]
-    return np.clip(q, lo, hi)
+                 t_count: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The candidate motions of row i sampled at steps 0..T-1: joints (K, T, 2)
+    deg, elbows and tips (K, T, 2) mm (:func:`planner.kernels.motion_arms`)."""
+    return motion_arms(prof.samples(i), prof.delta[:, i], np.asarray(q0, float), m.kind,
+                       m.start, t_count, pos.joint_range[i, :, 0], pos.joint_range[i, :, 1],
+                       pos.base[i], float(pos.alpha_offset[i]), float(pos.l_alpha[i]),
+                       float(pos.l_beta[i]))
 
 
 @dataclass
@@ -450,9 +439,8 @@ def _candidate_conflicts(fld: _Field, st: _State, i: int, elbow: np.ndarray, tip
     """Conflicts of candidate arms elbow, tip (K, T, 2) of row i: with each
     neighbour (K, m) bool, and fiducial conflicts (K,) int."""
     pos = fld.pos
-    hit = _closer(elbow, tip, np.moveaxis(st.elbow[:, nb], 0, 1),
-                  np.moveaxis(st.tip[:, nb], 0, 1), 0.5 * (pos.l_beta[i] + pos.l_beta[nb]),
-                  fld.need[pid] + pos.buffer[i] + pos.buffer[nb])
+    hit = closer_rows(elbow, tip, st.elbow, st.tip, nb, 0.5 * (pos.l_beta[i] + pos.l_beta[nb]),
+                      fld.need[pid] + pos.buffer[i] + pos.buffer[nb])
     fid_hits = np.zeros(len(elbow), dtype=np.int64)
     for p in fld.fiducials_of(i):
         f = fld.fid_pairs[p, 1]
@@ -934,9 +922,7 @@ def _evaluate(fld: _Field, prof: Profiles, state: _State, i: int, start: np.ndar
     """Samples (K, T, 2) of row i's motions ``m``, their arms, and their conflicts
     with neighbours ``nb`` (K, m) and with fiducials (K,)."""
     pos = fld.pos
-    q = trajectories(prof, pos, i, start[i], m, len(state.q))
-    elbow, tip = forward_kinematics(pos.subset(np.array([i])), q[:, :, None, :])
-    elbow, tip = elbow[:, :, 0], tip[:, :, 0]
+    q, elbow, tip = trajectories(prof, pos, i, start[i], m, len(state.q))
     hit, fid = _candidate_conflicts(fld, state, i, elbow, tip, nb, pid)
     return q, elbow, tip, hit, fid
 

@@ -4,7 +4,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from planner.geometry import segment_closest
-from planner.kernels import closer_any, format_rows
+from planner.kernels import closer_any, closer_rows, format_rows
 
 
 def _arms(rng, n, t, centre):
@@ -37,6 +37,46 @@ def test_closer_any_sees_a_crossing_the_midpoints_hide():
     # The same with a reach that is too short misses it: the screen is what it is.
     assert not closer_any(ea, ta, eb, tb, np.array([1.0]), np.array([0.1]))[0, 0]
 
+
+
+def _sweeps(rng, n, t, centre):
+    """Arms of n positioners at ``centre`` turning smoothly over t samples."""
+    elbow = np.empty((n, t, 2))
+    tip = np.empty((n, t, 2))
+    for k in range(n):
+        alpha = rng.uniform(0, 2 * np.pi) + np.linspace(0, rng.uniform(-3, 3), t)
+        beta = rng.uniform(0, np.pi) + np.linspace(0, rng.uniform(-3, 3), t)
+        elbow[k] = centre + 7.4 * np.stack([np.cos(alpha), np.sin(alpha)], axis=-1)
+        tip[k] = elbow[k] + 15.0 * np.stack([np.cos(alpha + beta), np.sin(alpha + beta)], -1)
+    return elbow, tip
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.floats(0.5, 8.0), st.integers(2, 400))
+def test_closer_any_skipping_far_samples_sees_what_every_sample_shows(seed, limit, samples):
+    """Smooth motions, where most samples are skipped as too far apart to close
+    the gap: the answer is still that of every sample's distance."""
+    rng = np.random.default_rng(seed)
+    ea, ta = _sweeps(rng, 6, samples, np.array([0.0, 0.0]))
+    eb, tb = _sweeps(rng, 4, samples, np.array([22.4, 0.0]))
+    lim = limit * rng.uniform(0.5, 1.5, 4)
+    half = np.full(4, 15.0)
+    d = segment_closest(ea[:, None], ta[:, None], eb[None], tb[None])[0]    # (6, 4, T)
+    expect = (d < lim[None, :, None]).any(axis=2)
+    assert np.array_equal(closer_any(ea, ta, eb, tb, half, lim), expect)
+
+
+def test_closer_rows_reads_the_field_arms_as_closer_any_reads_them_gathered():
+    rng = np.random.default_rng(3)
+    ea, ta = _sweeps(rng, 5, 50, np.array([0.0, 0.0]))
+    field_e, field_t = _sweeps(rng, 9, 50, np.array([20.0, 5.0]))
+    rows = np.array([7, 2, 4])
+    half, lim = np.full(3, 15.0), np.array([3.0, 5.0, 8.0])
+    gathered = closer_any(ea, ta, field_e[rows], field_t[rows], half, lim)
+    assert gathered.any() and not gathered.all()        # the case tells something
+    moved = closer_rows(ea, ta, np.moveaxis(field_e, 0, 1).copy(),
+                        np.moveaxis(field_t, 0, 1).copy(), rows, half, lim)
+    assert np.array_equal(moved, gathered)
 
 @settings(max_examples=300, deadline=None)
 @given(st.lists(st.floats(min_value=-1e9, max_value=1e9, allow_nan=False), min_size=3,

@@ -51,7 +51,10 @@ def test_every_motion_ends_on_its_goal_within_limits_and_deadline(seed):
         m = motions(prof, i, deadline, ScheduleSettings())
         assert len(m.kind) and set(m.family) <= set(range(len(FAMILIES)))
         assert np.all(m.finish <= deadline)
-        q = trajectories(prof, pos, i, start[i], m, deadline + 3)         # (K, T, 2)
+        q, elbow, tip = trajectories(prof, pos, i, start[i], m, deadline + 3)  # (K, T, 2)
+        e_ref, t_ref = forward_kinematics(pos.subset(np.array([i])), q[:, :, None, :])
+        np.testing.assert_array_equal(elbow, e_ref[:, :, 0])
+        np.testing.assert_array_equal(tip, t_ref[:, :, 0])
         np.testing.assert_allclose(q[:, -1], np.broadcast_to(goal[i], q[:, -1].shape),
                                    atol=1e-9)
         after = np.arange(deadline + 3)[None] >= m.finish[:, None]

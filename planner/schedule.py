@@ -180,6 +180,7 @@ class Profiles:
     delta: np.ndarray
     limits: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
     sampled: dict = field(default_factory=dict, repr=False, compare=False)
+    motions: dict = field(default_factory=dict, repr=False, compare=False)
 
     def samples(self, i: int) -> np.ndarray:
         """(P, L_i) row i's pieces sampled as in ``s`` (L_i: until each has ended)."""
@@ -301,8 +302,26 @@ def _delays(slack: int, step: int, count: int) -> np.ndarray:
     return grid
 
 
+#: Candidate motion sets :func:`motions` keeps per profile (about 5 kB each) before
+#: it starts again.
+MOTIONS_KEPT = 20000
+
+
 def motions(prof: Profiles, i: int, deadline: int, settings: ScheduleSettings) -> Motions:
-    """Every candidate motion of positioner row i that ends by step ``deadline``."""
+    """Every candidate motion of positioner row i that ends by step ``deadline``
+    (kept in ``prof``: a row is picked again and again at the same deadline)."""
+    key = (i, deadline, settings.delay_step_s, settings.max_delays)
+    kept = prof.motions.get(key)
+    if kept is None:
+        if len(prof.motions) >= MOTIONS_KEPT:
+            prof.motions.clear()
+        kept = prof.motions[key] = _motions(prof, i, deadline, settings)
+        for a in (kept.kind, kept.start, kept.finish, kept.family):
+            a.setflags(write=False)          # shared from now on
+    return kept
+
+
+def _motions(prof: Profiles, i: int, deadline: int, settings: ScheduleSettings) -> Motions:
     n = prof.steps[:, i]
     step = int(round(settings.delay_step_s / prof.dt_s))
     rows: list[tuple[tuple[int, ...], tuple[int, ...], int, int]] = []

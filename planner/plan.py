@@ -689,14 +689,15 @@ def _windowed(pos: Positioners, graph: NeighbourGraph, r: ScheduleResult, st: Pl
         detail += "" if fallback is None else (
             f"; knots retimed ({fallback[0][-1]:.2f} s, over {QUICK_SLACK:g}x the "
             f"schedule's {r.times[-1]:.2f} s)")
-    last = r.q
+    last, last_clear = r.q, None
     tried = []
     resting = none
     for attempt, (factor, source) in enumerate(tries or WINDOW_TRIES):
-        res = refine_windows(pos, graph, r.q if source == "schedule" else last, refine_st,
+        from_schedule = source == "schedule"
+        res = refine_windows(pos, graph, r.q if from_schedule else last, refine_st,
                              pad=WINDOW_PAD, step_max=factor * step, workers=workers,
-                             hasty=attempt == 0)
-        last = res.q
+                             hasty=attempt == 0, clear=None if from_schedule else last_clear)
+        last, last_clear = res.q, res.clearance
         crossed = len(_crossed(graph, res.clearance))
         detail += _window_detail(factor, source, res, crossed)
         final = res.q

@@ -515,7 +515,7 @@ def refine_windows(pos: Positioners, graph: NeighbourGraph, q: np.ndarray,
                    settings: RefineSettings | None = None, pad: int = 20,
                    step_max: np.ndarray | None = None, rounds: int = 3,
                    widen: int = WIDEN_BUDGET, workers: Workers | None = None,
-                   hasty: bool = False) -> RefineResult:
+                   hasty: bool = False, clear: np.ndarray | None = None) -> RefineResult:
     """Refine a field trajectory q (K, N, 2) deg only around its collisions: each
     run of knots where capsules overlap, widened by ``pad`` knots each side (runs
     that then touch are merged), is refined with the two knots bounding it at
@@ -532,13 +532,16 @@ def refine_windows(pos: Positioners, graph: NeighbourGraph, q: np.ndarray,
     window comes next: on sdss5-500-s1 the widened groups of the first two
     rounds all failed after 16 QPs each, about 25 s a round, and those of the
     last got clear in 5-10; widening in the first round is what clears
-    moons-500-s1 at 1x)."""
+    moons-500-s1 at 1x). ``clear``: the clearances of q (:func:`clearances` with
+    the settings' cut), where known (a try that goes on from the last one's
+    ``RefineResult.clearance``: on a field of 10,000, 7 s)."""
     t0 = time.perf_counter()
     st = settings or RefineSettings()
     q = q.copy()
     sizes: list[int] = []
     iterations = 0
-    clear = clearances(pos, q, graph.pairs, _exact_below(st))   # kept up to date
+    clear = (clearances(pos, q, graph.pairs, _exact_below(st)) if clear is None
+             else clear.copy())                                    # kept up to date
     for round_ in range(rounds):
         windows = _windows(clear, len(q), pad)
         if not windows:

@@ -11,8 +11,8 @@ from planner import check, load_scenario
 from planner.export import table_from_grid
 from planner.neighbours import neighbour_graph
 from planner.plan import PlanStatus, plan, resolve_goals
-from planner.refine import (SECOND, STEP, _difference_rows, _groups, clearances, knot_times, refine,
-                            refine_windows)
+from planner.refine import (SECOND, STEP, RefineSettings, _difference_rows, _exact_below, _groups,
+                            clearances, knot_times, refine, refine_windows)
 from planner.speedup import _excess, _floors, slow_down, smooth
 from planner.verify import verify
 from planner.workers import Workers
@@ -104,6 +104,26 @@ def test_refine_windows_fixes_a_collision_and_leaves_the_rest_alone():
     np.testing.assert_array_equal(r.q[:lo], q[:lo])
     np.testing.assert_array_equal(r.q[hi + 1:], q[hi + 1:])
 
+
+def test_refine_windows_keeps_the_clearances_of_what_it_returns():
+    """What a window refinement hands on (``clearance``, which the next try takes
+    instead of measuring the field again) is what measuring its knots gives."""
+    s = load_scenario(SCENARIOS / "swap-2.json")
+    g = neighbour_graph(s.positioners)
+    goal, _ = resolve_goals(s, check(s, g), g)
+    there = np.concatenate([np.zeros(10), np.linspace(0, 1, 41), np.ones(30)])
+    ramp = np.concatenate([there, there[::-1][1:]])[:, None, None]   # out and back
+    q = s.start[None] + ramp * (goal - s.start)[None]
+    assert (clearances(s.positioners, q, g.pairs) < 0).any()
+    st = RefineSettings()
+    first = refine_windows(s.positioners, g, q, st, pad=10, rounds=1)
+    assert not np.array_equal(first.q, q)
+    cut = _exact_below(st)
+    np.testing.assert_array_equal(first.clearance, clearances(s.positioners, first.q, g.pairs,
+                                                              cut))
+    again = refine_windows(s.positioners, g, first.q, st, pad=10, clear=first.clearance)
+    fresh = refine_windows(s.positioners, g, first.q, st, pad=10)
+    np.testing.assert_array_equal(again.q, fresh.q)
 
 def test_refine_windows_in_worker_processes_match_one_after_another():
     """Two swaps, one early and one late in the grid: the two windows refined by

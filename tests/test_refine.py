@@ -105,15 +105,20 @@ def test_refine_windows_fixes_a_collision_and_leaves_the_rest_alone():
     np.testing.assert_array_equal(r.q[hi + 1:], q[hi + 1:])
 
 
-def test_refine_windows_keeps_the_clearances_of_what_it_returns():
-    """What a window refinement hands on (``clearance``, which the next try takes
-    instead of measuring the field again) is what measuring its knots gives."""
+def _swap_out_and_back():
+    """The swap case's straight lines out and back, one collision each way: the
+    scenario, its graph and the grid (K, 2, 2) deg."""
     s = load_scenario(SCENARIOS / "swap-2.json")
     g = neighbour_graph(s.positioners)
     goal, _ = resolve_goals(s, check(s, g), g)
     there = np.concatenate([np.zeros(10), np.linspace(0, 1, 41), np.ones(30)])
     ramp = np.concatenate([there, there[::-1][1:]])[:, None, None]   # out and back
-    q = s.start[None] + ramp * (goal - s.start)[None]
+    return s, g, s.start[None] + ramp * (goal - s.start)[None]
+
+def test_refine_windows_keeps_the_clearances_of_what_it_returns():
+    """What a window refinement hands on (``clearance``, which the next try takes
+    instead of measuring the field again) is what measuring its knots gives."""
+    s, g, q = _swap_out_and_back()
     assert (clearances(s.positioners, q, g.pairs) < 0).any()
     st = RefineSettings()
     first = refine_windows(s.positioners, g, q, st, pad=10, rounds=1)
@@ -128,12 +133,7 @@ def test_refine_windows_keeps_the_clearances_of_what_it_returns():
 def test_refine_windows_in_worker_processes_match_one_after_another():
     """Two swaps, one early and one late in the grid: the two windows refined by
     two worker processes give what refining them one after another gives."""
-    s = load_scenario(SCENARIOS / "swap-2.json")
-    g = neighbour_graph(s.positioners)
-    goal, _ = resolve_goals(s, check(s, g), g)
-    there = np.concatenate([np.zeros(10), np.linspace(0, 1, 41), np.ones(30)])
-    ramp = np.concatenate([there, there[::-1][1:]])[:, None, None]   # out and back
-    q = s.start[None] + ramp * (goal - s.start)[None]
+    s, g, q = _swap_out_and_back()
     clear = clearances(s.positioners, q, g.pairs)
     assert len(np.unique(np.flatnonzero((clear < 0).any(axis=1)) // 80)) == 2
     alone = refine_windows(s.positioners, g, q, pad=10)

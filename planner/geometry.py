@@ -217,24 +217,14 @@ def pair_distance_bounded(elbow: np.ndarray, tip: np.ndarray, pairs: np.ndarray,
     The bound: every point of a segment lies within half its length of its
     midpoint, so dist >= |m_i - m_j| - h_i - h_j. Returns ``(distance, exact)``.
     """
-    i, j = pairs[:, 0], pairs[:, 1]
-    mid = 0.5 * (elbow + tip)
-    arm = tip - elbow
-    half = 0.5 * np.hypot(arm[..., 0], arm[..., 1])
-    gx = mid[..., i, 0] - mid[..., j, 0]
-    gy = mid[..., i, 1] - mid[..., j, 1]
-    bound = np.hypot(gx, gy) - half[..., i] - half[..., j]
-    exact = bound < cutoff
-    dist = np.maximum(bound, 0.0)
-    lead, col = np.nonzero(exact.reshape(-1, len(pairs)))
-    if len(col):
-        e2 = elbow.reshape(-1, *elbow.shape[-2:])
-        t2 = tip.reshape(-1, *tip.shape[-2:])
-        a, b = i[col], j[col]
-        flat = dist.reshape(-1, len(pairs))
-        flat[lead, col] = segment_distance(e2[lead, a], t2[lead, a], e2[lead, b], t2[lead, b])
-        dist = flat.reshape(dist.shape)
-    return dist, exact
+    lead = elbow.shape[:-2]
+    e2 = np.ascontiguousarray(elbow, dtype=float).reshape(-1, *elbow.shape[-2:])
+    t2 = np.ascontiguousarray(tip, dtype=float).reshape(-1, *tip.shape[-2:])
+    cut = np.ascontiguousarray(np.broadcast_to(np.asarray(cutoff, dtype=float), len(pairs)))
+    pairs = np.asarray(pairs, dtype=np.int64)
+    dist, exact = kernels.bounded_distances(e2, t2, np.ascontiguousarray(pairs[:, 0]),
+                                            np.ascontiguousarray(pairs[:, 1]), cut)
+    return dist.reshape(*lead, len(pairs)), exact.reshape(*lead, len(pairs))
 
 
 def elbow_jacobian(pos: Positioners, q: np.ndarray) -> np.ndarray:

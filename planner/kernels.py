@@ -194,6 +194,36 @@ def motion_arms(samples: np.ndarray, delta: np.ndarray, q0: np.ndarray, kind: np
             tip[k, t, 1] = ey + l_beta * math.sin(ab)
     return q, elbow, tip
 
+
+@numba.njit(cache=True)
+def bounded_distances(elbow: np.ndarray, tip: np.ndarray, i: np.ndarray, j: np.ndarray,
+                      cutoff: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Beta-arm distances (H, P) mm of pairs (i[p], j[p]) at each of H samples
+    (elbow, tip (H, N, 2) mm): exact where the midpoint bound is below cutoff[p]
+    (``exact``), else that bound, at least 0 (see
+    :func:`planner.geometry.pair_distance_bounded`, whose numpy expressions these
+    are, in the same order)."""
+    n_h, n_p = elbow.shape[0], len(i)
+    dist = np.empty((n_h, n_p))
+    exact = np.empty((n_h, n_p), dtype=np.bool_)
+    for h in range(n_h):
+        for p in range(n_p):
+            a, b = i[p], j[p]
+            eax, eay, tax, tay = elbow[h, a, 0], elbow[h, a, 1], tip[h, a, 0], tip[h, a, 1]
+            ebx, eby, tbx, tby = elbow[h, b, 0], elbow[h, b, 1], tip[h, b, 0], tip[h, b, 1]
+            half_a = 0.5 * math.hypot(tax - eax, tay - eay)
+            half_b = 0.5 * math.hypot(tbx - ebx, tby - eby)
+            gx = 0.5 * (eax + tax) - 0.5 * (ebx + tbx)
+            gy = 0.5 * (eay + tay) - 0.5 * (eby + tby)
+            bound = math.hypot(gx, gy) - half_a - half_b
+            if bound < cutoff[p]:
+                exact[h, p] = True
+                dist[h, p] = segment_distance_xy(eax, eay, tax, tay, ebx, eby, tbx, tby)
+            else:
+                exact[h, p] = False
+                dist[h, p] = max(bound, 0.0)
+    return dist, exact
+
 #: Veltkamp's splitting factor for doubles (2^27 + 1).
 _SPLIT = 134217729.0
 

@@ -100,6 +100,9 @@ def fit_exponent(rows: list[dict]) -> dict[str, tuple[float, str]]:
 
 
 def write_results(rows: list[dict], out: Path) -> None:
+    """The table as ``out`` with the suffix .md (markdown, with the fitted
+    exponents), .csv and .png (the log-log plot), whatever suffix ``out`` has."""
+    out = out.with_suffix(".md")
     out.parent.mkdir(parents=True, exist_ok=True)
     with open(out.with_suffix(".csv"), "w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=COLUMNS, restval="")

@@ -30,6 +30,24 @@ def point_segment_xy(px: float, py: float, ax: float, ay: float, bx: float, by: 
     return math.hypot(ux - t * dx, uy - t * dy)
 
 
+#: Degrees to radians (the value of :data:`planner.geometry.DEG`).
+_DEG = math.pi / 180.0
+
+
+@numba.njit(cache=True, inline="always")
+def arm_xy(base_x: float, base_y: float, offset: float, l_alpha: float, l_beta: float,
+           qa: float, qb: float) -> tuple[float, float, float, float]:
+    """Elbow and tip (mm) of a positioner at base (base_x, base_y) mm with alpha
+    offset (deg) and arm lengths (mm) at joints qa, qb (deg): the operations of
+    :func:`planner.geometry.forward_kinematics` in the same order, so the same
+    values."""
+    a = (qa + offset) * _DEG
+    ab = a + qb * _DEG
+    ex = base_x + l_alpha * math.cos(a)
+    ey = base_y + l_alpha * math.sin(a)
+    return ex, ey, ex + l_beta * math.cos(ab), ey + l_beta * math.sin(ab)
+
+
 @numba.njit(cache=True)
 def segment_distance_xy(p0x: float, p0y: float, p1x: float, p1y: float,
                         q0x: float, q0y: float, q1x: float, q1y: float) -> float:
@@ -167,7 +185,6 @@ def motion_arms(samples: np.ndarray, delta: np.ndarray, q0: np.ndarray, kind: np
     q = np.empty((n_k, t_count, 2))
     elbow = np.empty((n_k, t_count, 2))
     tip = np.empty((n_k, t_count, 2))
-    deg = np.pi / 180.0
     for k in range(n_k):
         for t in range(t_count):
             qa, qb = q0[0], q0[1]
@@ -185,13 +202,8 @@ def motion_arms(samples: np.ndarray, delta: np.ndarray, q0: np.ndarray, kind: np
             qa = min(max(qa, lo[0]), hi[0])
             qb = min(max(qb, lo[1]), hi[1])
             q[k, t, 0], q[k, t, 1] = qa, qb
-            a = (qa + offset) * deg
-            ab = a + qb * deg
-            ex = base[0] + l_alpha * math.cos(a)
-            ey = base[1] + l_alpha * math.sin(a)
-            elbow[k, t, 0], elbow[k, t, 1] = ex, ey
-            tip[k, t, 0] = ex + l_beta * math.cos(ab)
-            tip[k, t, 1] = ey + l_beta * math.sin(ab)
+            elbow[k, t, 0], elbow[k, t, 1], tip[k, t, 0], tip[k, t, 1] = arm_xy(
+                base[0], base[1], offset, l_alpha, l_beta, qa, qb)
     return q, elbow, tip
 
 
@@ -223,6 +235,7 @@ def bounded_distances(elbow: np.ndarray, tip: np.ndarray, i: np.ndarray, j: np.n
                 exact[h, p] = False
                 dist[h, p] = max(bound, 0.0)
     return dist, exact
+
 
 #: Veltkamp's splitting factor for doubles (2^27 + 1).
 _SPLIT = 134217729.0

@@ -21,7 +21,6 @@ limits the schedule's own pieces keep.
 from __future__ import annotations
 
 import logging
-import math
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -30,8 +29,7 @@ import numpy as np
 from ruckig import Synchronization
 
 from .errors import SettingsError
-from .geometry import DEG
-from .kernels import point_segment_xy, segment_distance_xy
+from .kernels import arm_xy, point_segment_xy, segment_distance_xy
 from .scenario import Positioners
 from .timing import _rest_to_rest
 
@@ -335,12 +333,7 @@ def _pose_blocked(geo, qa: float, qb: float, k: int) -> bool:
     """Row pose (qa, qb) deg at grid step k comes closer than its limit to a
     neighbour (``geo``: see :func:`_geometry`) or a fiducial."""
     arm, obs_elbow, obs_tip, limit, reach2, fid_xy, fid_limit = geo
-    a = (qa + arm[4]) * DEG
-    ab = a + qb * DEG
-    ex = arm[0] + arm[2] * math.cos(a)
-    ey = arm[1] + arm[2] * math.sin(a)
-    tx = ex + arm[3] * math.cos(ab)
-    ty = ey + arm[3] * math.sin(ab)
+    ex, ey, tx, ty = arm_xy(arm[0], arm[1], arm[4], arm[2], arm[3], qa, qb)
     t = min(k, obs_elbow.shape[0] - 1)
     for j in range(limit.shape[0]):
         mx = 0.5 * (ex + tx - obs_elbow[t, j, 0] - obs_tip[t, j, 0])

@@ -281,16 +281,17 @@ def _write_fixed(out: np.ndarray, at: int, x: float, decimals: int, scale: float
         at += 1
     p, e = _two_product(abs(x), scale)      # |x| 10^decimals = p + e exactly
     k = np.rint(p)
-    r = (p - k) + e                         # the rest, exact (p - k is)
-    whole = int(k)                          # (integers: above 2^53 doubles skip some)
-    while r > 0.5:
+    ei = np.rint(e)                         # non-zero only where p >= 2^53 (p whole)
+    whole = int(k) + int(ei)                # (integers: above 2^53 doubles skip some)
+    d, f = p - k, e - ei                    # both exact, in [-0.5, 0.5]
+    # The part that may be a half, and what breaks the tie: where p is halfway,
+    # f (half an ulp of p at most: 0.05 is a little over 0.05, so 0.5 rounds up
+    # though 0.5 + f == 0.5); else f alone (d is 0 where |f| can be a half).
+    half, rest = (d, f) if d != 0.0 else (f, 0.0)
+    if half == 0.5 and (rest > 0.0 or (rest == 0.0 and whole % 2 == 1)):
         whole += 1
-        r -= 1.0
-    while r < -0.5:
+    elif half == -0.5 and (rest < 0.0 or (rest == 0.0 and whole % 2 == 1)):
         whole -= 1
-        r += 1.0
-    if abs(r) == 0.5 and whole % 2 == 1:    # a tie: to the even neighbour
-        whole += 1 if r > 0.0 else -1
     at = _write_int(out, at, whole // unit, 1)
     if decimals > 0:
         out[at] = 46

@@ -91,3 +91,16 @@ def test_rows_are_formatted_as_printf_would(values, first_id, decimals):
     used = format_rows(ids, values, decimals, out)
     fmt = f"%d,%.{decimals}f,%.{decimals}f,%.{decimals}f\n"
     assert out[:used].tobytes().decode() == "".join(fmt % (i, *v) for i, v in zip(ids, values, strict=True))
+
+
+def test_values_just_off_a_half_round_as_printf_does():
+    """0.05 is a little over 0.05 and 0.15 a little under 0.15: not ties at one
+    decimal (the exact product's error term decides); 2^-7 at six is a true tie."""
+    values = np.array([[0.05, 0.15, 0.25], [0.35, -0.05, 2.0 ** -7]])
+    out = np.empty(400, dtype=np.uint8)
+    for decimals in (1, 6):
+        used = format_rows(np.array([1, 2]), values, decimals, out)
+        fmt = f"%d,%.{decimals}f,%.{decimals}f,%.{decimals}f\n"
+        assert out[:used].tobytes().decode() == "".join(
+            fmt % (i, *v) for i, v in zip((1, 2), values, strict=True))
+

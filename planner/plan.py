@@ -692,11 +692,12 @@ def _windowed(pos: Positioners, graph: NeighbourGraph, r: ScheduleResult, st: Pl
     last, last_clear = r.q, None
     tried = []
     resting = none
-    for attempt, (factor, source) in enumerate(tries or WINDOW_TRIES):
+    for attempt, (factor, source, patience) in enumerate(tries or WINDOW_TRIES):
         from_schedule = source == "schedule"
         res = refine_windows(pos, graph, r.q if from_schedule else last, refine_st,
                              pad=WINDOW_PAD, step_max=factor * step, workers=workers,
-                             hasty=attempt == 0, clear=None if from_schedule else last_clear)
+                             hasty=patience != "patient", clear=None if from_schedule else last_clear,
+                             patient_last=patience != "hasty throughout")
         last, last_clear = res.q, res.clearance
         crossed = len(_crossed(graph, res.clearance))
         detail += _window_detail(factor, source, res, crossed)
@@ -990,8 +991,12 @@ RETRY_STRETCH = (1.0, 1.1, 1.2, 1.35, 1.5, 2.0, 3.0)
 #: Knots each side of a collision that its refinement window spans.
 WINDOW_PAD = 40
 #: Window refinement tries: the joint steps allowed between the refined knots, in
-#: grid steps at full speed, and what the try starts from (the schedule, or the
-#: last try's knots: only its windows still in collision are refined again). At
+#: grid steps at full speed, what the try starts from (the schedule, or the
+#: last try's knots: only its windows still in collision are refined again), and
+#: its patience: "hasty" (groups give up where they stall, but in the last
+#: round; see :func:`planner.refine.refine_windows`), "hasty throughout" (in the
+#: last round too, which then widens no group still deep in collision) or
+#: "patient". At
 #: 1x the retiming has little to stretch (sdss5-500-s1: 1.32x the bound, where 2x
 #: gave 1.92x); 2x has more room to get clear. From the last try, only the groups
 #: it left in collision move faster than the grid (sdss5 10,000, one pair left at
@@ -999,13 +1004,18 @@ WINDOW_PAD = 40
 #: 1.93x). Only the first try is hasty (groups give up where they stall): on the
 #: tiled sdss5 10,000 schedule a hasty 2x try from the last one left a pair
 #: crossed after 26 s, where a patient one got clear in 14 s.
-WINDOW_TRIES = ((1.0, "schedule"), (2.0, "last try"), (2.0, "schedule"))
+WINDOW_TRIES = ((1.0, "schedule", "hasty"), (2.0, "last try", "patient"),
+                (2.0, "schedule", "patient"))
 #: The window tries of ``scheduled`` on fields of TAIL_FIELD_MIN positioners or
 #: more, where what they leave in collision rests and gets a tail: not the third,
 #: which refines every window of the field again from the schedule (nextgen
 #: 26,000: the three tries left 1.1, 0.9 and 1.0 mm of overlap after 4,187, 791
-#: and 3,464 QPs, and 21 positioners rested).
-TAIL_WINDOW_TRIES = WINDOW_TRIES[:2]
+#: and 3,464 QPs, and 21 positioners rested); and the first hasty throughout. Its
+#: last round's widened groups of 24 over 300-370 knots took 14 s on sdss5 5,000
+#: and 31 s on 10,000 and left the same pair crossed, which the 2x try then
+#: cleared in 1-4 s (hasty throughout, the 2x try clears what is left in 2-6 s:
+#: 10,000 170 -> 153 s at 1.366x -> 1.388x; 5,000 86 -> 80 s at 1.365x -> 1.476x).
+TAIL_WINDOW_TRIES = (WINDOW_TRIES[0][:2] + ("hasty throughout",), WINDOW_TRIES[1])
 #: The quick window try of fields below TAIL_FIELD_MIN (``scheduled`` and its
 #: variants, not ``staged``'s phases) where the schedule left at most
 #: QUICK_PAIRS pairs in conflict, before WINDOW_TRIES: the joint steps allowed,

@@ -515,7 +515,8 @@ def refine_windows(pos: Positioners, graph: NeighbourGraph, q: np.ndarray,
                    settings: RefineSettings | None = None, pad: int = 20,
                    step_max: np.ndarray | None = None, rounds: int = 3,
                    widen: int = WIDEN_BUDGET, workers: Workers | None = None,
-                   hasty: bool = False, clear: np.ndarray | None = None) -> RefineResult:
+                   hasty: bool = False, clear: np.ndarray | None = None,
+                   patient_last: bool = True) -> RefineResult:
     """Refine a field trajectory q (K, N, 2) deg only around its collisions: each
     run of knots where capsules overlap, widened by ``pad`` knots each side (runs
     that then touch are merged), is refined with the two knots bounding it at
@@ -532,7 +533,8 @@ def refine_windows(pos: Positioners, graph: NeighbourGraph, q: np.ndarray,
     window comes next: on sdss5-500-s1 the widened groups of the first two
     rounds all failed after 16 QPs each, about 25 s a round, and those of the
     last got clear in 5-10; widening in the first round is what clears
-    moons-500-s1 at 1x). ``clear``: the clearances of q (:func:`clearances` with
+    moons-500-s1 at 1x); with ``hasty`` and not ``patient_last``, the last round
+    too. ``clear``: the clearances of q (:func:`clearances` with
     the settings' cut), where known (a try that goes on from the last one's
     ``RefineResult.clearance``: on a field of 10,000, 7 s)."""
     t0 = time.perf_counter()
@@ -550,7 +552,7 @@ def refine_windows(pos: Positioners, graph: NeighbourGraph, q: np.ndarray,
         # the positioners around its collisions only.
         cuts = [_window_cut(pos, graph, q, clear, lo, hi, step_max) for lo, hi in windows]
         args = [cut.args(st) for cut in cuts]
-        patient = not hasty or round_ == rounds - 1   # no wider window comes after it
+        patient = not hasty or (patient_last and round_ == rounds - 1)   # no wider window
         widen_deep = patient or round_ == 0
         if workers is not None and workers.parallel(len(windows)):
             shares = np.diff(np.linspace(0, widen, len(windows) + 1).round()).astype(int)

@@ -40,8 +40,10 @@ def tile_rows(base: np.ndarray, count: int) -> list[np.ndarray]:
 
 
 def tile_count(n: int) -> int:
-    """Tiles of a field of ``n`` positioners (1: not cut)."""
-    return 1 if n < 2 * TILE_SIZE else int(round(n / TILE_SIZE))
+    """Tiles of a field of ``n`` positioners (1: not cut), an even number: tiles
+    take about the same time, so an odd count leaves one of two workers idle for
+    the last (sdss5 5,000 in five tiles: three rounds of about 12 s each)."""
+    return 1 if n < 2 * TILE_SIZE else 2 * int(round(n / (2 * TILE_SIZE)))
 
 
 def schedule_tiled(pos: Positioners, graph: NeighbourGraph, fiducials: Fiducials,

@@ -223,7 +223,7 @@ def test_on_large_fields_scheduled_rests_what_refinement_leaves_and_adds_a_tail(
     tries = []
 
     def stuck(pos, graph, q, *a, **kw):     # a refinement that gets nothing clear
-        tries.append(kw["step_max"])
+        tries.append((kw["hasty"], kw.get("patient_last", True)))
         clear = clearances(pos, q, graph.pairs)
         return RefineResult(q, False, (2,), 1, float(clear.min()), 0.0, clear)
     monkeypatch.setattr(module, "refine_windows", stuck)
@@ -235,11 +235,13 @@ def test_on_large_fields_scheduled_rests_what_refinement_leaves_and_adds_a_tail(
     assert "2 positioners in collision" in detail
     assert verify(s, r.table).ok
     assert len(tries) == len(module.TAIL_WINDOW_TRIES) == 2     # not the third
+    assert tries == [(True, False), (False, True)]      # the first hasty throughout
     # Below TAIL_FIELD_MIN the strategy fails instead (others come after it) ...
     monkeypatch.setattr(module, "TAIL_FIELD_MIN", 3)
     tries.clear()
     assert plan(s, PlanSettings(strategies=("scheduled",))).status is PlanStatus.NO_PLAN
     assert len(tries) == 1 + len(module.WINDOW_TRIES) == 4      # the quick try first
+    assert tries[1:] == [(True, True), (False, True), (False, True)]
     # ... and scheduled-slack rests and adds the tail above whole_field_max.
     r = plan(s, PlanSettings(strategies=("scheduled-slack",), whole_field_max=1))
     assert r.status is PlanStatus.COMPLETE and "tail for 2 positioners" in r.attempts[-1].detail

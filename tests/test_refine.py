@@ -130,6 +130,29 @@ def test_refine_windows_keeps_the_clearances_of_what_it_returns():
     fresh = refine_windows(s.positioners, g, first.q, st, pad=10)
     np.testing.assert_array_equal(again.q, fresh.q)
 
+@pytest.mark.parametrize("patient_last", [True, False])
+def test_only_a_patient_last_round_of_a_hasty_refinement_is_patient(monkeypatch, patient_last):
+    """A hasty window refinement whose windows stay in collision: its rounds give
+    up where they stall (and do not widen deep groups after the first), but for
+    the last round, unless it is hasty throughout."""
+    import planner.refine as module
+    s = load_scenario(SCENARIOS / "swap-2.json")
+    g = neighbour_graph(s.positioners)
+    goal, _ = resolve_goals(s, check(s, g), g)
+    k = np.concatenate([np.zeros(60), np.linspace(0, 1, 61), np.ones(60)])[:, None, None]
+    q = s.start[None] + k * (goal - s.start)[None]      # one collision: one window a round
+    seen = []
+
+    def stuck(pos, graph, q, st, step_max, hold, clear, widen, workers, patient, widen_deep):
+        seen.append((patient, widen_deep))
+        return module.RefineResult(q, False, (2,), 1, float(clear.min()), 0.0, clear)
+    monkeypatch.setattr(module, "refine", stuck)
+    r = refine_windows(s.positioners, g, q, pad=10, hasty=True, patient_last=patient_last)
+    assert not r.ok
+    assert seen[:2] == [(False, True), (False, False)] and len(seen) == 3
+    assert seen[2] == ((True, True) if patient_last else (False, False))
+
+
 def test_refine_windows_in_worker_processes_match_one_after_another():
     """Two swaps, one early and one late in the grid: the two windows refined by
     two worker processes give what refining them one after another gives."""

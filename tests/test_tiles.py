@@ -13,7 +13,7 @@ from planner.geometry import forward_kinematics, pair_clearance
 from planner.neighbours import neighbour_graph
 from planner.plan import resolve_goals
 from planner.schedule import ScheduleSettings
-from planner.tiles import schedule_tiled, tile_count, tile_rows
+from planner.tiles import TILE_SIZE, schedule_tiled, tile_count, tile_rows
 from planner.timing import lower_bound_s
 
 
@@ -36,8 +36,15 @@ def test_tiles_are_cut_across_the_longer_side():
 
 
 def test_small_fields_are_not_cut_and_large_ones_are():
-    assert tile_count(500) == 1
+    assert tile_count(500) == 1 and tile_count(1_999) == 1
     assert tile_count(10_000) == 10
+
+
+@given(st.integers(2_000, 40_000))
+def test_a_cut_field_has_an_even_count_of_tiles_of_about_tile_size(n):
+    count = tile_count(n)
+    assert count % 2 == 0 and count >= 2
+    assert abs(n / count - TILE_SIZE) <= TILE_SIZE / 2
 
 
 def test_a_schedule_from_tiles_checks_the_seams(monkeypatch):

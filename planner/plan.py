@@ -964,11 +964,12 @@ def _phase(scenario: Scenario, graph: NeighbourGraph, st: PlanSettings, start: n
     park-and-pass moves: on moons-batch2-1006 they left more pairs at the last
     deadline (retract 21 and extend 16, against 23 and 13), 6 + 11 positioners
     resting against 3 + 3, and a tail that failed (990 of 1,006 reached, where
-    the plan without them is complete)."""
+    the plan without them is complete). Its window tries are TAIL_WINDOW_TRIES:
+    what they leave rests and the tail takes it home."""
     settings = replace(st.schedule, stretch=RETRY_STRETCH, park_poses=0)
     return _schedule_grid(scenario, graph, start, goal, st, settings,
                           lower_bound_s(scenario.positioners, start, goal), rest=rest,
-                          part=part)
+                          tries=TAIL_WINDOW_TRIES, part=part)
 
 
 def joined(pos: Positioners, first: tuple[np.ndarray, np.ndarray],
@@ -1007,7 +1008,9 @@ WINDOW_PAD = 40
 WINDOW_TRIES = ((1.0, "schedule", "hasty"), (2.0, "last try", "patient"),
                 (2.0, "schedule", "patient"))
 #: The window tries of ``scheduled`` on fields of TAIL_FIELD_MIN positioners or
-#: more, where what they leave in collision rests and gets a tail: not the third,
+#: more, and of ``staged``'s phases, where what they leave in collision rests and
+#: gets a tail (moons-batch2-1006: 5.38x in 370 s with WINDOW_TRIES, 4.92x in
+#: 184 s with these, 13 positioners rested by the retract instead of 3): not the third,
 #: which refines every window of the field again from the schedule (nextgen
 #: 26,000: the three tries left 1.1, 0.9 and 1.0 mm of overlap after 4,187, 791
 #: and 3,464 QPs, and 21 positioners rested); and the first hasty throughout. Its

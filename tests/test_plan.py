@@ -115,6 +115,27 @@ def test_staged_plans_retract_to_the_folded_pose_then_extend():
     assert folded.any() and not folded[0] and not folded[-1]
 
 
+def test_staged_phases_make_the_tail_window_tries(monkeypatch):
+    """What a phase's window tries leave rests and the tail takes home, so both
+    phases make the tail fields' tries (the first hasty throughout, no third)."""
+    import sys
+    from dataclasses import replace
+    from planner import GenerateSettings, PlanSettings, generate
+    module = sys.modules["planner.plan"]
+    seen = []
+    real = module._schedule_grid
+
+    def spy(*a, **kw):
+        seen.append(kw.get("tries"))
+        return real(*a, **kw)
+    monkeypatch.setattr(module, "_schedule_grid", spy)
+    scenario = generate(GenerateSettings(preset="moons", n=20, seed=2, start="random"))
+    st = PlanSettings(strategies=("staged",))
+    result = plan(scenario, replace(st, schedule=replace(st.schedule, workers=1)))
+    assert result.status is PlanStatus.COMPLETE
+    assert len(seen) >= 2 and all(t is module.TAIL_WINDOW_TRIES for t in seen)
+
+
 def test_a_plan_far_above_the_bound_lets_the_next_strategies_try(monkeypatch):
     import sys
     from planner.export import table_from_grid

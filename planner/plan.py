@@ -1017,7 +1017,8 @@ WINDOW_TRIES = ((1.0, "schedule", "hasty"), (2.0, "last try", "patient"),
 #: last round's widened groups of 24 over 300-370 knots took 14 s on sdss5 5,000
 #: and 31 s on 10,000 and left the same pair crossed, which the 2x try then
 #: cleared in 1-4 s (hasty throughout, the 2x try clears what is left in 2-6 s:
-#: 10,000 170 -> 153 s at 1.366x -> 1.388x; 5,000 86 -> 80 s at 1.365x -> 1.476x).
+#: 10,000 170 -> 153 s of planning at 1.366x -> 1.388x; 5,000 92 -> 71 s of
+#: ``planner plan``, the same plan at 1.400x).
 TAIL_WINDOW_TRIES = (WINDOW_TRIES[0][:2] + ("hasty throughout",), WINDOW_TRIES[1])
 #: The quick window try of fields below TAIL_FIELD_MIN (``scheduled`` and its
 #: variants, not ``staged``'s phases) where the schedule left at most

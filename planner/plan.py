@@ -926,7 +926,8 @@ def _tail_from(scenario: Scenario, graph: NeighbourGraph, st: PlanSettings, end:
                ) -> tuple[tuple[np.ndarray, np.ndarray] | None, str]:
     """The shortest clear tail (times (K,) s, knots (K, N, 2) deg, or None) from
     ``end`` (N, 2) deg of rows ``short`` and ``hops`` of neighbours, of the
-    three warm starts of :func:`_tail`; and its detail."""
+    three warm starts of :func:`_tail`, refined side by side in
+    ``st.schedule.workers`` processes; and its detail."""
     pos = scenario.positioners
     rows = short
     for _ in range(hops):
@@ -936,11 +937,19 @@ def _tail_from(scenario: Scenario, graph: NeighbourGraph, st: PlanSettings, end:
     straight = straight_start(local, goal[rows], len(rolled))
     starts = (("CAPF", rolled), ("blend", 0.5 * (rolled + straight)), ("straight", straight))
     detail = f"; {len(rows)} around them ({hops} hops)"
-    best = None
-    for label, warm in starts:
+    grids = []
+    for _, warm in starts:
         q0 = np.repeat(end[None], len(warm), axis=0)
         q0[:, rows] = warm
-        refined, more = _refine_grid(pos, graph, q0, st)
+        grids.append(q0)
+    with Workers(st.schedule.workers) as pool:     # independent: side by side
+        if pool.parallel(len(grids)):
+            outcomes = [job.result() for job in
+                        [pool.submit(_refine_grid, pos, graph, q0, st) for q0 in grids]]
+        else:
+            outcomes = [_refine_grid(pos, graph, q0, st) for q0 in grids]
+    best = None
+    for (label, _), (refined, more) in zip(starts, outcomes, strict=True):
         detail += f"; from the {label} warm start: {more}"
         if refined is not None:
             detail += f" ({refined[0][-1]:.2f} s)"

@@ -218,6 +218,14 @@ def test_a_tail_phase_brings_home_the_positioners_a_grid_left_short():
     assert np.allclose(q[:2], s.start) and np.allclose(q[-1], goal)
     assert times[1] == pytest.approx(1.0) and (np.diff(times) > 0).all()
     assert (clearances(s.positioners, q, graph.pairs) >= 0).all()
+    # its three warm starts, refined side by side, give what one process gives
+    from dataclasses import replace
+    st = PlanSettings()
+    alone = module._tail(s, graph, replace(st, schedule=replace(st.schedule, workers=1)), rest,
+                         goal)
+    assert st.schedule.workers > 1 and alone[2] == detail
+    np.testing.assert_array_equal(alone[0], times)
+    np.testing.assert_array_equal(alone[1], q)
     # nothing short: the grid is returned as it is
     done = (np.array([0.0, 1.0]), np.stack([s.start, goal]))
     assert module._tail(s, graph, PlanSettings(), done, goal)[2] == ""

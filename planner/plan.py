@@ -1036,12 +1036,13 @@ TAIL_WINDOW_TRIES = (WINDOW_TRIES[0][:2] + ("hasty throughout",), WINDOW_TRIES[1
 #: (slowed down towards the grid's speed) within QUICK_SLACK of the schedule's
 #: own makespan, else the tries follow and the shorter plan is kept
 #: (sdss5-0500, one pair: 3 QPs, 1.122x, where the 1x try needs a widened group
-#: of 20 and gives 1.144x; SDSS-V 500 seed 3, two pairs: 0 s, but 13% over the
-#: schedule, the tries' plan 8.5%). Not on more pairs: on sdss5 2,500 it took
+#: of 20 and gives 1.144x; SDSS-V 500 seed 3, two pairs: 0.3 s and 2.8% over
+#: the schedule, where the tries then took 22 s for 8.7% and the quick try was
+#: kept anyway: 1.191x in 8 s at 1.03, in 31 s at 1.02). Not on more pairs: on sdss5 2,500 it took
 #: 20 s on six groups and retimed 30% over, where the 1x try got clear in 10 s.
 QUICK_TRY = 2.0
 QUICK_PAIRS = 2
-QUICK_SLACK = 1.02
+QUICK_SLACK = 1.03
 #: OSQP tolerance of the window refinement (1e-4 took 3-5x longer for the same
 #: clearance; the clearances are measured again after every QP).
 WINDOW_EPS = 1e-3

@@ -69,7 +69,7 @@ from .tiles import schedule_tiled
 from .schedule import FAMILIES, ScheduleResult, ScheduleSettings, rested, schedule, tighten
 from .timing import TimingSettings, lower_bound_s, synchronous_segment
 from .verify import VerifyResult, VerifySettings, verify
-from .workers import Workers
+from .workers import Workers, run_all
 
 #: Every strategy, in the order tried; the first that verifies wins (``direct``,
 #: when it verifies, is within the limit margin of the lower bound).
@@ -937,17 +937,13 @@ def _tail_from(scenario: Scenario, graph: NeighbourGraph, st: PlanSettings, end:
     straight = straight_start(local, goal[rows], len(rolled))
     starts = (("CAPF", rolled), ("blend", 0.5 * (rolled + straight)), ("straight", straight))
     detail = f"; {len(rows)} around them ({hops} hops)"
-    grids = []
+    calls = []
     for _, warm in starts:
         q0 = np.repeat(end[None], len(warm), axis=0)
         q0[:, rows] = warm
-        grids.append(q0)
+        calls.append((pos, graph, q0, st))
     with Workers(st.schedule.workers) as pool:     # independent: side by side
-        if pool.parallel(len(grids)):
-            outcomes = [job.result() for job in
-                        [pool.submit(_refine_grid, pos, graph, q0, st) for q0 in grids]]
-        else:
-            outcomes = [_refine_grid(pos, graph, q0, st) for q0 in grids]
+        outcomes = run_all(pool, _refine_grid, calls)
     best = None
     for (label, _), (refined, more) in zip(starts, outcomes, strict=True):
         detail += f"; from the {label} warm start: {more}"

@@ -24,7 +24,7 @@ from .refine import (SECOND, SLACK_PENALTY, STEP, RefineSettings, _clearance_row
                      _difference_rows, _exact_below, _Group, _group_setup, _solve,
                      clearances)
 from .scenario import Positioners
-from .workers import Workers
+from .workers import Workers, run_all
 
 log = logging.getLogger(__name__)
 
@@ -103,10 +103,7 @@ def _run_groups(job, pos: Positioners, graph: NeighbourGraph, q: np.ndarray,
         cuts.append((pos.subset(rows), graph.subgraph(rows)[0], q[:, rows],
                      np.searchsorted(rows, group), *(np.asarray(lim)[rows] for lim in limits),
                      *extra))
-    if workers is not None and workers.parallel(len(cuts)):
-        outs = [f.result() for f in [workers.submit(job, *args) for args in cuts]]
-    else:
-        outs = [job(*args) for args in cuts]
+    outs = run_all(workers, job, cuts)
     q = q.copy()
     for group, args, out in zip(groups, cuts, outs, strict=True):
         q[:, group] = out[0][:, args[3]]

@@ -17,7 +17,7 @@ import numpy as np
 from .neighbours import NeighbourGraph
 from .scenario import Fiducials, Positioners
 from .schedule import ScheduleResult, ScheduleSettings, schedule
-from .workers import Workers
+from .workers import Workers, run_all
 
 #: Positioners per tile, about; fields of fewer than twice as many are not cut.
 TILE_SIZE = 1000
@@ -61,9 +61,6 @@ def schedule_tiled(pos: Positioners, graph: NeighbourGraph, fiducials: Fiducials
     with Workers(settings.workers) as pool:
         args = [(pos.subset(rows), graph.subgraph(rows)[0], fiducials, start[rows], goal[rows],
                  lower_bound_s, alone) for rows in tiles]
-        if pool.parallel(len(tiles)):
-            results = [job.result() for job in [pool.submit(schedule, *a) for a in args]]
-        else:
-            results = [schedule(*a) for a in args]
+        results = run_all(pool, schedule, args)
     return schedule(pos, graph, fiducials, start, goal, lower_bound_s, settings,
                     parts=list(zip(tiles, results, strict=True)))

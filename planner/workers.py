@@ -34,3 +34,12 @@ class Workers:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def run_all(workers: Workers | None, fn, calls: list[tuple]) -> list:
+    """``fn(*args)`` for each ``args`` of ``calls``, the results in their order:
+    side by side in ``workers`` where there are several calls (see
+    :meth:`Workers.parallel`), else one after another in this process."""
+    if workers is not None and workers.parallel(len(calls)):
+        return [job.result() for job in [workers.submit(fn, *args) for args in calls]]
+    return [fn(*args) for args in calls]

@@ -20,8 +20,10 @@ Stages (each timed in the result):
    (:func:`planner.speedup.smooth`), after which only the intervals that still
    break a limit get longer;
    ``scheduled-reseeded``, the same search started again with the next seed
-   (a restart: the search's outcome depends on its path; tried only after a
-   ``scheduled`` plan over SHORT_ENOUGH, on fields of up to RESEED_MAX);
+   (a restart: the search's outcome depends on its path; tried after a
+   ``scheduled`` plan over SHORT_ENOUGH, on fields of up to RESEED_MAX, and on
+   fields of more than ``whole_field_max`` also inside ``scheduled``, where
+   its first window try leaves collisions, before the other tries);
    ``scheduled-slack``, the same with deadlines going on from 1.2 to 1.35,
    1.5, 2 and 3 times the bound (only positioners still in conflict use the
    extra time; tried after ``refined-blend``); ``staged``, retract then extend
@@ -544,8 +546,27 @@ def _scheduled(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarray,
     moved nobody that set the makespan: the same plans, 8-16 s later)."""
     tail = scenario.n >= TAIL_FIELD_MIN
     settings = replace(st.schedule, tighten_rows=0) if tail else st.schedule
+    # The restart (:func:`_windowed`): not on small fields, whose other tries are
+    # cheap next to a schedule (moons-batch1-0052: a failed restart, 22 -> 59 s;
+    # swap-2: 1.25x -> 1.35x), and which have the whole-field strategies.
+    restart = (lambda: _restart(scenario, graph, goal, st, cache)) if (
+        st.whole_field_max < scenario.n <= RESEED_MAX) else None
     return _scheduled_once(scenario, graph, goal, st, settings, cache, tail,
-                           TAIL_WINDOW_TRIES if tail else WINDOW_TRIES, quick=not tail)
+                           TAIL_WINDOW_TRIES if tail else WINDOW_TRIES, quick=not tail,
+                           restart=restart)
+
+
+def _restart(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarray, st: PlanSettings,
+             cache: dict) -> tuple[tuple[np.ndarray, np.ndarray] | None, str]:
+    """``scheduled-reseeded``'s grid (knot times (K,) s, knots (K, N, 2) deg, or None)
+    and detail, run as ``scheduled``'s restart (and kept in ``cache`` for it)."""
+    settings = replace(st.schedule, seed=st.schedule.seed + 1)
+    grid, detail, _, _ = _schedule_grid(scenario, graph, scenario.start, goal,
+                                        replace(st, schedule=settings), settings,
+                                        cache["lower_bound_s"], tries=WINDOW_TRIES[:1],
+                                        quick=True)
+    cache["restart"] = detail = f"seed {settings.seed}: {detail}"
+    return grid, detail
 
 
 #: Positioners up to which ``scheduled-reseeded`` runs (a fresh search takes
@@ -561,12 +582,12 @@ def _scheduled_reseeded(scenario: Scenario, graph: NeighbourGraph, goal: np.ndar
     plans at 1.56x in 84 s; seeds 1 and 2 plan at 1.21x in 10 s). Only the
     first window try (at the grid's speed): a restart pays where its schedule
     is nearly clear (on moons-batch1-0106 all three tries failed, 64 s). It
-    leaves the search that ``scheduled-slack`` goes on from as it was."""
-    settings = replace(st.schedule, seed=st.schedule.seed + 1)
-    table, detail = _scheduled_once(scenario, graph, goal, replace(st, schedule=settings),
-                                    settings, {"lower_bound_s": cache["lower_bound_s"]},
-                                    False, WINDOW_TRIES[:1], quick=True)
-    return table, f"seed {settings.seed}: {detail}"
+    leaves the search that ``scheduled-slack`` goes on from as it was. Not run
+    again where it ran as ``scheduled``'s restart (see :func:`_windowed`)."""
+    if "restart" in cache:
+        return None, f"ran as the restart of scheduled ({cache['restart']})"
+    grid, detail = _restart(scenario, graph, goal, st, cache)
+    return (None if grid is None else table_from_grid(scenario.positioners.ids, *grid)), detail
 
 
 def _scheduled_slack(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarray,
@@ -589,10 +610,11 @@ TAIL_FIELD_MIN = 5000
 
 def _scheduled_once(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarray,
                     st: PlanSettings, settings: ScheduleSettings, cache: dict,
-                    tail: bool, tries: tuple | None = None, quick: bool = False
-                    ) -> tuple[CommandTable | None, str]:
+                    tail: bool, tries: tuple | None = None, quick: bool = False,
+                    restart: Callable | None = None) -> tuple[CommandTable | None, str]:
     """A schedule, refined and retimed (``tries``: the window tries, default
-    WINDOW_TRIES; ``quick``: the quick try first, see :func:`_windowed`); with
+    WINDOW_TRIES; ``quick``: the quick try first; ``restart``: see
+    :func:`_windowed`); with
     ``tail``, positioners the refinement leaves in collision rest on their
     starts and get a tail (:func:`_tail`)."""
     # Go on from the first try's schedule when these deadlines extend its own and it
@@ -603,7 +625,7 @@ def _scheduled_once(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarray,
               and settings.stretch[:len(first)] == first else None)
     grid, detail, result, resting = _schedule_grid(
         scenario, graph, scenario.start, goal, st, settings, cache["lower_bound_s"], resume,
-        rest=scenario.start if tail else None, tries=tries, quick=quick)
+        rest=scenario.start if tail else None, tries=tries, quick=quick, restart=restart)
     cache["schedule"] = result
     if grid is None:
         return None, detail
@@ -617,7 +639,8 @@ def _schedule_grid(scenario: Scenario, graph: NeighbourGraph, start: np.ndarray,
                    goal: np.ndarray, st: PlanSettings, settings: ScheduleSettings,
                    bound_s: float, resume: ScheduleResult | None = None,
                    rest: np.ndarray | None = None, tries: tuple | None = None,
-                   part: ScheduleResult | None = None, quick: bool = False
+                   part: ScheduleResult | None = None, quick: bool = False,
+                   restart: Callable | None = None
                    ) -> tuple[tuple[np.ndarray, np.ndarray] | None, str, ScheduleResult,
                               np.ndarray]:
     """The schedule from ``start`` to ``goal`` (N, 2) deg as knot times (K,) s and
@@ -626,7 +649,7 @@ def _schedule_grid(scenario: Scenario, graph: NeighbourGraph, start: np.ndarray,
     :func:`planner.schedule.schedule`); the rows left resting. ``tries``: the
     window tries (default WINDOW_TRIES). ``part``: a schedule of the whole field
     the search goes on from (``parts`` there), instead of one from scratch.
-    ``quick``: a quick try first (see :func:`_windowed`). Where refinement
+    ``quick``, ``restart``: see :func:`_windowed`. Where refinement
     leaves collisions: None, or with ``rest`` (N, 2) deg, the try that left the
     fewest positioners in collision with those resting on ``rest`` throughout
     (and any that then collide with them, in turn)."""
@@ -647,7 +670,7 @@ def _schedule_grid(scenario: Scenario, graph: NeighbourGraph, start: np.ndarray,
         lambda q: tighten(pos, graph, scenario.fiducials, start, goal, q, bound_s, settings))
     with Workers(settings.workers) as workers:
         grid, more, resting = _windowed(pos, graph, r, st, settings, rest, tries, quick, workers,
-                                        tightened)
+                                        tightened, restart)
     return grid, detail + more, r, resting
 
 
@@ -662,7 +685,8 @@ def _window_detail(factor: float, source: str, res, crossed: int) -> str:
 def _windowed(pos: Positioners, graph: NeighbourGraph, r: ScheduleResult, st: PlanSettings,
               settings: ScheduleSettings, rest: np.ndarray | None, tries: tuple | None,
               quick: bool, workers: Workers,
-              tighten: Callable[[np.ndarray], tuple[np.ndarray, int]] | None = None
+              tighten: Callable[[np.ndarray], tuple[np.ndarray, int]] | None = None,
+              restart: Callable[[], tuple[tuple[np.ndarray, np.ndarray] | None, str]] | None = None
               ) -> tuple[tuple[np.ndarray, np.ndarray] | None, str, np.ndarray]:
     """Schedule r's conflicts refined in windows and its knots retimed (see
     :func:`_schedule_grid`): the grid (or None), the detail, the rows left
@@ -671,7 +695,12 @@ def _windowed(pos: Positioners, graph: NeighbourGraph, r: ScheduleResult, st: Pl
     after the last move). With ``quick``, where the schedule left at most
     QUICK_PAIRS pairs in conflict, the quick try (QUICK_TRY) first, kept if it
     retimes within QUICK_SLACK of the schedule's makespan; else the shorter of
-    it and what the tries give."""
+    it and what the tries give. ``restart``: where the first try leaves
+    collisions (and nothing rests), a restart of the search (the grid, or None,
+    and its detail) run before the other tries; its grid, where it has one, is
+    kept (or the quick try's, if shorter): on nextgen-200-s2 the 2x tries took
+    47 s for 1.49x the bound, where the restart with the next seed took 8 s for
+    1.21x."""
     none = np.zeros(0, dtype=np.int64)
     step = pos.vmax * settings.limit_margin * settings.dt_s
     refine_st = RefineSettings(margin_mm=settings.margin_mm, eps=WINDOW_EPS)
@@ -706,6 +735,13 @@ def _windowed(pos: Positioners, graph: NeighbourGraph, r: ScheduleResult, st: Pl
             break
         if rest is not None:
             tried.append((crossed, attempt, factor, res.q))
+        elif attempt == 0 and restart is not None:
+            grid, more = restart()
+            detail += f"; restart: {more}"
+            if grid is not None:
+                if fallback is not None and fallback[0][-1] <= grid[0][-1]:
+                    return fallback, detail + "; the quick try kept", none
+                return grid, detail, none
     else:
         if fallback is not None:
             return fallback, detail + "; the quick try kept", none

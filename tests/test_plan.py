@@ -381,6 +381,9 @@ def test_the_reseeded_schedule_starts_afresh_with_the_next_seed(monkeypatch):
     assert seen == [PlanSettings().schedule.seed + 1] and detail.startswith("seed 1: ")
     assert cache["schedule"] is earlier
     assert table is not None and verify(s, table).ok
+    # where it ran as scheduled's restart, it is not run again
+    again, detail = module._scheduled_reseeded(s, g, goal, PlanSettings(), cache)
+    assert again is None and detail.startswith("ran as the restart") and len(seen) == 1
 
 
 def test_ends_covered_by_rows_left_on_their_starts_wait_on_their_folds():
@@ -456,3 +459,40 @@ def test_the_quick_window_try_is_kept_when_it_retimes_short(monkeypatch, quick_s
                      else [module.QUICK_TRY, 1.0])
     assert grid[0][-1] == pytest.approx(quick_s if kept == "quick" else slow_s)
     assert ("the quick try kept" in detail) == (kept == "quick" and len(steps) == 2)
+
+
+@pytest.mark.parametrize("restart_clear", [True, False])
+def test_a_failed_first_window_try_restarts_before_the_other_tries(monkeypatch, restart_clear):
+    """_windowed with ``restart``: where the first window try leaves collisions, the
+    restart runs before the other tries, and its grid, where it has one, is the
+    answer; where it has none, the other tries follow (and the restart runs once)."""
+    import sys
+    from types import SimpleNamespace
+    from planner.generate import GenerateSettings, generate
+    from planner.refine import RefineResult
+    from planner.workers import Workers
+    module = sys.modules["planner.plan"]
+    s = generate(GenerateSettings(preset="sdss5", n=30, seed=2))
+    g = neighbour_graph(s.positioners, s.fiducials)
+    q = np.repeat(s.start[None], 5, axis=0)
+    clear = np.ones((9, len(g.pairs)))
+    clear[4, 0] = -1.0                                   # one pair in collision, always
+    calls = []
+    monkeypatch.setattr(module, "refine_windows", lambda *a, **k: calls.append("try") or
+                        RefineResult(q, False, (2,), 3, -1.0, 0.0, clear))
+    grid = (np.arange(5.0), q)
+
+    def restart():
+        calls.append("restart")
+        return (grid if restart_clear else None), "seed 1: a restart"
+    r = SimpleNamespace(q=q, times=np.arange(5.0) * 0.1, conflicts=g.pairs[:1])
+    st = PlanSettings()
+    with Workers(1) as workers:
+        out, detail, resting = module._windowed(s.positioners, g, r, st, st.schedule, None, None,
+                                                False, workers, None, restart)
+    assert "; restart: seed 1: a restart" in detail and not len(resting)
+    if restart_clear:
+        assert calls == ["try", "restart"] and out is grid
+    else:
+        assert calls == ["try", "restart"] + ["try"] * (len(module.WINDOW_TRIES) - 1)
+        assert out is None

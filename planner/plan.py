@@ -28,7 +28,8 @@ Stages (each timed in the result):
    1.5, 2 and 3 times the bound (only positioners still in conflict use the
    extra time; tried after ``refined-blend``); ``staged``, retract then extend
    (a schedule from the folded pose to the start played backwards, then one
-   from the folded pose to the goal, each with the slack deadlines: both start
+   from the folded pose to the goal, with the slack deadlines, the retract's
+   from twice its bound, RETRACT_STRETCH: both start
    folded, where the schedule is at its best; the makespan is their sum, and a
    little more where they meet; positioners a phase leaves short of their goals
    get a refined tail, :func:`_tail`). On fields
@@ -873,11 +874,12 @@ def _staged(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarray,
     if (pair_clearance(pos, elbow, tip, graph.pairs) < 0).any():
         return None, "folded poses collide"
     with Workers(st.schedule.workers) as pool:
-        job = (pool.submit(_phase, scenario, graph, st, fold, scenario.start, scenario.start)
-               if pool.parallel(2) else None)
+        job = (pool.submit(_phase, scenario, graph, st, fold, scenario.start, scenario.start,
+                           None, RETRACT_STRETCH) if pool.parallel(2) else None)
         extended = _phase(scenario, graph, st, fold, goal, fold)
         retracted = (job.result() if job is not None else
-                     _phase(scenario, graph, st, fold, scenario.start, scenario.start))
+                     _phase(scenario, graph, st, fold, scenario.start, scenario.start, None,
+                            RETRACT_STRETCH))
     (t_a, q_a), r_detail, _, unfolded = retracted
     notes = [f"retract: {r_detail}"]
     goal_in = goal
@@ -996,10 +998,12 @@ def _unreached_rows(end: np.ndarray, goal: np.ndarray) -> np.ndarray:
 
 
 def _phase(scenario: Scenario, graph: NeighbourGraph, st: PlanSettings, start: np.ndarray,
-           goal: np.ndarray, rest: np.ndarray, part: ScheduleResult | None = None
+           goal: np.ndarray, rest: np.ndarray, part: ScheduleResult | None = None,
+           stretch: tuple[float, ...] | None = None
            ) -> tuple[tuple[np.ndarray, np.ndarray], str, ScheduleResult, np.ndarray]:
     """One phase of ``staged``: the schedule grid from ``start`` to ``goal`` with the
-    slack deadlines (going on from ``part``, if given: see :func:`_schedule_grid`),
+    deadlines ``stretch`` (default the slack deadlines, RETRY_STRETCH; going on
+    from ``part``, if given: see :func:`_schedule_grid`),
     positioners it leaves in collision resting on ``rest``; its detail; the
     schedule; the rows left resting (runs in a worker process too). Without
     park-and-pass moves: on moons-batch2-1006 they left more pairs at the last
@@ -1007,7 +1011,7 @@ def _phase(scenario: Scenario, graph: NeighbourGraph, st: PlanSettings, start: n
     resting against 3 + 3, and a tail that failed (990 of 1,006 reached, where
     the plan without them is complete). Its window tries are TAIL_WINDOW_TRIES:
     what they leave rests and the tail takes it home."""
-    settings = replace(st.schedule, stretch=RETRY_STRETCH, park_poses=0)
+    settings = replace(st.schedule, stretch=stretch or RETRY_STRETCH, park_poses=0)
     return _schedule_grid(scenario, graph, start, goal, st, settings,
                           lower_bound_s(scenario.positioners, start, goal), rest=rest,
                           tries=TAIL_WINDOW_TRIES, part=part)
@@ -1030,6 +1034,13 @@ def joined(pos: Positioners, first: tuple[np.ndarray, np.ndarray],
 #: Deadlines (x the lower bound) of the schedule's second try: the first try's,
 #: then longer ones for the positioners still in conflict.
 RETRY_STRETCH = (1.0, 1.1, 1.2, 1.35, 1.5, 2.0, 3.0)
+#: Deadlines (x its own lower bound, the longest fold) of ``staged``'s retract.
+#: From random starts the folds wait on each other in chains, so the short
+#: deadlines only cost time: on moons-batch2-1006 RETRY_STRETCH took 40 s and
+#: left 23 pairs at x3 for a retract of 26.3 s, these 15 s and 28 pairs for
+#: 17.5 s (the plan: 165 -> 129 s, 4.92x -> 4.74x). The extend keeps
+#: RETRY_STRETCH: there (2.0, 3.0) gave 42.5 s of motion where it gave 28.1 s.
+RETRACT_STRETCH = (2.0, 3.0)
 #: Knots each side of a collision that its refinement window spans.
 WINDOW_PAD = 40
 #: Window refinement tries: the joint steps allowed between the refined knots, in

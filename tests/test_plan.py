@@ -117,7 +117,8 @@ def test_staged_plans_retract_to_the_folded_pose_then_extend():
 
 def test_staged_phases_make_the_tail_window_tries(monkeypatch):
     """What a phase's window tries leave rests and the tail takes home, so both
-    phases make the tail fields' tries (the first hasty throughout, no third)."""
+    phases make the tail fields' tries (the first hasty throughout, no third);
+    the retract's deadlines are RETRACT_STRETCH, the extend's RETRY_STRETCH."""
     import sys
     from dataclasses import replace
     from planner import GenerateSettings, PlanSettings, generate
@@ -125,15 +126,18 @@ def test_staged_phases_make_the_tail_window_tries(monkeypatch):
     seen = []
     real = module._schedule_grid
 
-    def spy(*a, **kw):
-        seen.append(kw.get("tries"))
-        return real(*a, **kw)
+    def spy(scenario, graph, start, goal, st, settings, *a, **kw):
+        retract = np.array_equal(goal, scenario.start)
+        seen.append((kw.get("tries"), retract, settings.stretch))
+        return real(scenario, graph, start, goal, st, settings, *a, **kw)
     monkeypatch.setattr(module, "_schedule_grid", spy)
     scenario = generate(GenerateSettings(preset="moons", n=20, seed=2, start="random"))
     st = PlanSettings(strategies=("staged",))
     result = plan(scenario, replace(st, schedule=replace(st.schedule, workers=1)))
     assert result.status is PlanStatus.COMPLETE
-    assert len(seen) >= 2 and all(t is module.TAIL_WINDOW_TRIES for t in seen)
+    assert len(seen) >= 2 and all(t is module.TAIL_WINDOW_TRIES for t, _, _ in seen)
+    assert {(retract, stretch) for _, retract, stretch in seen} == {
+        (True, module.RETRACT_STRETCH), (False, module.RETRY_STRETCH)}
 
 
 def test_a_plan_far_above_the_bound_lets_the_next_strategies_try(monkeypatch):

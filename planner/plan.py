@@ -641,7 +641,7 @@ def _schedule_grid(scenario: Scenario, graph: NeighbourGraph, start: np.ndarray,
                    bound_s: float, resume: ScheduleResult | None = None,
                    rest: np.ndarray | None = None, tries: tuple | None = None,
                    part: ScheduleResult | None = None, quick: bool = False,
-                   restart: Callable | None = None
+                   restart: Callable | None = None, proceed: Callable[[], bool] | None = None
                    ) -> tuple[tuple[np.ndarray, np.ndarray] | None, str, ScheduleResult,
                               np.ndarray]:
     """The schedule from ``start`` to ``goal`` (N, 2) deg as knot times (K,) s and
@@ -650,7 +650,9 @@ def _schedule_grid(scenario: Scenario, graph: NeighbourGraph, start: np.ndarray,
     :func:`planner.schedule.schedule`); the rows left resting. ``tries``: the
     window tries (default WINDOW_TRIES). ``part``: a schedule of the whole field
     the search goes on from (``parts`` there), instead of one from scratch.
-    ``quick``, ``restart``: see :func:`_windowed`. Where refinement
+    ``quick``, ``restart``: see :func:`_windowed`. ``proceed``: asked before
+    the window refinement of a schedule left in conflict; where it says no,
+    there is none (the grid None). Where refinement
     leaves collisions: None, or with ``rest`` (N, 2) deg, the try that left the
     fewest positioners in collision with those resting on ``rest`` throughout
     (and any that then collide with them, in turn)."""
@@ -667,6 +669,8 @@ def _schedule_grid(scenario: Scenario, graph: NeighbourGraph, start: np.ndarray,
         "" if went_on is None else f" (went on from x{went_on.stretch:g})")
     if r.converged:
         return (r.times, r.q), detail, r, none
+    if proceed is not None and not proceed():
+        return None, detail + "; windows not refined (not wanted)", r, none
     tightened = None if not settings.tighten_rows else (
         lambda q: tighten(pos, graph, scenario.fiducials, start, goal, q, bound_s, settings))
     with Workers(settings.workers) as workers:
@@ -867,7 +871,9 @@ def _staged(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarray,
     (:func:`planner.schedule.rested`; on moons-batch2-1006, three of them: 22 s,
     where the search from scratch took 140 s and left as many pairs), those
     whose goals they cover ending folded (:func:`_clear_ends`) for the tail to
-    take home."""
+    take home; the extend's first schedule is then not refined in windows (it
+    waits for the retract before its windows: on moons-batch2-1006 the same
+    plan in 111 s instead of 127 s)."""
     pos = scenario.positioners
     fold = folded_pose(scenario)
     elbow, tip = forward_kinematics(pos, fold)
@@ -876,10 +882,21 @@ def _staged(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarray,
     with Workers(st.schedule.workers) as pool:
         job = (pool.submit(_phase, scenario, graph, st, fold, scenario.start, scenario.start,
                            None, RETRACT_STRETCH) if pool.parallel(2) else None)
-        extended = _phase(scenario, graph, st, fold, goal, fold)
-        retracted = (job.result() if job is not None else
-                     _phase(scenario, graph, st, fold, scenario.start, scenario.start, None,
-                            RETRACT_STRETCH))
+        got = {}
+
+        def retract():
+            if "phase" not in got:
+                got["phase"] = (job.result() if job is not None else
+                                _phase(scenario, graph, st, fold, scenario.start, scenario.start,
+                                       None, RETRACT_STRETCH))
+            return got["phase"]
+        if job is None:
+            retract()       # (one after the other: the retract first)
+        # The extend's windows only where the retract leaves nobody on their starts:
+        # else the extend is planned again (below), and its first windows are lost.
+        extended = _phase(scenario, graph, st, fold, goal, fold,
+                          proceed=lambda: not len(retract()[3]))
+        retracted = retract()
     (t_a, q_a), r_detail, _, unfolded = retracted
     notes = [f"retract: {r_detail}"]
     goal_in = goal
@@ -999,8 +1016,8 @@ def _unreached_rows(end: np.ndarray, goal: np.ndarray) -> np.ndarray:
 
 def _phase(scenario: Scenario, graph: NeighbourGraph, st: PlanSettings, start: np.ndarray,
            goal: np.ndarray, rest: np.ndarray, part: ScheduleResult | None = None,
-           stretch: tuple[float, ...] | None = None
-           ) -> tuple[tuple[np.ndarray, np.ndarray], str, ScheduleResult, np.ndarray]:
+           stretch: tuple[float, ...] | None = None, proceed: Callable[[], bool] | None = None
+           ) -> tuple[tuple[np.ndarray, np.ndarray] | None, str, ScheduleResult, np.ndarray]:
     """One phase of ``staged``: the schedule grid from ``start`` to ``goal`` with the
     deadlines ``stretch`` (default the slack deadlines, RETRY_STRETCH; going on
     from ``part``, if given: see :func:`_schedule_grid`),
@@ -1010,11 +1027,12 @@ def _phase(scenario: Scenario, graph: NeighbourGraph, st: PlanSettings, start: n
     deadline (retract 21 and extend 16, against 23 and 13), 6 + 11 positioners
     resting against 3 + 3, and a tail that failed (990 of 1,006 reached, where
     the plan without them is complete). Its window tries are TAIL_WINDOW_TRIES:
-    what they leave rests and the tail takes it home."""
+    what they leave rests and the tail takes it home. ``proceed``: see
+    :func:`_schedule_grid`."""
     settings = replace(st.schedule, stretch=stretch or RETRY_STRETCH, park_poses=0)
     return _schedule_grid(scenario, graph, start, goal, st, settings,
                           lower_bound_s(scenario.positioners, start, goal), rest=rest,
-                          tries=TAIL_WINDOW_TRIES, part=part)
+                          tries=TAIL_WINDOW_TRIES, part=part, proceed=proceed)
 
 
 def joined(pos: Positioners, first: tuple[np.ndarray, np.ndarray],

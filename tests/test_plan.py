@@ -500,3 +500,30 @@ def test_a_failed_first_window_try_restarts_before_the_other_tries(monkeypatch, 
     else:
         assert calls == ["try", "restart"] + ["try"] * (len(module.WINDOW_TRIES) - 1)
         assert out is None
+
+
+@pytest.mark.parametrize("wanted", [True, False])
+def test_a_schedule_is_refined_in_windows_only_where_proceed_says_so(monkeypatch, wanted):
+    """_schedule_grid asks ``proceed`` before refining a schedule left in conflict
+    (``staged``'s extend: not where the retract leaves positioners on their
+    starts, since the extend is then planned again); where it says no, no grid."""
+    import sys
+    from types import SimpleNamespace
+    from planner.generate import GenerateSettings, generate
+    module = sys.modules["planner.plan"]
+    s = generate(GenerateSettings(preset="sdss5", n=30, seed=2))
+    g = neighbour_graph(s.positioners, s.fiducials)
+    r = SimpleNamespace(converged=False, family=np.zeros(s.n, dtype=np.int64), iterations=5,
+                        stretch=1.2, conflicts=g.pairs[:1])
+    monkeypatch.setattr(module, "schedule_tiled", lambda *a: r)
+    refined = []
+    monkeypatch.setattr(module, "_windowed", lambda *a, **k: refined.append(1) or
+                        ("grid", "; refined", np.zeros(0, dtype=np.int64)))
+    st = PlanSettings()
+    asked = []
+    grid, detail, out, resting = module._schedule_grid(
+        s, g, s.start, s.start, st, st.schedule, 1.0,
+        proceed=lambda: asked.append(1) or wanted)
+    assert asked == [1] and out is r and not len(resting)
+    assert (grid == "grid") is wanted and refined == ([1] if wanted else [])
+    assert ("not wanted" in detail) is not wanted

@@ -873,25 +873,20 @@ def _staged(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarray,
     whose goals they cover ending folded (:func:`_clear_ends`) for the tail to
     take home; the extend's first schedule is then not refined in windows (it
     waits for the retract before its windows: on moons-batch2-1006 the same
-    plan in 111 s instead of 127 s)."""
+    plan in 110 s instead of 127 s)."""
     pos = scenario.positioners
     fold = folded_pose(scenario)
     elbow, tip = forward_kinematics(pos, fold)
     if (pair_clearance(pos, elbow, tip, graph.pairs) < 0).any():
         return None, "folded poses collide"
+    retract_args = (scenario, graph, st, fold, scenario.start, scenario.start, None,
+                    RETRACT_STRETCH)
     with Workers(st.schedule.workers) as pool:
-        job = (pool.submit(_phase, scenario, graph, st, fold, scenario.start, scenario.start,
-                           None, RETRACT_STRETCH) if pool.parallel(2) else None)
-        got = {}
-
-        def retract():
-            if "phase" not in got:
-                got["phase"] = (job.result() if job is not None else
-                                _phase(scenario, graph, st, fold, scenario.start, scenario.start,
-                                       None, RETRACT_STRETCH))
-            return got["phase"]
-        if job is None:
-            retract()       # (one after the other: the retract first)
+        if pool.parallel(2):
+            retract = pool.submit(_phase, *retract_args).result    # (again and again)
+        else:
+            first = _phase(*retract_args)      # one after the other: the retract first
+            retract = lambda: first            # noqa: E731
         # The extend's windows only where the retract leaves nobody on their starts:
         # else the extend is planned again (below), and its first windows are lost.
         extended = _phase(scenario, graph, st, fold, goal, fold,

@@ -33,6 +33,7 @@ from .rollout import CONTROLS, RolloutSettings, build_rollout, rollout_report, r
 from .scenario import Scenario, load_scenario, write_scenario
 from .schedule import ScheduleSettings
 from .simplify import SimplifySettings
+from .warp import WarpSettings
 from .seek import SeekSettings, seek
 from .timing import TimingSettings
 from .verify import verify
@@ -254,6 +255,9 @@ def _plan_flags(p: argparse.ArgumentParser) -> None:
                    help="at most N knots per positioner: the verified table is simplified "
                    "(knots of the largest deviation kept first), verified again and "
                    "repaired, and nothing is written if it fails")
+    p.add_argument("--no-warp", action="store_true",
+                   help="keep the plan's one clock: no per-positioner retiming of a plan "
+                   f"over {WarpSettings.min_ratio:g}x the lower bound")
     p.add_argument("--tolerance", type=float, metavar="DEG",
                    help="drop knots while the motion stays within DEG deg of the planned "
                    "one (with --max-knots: whichever binds first)")
@@ -263,7 +267,8 @@ def _plan_settings(args: argparse.Namespace) -> PlanSettings:
     return PlanSettings(timing=TimingSettings(dt_s=args.dt),
                         schedule=ScheduleSettings(seed=args.seed),
                         simplify=SimplifySettings(max_knots=args.max_knots,
-                                                  tolerance_deg=args.tolerance))
+                                                  tolerance_deg=args.tolerance),
+                        warp=WarpSettings(active=not args.no_warp))
 
 
 def _field_settings(args: argparse.Namespace, scenario: Scenario) -> FieldSettings:

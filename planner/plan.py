@@ -72,6 +72,7 @@ from .tiles import schedule_tiled
 from .schedule import FAMILIES, ScheduleResult, ScheduleSettings, rested, schedule, tighten
 from .timing import TimingSettings, lower_bound_s, synchronous_segment
 from .verify import VerifyResult, VerifySettings, verify
+from .warp import WarpSettings, warp
 from .workers import Workers, run_all
 
 #: Every strategy, in the order tried; the first that verifies wins (``direct``,
@@ -94,12 +95,14 @@ class PlanSettings:
     """timing, schedule and verify settings; strategies tried, in order (see
     :data:`STRATEGIES`); whole_field_max: the most positioners the whole-field
     SCP strategies (:data:`WHOLE_FIELD`) are tried on; simplify: the knot budget
-    applied to the verified table (:mod:`planner.simplify`; off by default)."""
+    applied to the verified table (:mod:`planner.simplify`; off by default); warp:
+    the per-positioner retiming of the best plan (:mod:`planner.warp`)."""
 
     timing: TimingSettings = field(default_factory=TimingSettings)
     schedule: ScheduleSettings = field(default_factory=ScheduleSettings)
     verify: VerifySettings = field(default_factory=VerifySettings)
     simplify: SimplifySettings = field(default_factory=SimplifySettings)
+    warp: WarpSettings = field(default_factory=WarpSettings)
     strategies: tuple[str, ...] = STRATEGIES
     whole_field_max: int = 150
 
@@ -182,6 +185,7 @@ class PlanResult:
                          "strategies": list(self.settings.strategies),
                          "whole_field_max": self.settings.whole_field_max,
                          "simplify": asdict(self.settings.simplify),
+                         "warp": asdict(self.settings.warp),
                          "schedule": asdict(self.settings.schedule),
                          "verify": {k: getattr(self.settings.verify, k)
                                     for k in self.settings.verify.__dataclass_fields__}},
@@ -299,6 +303,12 @@ def plan(scenario: Scenario, settings: PlanSettings | None = None,
     if best is None and partial is not None:   # the verified plan that reaches most
         best = partial[:3]
         unreached = _left_short(scenario, partial[2], partial[3], unreached)
+    if best is not None and _warp_wanted(st, best[0], bound, pos.ids):
+        ts = time.perf_counter()
+        stage("warp")
+        best, attempt = _warped(scenario, graph, st, best)
+        attempts.append(attempt)
+        timings["warp"] = time.perf_counter() - ts
     simplified = None
     if best is not None and st.simplify.active:
         ts = time.perf_counter()
@@ -316,6 +326,42 @@ def plan(scenario: Scenario, settings: PlanSettings | None = None,
     status = PlanStatus.COMPLETE if not unreached else PlanStatus.INCOMPLETE
     return PlanResult(status, best[0], best[1], best[2], tuple(unreached), scenario.targets.m,
                       bound, tuple(attempts), timings, st, simplified)
+
+
+def _warp_wanted(st: PlanSettings, table: CommandTable, bound: float, ids: np.ndarray) -> bool:
+    """Whether the verified ``table`` is retimed: a grid (every positioner's knots
+    at the same times, in the order of ``ids``) over ``st.warp.min_ratio`` times
+    the bound."""
+    if not st.warp.active or table.makespan_s <= st.warp.min_ratio * bound:
+        return False
+    counts = table.knot_counts
+    return bool((counts == counts[0]).all() and np.array_equal(table.ids, ids)
+                and np.allclose(table.t_s.reshape(len(counts), -1), table.t_s[:counts[0]]))
+
+
+def _warped(scenario: Scenario, graph: NeighbourGraph, st: PlanSettings,
+            best: tuple[CommandTable, VerifyResult, str]
+            ) -> tuple[tuple[CommandTable, VerifyResult, str], Attempt]:
+    """``best`` (table, verification, strategy), or its retiming
+    (:func:`planner.warp.warp`) where that verifies and ends sooner; and the
+    attempt's record."""
+    ts = time.perf_counter()
+    table = best[0]
+    k_count = table.knot_counts[0]
+    q = table.q_deg.reshape(scenario.n, k_count, 2).transpose(1, 0, 2)
+    result = warp(scenario.positioners, graph, q, st.warp, limit_s=table.makespan_s)
+    detail = (f"{table.makespan_s:.2f} -> {result.makespan_s:.2f} s in {result.rounds} "
+              f"rounds" + ("" if result.converged else " (accelerations not repaired)"))
+    if not result.converged or result.makespan_s >= table.makespan_s:
+        return best, Attempt("warp", False, result.makespan_s, detail + "; not kept",
+                             time.perf_counter() - ts)
+    checked = verify(scenario, result.table, st.verify)
+    if not checked.ok:
+        return best, Attempt("warp", False, result.makespan_s, detail + f"; verification "
+                             f"failed: {len(checked.violations)} violations; not kept",
+                             time.perf_counter() - ts)
+    return ((result.table, checked, best[2]),
+            Attempt("warp", True, result.makespan_s, detail, time.perf_counter() - ts))
 
 
 #: Makespan (x the lower bound) under which the first verified plan wins. Above it,

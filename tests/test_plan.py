@@ -263,7 +263,7 @@ def test_on_large_fields_scheduled_rests_what_refinement_leaves_and_adds_a_tail(
     monkeypatch.setattr(module, "TAIL_FIELD_MIN", 2)
     r = plan(s, PlanSettings(strategies=("scheduled",)))
     assert r.status is PlanStatus.COMPLETE, [a.detail for a in r.attempts]
-    detail = r.attempts[-1].detail
+    detail = next(a for a in r.attempts if a.strategy == "scheduled").detail
     assert "2 positioners left resting" in detail and "tail for 2 positioners" in detail
     assert "2 positioners in collision" in detail
     assert verify(s, r.table).ok
@@ -277,7 +277,7 @@ def test_on_large_fields_scheduled_rests_what_refinement_leaves_and_adds_a_tail(
     assert tries[1:] == [(True, True), (False, True), (False, True)]
     # ... and scheduled-slack rests and adds the tail above whole_field_max.
     r = plan(s, PlanSettings(strategies=("scheduled-slack",), whole_field_max=1))
-    assert r.status is PlanStatus.COMPLETE and "tail for 2 positioners" in r.attempts[-1].detail
+    assert r.status is PlanStatus.COMPLETE and "tail for 2 positioners" in next(a for a in r.attempts if a.strategy == "scheduled-slack").detail
     assert plan(s, PlanSettings(strategies=("scheduled-slack",))).status is PlanStatus.NO_PLAN
 
 

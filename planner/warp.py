@@ -1,0 +1,394 @@
+"""Per-positioner retiming of a planned grid: every positioner keeps its path, but
+moves as early as its own limits and the neighbours it could touch allow.
+
+A grid (K knots shared by every positioner) times everybody with one clock: each
+interval lasts as long as its slowest mover needs, so positioners that wait on
+each other somewhere make everyone wait everywhere (``staged`` on
+moons-batch2-1006: the grid's velocity limits alone give 100.8 s, the longest
+single path 50.6 s). Here each positioner's grid intervals are its *segments*,
+scheduled as soon as possible in the grid's order, subject to:
+
+- its own order: segment k after segment k - 1;
+- for each neighbour pair and two moving segments (i's k, j's k') within
+  ``window_knots`` of each other whose arms could come within ``margin_mm`` of
+  each other (3 samples of each segment, less the most an arm point moves
+  between them): kept in the grid's order (k < k': j's starts after i's ends),
+  or, for k == k', moved together (same start, same duration);
+- segments further apart than ``window_knots``: in the grid's order (for pairs
+  whose arms' boxes over the whole grid are not clear of each other).
+
+Any two segments of a pair that overlap in time are then either moved together
+as in the grid, or clear of each other by ``margin_mm``; a positioner resting
+between its segments rests on a pose the grid had it on at that point of its
+order. So the retimed motion is clear wherever the grid was (and the
+verification checks it all again).
+
+Segment durations are whole ``tick_s`` ticks (so that the table's knot times,
+united, are few), at least what the velocity limits need; where a
+positioner's finite-difference acceleration (its own knots, with its waits)
+breaks a limit, the segments next to that knot are lengthened and the
+schedule is made again, until none does (``rounds``).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+
+from .errors import SettingsError
+from .export import CommandTable
+from .geometry import DEG, forward_kinematics
+from .kernels import segment_distance_xy
+from .neighbours import NeighbourGraph
+from .scenario import Positioners
+
+
+@dataclass(frozen=True)
+class WarpSettings:
+    """active: whether ``planner plan`` retimes its best grid; min_ratio: only a
+    plan over this many times the lower bound is retimed; window_knots: the
+    grid knots either side within which segment pairs are checked (beyond, their
+    order is kept); margin_mm: clearance demanded beyond the buffers of segment
+    pairs that may overlap in time; tick_s: the time quantum of the segments;
+    rounds: acceleration repair rounds at most; limit_margin: fraction of the
+    velocity and acceleration limits used."""
+
+    active: bool = True
+    min_ratio: float = 1.5
+    window_knots: int = 160
+    margin_mm: float = 0.2
+    tick_s: float = 0.02
+    rounds: int = 200
+    limit_margin: float = 0.995
+
+    def __post_init__(self) -> None:
+        if self.window_knots < 1 or self.rounds < 1:
+            raise SettingsError("warp window_knots/rounds", (self.window_knots, self.rounds),
+                                "must be >= 1")
+        if not (self.tick_s > 0 and self.margin_mm >= 0 and 0 < self.limit_margin <= 1):
+            raise SettingsError("warp tick_s/margin_mm/limit_margin",
+                                (self.tick_s, self.margin_mm, self.limit_margin),
+                                "need tick_s > 0, margin_mm >= 0, 0 < limit_margin <= 1")
+
+
+@dataclass(frozen=True)
+class WarpProblem:
+    """What the retiming keeps: the grid q (K, N, 2) deg; moving (K-1, N) bool,
+    the segments that move; ticks (K-1, N) int, their shortest durations at the
+    velocity limits; ``after`` (E, 4) int rows (k, i, j, k'): i's segment k
+    starts after j's segment k' ends (k' < k); ``together`` (S, 3) int rows (k, i,
+    j): the two segments k move together; ``ordered`` (Q, 2) int pairs whose
+    segments further than ``window`` knots apart keep the grid's order."""
+
+    q: np.ndarray
+    moving: np.ndarray
+    ticks: np.ndarray
+    after: np.ndarray
+    together: np.ndarray
+    ordered: np.ndarray
+    window: int
+    tick_s: float
+
+
+@dataclass(frozen=True)
+class WarpResult:
+    """converged: the acceleration repair ended within its rounds; table: the
+    retimed motion (each positioner's knots where its segments begin after a
+    wait and end, and at the makespan); makespan_s; rounds used."""
+
+    converged: bool
+    table: CommandTable
+    makespan_s: float
+    rounds: int
+
+
+def build_warp(pos: Positioners, graph: NeighbourGraph, q: np.ndarray,
+               settings: WarpSettings | None = None) -> WarpProblem:
+    """The retiming problem of grid q (K, N, 2) deg (see the module docstring).
+    Each segment starts at the velocity limits, whatever the grid's interval
+    there (on moons-batch2-1006, no shorter than the grid's made 104.4 s 111.8 s
+    where this gives 63.2 s: its segments are rounded up to ticks one by one)."""
+    st = settings or WarpSettings()
+    k_count, n = q.shape[:2]
+    dq = np.abs(np.diff(q, axis=0))                                  # (K-1, N, 2)
+    moving = (dq > 1e-9).any(axis=2)
+    need = (dq / (pos.vmax * st.limit_margin)[None]).max(axis=2)
+    ticks = np.where(moving, np.maximum(np.ceil(need / st.tick_s - 1e-9), 1), 0).astype(np.int64)
+    samples = np.empty((2 * k_count - 1, n, 2))
+    samples[0::2], samples[1::2] = q, 0.5 * (q[1:] + q[:-1])
+    elbow, tip = forward_kinematics(pos, samples)
+    # The most any arm point moves within a quarter of a segment (the furthest
+    # from one of its three samples).
+    travel = 0.25 * (dq[..., 0] * (pos.l_alpha + pos.l_beta)[None]
+                     + dq[..., 1] * pos.l_beta[None]) * DEG
+    pairs = graph.pairs.astype(np.int64)
+    after, together, ordered = _constraints(elbow, tip, pairs, pos.buffer + 0.5 * st.margin_mm,
+                                            travel, moving, st.window_knots)
+    return WarpProblem(q, moving, ticks, after, together, pairs[ordered], st.window_knots,
+                       st.tick_s)
+
+
+def solve_warp(pos: Positioners, problem: WarpProblem, settings: WarpSettings | None = None,
+               limit_s: float = np.inf) -> WarpResult:
+    """The earliest schedule of ``problem``'s segments within the acceleration
+    limits (repaired in rounds), as a table. The repair only lengthens segments,
+    so the makespan only grows: it stops (not converged) once that reaches
+    ``limit_s``."""
+    st = settings or WarpSettings()
+    pb = problem
+    ticks = pb.ticks.copy()
+    after = pb.after[np.argsort(pb.after[:, 0], kind="stable")]
+    together = pb.together[np.argsort(pb.together[:, 0], kind="stable")]
+    k1 = len(ticks)
+    a_ptr = np.searchsorted(after[:, 0], np.arange(k1 + 1))
+    s_ptr = np.searchsorted(together[:, 0], np.arange(k1 + 1))
+    dq = np.diff(pb.q, axis=0)
+    amax = pos.amax * st.limit_margin * pb.tick_s ** 2        # deg per tick^2
+    converged, rounds = False, 0
+    while rounds < st.rounds:
+        rounds += 1
+        begin, end = _asap(pb.moving, ticks, after, a_ptr, together, s_ptr, pb.ordered,
+                           pb.window)
+        grow = _accel_excess(pb.moving, begin, end, dq, amax)
+        if not grow.any():
+            converged = True
+            break
+        if end[-1].max(initial=0) * pb.tick_s >= limit_s:
+            break
+        used = end[1:] - begin        # (a segment moved with others lasts as long as they)
+        ticks = np.where(grow > 1.0, np.maximum(ticks, np.ceil(used * np.sqrt(grow) * (1 + 1e-3))),
+                         ticks).astype(np.int64)
+    table = _table(pos.ids, pb.q, pb.moving, begin, end, pb.tick_s)
+    return WarpResult(converged, table, table.makespan_s, rounds)
+
+
+def warp(pos: Positioners, graph: NeighbourGraph, q: np.ndarray,
+         settings: WarpSettings | None = None, limit_s: float = np.inf) -> WarpResult:
+    """Grid q (K, N, 2) deg retimed per positioner (:func:`build_warp`, then
+    :func:`solve_warp`)."""
+    return solve_warp(pos, build_warp(pos, graph, q, settings), settings, limit_s)
+
+
+@numba.njit(cache=True)
+def _box(elbow: np.ndarray, tip: np.ndarray, i: int, s0: int, s1: int) -> tuple:
+    x0 = y0 = np.inf
+    x1 = y1 = -np.inf
+    for s in range(s0, s1):
+        for p in (elbow[s, i], tip[s, i]):
+            x0, x1 = min(x0, p[0]), max(x1, p[0])
+            y0, y1 = min(y0, p[1]), max(y1, p[1])
+    return x0, y0, x1, y1
+
+
+@numba.njit(cache=True)
+def _box_gap(a: tuple, b: tuple) -> float:
+    dx = max(0.0, max(a[0] - b[2], b[0] - a[2]))
+    dy = max(0.0, max(a[1] - b[3], b[1] - a[3]))
+    return np.sqrt(dx * dx + dy * dy)
+
+
+@numba.njit(cache=True)
+def _close(elbow: np.ndarray, tip: np.ndarray, i: int, k: int, j: int, kk: int,
+           limit: float) -> bool:
+    """Whether segments k of i and kk of j come within ``limit`` mm at their samples."""
+    for a in range(2 * k, 2 * k + 3):
+        for b in range(2 * kk, 2 * kk + 3):
+            if segment_distance_xy(elbow[a, i, 0], elbow[a, i, 1], tip[a, i, 0], tip[a, i, 1],
+                                   elbow[b, j, 0], elbow[b, j, 1], tip[b, j, 0],
+                                   tip[b, j, 1]) < limit:
+                return True
+    return False
+
+
+@numba.njit(cache=True)
+def _block_boxes(elbow: np.ndarray, tip: np.ndarray, k1: int, block: int) -> np.ndarray:
+    """(B, N, 4) boxes (x0, y0, x1, y1) of each positioner's arm over blocks of
+    ``block`` segments."""
+    count = (k1 + block - 1) // block
+    out = np.empty((count, elbow.shape[1], 4))
+    for c in range(count):
+        s0, s1 = 2 * c * block, min(2 * k1 + 1, 2 * (c + 1) * block + 1)
+        for i in range(elbow.shape[1]):
+            out[c, i, 0], out[c, i, 1], out[c, i, 2], out[c, i, 3] = _box(elbow, tip, i, s0, s1)
+    return out
+
+
+@numba.njit(cache=True)
+def _constraints(elbow: np.ndarray, tip: np.ndarray, pairs: np.ndarray, reach: np.ndarray,
+                 travel: np.ndarray, moving: np.ndarray, window: int):
+    """``after`` (E, 4), ``together`` (S, 3) and the mask (P,) of pairs whose
+    segments beyond the window keep their order (see :class:`WarpProblem`).
+    ``reach`` (N,) mm: buffer plus half the margin. Of the segments of j before
+    i's segment k that come near it, only the latest is kept (the others end
+    before it)."""
+    k1 = moving.shape[0]
+    block = 8
+    boxes = _block_boxes(elbow, tip, k1, block)
+    after = np.empty((1024, 4), dtype=np.int64)
+    together = np.empty((1024, 3), dtype=np.int64)
+    ne = ns = 0
+    ordered = np.zeros(len(pairs), dtype=np.bool_)
+    tmax = np.zeros(travel.shape[1])
+    for i in range(travel.shape[1]):
+        tmax[i] = travel[:, i].max() if k1 else 0.0
+    for p in range(len(pairs)):
+        i, j = pairs[p, 0], pairs[p, 1]
+        base = reach[i] + reach[j]
+        whole = base + tmax[i] + tmax[j]
+        if _box_gap(_box(elbow, tip, i, 0, 2 * k1 + 1), _box(elbow, tip, j, 0, 2 * k1 + 1)) >= whole:
+            continue        # never near each other: no order kept at all
+        ordered[p] = True
+        for k in range(k1):
+            for (a, b) in ((i, j), (j, i)):
+                if not moving[k, a]:
+                    continue
+                box = _box(elbow, tip, a, 2 * k, 2 * k + 3)
+                if (a < b and moving[k, b]
+                        and _close(elbow, tip, a, k, b, k, base + travel[k, a] + travel[k, b])):
+                    if ns == len(together):
+                        together = np.concatenate((together, np.empty_like(together)))
+                    together[ns, 0], together[ns, 1], together[ns, 2] = k, a, b
+                    ns += 1
+                kk, lo = k - 1, max(0, k - window)
+                while kk >= lo:         # b's latest segment before k that comes near
+                    c = kk // block
+                    bb = boxes[c, b]
+                    if _box_gap(box, (bb[0], bb[1], bb[2], bb[3])) >= whole:
+                        kk = c * block - 1
+                        continue
+                    if moving[kk, b] and _close(elbow, tip, a, k, b, kk,
+                                                base + travel[k, a] + travel[kk, b]):
+                        if ne == len(after):
+                            after = np.concatenate((after, np.empty_like(after)))
+                        after[ne, 0], after[ne, 1], after[ne, 2], after[ne, 3] = k, a, b, kk
+                        ne += 1
+                        break
+                    kk -= 1
+    return after[:ne].copy(), together[:ns].copy(), ordered
+
+
+@numba.njit(cache=True)
+def _find(parent: np.ndarray, x: int) -> int:
+    while parent[x] != x:
+        parent[x] = parent[parent[x]]
+        x = parent[x]
+    return x
+
+
+@numba.njit(cache=True)
+def _asap(moving: np.ndarray, ticks: np.ndarray, after: np.ndarray, a_ptr: np.ndarray,
+          together: np.ndarray, s_ptr: np.ndarray, ordered: np.ndarray, window: int
+          ) -> np.ndarray:
+    """end (K, N) int ticks: when each positioner has ended its segments up to
+    k - 1 (end[0] = 0); begin (K-1, N): when its segment k begins (where it
+    moves); scheduled as early as the constraints allow."""
+    k1, n = moving.shape
+    end = np.zeros((k1 + 1, n), dtype=np.int64)
+    begin = np.zeros((k1, n), dtype=np.int64)
+    start = np.zeros(n, dtype=np.int64)
+    parent = np.arange(n)
+    gstart = np.zeros(n, dtype=np.int64)
+    gdur = np.zeros(n, dtype=np.int64)
+    for k in range(k1):
+        for i in range(n):
+            start[i] = end[k, i]
+        if k - window >= 1:         # segments before k - window: in the grid's order
+            for p in range(len(ordered)):
+                i, j = ordered[p, 0], ordered[p, 1]
+                start[i] = max(start[i], end[k - window, j])
+                start[j] = max(start[j], end[k - window, i])
+        for e in range(a_ptr[k], a_ptr[k + 1]):
+            i, j, kk = after[e, 1], after[e, 2], after[e, 3]
+            start[i] = max(start[i], end[kk + 1, j])
+        for s in range(s_ptr[k], s_ptr[k + 1]):
+            a, b = _find(parent, together[s, 1]), _find(parent, together[s, 2])
+            if a != b:
+                parent[b] = a
+        for i in range(n):
+            if moving[k, i]:
+                r = _find(parent, i)
+                gstart[r] = max(gstart[r], start[i])
+                gdur[r] = max(gdur[r], ticks[k, i])
+        for i in range(n):
+            if moving[k, i]:
+                r = _find(parent, i)
+                begin[k, i] = gstart[r]
+                end[k + 1, i] = gstart[r] + gdur[r]
+            else:
+                end[k + 1, i] = end[k, i]
+        for s in range(s_ptr[k], s_ptr[k + 1]):     # undo the groups
+            for x in (together[s, 1], together[s, 2]):
+                parent[x] = x
+        for i in range(n):
+            gstart[i] = 0
+            gdur[i] = 0
+    return begin, end
+
+
+@numba.njit(cache=True)
+def _accel_excess(moving: np.ndarray, begin: np.ndarray, end: np.ndarray, dq: np.ndarray,
+                  amax: np.ndarray) -> np.ndarray:
+    """(K-1, N): for each moving segment next to a knot of its positioner that
+    breaks an acceleration limit (amax (N, 2) deg/tick^2; its own knots, waits
+    included), the excess ratio; 0 elsewhere."""
+    k1, n = moving.shape
+    grow = np.zeros((k1, n))
+    makespan = end[k1].max()
+    for i in range(n):
+        hp, vpa, vpb, segp, t = 0, 0.0, 0.0, -1, 0     # the interval before the knot at t
+        for k in range(k1):
+            if not moving[k, i]:
+                continue
+            s = begin[k, i]
+            if s > t:       # a wait before this segment
+                if hp > 0:
+                    _check(grow, segp, -1, hp, s - t, vpa, vpb, 0.0, 0.0, amax[i], i)
+                hp, vpa, vpb, segp = s - t, 0.0, 0.0, -1
+            h = end[k + 1, i] - s
+            va, vb = dq[k, i, 0] / h, dq[k, i, 1] / h
+            if hp > 0:
+                _check(grow, segp, k, hp, h, vpa, vpb, va, vb, amax[i], i)
+            hp, vpa, vpb, segp, t = h, va, vb, k, end[k + 1, i]
+        if t < makespan and hp > 0:     # it rests at the end
+            _check(grow, segp, -1, hp, makespan - t, vpa, vpb, 0.0, 0.0, amax[i], i)
+    return grow
+
+
+@numba.njit(cache=True)
+def _check(grow: np.ndarray, before: int, after: int, h0: float, h1: float, v0: float,
+           v0b: float, v1: float, v1b: float, amax: np.ndarray, i: int) -> None:
+    if h0 <= 0 or h1 <= 0:
+        return
+    mid = 0.5 * (h0 + h1)
+    ratio = max(abs(v1 - v0) / mid / amax[0], abs(v1b - v0b) / mid / amax[1])
+    if ratio > 1.0:
+        for seg in (before, after):
+            if seg >= 0:
+                grow[seg, i] = max(grow[seg, i], ratio)
+
+
+def _table(ids: np.ndarray, q: np.ndarray, moving: np.ndarray, begin: np.ndarray,
+           end: np.ndarray, tick_s: float) -> CommandTable:
+    """The schedule as a table: each positioner's knots where its segments begin
+    (after a wait) and end, and at the makespan."""
+    k1, n = moving.shape
+    makespan = int(end[-1].max(initial=0))
+    t_parts, q_parts, counts = [], [], np.zeros(n, dtype=np.int64)
+    for i in range(n):
+        seg = np.flatnonzero(moving[:, i])
+        b, e = begin[seg, i], end[seg + 1, i]
+        wait = b > np.concatenate([[0], e[:-1]])
+        t = np.concatenate([[0], np.column_stack([b, e]).ravel()])
+        knots = np.concatenate([q[:1, i], np.stack([q[seg, i], q[seg + 1, i]], axis=1
+                                                   ).reshape(-1, 2)])
+        keep = np.concatenate([[True], np.column_stack([wait, np.ones(len(seg), bool)]).ravel()])
+        t, knots = t[keep], knots[keep]
+        if t[-1] < makespan or len(t) == 1:
+            t, knots = np.append(t, makespan), np.concatenate([knots, knots[-1:]])
+        t_parts.append(t)
+        q_parts.append(knots)
+        counts[i] = len(t)
+    return CommandTable(ids=np.asarray(ids, dtype=np.int64),
+                        offsets=np.concatenate([[0], np.cumsum(counts)]),
+                        t_s=np.concatenate(t_parts) * tick_s, q_deg=np.concatenate(q_parts))

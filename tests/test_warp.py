@@ -1,0 +1,103 @@
+"""Per-positioner retiming: paths kept, waits on positioners that cannot touch
+removed, the order kept where they can; the retimed table verifies."""
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from planner import load_scenario
+from planner.errors import SettingsError
+from planner.neighbours import neighbour_graph
+from planner.plan import PlanSettings, PlanStatus, plan
+from planner.scenario import scenario_from_json
+from planner.verify import verify
+from planner.warp import WarpSettings, build_warp, solve_warp, warp
+
+from conftest import SCENARIOS, three_doc
+
+OFF = replace(PlanSettings(), warp=WarpSettings(active=False))
+
+
+def _grid(table, n):
+    k = table.knot_counts[0]
+    return table.q_deg.reshape(n, k, 2).transpose(1, 0, 2)
+
+
+def test_positioners_that_never_meet_move_at_once():
+    """Two folded positioners 50 mm apart turning one after the other in the grid
+    turn together once retimed: the makespan is one turn, not two."""
+    s = scenario_from_json(three_doc())
+    g = neighbour_graph(s.positioners, s.fiducials)
+    turn = np.linspace(0.0, 90.0, 31)
+    q = np.repeat(s.start[None], 61, axis=0)
+    q[:31, 0, 0], q[31:, 0, 0] = turn, 90.0
+    q[30:, 2, 0] = turn
+    result = warp(s.positioners, g, q)
+    one = warp(s.positioners, g, q[:31]).makespan_s
+    assert result.converged and result.makespan_s == pytest.approx(one, abs=0.03)
+    assert verify(s, result.table).ok
+
+
+@pytest.mark.parametrize("name", ["swap-2", "moons-0100", "moons-batch1-0052"])
+def test_retimed_plans_verify_and_end_where_they_did(name):
+    s = load_scenario(SCENARIOS / f"{name}.json")
+    r = plan(s, OFF)
+    q = _grid(r.table, s.n)
+    result = warp(s.positioners, neighbour_graph(s.positioners, s.fiducials), q)
+    assert result.converged
+    checked = verify(s, result.table)
+    assert checked.ok, checked.violations[:3]
+    t = result.table
+    last = t.offsets[1:] - 1
+    np.testing.assert_allclose(t.q_deg[last], q[-1], atol=1e-6)
+    np.testing.assert_allclose(t.t_s[last], result.makespan_s)
+    np.testing.assert_allclose(t.q_deg[t.offsets[:-1]], s.start)
+
+
+def test_without_the_order_it_keeps_the_field_collides():
+    """What keeps moons-0100 clear once retimed is the order of the segments
+    that come near each other: without it, neighbours go at once and collide."""
+    s = load_scenario(SCENARIOS / "moons-0100.json")
+    g = neighbour_graph(s.positioners, s.fiducials)
+    q = _grid(plan(s, OFF).table, s.n)
+    problem = build_warp(s.positioners, g, q)
+    assert len(problem.after) and len(problem.ordered)
+    loose = replace(problem, after=problem.after[:0], together=problem.together[:0],
+                    ordered=problem.ordered[:0])
+    checked = verify(s, solve_warp(s.positioners, loose).table)
+    assert not checked.ok
+    assert any(v.kind == "collision" for v in checked.violations)
+
+
+def test_a_repair_that_runs_past_the_limit_stops_unconverged():
+    """contention-7's direct plan moves everybody at once in small first steps:
+    the repair slows it past the plan itself, and stops there."""
+    s = load_scenario(SCENARIOS / "contention-7.json")
+    r = plan(s, OFF)
+    limit = r.makespan_s
+    result = warp(s.positioners, neighbour_graph(s.positioners, s.fiducials),
+                  _grid(r.table, s.n), limit_s=limit)
+    assert not result.converged and limit <= result.makespan_s < 2 * limit
+    assert result.rounds < WarpSettings().rounds
+
+
+@pytest.mark.parametrize("name", ["contention-7", "moons-batch1-0052"])
+def test_plan_keeps_a_retiming_only_when_it_verifies_and_is_shorter(name):
+    s = load_scenario(SCENARIOS / f"{name}.json")
+    r = plan(s, replace(PlanSettings(), warp=WarpSettings(min_ratio=0.0)))
+    assert r.status is PlanStatus.COMPLETE and verify(s, r.table).ok
+    record = next(a for a in r.attempts if a.strategy == "warp")
+    best = min(a.makespan_s for a in r.attempts if a.ok and a.strategy != "warp")
+    if record.ok:
+        assert r.makespan_s == pytest.approx(record.makespan_s) and record.makespan_s < best
+    else:
+        assert "not kept" in record.detail and r.makespan_s == pytest.approx(best)
+
+
+@pytest.mark.parametrize("bad", [{"window_knots": 0}, {"tick_s": 0.0}, {"margin_mm": -1.0},
+                                 {"limit_margin": 1.5}, {"rounds": 0}])
+def test_bad_warp_settings_are_rejected(bad):
+    with pytest.raises(SettingsError):
+        WarpSettings(**bad)

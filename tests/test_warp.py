@@ -40,7 +40,7 @@ def test_positioners_that_never_meet_move_at_once():
     assert verify(s, result.table).ok
 
 
-@pytest.mark.parametrize("name", ["swap-2", "moons-0100", "moons-batch1-0052"])
+@pytest.mark.parametrize("name", ["swap-2", "moons-0100", "moons-batch2-0054"])
 def test_retimed_plans_verify_and_end_where_they_did(name):
     s = load_scenario(SCENARIOS / f"{name}.json")
     r = plan(s, OFF)
@@ -83,17 +83,38 @@ def test_a_repair_that_runs_past_the_limit_stops_unconverged():
     assert result.rounds < WarpSettings().rounds
 
 
-@pytest.mark.parametrize("name", ["contention-7", "moons-batch1-0052"])
-def test_plan_keeps_a_retiming_only_when_it_verifies_and_is_shorter(name):
-    s = load_scenario(SCENARIOS / f"{name}.json")
-    r = plan(s, replace(PlanSettings(), warp=WarpSettings(min_ratio=0.0)))
-    assert r.status is PlanStatus.COMPLETE and verify(s, r.table).ok
+def test_plan_keeps_a_retiming_that_verifies_and_ends_sooner(monkeypatch):
+    """A plan that moves three positioners one after the other (3x the bound)
+    is retimed: verified, shorter, the same end poses; with --no-warp it is not."""
+    import sys
+    module = sys.modules["planner.plan"]
+    from planner.export import table_from_grid
+    from planner.refine import knot_times
+    s = scenario_from_json(three_doc())
+
+    def one_by_one(scenario, graph, goal, st, cache):
+        """Straight joint-space lines, 20 knots each, one positioner at a time."""
+        ramp = np.linspace(0.0, 1.0, 21)[1:, None]
+        knots = [scenario.start]
+        for i in range(scenario.n):
+            q = np.repeat(knots[-1][None], len(ramp), axis=0)
+            q[:, i] = knots[-1][i] + ramp * (goal[i] - knots[-1][i])
+            knots.extend(q)
+        grid = np.array(knots)
+        return table_from_grid(scenario.positioners.ids, knot_times(scenario.positioners, grid),
+                               grid), "one by one"
+    monkeypatch.setitem(module._STRATEGY, "direct", one_by_one)
+    st = replace(PlanSettings(), strategies=("direct",))
+    plain = plan(s, replace(st, warp=WarpSettings(active=False)))
+    assert plain.status is PlanStatus.COMPLETE and plain.makespan_s > 1.5 * plain.lower_bound_s
+    r = plan(s, st)
     record = next(a for a in r.attempts if a.strategy == "warp")
-    best = min(a.makespan_s for a in r.attempts if a.ok and a.strategy != "warp")
-    if record.ok:
-        assert r.makespan_s == pytest.approx(record.makespan_s) and record.makespan_s < best
-    else:
-        assert "not kept" in record.detail and r.makespan_s == pytest.approx(best)
+    assert record.ok and r.status is PlanStatus.COMPLETE and verify(s, r.table).ok
+    assert r.makespan_s == pytest.approx(record.makespan_s)
+    assert r.makespan_s < 0.8 * plain.makespan_s, (r.makespan_s, plain.makespan_s)
+    last = r.table.offsets[1:] - 1
+    np.testing.assert_allclose(r.table.q_deg[last], plain.table.q_deg[plain.table.offsets[1:] - 1],
+                               atol=1e-6)
 
 
 @pytest.mark.parametrize("bad", [{"window_knots": 0}, {"tick_s": 0.0}, {"margin_mm": -1.0},

@@ -188,6 +188,12 @@ def _check_limits(scenario: Scenario, table: CommandTable, col: np.ndarray,
                            f"{'alpha' if j == 0 else 'beta'} knot acceleration deg/s^2"))
 
 
+#: Samples whose clearances are held at once (a retimed table of a large field
+#: samples thousands of times: 26,000 positioners' 200,000 pairs at 3,500 samples
+#: would take 5.6 GB in one array).
+CLEARANCE_CHUNK = 256
+
+
 def _check_clearance(scenario: Scenario, table: CommandTable, col: np.ndarray,
                      st: VerifySettings, v: list[Violation]) -> tuple[float, int]:
     pos, fid = scenario.positioners, scenario.fiducials
@@ -201,24 +207,33 @@ def _check_clearance(scenario: Scenario, table: CommandTable, col: np.ndarray,
     for kind, pairs in (("collision", graph.pairs), ("fiducial_collision", graph.fiducial_pairs)):
         if not len(pairs):
             continue
-        clear = _clearance(scenario, q, pairs, kind)                  # (T, P)
-        min_clear = min(min_clear, float(clear.min()))
-        _report_samples(scenario, clear, times, pairs, kind, v)
-        # Intervals whose conservative bound is negative, with both ends clear.
-        a, b = clear[:-1], clear[1:]
-        delta = _delta(q[:-1], q[1:], reach, pairs, kind)
-        todo = np.argwhere((a >= 0) & (b >= 0) & (a + b < delta))      # (interval, pair)
-        for k, p in todo:
-            lo, hi = _refine(scenario, table, col, pairs[p], kind, times[k], times[k + 1],
-                             reach, st)
-            samples += hi
-            if lo < 0:
-                min_clear = min(min_clear, lo)
-                i, j = pairs[p]
-                v.append(Violation(kind, int(pos.ids[i]), float(times[k]), lo, 0.0,
-                                   "capsules overlap between knots" if kind == "collision"
-                                   else "arm overlaps the fiducial between knots",
-                                   other=int(pos.ids[j]) if kind == "collision" else int(j)))
+        seen: set[int] = set()
+        between: list[Violation] = []
+        for t0 in range(0, max(len(times) - 1, 1), CLEARANCE_CHUNK):
+            t1 = min(len(times), t0 + CLEARANCE_CHUNK + 1)      # (one sample shared)
+            clear = _clearance(scenario, q[t0:t1], pairs, kind)             # (T, P)
+            min_clear = min(min_clear, float(clear.min()))
+            first = 0 if t0 == 0 else 1
+            _report_samples(scenario, clear[first:], times[t0 + first:t1], pairs, kind, v,
+                            seen)
+            # Intervals whose conservative bound is negative, with both ends clear.
+            a, b = clear[:-1], clear[1:]
+            delta = _delta(q[t0:t1 - 1], q[t0 + 1:t1], reach, pairs, kind)
+            todo = np.argwhere((a >= 0) & (b >= 0) & (a + b < delta))  # (interval, pair)
+            for k, p in todo:
+                k += t0
+                lo, hi = _refine(scenario, table, col, pairs[p], kind, times[k], times[k + 1],
+                                 reach, st)
+                samples += hi
+                if lo < 0:
+                    min_clear = min(min_clear, lo)
+                    i, j = pairs[p]
+                    between.append(Violation(
+                        kind, int(pos.ids[i]), float(times[k]), lo, 0.0,
+                        "capsules overlap between knots" if kind == "collision"
+                        else "arm overlaps the fiducial between knots",
+                        other=int(pos.ids[j]) if kind == "collision" else int(j)))
+        v.extend(between)
     return float(min_clear), samples
 
 
@@ -246,10 +261,11 @@ def _delta(q0: np.ndarray, q1: np.ndarray, reach: np.ndarray, pairs: np.ndarray,
 
 
 def _report_samples(scenario: Scenario, clear: np.ndarray, times: np.ndarray, pairs: np.ndarray,
-                    kind: str, v: list[Violation]) -> None:
+                    kind: str, v: list[Violation], seen: set[int]) -> None:
+    """A violation for each pair colliding at a sample, its first (pairs in
+    ``seen`` are not reported again; those reported are added)."""
     ids = scenario.positioners.ids
     hit_t, hit_p = np.nonzero(clear < 0)
-    seen: set[int] = set()
     for k, p in zip(hit_t, hit_p, strict=True):
         if p in seen:  # one violation per pair: its first
             continue

@@ -136,3 +136,22 @@ def test_malformed_tables_rejected(tmp_path, text, line):
     with pytest.raises(CommandTableError) as err:
         read_commands(p)
     assert err.value.line == line
+
+
+def test_clearances_in_chunks_find_the_same(plan, monkeypatch):
+    """Clearances taken a few samples at a time (as on large retimed tables)
+    report what one array of every sample reports: the planted collision, the
+    same minimum clearance."""
+    import sys
+    module = sys.modules["planner.verify"]
+    s, table = plan
+    slow = CommandTable(table.ids, table.offsets, table.t_s * 100, table.q_deg)
+    k = slow.knot_counts[0] // 2
+    bad = slow.with_knot(0, k, np.array([0.0, 0.0]))
+    whole = verify(s, bad)
+    monkeypatch.setattr(module, "CLEARANCE_CHUNK", 3)
+    chunked = verify(s, bad)
+    assert "collision" in kinds(whole)
+    assert chunked.violations == whole.violations
+    assert chunked.min_clearance_mm == whole.min_clearance_mm
+    assert chunked.samples == whole.samples

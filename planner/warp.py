@@ -21,7 +21,8 @@ Any two segments of a pair that overlap in time are then either moved together
 as in the grid, or clear of each other by ``margin_mm``; a positioner resting
 between its segments rests on a pose the grid had it on at that point of its
 order. So the retimed motion is clear wherever the grid was (and the
-verification checks it all again).
+verification checks it all again). Each positioner's path is its own, so its
+clearance to the fiducials is the grid's.
 
 Segment durations are whole ``tick_s`` ticks (so that the table's knot times,
 united, are few), at least what the velocity limits need; where a
@@ -107,8 +108,9 @@ def build_warp(pos: Positioners, graph: NeighbourGraph, q: np.ndarray,
                settings: WarpSettings | None = None) -> WarpProblem:
     """The retiming problem of grid q (K, N, 2) deg (see the module docstring).
     Each segment starts at the velocity limits, whatever the grid's interval
-    there (on moons-batch2-1006, no shorter than the grid's made 104.4 s 111.8 s
-    where this gives 63.2 s: its segments are rounded up to ticks one by one)."""
+    there (on moons-batch2-1006, segments no shorter than the grid's made its
+    104.4 s 111.8 s, where this gives 63.2 s: each is rounded up to a tick on
+    its own)."""
     st = settings or WarpSettings()
     k_count, n = q.shape[:2]
     dq = np.abs(np.diff(q, axis=0))                                  # (K-1, N, 2)

@@ -40,7 +40,11 @@ Stages (each timed in the result):
    order is :data:`STRATEGIES`, except that on large
    fields that mostly start unfolded ``staged`` comes second, see
    :func:`strategy_order`). If none
-   verifies, there is no plan (and nothing is written by the CLI).
+   verifies, there is no plan (and nothing is written by the CLI);
+5. **warp**: a winning grid over ``warp.min_ratio`` times the bound is retimed
+   per positioner (:mod:`planner.warp`: paths kept, waits on neighbours that
+   cannot touch removed), verified, and kept where it ends sooner;
+6. **simplify** (off by default): the knot budget, verified again.
 
 Status: COMPLETE (verified, every feasible target reached), INCOMPLETE (verified,
 some targets unreached, each with a reason), NO_PLAN (no candidate verified).

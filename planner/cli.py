@@ -33,10 +33,10 @@ from .rollout import CONTROLS, RolloutSettings, build_rollout, rollout_report, r
 from .scenario import Scenario, load_scenario, write_scenario
 from .schedule import ScheduleSettings
 from .simplify import SimplifySettings
-from .warp import WarpSettings
 from .seek import SeekSettings, seek
 from .timing import TimingSettings
 from .verify import verify
+from .warp import WarpSettings
 
 EXIT_OK, EXIT_INFEASIBLE, EXIT_INPUT, EXIT_NO_PLAN = 0, 1, 2, 3
 #: Problems or neighbourhoods listed in a human-readable summary (--json lists all).

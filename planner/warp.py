@@ -231,14 +231,17 @@ def _constraints(elbow: np.ndarray, tip: np.ndarray, pairs: np.ndarray, reach: n
     together = np.empty((1024, 3), dtype=np.int64)
     ne = ns = 0
     ordered = np.zeros(len(pairs), dtype=np.bool_)
-    tmax = np.zeros(travel.shape[1])
-    for i in range(travel.shape[1]):
+    n = travel.shape[1]
+    tmax = np.zeros(n)
+    for i in range(n):
         tmax[i] = travel[:, i].max() if k1 else 0.0
+    everywhere = _block_boxes(elbow, tip, k1, max(k1, 1))[0]     # (N, 4) over the whole grid
     for p in range(len(pairs)):
         i, j = pairs[p, 0], pairs[p, 1]
         base = reach[i] + reach[j]
         whole = base + tmax[i] + tmax[j]
-        if _box_gap(_box(elbow, tip, i, 0, 2 * k1 + 1), _box(elbow, tip, j, 0, 2 * k1 + 1)) >= whole:
+        wi, wj = everywhere[i], everywhere[j]
+        if _box_gap((wi[0], wi[1], wi[2], wi[3]), (wj[0], wj[1], wj[2], wj[3])) >= whole:
             continue        # never near each other: no order kept at all
         ordered[p] = True
         for k in range(k1):
@@ -281,7 +284,7 @@ def _find(parent: np.ndarray, x: int) -> int:
 @numba.njit(cache=True)
 def _asap(moving: np.ndarray, ticks: np.ndarray, after: np.ndarray, a_ptr: np.ndarray,
           together: np.ndarray, s_ptr: np.ndarray, ordered: np.ndarray, window: int
-          ) -> np.ndarray:
+          ) -> tuple[np.ndarray, np.ndarray]:
     """end (K, N) int ticks: when each positioner has ended its segments up to
     k - 1 (end[0] = 0); begin (K-1, N): when its segment k begins (where it
     moves); scheduled as early as the constraints allow."""

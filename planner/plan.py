@@ -691,7 +691,7 @@ def _schedule_grid(scenario: Scenario, graph: NeighbourGraph, start: np.ndarray,
                    bound_s: float, resume: ScheduleResult | None = None,
                    rest: np.ndarray | None = None, tries: tuple | None = None,
                    part: ScheduleResult | None = None, quick: bool = False,
-                   restart: Callable | None = None, proceed: Callable[[], bool] | None = None
+                   restart: Callable | None = None
                    ) -> tuple[tuple[np.ndarray, np.ndarray] | None, str, ScheduleResult,
                               np.ndarray]:
     """The schedule from ``start`` to ``goal`` (N, 2) deg as knot times (K,) s and
@@ -700,9 +700,7 @@ def _schedule_grid(scenario: Scenario, graph: NeighbourGraph, start: np.ndarray,
     :func:`planner.schedule.schedule`); the rows left resting. ``tries``: the
     window tries (default WINDOW_TRIES). ``part``: a schedule of the whole field
     the search goes on from (``parts`` there), instead of one from scratch.
-    ``quick``, ``restart``: see :func:`_windowed`. ``proceed``: asked before
-    the window refinement of a schedule left in conflict; where it says no,
-    there is none (the grid None). Where refinement
+    ``quick``, ``restart``: see :func:`_windowed`. Where refinement
     leaves collisions: None, or with ``rest`` (N, 2) deg, the try that left the
     fewest positioners in collision with those resting on ``rest`` throughout
     (and any that then collide with them, in turn)."""
@@ -719,8 +717,6 @@ def _schedule_grid(scenario: Scenario, graph: NeighbourGraph, start: np.ndarray,
         "" if went_on is None else f" (went on from x{went_on.stretch:g})")
     if r.converged:
         return (r.times, r.q), detail, r, none
-    if proceed is not None and not proceed():
-        return None, detail + "; windows not refined (not wanted)", r, none
     tightened = None if not settings.tighten_rows else (
         lambda q: tighten(pos, graph, scenario.fiducials, start, goal, q, bound_s, settings))
     with Workers(settings.workers) as workers:
@@ -913,36 +909,31 @@ def _staged(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarray,
     """Retract, then extend: a schedule from the folded pose to the start, played
     backwards (everybody folds), then one from the folded pose to the goal. Both
     start folded, where the schedule is at its best; the makespan is the sum.
-    The two run side by side. Where a phase's refinement leaves positioners in
-    collision, they rest where the phase starts them (on their starts, or
-    folded; see :func:`_schedule_grid`): a verified plan that leaves them short
-    of their goals. If the retract left some on their starts, the extend's
-    search goes on from where it stopped with them resting there
-    (:func:`planner.schedule.rested`; on moons-batch2-1006, three of them: 22 s,
-    where the search from scratch took 140 s and left as many pairs), those
-    whose goals they cover ending folded (:func:`_clear_ends`) for the tail to
-    take home; the extend's first schedule is then not refined in windows (it
-    waits for the retract before its windows: on moons-batch2-1006 the same
-    plan in 110 s instead of 127 s)."""
+    The two run side by side (:func:`_retract`). Where a phase's refinement
+    leaves positioners in collision, they rest where the phase starts them (on
+    their starts, or folded; see :func:`_schedule_grid`). The retract's get a
+    tail of their own that folds them, with everyone else folded (room that
+    the field at its goals does not have: on moons-batch2-1006 its 18 folded in
+    30 s of tail, where the tail at the goals took 45 s and the extend had to be
+    planned again around them on their starts: 110 s of planning and 100.6 s of
+    motion before the retiming, against 87 s and 87.4 s). The extend's get the
+    tail at the goals. If the retract's tail leaves some unfolded, the extend's
+    search goes on from where it stopped with them resting on their starts
+    (:func:`planner.schedule.rested`), those whose goals they cover ending
+    folded (:func:`_clear_ends`), for the tail at the goals to take home."""
     pos = scenario.positioners
     fold = folded_pose(scenario)
     elbow, tip = forward_kinematics(pos, fold)
     if (pair_clearance(pos, elbow, tip, graph.pairs) < 0).any():
         return None, "folded poses collide"
-    retract_args = (scenario, graph, st, fold, scenario.start, scenario.start, None,
-                    RETRACT_STRETCH)
     with Workers(st.schedule.workers) as pool:
         if pool.parallel(2):
-            retract = pool.submit(_phase, *retract_args).result    # (again and again)
+            retract = pool.submit(_retract, scenario, graph, st, fold).result
         else:
-            first = _phase(*retract_args)      # one after the other: the retract first
+            first = _retract(scenario, graph, st, fold)   # one after the other
             retract = lambda: first            # noqa: E731
-        # The extend's windows only where the retract leaves nobody on their starts:
-        # else the extend is planned again (below), and its first windows are lost.
-        extended = _phase(scenario, graph, st, fold, goal, fold,
-                          proceed=lambda: not len(retract()[3]))
-        retracted = retract()
-    (t_a, q_a), r_detail, _, unfolded = retracted
+        extended = _phase(scenario, graph, st, fold, goal, fold)
+        (t_a, q_a), r_detail, unfolded = retract()
     notes = [f"retract: {r_detail}"]
     goal_in = goal
     if len(unfolded):       # they stay on their starts: the extend starts them there
@@ -957,13 +948,30 @@ def _staged(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarray,
                           rested(pos, extended[2], unfolded, scenario.start))
     (t_b, q_b), e_detail, _, _ = extended
     notes.append(f"extend: {e_detail}")
-    times, q = joined(pos, (t_a[-1] - t_a[::-1], q_a[::-1]), (t_b, q_b), st.timing.limit_margin)
+    times, q = joined(pos, (t_a, q_a), (t_b, q_b), st.timing.limit_margin)
     sums = f"retract {t_a[-1]:.2f} s + extend {t_b[-1]:.2f} s"
     times, q, tail = _tail(scenario, graph, st, (times, q), goal_in)
     if tail:
         notes.append(tail)
         sums += f" + tail {times[-1] - t_a[-1] - t_b[-1]:.2f} s"
     return table_from_grid(pos.ids, times, q), "; ".join(notes) + f"; {sums} = {times[-1]:.2f} s"
+
+
+def _retract(scenario: Scenario, graph: NeighbourGraph, st: PlanSettings, fold: np.ndarray
+             ) -> tuple[tuple[np.ndarray, np.ndarray], str, np.ndarray]:
+    """``staged``'s retract (in a worker process, beside the extend): the phase
+    from ``fold`` (N, 2) deg to the start played backwards, then a tail
+    (:func:`_tail`) that folds those it leaves on their starts. Its grid (knot
+    times (K,) s, knots (K, N, 2) deg), detail, and the rows still unfolded at
+    its end (resting on their starts throughout)."""
+    (t_a, q_a), detail, _, unfolded = _phase(scenario, graph, st, fold, scenario.start,
+                                             scenario.start, None, RETRACT_STRETCH)
+    times, q = t_a[-1] - t_a[::-1], q_a[::-1]
+    if len(unfolded):
+        times, q, tail = _tail(scenario, graph, st, (times, q), fold)
+        detail += f"; retract {tail}"
+        unfolded = _unreached_rows(q[-1], fold)
+    return (times, q), detail, unfolded
 
 
 def _clear_ends(pos: Positioners, graph: NeighbourGraph, goal: np.ndarray, rest: np.ndarray,
@@ -1061,7 +1069,7 @@ def _unreached_rows(end: np.ndarray, goal: np.ndarray) -> np.ndarray:
 
 def _phase(scenario: Scenario, graph: NeighbourGraph, st: PlanSettings, start: np.ndarray,
            goal: np.ndarray, rest: np.ndarray, part: ScheduleResult | None = None,
-           stretch: tuple[float, ...] | None = None, proceed: Callable[[], bool] | None = None
+           stretch: tuple[float, ...] | None = None
            ) -> tuple[tuple[np.ndarray, np.ndarray] | None, str, ScheduleResult, np.ndarray]:
     """One phase of ``staged``: the schedule grid from ``start`` to ``goal`` with the
     deadlines ``stretch`` (default the slack deadlines, RETRY_STRETCH; going on
@@ -1072,12 +1080,11 @@ def _phase(scenario: Scenario, graph: NeighbourGraph, st: PlanSettings, start: n
     deadline (retract 21 and extend 16, against 23 and 13), 6 + 11 positioners
     resting against 3 + 3, and a tail that failed (990 of 1,006 reached, where
     the plan without them is complete). Its window tries are TAIL_WINDOW_TRIES:
-    what they leave rests and the tail takes it home. ``proceed``: see
-    :func:`_schedule_grid`."""
+    what they leave rests and the tail takes it home."""
     settings = replace(st.schedule, stretch=stretch or RETRY_STRETCH, park_poses=0)
     return _schedule_grid(scenario, graph, start, goal, st, settings,
                           lower_bound_s(scenario.positioners, start, goal), rest=rest,
-                          tries=TAIL_WINDOW_TRIES, part=part, proceed=proceed)
+                          tries=TAIL_WINDOW_TRIES, part=part)
 
 
 def joined(pos: Positioners, first: tuple[np.ndarray, np.ndarray],

@@ -115,6 +115,40 @@ def test_staged_plans_retract_to_the_folded_pose_then_extend():
     assert folded.any() and not folded[0] and not folded[-1]
 
 
+def test_the_retract_folds_what_its_phase_leaves_on_the_starts(monkeypatch):
+    """Where the retract's phase leaves positioners resting on their starts,
+    ``_retract`` adds a tail that folds them once everyone else is folded: its
+    grid starts on the starts, ends with everyone folded, and stays clear."""
+    import sys
+    from planner import GenerateSettings, generate
+    module = sys.modules["planner.plan"]
+    scenario = generate(GenerateSettings(preset="moons", n=20, seed=2, start="random"))
+    pos = scenario.positioners
+    graph = neighbour_graph(pos, scenario.fiducials)
+    fold = module.folded_pose(scenario)
+    real = module._phase
+    rested = []
+
+    def phase(*args, **kwargs):     # the same phase, one row resting on its start
+        (times, q), detail, r, _ = real(*args, **kwargs)
+        for row in np.argsort(-np.abs(scenario.start[:, 1] - fold[:, 1])):
+            still = q.copy()
+            still[:, row] = scenario.start[row]
+            if clearances(pos, still, graph.pairs).min() >= 0:
+                rested.append(row)
+                return (times, still), detail, r, np.array([row])
+        raise AssertionError("no row can rest")
+    monkeypatch.setattr(module, "_phase", phase)
+    (times, q), detail, unfolded = module._retract(scenario, graph, PlanSettings(), fold)
+    assert len(rested) == 1 and not len(unfolded)
+    assert "retract tail for 1 positioners" in detail
+    assert np.allclose(q[0], scenario.start) and np.allclose(q[-1], fold)
+    assert np.all(np.diff(times) > 0) and clearances(pos, q, graph.pairs).min() >= 0
+    moving = np.abs(np.diff(q, axis=0)).max(axis=2) > 1e-9        # (K-1, N)
+    last = len(q) - 2 - np.argmax(moving[::-1], axis=0)
+    assert last[rested[0]] == last.max()        # it folds last, in the tail
+
+
 def test_staged_phases_make_the_tail_window_tries(monkeypatch):
     """What a phase's window tries leave rests and the tail takes home, so both
     phases make the tail fields' tries (the first hasty throughout, no third);
@@ -500,30 +534,3 @@ def test_a_failed_first_window_try_restarts_before_the_other_tries(monkeypatch, 
     else:
         assert calls == ["try", "restart"] + ["try"] * (len(module.WINDOW_TRIES) - 1)
         assert out is None
-
-
-@pytest.mark.parametrize("wanted", [True, False])
-def test_a_schedule_is_refined_in_windows_only_where_proceed_says_so(monkeypatch, wanted):
-    """_schedule_grid asks ``proceed`` before refining a schedule left in conflict
-    (``staged``'s extend: not where the retract leaves positioners on their
-    starts, since the extend is then planned again); where it says no, no grid."""
-    import sys
-    from types import SimpleNamespace
-    from planner.generate import GenerateSettings, generate
-    module = sys.modules["planner.plan"]
-    s = generate(GenerateSettings(preset="sdss5", n=30, seed=2))
-    g = neighbour_graph(s.positioners, s.fiducials)
-    r = SimpleNamespace(converged=False, family=np.zeros(s.n, dtype=np.int64), iterations=5,
-                        stretch=1.2, conflicts=g.pairs[:1])
-    monkeypatch.setattr(module, "schedule_tiled", lambda *a: r)
-    refined = []
-    monkeypatch.setattr(module, "_windowed", lambda *a, **k: refined.append(1) or
-                        ("grid", "; refined", np.zeros(0, dtype=np.int64)))
-    st = PlanSettings()
-    asked = []
-    grid, detail, out, resting = module._schedule_grid(
-        s, g, s.start, s.start, st, st.schedule, 1.0,
-        proceed=lambda: asked.append(1) or wanted)
-    assert asked == [1] and out is r and not len(resting)
-    assert (grid == "grid") is wanted and refined == ([1] if wanted else [])
-    assert ("not wanted" in detail) is not wanted

@@ -968,7 +968,7 @@ def _retract(scenario: Scenario, graph: NeighbourGraph, st: PlanSettings, fold: 
                                              scenario.start, None, RETRACT_STRETCH)
     times, q = t_a[-1] - t_a[::-1], q_a[::-1]
     if len(unfolded):
-        times, q, tail = _tail(scenario, graph, st, (times, q), fold)
+        times, q, tail = _tail(scenario, graph, st, (times, q), fold, "their folded poses")
         detail += f"; retract {tail}"
         unfolded = _unreached_rows(q[-1], fold)
     return (times, q), detail, unfolded
@@ -1003,7 +1003,7 @@ TAIL_HOPS = 2
 
 
 def _tail(scenario: Scenario, graph: NeighbourGraph, st: PlanSettings,
-          grid: tuple[np.ndarray, np.ndarray], goal: np.ndarray
+          grid: tuple[np.ndarray, np.ndarray], goal: np.ndarray, aim: str = "their goals"
           ) -> tuple[np.ndarray, np.ndarray, str]:
     """Grid (times (K,) s, knots (K, N, 2) deg) followed, where it leaves
     positioners short of ``goal`` (N, 2) deg, by a tail that brings them home.
@@ -1012,14 +1012,15 @@ def _tail(scenario: Scenario, graph: NeighbourGraph, st: PlanSettings,
     lines, the straight lines; each refined with the rest of the field fixed
     there. The shortest clear one is joined on; where none is clear, the same
     with TAIL_HOPS + 1 (none clear: the grid as it is).
-    Also the detail ("" if nothing was short). On moons-batch2-1006, five
+    Also the detail ("" if nothing was short; ``aim`` names what ``goal`` is
+    in it). On moons-batch2-1006, five
     positioners the schedule left interlocked got home this way where a tail
     schedule got one; four others got home only with three hops."""
     times, q = grid
     short = _unreached_rows(q[-1], goal)
     if not len(short):
         return times, q, ""
-    detail = f"tail for {len(short)} positioners short of their goals"
+    detail = f"tail for {len(short)} positioners short of {aim}"
     for hops in (TAIL_HOPS, TAIL_HOPS + 1):
         best, more = _tail_from(scenario, graph, st, q[-1], goal, short, hops)
         detail += more

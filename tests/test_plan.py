@@ -141,7 +141,7 @@ def test_the_retract_folds_what_its_phase_leaves_on_the_starts(monkeypatch):
     monkeypatch.setattr(module, "_phase", phase)
     (times, q), detail, unfolded = module._retract(scenario, graph, PlanSettings(), fold)
     assert len(rested) == 1 and not len(unfolded)
-    assert "retract tail for 1 positioners" in detail
+    assert "retract tail for 1 positioners short of their folded poses" in detail
     assert np.allclose(q[0], scenario.start) and np.allclose(q[-1], fold)
     assert np.all(np.diff(times) > 0) and clearances(pos, q, graph.pairs).min() >= 0
     moving = np.abs(np.diff(q, axis=0)).max(axis=2) > 1e-9        # (K-1, N)

@@ -915,8 +915,8 @@ def _staged(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarray,
     tail of their own that folds them, with everyone else folded (room that
     the field at its goals does not have: on moons-batch2-1006 its 18 folded in
     30 s of tail, where the tail at the goals took 45 s and the extend had to be
-    planned again around them on their starts: 110 s of planning and 100.6 s of
-    motion before the retiming, against 87 s and 87.4 s). The extend's get the
+    planned again around them on their starts: the strategy took 112 s for
+    100.6 s of motion before the retiming, now 102 s for 87.4 s). The extend's get the
     tail at the goals. If the retract's tail leaves some unfolded, the extend's
     search goes on from where it stopped with them resting on their starts
     (:func:`planner.schedule.rested`), those whose goals they cover ending

@@ -115,6 +115,20 @@ def test_staged_plans_retract_to_the_folded_pose_then_extend():
     assert folded.any() and not folded[0] and not folded[-1]
 
 
+def _rest_one_row(scenario, graph, phase_out):
+    """A retract phase's outcome with one row (the one whose fold is longest,
+    that can) resting on its start throughout, as if its refinement had left it."""
+    (times, q), detail, r, _ = phase_out
+    fold = scenario.start.copy()
+    fold[:, 1] = scenario.positioners.beta_range[:, 1]
+    for row in np.argsort(-np.abs(scenario.start[:, 1] - fold[:, 1])):
+        still = q.copy()
+        still[:, row] = scenario.start[row]
+        if clearances(scenario.positioners, still, graph.pairs).min() >= 0:
+            return (times, still), detail, r, np.array([row])
+    raise AssertionError("no row can rest")
+
+
 def test_the_retract_folds_what_its_phase_leaves_on_the_starts(monkeypatch):
     """Where the retract's phase leaves positioners resting on their starts,
     ``_retract`` adds a tail that folds them once everyone else is folded: its
@@ -130,14 +144,9 @@ def test_the_retract_folds_what_its_phase_leaves_on_the_starts(monkeypatch):
     rested = []
 
     def phase(*args, **kwargs):     # the same phase, one row resting on its start
-        (times, q), detail, r, _ = real(*args, **kwargs)
-        for row in np.argsort(-np.abs(scenario.start[:, 1] - fold[:, 1])):
-            still = q.copy()
-            still[:, row] = scenario.start[row]
-            if clearances(pos, still, graph.pairs).min() >= 0:
-                rested.append(row)
-                return (times, still), detail, r, np.array([row])
-        raise AssertionError("no row can rest")
+        out = _rest_one_row(scenario, graph, real(*args, **kwargs))
+        rested.append(int(out[3][0]))
+        return out
     monkeypatch.setattr(module, "_phase", phase)
     (times, q), detail, unfolded = module._retract(scenario, graph, PlanSettings(), fold)
     assert len(rested) == 1 and not len(unfolded)
@@ -147,6 +156,35 @@ def test_the_retract_folds_what_its_phase_leaves_on_the_starts(monkeypatch):
     moving = np.abs(np.diff(q, axis=0)).max(axis=2) > 1e-9        # (K-1, N)
     last = len(q) - 2 - np.argmax(moving[::-1], axis=0)
     assert last[rested[0]] == last.max()        # it folds last, in the tail
+
+
+def test_staged_plans_the_extend_around_what_the_retract_cannot_fold(monkeypatch):
+    """Where the retract's own tail fails too, the rows it leaves on their starts
+    stay there through the extend (its search goes on around them) and the tail
+    at the goals takes them home: the plan is complete and verifies."""
+    import sys
+    from dataclasses import replace
+    from planner import GenerateSettings, generate
+    module = sys.modules["planner.plan"]
+    scenario = generate(GenerateSettings(preset="moons", n=20, seed=2, start="random"))
+    real_phase, real_tail = module._phase, module._tail
+
+    def phase(sc, g, st, start, goal, rest, *args):
+        out = real_phase(sc, g, st, start, goal, rest, *args)
+        return _rest_one_row(sc, g, out) if np.array_equal(goal, sc.start) else out
+
+    def tail(sc, g, st, grid, goal, aim="their goals"):
+        if aim != "their goals":
+            return (*grid, "tail (failing, for this test); not kept")
+        return real_tail(sc, g, st, grid, goal, aim)
+    monkeypatch.setattr(module, "_phase", phase)
+    monkeypatch.setattr(module, "_tail", tail)
+    st = PlanSettings(strategies=("staged",))
+    result = plan(scenario, replace(st, schedule=replace(st.schedule, workers=1)))
+    assert result.status is PlanStatus.COMPLETE and verify(scenario, result.table).ok
+    detail = next(a.detail for a in result.attempts if a.strategy == "staged")
+    assert "extend went on with 1 positioners left unfolded" in detail
+    assert "; tail for" in detail
 
 
 def test_staged_phases_make_the_tail_window_tries(monkeypatch):

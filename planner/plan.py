@@ -691,7 +691,7 @@ def _schedule_grid(scenario: Scenario, graph: NeighbourGraph, start: np.ndarray,
                    bound_s: float, resume: ScheduleResult | None = None,
                    rest: np.ndarray | None = None, tries: tuple | None = None,
                    part: ScheduleResult | None = None, quick: bool = False,
-                   restart: Callable | None = None
+                   restart: Callable | None = None, speedups: bool = True
                    ) -> tuple[tuple[np.ndarray, np.ndarray] | None, str, ScheduleResult,
                               np.ndarray]:
     """The schedule from ``start`` to ``goal`` (N, 2) deg as knot times (K,) s and
@@ -700,7 +700,7 @@ def _schedule_grid(scenario: Scenario, graph: NeighbourGraph, start: np.ndarray,
     :func:`planner.schedule.schedule`); the rows left resting. ``tries``: the
     window tries (default WINDOW_TRIES). ``part``: a schedule of the whole field
     the search goes on from (``parts`` there), instead of one from scratch.
-    ``quick``, ``restart``: see :func:`_windowed`. Where refinement
+    ``quick``, ``restart``, ``speedups``: see :func:`_windowed`. Where refinement
     leaves collisions: None, or with ``rest`` (N, 2) deg, the try that left the
     fewest positioners in collision with those resting on ``rest`` throughout
     (and any that then collide with them, in turn)."""
@@ -721,7 +721,7 @@ def _schedule_grid(scenario: Scenario, graph: NeighbourGraph, start: np.ndarray,
         lambda q: tighten(pos, graph, scenario.fiducials, start, goal, q, bound_s, settings))
     with Workers(settings.workers) as workers:
         grid, more, resting = _windowed(pos, graph, r, st, settings, rest, tries, quick, workers,
-                                        tightened, restart)
+                                        tightened, restart, speedups)
     return grid, detail + more, r, resting
 
 
@@ -737,11 +737,12 @@ def _windowed(pos: Positioners, graph: NeighbourGraph, r: ScheduleResult, st: Pl
               settings: ScheduleSettings, rest: np.ndarray | None, tries: tuple | None,
               quick: bool, workers: Workers,
               tighten: Callable[[np.ndarray], tuple[np.ndarray, int]] | None = None,
-              restart: Callable[[], tuple[tuple[np.ndarray, np.ndarray] | None, str]] | None = None
+              restart: Callable[[], tuple[tuple[np.ndarray, np.ndarray] | None, str]] | None = None,
+              speedups: bool = True
               ) -> tuple[tuple[np.ndarray, np.ndarray] | None, str, np.ndarray]:
     """Schedule r's conflicts refined in windows and its knots retimed (see
-    :func:`_schedule_grid`): the grid (or None), the detail, the rows left
-    resting. ``tighten``: the clear refined grid's late rows moved earlier
+    :func:`_schedule_grid`; ``speedups``: see :func:`_retimed`): the grid (or
+    None), the detail, the rows left resting. ``tighten``: the clear refined grid's late rows moved earlier
     before the retiming (:func:`planner.schedule.tighten`, which drops the knots
     after the last move). With ``quick``, where the schedule left at most
     QUICK_PAIRS pairs in conflict, the quick try (QUICK_TRY) first, kept if it
@@ -759,7 +760,8 @@ def _windowed(pos: Positioners, graph: NeighbourGraph, r: ScheduleResult, st: Pl
     def retime(q: np.ndarray, factor: float) -> tuple[np.ndarray, np.ndarray, str]:
         q, moved = tighten(q) if tighten is not None else (q, 0)    # (maybe fewer knots)
         times, q, more = _retimed(pos, graph, q, np.diff(r.times)[:len(q) - 1], factor, step,
-                                  settings, st.timing.limit_margin, refine_st, workers)
+                                  settings, st.timing.limit_margin, refine_st, workers,
+                                  speedups)
         return times, q, (f"; {moved} late positioners moved earlier" if moved else "") + more
     detail, fallback = "", None
     if quick and len(r.conflicts) <= QUICK_PAIRS:
@@ -849,10 +851,12 @@ def _resting(pos: Positioners, graph: NeighbourGraph, q: np.ndarray, rest: np.nd
 
 def _retimed(pos: Positioners, graph: NeighbourGraph, q: np.ndarray, h0: np.ndarray,
              factor: float, step: np.ndarray, settings: ScheduleSettings, margin: float,
-             refine_st: RefineSettings, workers: Workers | None = None
-             ) -> tuple[np.ndarray, np.ndarray, str]:
+             refine_st: RefineSettings, workers: Workers | None = None,
+             speedups: bool = True) -> tuple[np.ndarray, np.ndarray, str]:
     """Knot times (K,) s and knots (K, N, 2) deg of the clear refined grid q, the
-    schedule's intervals h0 (K-1,) s the shortest allowed: where its joint steps
+    schedule's intervals h0 (K-1,) s the shortest allowed. Without ``speedups``,
+    that is all (for a grid that the per-positioner retiming, :mod:`planner.warp`,
+    will time again: it takes only the paths); else first, where its joint steps
     were allowed ``factor`` times the grid's full-speed ``step`` (N, 2) deg and
     that is more than 1, the fast positioners slowed (:func:`planner.speedup.slow_down`); then knots
     that break the acceleration limits at the grid's spacing smoothed
@@ -861,6 +865,8 @@ def _retimed(pos: Positioners, graph: NeighbourGraph, q: np.ndarray, h0: np.ndar
     detail of what was done."""
     times = knot_times(pos, q, margin, h0=h0)
     detail = ""
+    if not speedups:
+        return times, q, detail
     if factor > 1.0:    # faster than the grid: slow down where clearance allows
         slow, slowed, qps = slow_down(pos, graph, q, step, refine_st, workers=workers)
         slow_times = knot_times(pos, slow, margin, h0=h0)
@@ -1081,11 +1087,17 @@ def _phase(scenario: Scenario, graph: NeighbourGraph, st: PlanSettings, start: n
     deadline (retract 21 and extend 16, against 23 and 13), 6 + 11 positioners
     resting against 3 + 3, and a tail that failed (990 of 1,006 reached, where
     the plan without them is complete). Its window tries are TAIL_WINDOW_TRIES:
-    what they leave rests and the tail takes it home."""
+    what they leave rests and the tail takes it home. With the per-positioner
+    retiming on (``st.warp``; ``staged`` plans from random starts end far above
+    its threshold), the refined knots are retimed without the speedups (see
+    :func:`_retimed`): the retiming takes only the paths. The batch fields
+    (moons-batch2-1006, -0773, -0481, -0250, moons-batch1-0234): 3-25% less
+    planning, the plans 2% shorter to 3% longer (1006: 111 -> 98 s, 52.4 ->
+    51.9 s of motion; 0773: 193 -> 146 s, 61.6 -> 63.5 s)."""
     settings = replace(st.schedule, stretch=stretch or RETRY_STRETCH, park_poses=0)
     return _schedule_grid(scenario, graph, start, goal, st, settings,
                           lower_bound_s(scenario.positioners, start, goal), rest=rest,
-                          tries=TAIL_WINDOW_TRIES, part=part)
+                          tries=TAIL_WINDOW_TRIES, part=part, speedups=not st.warp.active)
 
 
 def joined(pos: Positioners, first: tuple[np.ndarray, np.ndarray],

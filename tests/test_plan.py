@@ -190,7 +190,8 @@ def test_staged_plans_the_extend_around_what_the_retract_cannot_fold(monkeypatch
 def test_staged_phases_make_the_tail_window_tries(monkeypatch):
     """What a phase's window tries leave rests and the tail takes home, so both
     phases make the tail fields' tries (the first hasty throughout, no third);
-    the retract's deadlines are RETRACT_STRETCH, the extend's RETRY_STRETCH."""
+    the retract's deadlines are RETRACT_STRETCH, the extend's RETRY_STRETCH;
+    with the retiming on, their knots are retimed without the speedups."""
     import sys
     from dataclasses import replace
     from planner import GenerateSettings, PlanSettings, generate
@@ -200,16 +201,40 @@ def test_staged_phases_make_the_tail_window_tries(monkeypatch):
 
     def spy(scenario, graph, start, goal, st, settings, *a, **kw):
         retract = np.array_equal(goal, scenario.start)
-        seen.append((kw.get("tries"), retract, settings.stretch))
+        seen.append((kw.get("tries"), retract, settings.stretch, kw.get("speedups")))
         return real(scenario, graph, start, goal, st, settings, *a, **kw)
     monkeypatch.setattr(module, "_schedule_grid", spy)
     scenario = generate(GenerateSettings(preset="moons", n=20, seed=2, start="random"))
     st = PlanSettings(strategies=("staged",))
     result = plan(scenario, replace(st, schedule=replace(st.schedule, workers=1)))
     assert result.status is PlanStatus.COMPLETE
-    assert len(seen) >= 2 and all(t is module.TAIL_WINDOW_TRIES for t, _, _ in seen)
-    assert {(retract, stretch) for _, retract, stretch in seen} == {
+    assert len(seen) >= 2 and all(t is module.TAIL_WINDOW_TRIES for t, _, _, _ in seen)
+    assert {(retract, stretch) for _, retract, stretch, _ in seen} == {
         (True, module.RETRACT_STRETCH), (False, module.RETRY_STRETCH)}
+    assert all(speedups is False for *_, speedups in seen)
+
+
+def test_retiming_without_the_speedups_only_times_the_knots(monkeypatch):
+    """_retimed without ``speedups`` (for a grid the per-positioner retiming times
+    again) leaves the knots as they are and times them as knot_times does,
+    without calling slow_down or smooth."""
+    import sys
+    from planner.generate import GenerateSettings, generate
+    from planner.refine import RefineSettings, knot_times
+    module = sys.modules["planner.plan"]
+    s = generate(GenerateSettings(preset="sdss5", n=10, seed=1))
+    pos = s.positioners
+    g = neighbour_graph(pos, s.fiducials)
+    q = np.linspace(s.start, resolve_goals(s, check(s, g), g)[0], 30)
+    called = []
+    monkeypatch.setattr(module, "slow_down", lambda *a, **k: called.append("slow"))
+    monkeypatch.setattr(module, "smooth", lambda *a, **k: called.append("smooth"))
+    st = PlanSettings().schedule
+    h0 = np.full(len(q) - 1, st.dt_s)
+    times, out, detail = module._retimed(pos, g, q, h0, 2.0, pos.vmax * st.dt_s, st, 0.995,
+                                         RefineSettings(), None, speedups=False)
+    assert out is q and detail == "" and not called
+    assert np.allclose(times, knot_times(pos, q, 0.995, h0=h0))
 
 
 def test_a_plan_far_above_the_bound_lets_the_next_strategies_try(monkeypatch):

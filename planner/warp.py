@@ -27,8 +27,9 @@ clearance to the fiducials is the grid's.
 Segment durations are whole ``tick_s`` ticks (so that the table's knot times,
 united, are few), at least what the velocity limits need; where a
 positioner's finite-difference acceleration (its own knots, with its waits)
-breaks a limit, the segments next to that knot are lengthened and the
-schedule is made again, until none does (``rounds``).
+breaks a limit, the faster of the two segments at that knot is lengthened
+(by a fraction of the excess, GROWTH_POWER) and the schedule is made again,
+until none does (``rounds``).
 """
 from __future__ import annotations
 
@@ -131,6 +132,14 @@ def build_warp(pos: Positioners, graph: NeighbourGraph, q: np.ndarray,
                        st.tick_s)
 
 
+#: A segment next to a knot that breaks an acceleration limit by the ratio r is
+#: lengthened by r ** GROWTH_POWER per round. Less than the square root (which
+#: would clear that knot if both segments grew) takes more rounds, each
+#: stretching no more than the knots need: moons-batch2-1006's grid 49.66 s (0.5)
+#: -> 49.16 s (0.25), MOONS 5,000 seed 1's 63.22 -> 62.34 s (23 -> 66 rounds).
+GROWTH_POWER = 0.25
+
+
 def solve_warp(pos: Positioners, problem: WarpProblem, settings: WarpSettings | None = None,
                limit_s: float = np.inf) -> WarpResult:
     """The earliest schedule of ``problem``'s segments within the acceleration
@@ -159,7 +168,8 @@ def solve_warp(pos: Positioners, problem: WarpProblem, settings: WarpSettings | 
         if end[-1].max(initial=0) * pb.tick_s >= limit_s:
             break
         used = end[1:] - begin        # (a segment moved with others lasts as long as they)
-        ticks = np.where(grow > 1.0, np.maximum(ticks, np.ceil(used * np.sqrt(grow) * (1 + 1e-3))),
+        ticks = np.where(grow > 1.0,
+                         np.maximum(ticks, np.ceil(used * grow ** GROWTH_POWER * (1 + 1e-3))),
                          ticks).astype(np.int64)
     table = _table(pos.ids, pb.q, pb.moving, begin, end, pb.tick_s)
     return WarpResult(converged, table, table.makespan_s, rounds)
@@ -363,14 +373,21 @@ def _accel_excess(moving: np.ndarray, begin: np.ndarray, end: np.ndarray, dq: np
 @numba.njit(cache=True)
 def _check(grow: np.ndarray, before: int, after: int, h0: float, h1: float, v0: float,
            v0b: float, v1: float, v1b: float, amax: np.ndarray, i: int) -> None:
+    """Where the knot between segments ``before`` and ``after`` of positioner i
+    (-1: a wait or the rest at the end; durations h0, h1 ticks, joint velocities
+    (v0, v0b), (v1, v1b) deg/tick) breaks a limit, its excess ratio goes to the
+    faster of the two (in the joint that breaks it most), which is the one to
+    slow: slowing the slower one too only lengthens the motion (on
+    moons-batch2-1006, 52.44 -> 49.66 s with the growth of GROWTH_POWER 0.5)."""
     if h0 <= 0 or h1 <= 0:
         return
     mid = 0.5 * (h0 + h1)
-    ratio = max(abs(v1 - v0) / mid / amax[0], abs(v1b - v0b) / mid / amax[1])
+    ra, rb = abs(v1 - v0) / mid / amax[0], abs(v1b - v0b) / mid / amax[1]
+    ratio = max(ra, rb)
     if ratio > 1.0:
-        for seg in (before, after):
-            if seg >= 0:
-                grow[seg, i] = max(grow[seg, i], ratio)
+        faster_after = abs(v1) >= abs(v0) if ra >= rb else abs(v1b) >= abs(v0b)
+        seg = after if (faster_after and after >= 0) or before < 0 else before
+        grow[seg, i] = max(grow[seg, i], ratio)
 
 
 def _table(ids: np.ndarray, q: np.ndarray, moving: np.ndarray, begin: np.ndarray,

@@ -102,13 +102,16 @@ def test_cli_verify_malformed_table_exits_2(tmp_path, capsys):
 
 
 def test_staged_plans_retract_to_the_folded_pose_then_extend():
+    """Without the retiming (which gives each positioner its own clock), somewhere
+    in the middle of a ``staged`` plan every positioner is folded at once."""
     from planner import GenerateSettings, PlanSettings, generate
     from planner.plan import folded_pose
+    from planner.warp import WarpSettings
     scenario = generate(GenerateSettings(preset="moons", n=20, seed=2, start="random"))
-    result = plan(scenario, PlanSettings(strategies=("staged",)))
+    result = plan(scenario, PlanSettings(strategies=("staged",),
+                                         warp=WarpSettings(active=False)))
     assert result.status is PlanStatus.COMPLETE and result.strategy == "staged"
     assert verify(scenario, result.table).ok
-    # somewhere in the middle every positioner is folded at once
     t = result.table.t_s[: result.table.offsets[1]]
     q = result.table.sample(t)
     folded = np.abs(q - folded_pose(scenario)[None]).max(axis=(1, 2)) < 1e-6

@@ -83,6 +83,20 @@ def test_a_repair_that_runs_past_the_limit_stops_unconverged():
     assert result.rounds < WarpSettings().rounds
 
 
+@pytest.mark.parametrize("speeds, grown", [((1.0, 10.0), 1), ((10.0, 1.0), 0)])
+def test_the_acceleration_repair_slows_the_faster_segment(speeds, grown):
+    """A knot between a slow and a fast segment (no wait) that breaks the limit by
+    9x: only the faster segment is to grow, by that ratio (the slower one
+    growing too would only lengthen the motion)."""
+    from planner.warp import _accel_excess
+    moving = np.ones((2, 1), dtype=bool)
+    begin = np.array([[0], [10]])
+    end = np.array([[0], [10], [20]])
+    dq = np.array([[[speeds[0], 0.0]], [[speeds[1], 0.0]]])       # deg per 10 ticks
+    grow = _accel_excess(moving, begin, end, dq, np.array([[0.01, 0.01]]))
+    assert grow[grown, 0] == pytest.approx(9.0) and grow[1 - grown, 0] == 0.0
+
+
 def test_plan_keeps_a_retiming_that_verifies_and_ends_sooner(monkeypatch):
     """A plan that moves three positioners one after the other (3x the bound)
     is retimed: verified, shorter, the same end poses; with --no-warp it is not."""

@@ -97,6 +97,19 @@ def table_from_grid(ids: np.ndarray, times: np.ndarray, q: np.ndarray) -> Comman
                         q_deg=np.transpose(q, (1, 0, 2)).reshape(-1, 2).copy())
 
 
+def grid_from_table(table: CommandTable) -> tuple[np.ndarray, np.ndarray] | None:
+    """The inverse of :func:`table_from_grid`: the common knot times (T,) s and
+    angles q (T, N, 2) deg (in the table's row order) where every positioner has
+    its knots at the same times, else None."""
+    counts = table.knot_counts
+    if not len(counts) or not (counts == counts[0]).all():
+        return None
+    t = table.t_s.reshape(len(counts), -1)
+    if not np.allclose(t, t[0]):
+        return None
+    return t[0].copy(), table.q_deg.reshape(len(counts), -1, 2).transpose(1, 0, 2)
+
+
 def write_commands(table: CommandTable, path: str | Path) -> None:
     """Write ``table`` as ``commands.csv`` (sorted by positioner id, then time),
     streaming :data:`_CHUNK_ROWS` rows at a time, each formatted by the compiled

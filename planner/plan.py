@@ -63,7 +63,7 @@ from . import __version__
 from .check import CheckResult, check
 from .errors import SettingsError
 from .atomic import atomic_write_json
-from .export import CommandTable, table_from_grid, write_commands
+from .export import CommandTable, grid_from_table, table_from_grid, write_commands
 from .fields import FieldSettings
 from .geometry import DEG, forward_kinematics, pair_clearance
 from .neighbours import NeighbourGraph, neighbour_graph
@@ -307,10 +307,11 @@ def plan(scenario: Scenario, settings: PlanSettings | None = None,
     if best is None and partial is not None:   # the verified plan that reaches most
         best = partial[:3]
         unreached = _left_short(scenario, partial[2], partial[3], unreached)
-    if best is not None and _warp_wanted(st, best[0], bound, pos.ids):
+    grid = None if best is None else _warp_grid(st, best[0], bound, pos.ids)
+    if grid is not None:
         ts = time.perf_counter()
         stage("warp")
-        best, attempt = _warped(scenario, graph, st, best)
+        best, attempt = _warped(scenario, graph, st, best, grid)
         attempts.append(attempt)
         timings["warp"] = time.perf_counter() - ts
     simplified = None
@@ -332,27 +333,25 @@ def plan(scenario: Scenario, settings: PlanSettings | None = None,
                       bound, tuple(attempts), timings, st, simplified)
 
 
-def _warp_wanted(st: PlanSettings, table: CommandTable, bound: float, ids: np.ndarray) -> bool:
-    """Whether the verified ``table`` is retimed: a grid (every positioner's knots
-    at the same times, in the order of ``ids``) over ``st.warp.min_ratio`` times
-    the bound."""
+def _warp_grid(st: PlanSettings, table: CommandTable, bound: float, ids: np.ndarray
+               ) -> np.ndarray | None:
+    """The knots (K, N, 2) deg of the verified ``table`` where it is to be retimed:
+    a grid (:func:`planner.export.grid_from_table`, rows in the order of ``ids``)
+    over ``st.warp.min_ratio`` times the bound; else None."""
     if not st.warp.active or table.makespan_s <= st.warp.min_ratio * bound:
-        return False
-    counts = table.knot_counts
-    return bool((counts == counts[0]).all() and np.array_equal(table.ids, ids)
-                and np.allclose(table.t_s.reshape(len(counts), -1), table.t_s[:counts[0]]))
+        return None
+    grid = grid_from_table(table)
+    return grid[1] if grid is not None and np.array_equal(table.ids, ids) else None
 
 
 def _warped(scenario: Scenario, graph: NeighbourGraph, st: PlanSettings,
-            best: tuple[CommandTable, VerifyResult, str]
+            best: tuple[CommandTable, VerifyResult, str], q: np.ndarray
             ) -> tuple[tuple[CommandTable, VerifyResult, str], Attempt]:
-    """``best`` (table, verification, strategy), or its retiming
-    (:func:`planner.warp.warp`) where that verifies and ends sooner; and the
-    attempt's record."""
+    """``best`` (table, verification, strategy), or the retiming of its knots q
+    (K, N, 2) deg (:func:`planner.warp.warp`) where that verifies and ends
+    sooner; and the attempt's record."""
     ts = time.perf_counter()
     table = best[0]
-    k_count = table.knot_counts[0]
-    q = table.q_deg.reshape(scenario.n, k_count, 2).transpose(1, 0, 2)
     result = warp(scenario.positioners, graph, q, st.warp, limit_s=table.makespan_s)
     detail = (f"{table.makespan_s:.2f} -> {result.makespan_s:.2f} s in {result.rounds} "
               f"rounds" + ("" if result.converged else " (accelerations not repaired)"))
@@ -742,9 +741,10 @@ def _windowed(pos: Positioners, graph: NeighbourGraph, r: ScheduleResult, st: Pl
               ) -> tuple[tuple[np.ndarray, np.ndarray] | None, str, np.ndarray]:
     """Schedule r's conflicts refined in windows and its knots retimed (see
     :func:`_schedule_grid`; ``speedups``: see :func:`_retimed`): the grid (or
-    None), the detail, the rows left resting. ``tighten``: the clear refined grid's late rows moved earlier
-    before the retiming (:func:`planner.schedule.tighten`, which drops the knots
-    after the last move). With ``quick``, where the schedule left at most
+    None), the detail, the rows left resting. ``tighten``: the clear refined
+    grid's late rows moved earlier before the retiming
+    (:func:`planner.schedule.tighten`, which drops the knots after the last
+    move). With ``quick``, where the schedule left at most
     QUICK_PAIRS pairs in conflict, the quick try (QUICK_TRY) first, kept if it
     retimes within QUICK_SLACK of the schedule's makespan; else the shorter of
     it and what the tries give. ``restart``: where the first try leaves
@@ -922,8 +922,8 @@ def _staged(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarray,
     the field at its goals does not have: on moons-batch2-1006 its 18 folded in
     30 s of tail, where the tail at the goals took 45 s and the extend had to be
     planned again around them on their starts: the strategy took 112 s for
-    100.6 s of motion before the retiming, now 102 s for 87.4 s). The extend's get the
-    tail at the goals. If the retract's tail leaves some unfolded, the extend's
+    100.6 s of motion before the retiming, now 102 s for 87.4 s). The extend's
+    get the tail at the goals. If the retract's tail leaves some unfolded, the extend's
     search goes on from where it stopped with them resting on their starts
     (:func:`planner.schedule.rested`), those whose goals they cover ending
     folded (:func:`_clear_ends`), for the tail at the goals to take home."""

@@ -83,3 +83,19 @@ def test_parquet_export_round_trips_the_table_exactly(plan_dir, tmp_path):
     assert [str(schema.field(i).type) for i in range(4)] == ["int64", "double", "double",
                                                              "double"]
     assert schema.metadata[b"format"] == b"fiberpos-commands/1"
+
+
+def test_a_grid_round_trips_through_a_table_and_only_a_grid_comes_back():
+    """grid_from_table inverts table_from_grid; a table whose positioners have
+    knots at different times is no grid."""
+    from planner.export import CommandTable, grid_from_table, table_from_grid
+    rng = np.random.default_rng(3)
+    times, q = np.array([0.0, 0.5, 1.25]), rng.uniform(0, 180, (3, 4, 2))
+    table = table_from_grid(np.arange(10, 14), times, q)
+    back = grid_from_table(table)
+    assert back is not None
+    np.testing.assert_array_equal(back[0], times)
+    np.testing.assert_array_equal(back[1], q)
+    shifted = table.t_s.copy()
+    shifted[4] += 0.1                        # positioner 1's second knot
+    assert grid_from_table(CommandTable(table.ids, table.offsets, shifted, table.q_deg)) is None

@@ -121,9 +121,9 @@ def test_staged_plans_retract_to_the_folded_pose_then_extend():
 def _rest_one_row(scenario, graph, phase_out):
     """A retract phase's outcome with one row (the one whose fold is longest,
     that can) resting on its start throughout, as if its refinement had left it."""
+    from planner.plan import folded_pose
     (times, q), detail, r, _ = phase_out
-    fold = scenario.start.copy()
-    fold[:, 1] = scenario.positioners.beta_range[:, 1]
+    fold = folded_pose(scenario)
     for row in np.argsort(-np.abs(scenario.start[:, 1] - fold[:, 1])):
         still = q.copy()
         still[:, row] = scenario.start[row]
@@ -377,7 +377,8 @@ def test_on_large_fields_scheduled_rests_what_refinement_leaves_and_adds_a_tail(
     assert tries[1:] == [(True, True), (False, True), (False, True)]
     # ... and scheduled-slack rests and adds the tail above whole_field_max.
     r = plan(s, PlanSettings(strategies=("scheduled-slack",), whole_field_max=1))
-    assert r.status is PlanStatus.COMPLETE and "tail for 2 positioners" in next(a for a in r.attempts if a.strategy == "scheduled-slack").detail
+    detail = next(a for a in r.attempts if a.strategy == "scheduled-slack").detail
+    assert r.status is PlanStatus.COMPLETE and "tail for 2 positioners" in detail
     assert plan(s, PlanSettings(strategies=("scheduled-slack",))).status is PlanStatus.NO_PLAN
 
 

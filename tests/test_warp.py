@@ -9,6 +9,7 @@ import pytest
 
 from planner import load_scenario
 from planner.errors import SettingsError
+from planner.export import grid_from_table
 from planner.neighbours import neighbour_graph
 from planner.plan import PlanSettings, PlanStatus, plan
 from planner.scenario import scenario_from_json
@@ -18,11 +19,6 @@ from planner.warp import WarpSettings, build_warp, solve_warp, warp
 from conftest import SCENARIOS, three_doc
 
 OFF = replace(PlanSettings(), warp=WarpSettings(active=False))
-
-
-def _grid(table, n):
-    k = table.knot_counts[0]
-    return table.q_deg.reshape(n, k, 2).transpose(1, 0, 2)
 
 
 def test_positioners_that_never_meet_move_at_once():
@@ -44,7 +40,7 @@ def test_positioners_that_never_meet_move_at_once():
 def test_retimed_plans_verify_and_end_where_they_did(name):
     s = load_scenario(SCENARIOS / f"{name}.json")
     r = plan(s, OFF)
-    q = _grid(r.table, s.n)
+    q = grid_from_table(r.table)[1]
     result = warp(s.positioners, neighbour_graph(s.positioners, s.fiducials), q)
     assert result.converged
     checked = verify(s, result.table)
@@ -61,7 +57,7 @@ def test_without_the_order_it_keeps_the_field_collides():
     that come near each other: without it, neighbours go at once and collide."""
     s = load_scenario(SCENARIOS / "moons-0100.json")
     g = neighbour_graph(s.positioners, s.fiducials)
-    q = _grid(plan(s, OFF).table, s.n)
+    q = grid_from_table(plan(s, OFF).table)[1]
     problem = build_warp(s.positioners, g, q)
     assert len(problem.after) and len(problem.ordered)
     loose = replace(problem, after=problem.after[:0], together=problem.together[:0],
@@ -78,7 +74,7 @@ def test_a_repair_that_runs_past_the_limit_stops_unconverged():
     r = plan(s, OFF)
     limit = r.makespan_s
     result = warp(s.positioners, neighbour_graph(s.positioners, s.fiducials),
-                  _grid(r.table, s.n), limit_s=limit)
+                  grid_from_table(r.table)[1], limit_s=limit)
     assert not result.converged and limit <= result.makespan_s < 2 * limit
     assert result.rounds < WarpSettings().rounds
 

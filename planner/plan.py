@@ -690,7 +690,7 @@ def _schedule_grid(scenario: Scenario, graph: NeighbourGraph, start: np.ndarray,
                    bound_s: float, resume: ScheduleResult | None = None,
                    rest: np.ndarray | None = None, tries: tuple | None = None,
                    part: ScheduleResult | None = None, quick: bool = False,
-                   restart: Callable | None = None, speedups: bool = True
+                   restart: Callable | None = None, smoothing: bool = True
                    ) -> tuple[tuple[np.ndarray, np.ndarray] | None, str, ScheduleResult,
                               np.ndarray]:
     """The schedule from ``start`` to ``goal`` (N, 2) deg as knot times (K,) s and
@@ -699,7 +699,7 @@ def _schedule_grid(scenario: Scenario, graph: NeighbourGraph, start: np.ndarray,
     :func:`planner.schedule.schedule`); the rows left resting. ``tries``: the
     window tries (default WINDOW_TRIES). ``part``: a schedule of the whole field
     the search goes on from (``parts`` there), instead of one from scratch.
-    ``quick``, ``restart``, ``speedups``: see :func:`_windowed`. Where refinement
+    ``quick``, ``restart``, ``smoothing``: see :func:`_windowed`. Where refinement
     leaves collisions: None, or with ``rest`` (N, 2) deg, the try that left the
     fewest positioners in collision with those resting on ``rest`` throughout
     (and any that then collide with them, in turn)."""
@@ -720,7 +720,7 @@ def _schedule_grid(scenario: Scenario, graph: NeighbourGraph, start: np.ndarray,
         lambda q: tighten(pos, graph, scenario.fiducials, start, goal, q, bound_s, settings))
     with Workers(settings.workers) as workers:
         grid, more, resting = _windowed(pos, graph, r, st, settings, rest, tries, quick, workers,
-                                        tightened, restart, speedups)
+                                        tightened, restart, smoothing)
     return grid, detail + more, r, resting
 
 
@@ -737,10 +737,10 @@ def _windowed(pos: Positioners, graph: NeighbourGraph, r: ScheduleResult, st: Pl
               quick: bool, workers: Workers,
               tighten: Callable[[np.ndarray], tuple[np.ndarray, int]] | None = None,
               restart: Callable[[], tuple[tuple[np.ndarray, np.ndarray] | None, str]] | None = None,
-              speedups: bool = True
+              smoothing: bool = True
               ) -> tuple[tuple[np.ndarray, np.ndarray] | None, str, np.ndarray]:
     """Schedule r's conflicts refined in windows and its knots retimed (see
-    :func:`_schedule_grid`; ``speedups``: see :func:`_retimed`): the grid (or
+    :func:`_schedule_grid`; ``smoothing``: see :func:`_retimed`): the grid (or
     None), the detail, the rows left resting. ``tighten``: the clear refined
     grid's late rows moved earlier before the retiming
     (:func:`planner.schedule.tighten`, which drops the knots after the last
@@ -761,7 +761,7 @@ def _windowed(pos: Positioners, graph: NeighbourGraph, r: ScheduleResult, st: Pl
         q, moved = tighten(q) if tighten is not None else (q, 0)    # (maybe fewer knots)
         times, q, more = _retimed(pos, graph, q, np.diff(r.times)[:len(q) - 1], factor, step,
                                   settings, st.timing.limit_margin, refine_st, workers,
-                                  speedups)
+                                  smoothing)
         return times, q, (f"; {moved} late positioners moved earlier" if moved else "") + more
     detail, fallback = "", None
     if quick and len(r.conflicts) <= QUICK_PAIRS:
@@ -771,16 +771,17 @@ def _windowed(pos: Positioners, graph: NeighbourGraph, r: ScheduleResult, st: Pl
         detail += "" if fallback is None else (
             f"; knots retimed ({fallback[0][-1]:.2f} s, over {QUICK_SLACK:g}x the "
             f"schedule's {r.times[-1]:.2f} s)")
-    last, last_clear = r.q, None
+    knots = {"schedule": (r.q, None)}     # where a try starts: (knots, their clearances)
     tried = []
     resting = none
     for attempt, (factor, source, patience) in enumerate(tries or WINDOW_TRIES):
-        from_schedule = source == "schedule"
-        res = refine_windows(pos, graph, r.q if from_schedule else last, refine_st,
+        narrow = {"rounds": 1, "widen": 0} if patience == "narrow" else {}
+        res = refine_windows(pos, graph, knots[source][0], refine_st,
                              pad=WINDOW_PAD, step_max=factor * step, workers=workers,
-                             hasty=patience != "patient", clear=None if from_schedule else last_clear,
-                             patient_last=patience != "hasty throughout")
-        last, last_clear = res.q, res.clearance
+                             hasty=patience != "patient", clear=knots[source][1],
+                             patient_last=patience != "hasty throughout", **narrow)
+        knots["last try"] = (res.q, res.clearance)
+        knots.setdefault("first try", knots["last try"])
         crossed = len(_crossed(graph, res.clearance))
         detail += _window_detail(factor, source, res, crossed)
         final = res.q
@@ -852,21 +853,23 @@ def _resting(pos: Positioners, graph: NeighbourGraph, q: np.ndarray, rest: np.nd
 def _retimed(pos: Positioners, graph: NeighbourGraph, q: np.ndarray, h0: np.ndarray,
              factor: float, step: np.ndarray, settings: ScheduleSettings, margin: float,
              refine_st: RefineSettings, workers: Workers | None = None,
-             speedups: bool = True) -> tuple[np.ndarray, np.ndarray, str]:
+             smoothing: bool = True) -> tuple[np.ndarray, np.ndarray, str]:
     """Knot times (K,) s and knots (K, N, 2) deg of the clear refined grid q, the
-    schedule's intervals h0 (K-1,) s the shortest allowed. Without ``speedups``,
-    that is all (for a grid that the per-positioner retiming, :mod:`planner.warp`,
-    will time again: it takes only the paths); else first, where its joint steps
-    were allowed ``factor`` times the grid's full-speed ``step`` (N, 2) deg and
-    that is more than 1, the fast positioners slowed (:func:`planner.speedup.slow_down`); then knots
-    that break the acceleration limits at the grid's spacing smoothed
-    (:func:`planner.speedup.smooth`, ``workers`` as there); each kept if it retimes
-    shorter. Also the
-    detail of what was done."""
+    schedule's intervals h0 (K-1,) s the shortest allowed. First, where its
+    joint steps were allowed ``factor`` times the grid's full-speed ``step``
+    (N, 2) deg and that is more than 1, the fast positioners slowed
+    (:func:`planner.speedup.slow_down`); then, with ``smoothing``, knots that
+    break the acceleration limits at the grid's spacing smoothed
+    (:func:`planner.speedup.smooth`, ``workers`` as there); each kept if it
+    retimes shorter. Also the detail of what was done. Without ``smoothing``
+    (a grid that the per-positioner retiming, :mod:`planner.warp`, times
+    again: it takes only the paths, and the limits at the grid's spacing are
+    not its), the slowed paths are still worth it: a 2x try's refined
+    positioners run ahead of their neighbours, and the retiming has to move
+    them together (moons-batch1-0234 with STAGED_WINDOW_TRIES: 2.303x without
+    the slow-down, 2.094x with it)."""
     times = knot_times(pos, q, margin, h0=h0)
     detail = ""
-    if not speedups:
-        return times, q, detail
     if factor > 1.0:    # faster than the grid: slow down where clearance allows
         slow, slowed, qps = slow_down(pos, graph, q, step, refine_st, workers=workers)
         slow_times = knot_times(pos, slow, margin, h0=h0)
@@ -874,6 +877,8 @@ def _retimed(pos: Positioners, graph: NeighbourGraph, q: np.ndarray, h0: np.ndar
                    f"{times[-1]:.2f} -> {slow_times[-1]:.2f} s)")
         if slow_times[-1] < times[-1]:   # (the acceleration limits might still stretch it)
             q, times = slow, slow_times
+    if not smoothing:
+        return times, q, detail
     # Where the refined knots break the acceleration limits at the grid's spacing,
     # retiming stretches the intervals around them for everyone: smooth them first.
     accel = pos.amax * settings.limit_margin * settings.dt_s ** 2
@@ -971,7 +976,8 @@ def _retract(scenario: Scenario, graph: NeighbourGraph, st: PlanSettings, fold: 
     times (K,) s, knots (K, N, 2) deg), detail, and the rows still unfolded at
     its end (resting on their starts throughout)."""
     (t_a, q_a), detail, _, unfolded = _phase(scenario, graph, st, fold, scenario.start,
-                                             scenario.start, None, RETRACT_STRETCH)
+                                             scenario.start, None, RETRACT_STRETCH,
+                                             RETRACT_WINDOW_TRIES)
     times, q = t_a[-1] - t_a[::-1], q_a[::-1]
     if len(unfolded):
         times, q, tail = _tail(scenario, graph, st, (times, q), fold, "their folded poses")
@@ -1076,28 +1082,31 @@ def _unreached_rows(end: np.ndarray, goal: np.ndarray) -> np.ndarray:
 
 def _phase(scenario: Scenario, graph: NeighbourGraph, st: PlanSettings, start: np.ndarray,
            goal: np.ndarray, rest: np.ndarray, part: ScheduleResult | None = None,
-           stretch: tuple[float, ...] | None = None
+           stretch: tuple[float, ...] | None = None, tries: tuple | None = None
            ) -> tuple[tuple[np.ndarray, np.ndarray] | None, str, ScheduleResult, np.ndarray]:
     """One phase of ``staged``: the schedule grid from ``start`` to ``goal`` with the
-    deadlines ``stretch`` (default the slack deadlines, RETRY_STRETCH; going on
-    from ``part``, if given: see :func:`_schedule_grid`),
+    deadlines ``stretch`` and window tries ``tries`` (default the extend's,
+    EXTEND_STRETCH and EXTEND_WINDOW_TRIES; going on from ``part``, if given:
+    see :func:`_schedule_grid`),
     positioners it leaves in collision resting on ``rest``; its detail; the
     schedule; the rows left resting (runs in a worker process too). Without
     park-and-pass moves: on moons-batch2-1006 they left more pairs at the last
     deadline (retract 21 and extend 16, against 23 and 13), 6 + 11 positioners
     resting against 3 + 3, and a tail that failed (990 of 1,006 reached, where
-    the plan without them is complete). Its window tries are TAIL_WINDOW_TRIES:
-    what they leave rests and the tail takes it home. With the per-positioner
+    the plan without them is complete). What its window tries leave rests
+    and a tail takes it home. With the per-positioner
     retiming on (``st.warp``; ``staged`` plans from random starts end far above
-    its threshold), the refined knots are retimed without the speedups (see
-    :func:`_retimed`): the retiming takes only the paths. The batch fields
+    its threshold), the refined knots are retimed without the smoothing (only
+    the slow-down, see :func:`_retimed`): the retiming takes only the paths.
+    The batch fields
     (moons-batch2-1006, -0773, -0481, -0250, moons-batch1-0234): 3-25% less
     planning, the plans 2% shorter to 3% longer (1006: 111 -> 98 s, 52.4 ->
     51.9 s of motion; 0773: 193 -> 146 s, 61.6 -> 63.5 s)."""
-    settings = replace(st.schedule, stretch=stretch or RETRY_STRETCH, park_poses=0)
+    settings = replace(st.schedule, stretch=stretch or EXTEND_STRETCH, park_poses=0)
     return _schedule_grid(scenario, graph, start, goal, st, settings,
                           lower_bound_s(scenario.positioners, start, goal), rest=rest,
-                          tries=TAIL_WINDOW_TRIES, part=part, speedups=not st.warp.active)
+                          tries=tries or EXTEND_WINDOW_TRIES, part=part,
+                          smoothing=not st.warp.active)
 
 
 def joined(pos: Positioners, first: tuple[np.ndarray, np.ndarray],
@@ -1121,18 +1130,20 @@ RETRY_STRETCH = (1.0, 1.1, 1.2, 1.35, 1.5, 2.0, 3.0)
 #: From random starts the folds wait on each other in chains, so the short
 #: deadlines only cost time: on moons-batch2-1006 RETRY_STRETCH took 40 s and
 #: left 23 pairs at x3 for a retract of 26.3 s, these 15 s and 28 pairs for
-#: 17.5 s (the plan: 165 -> 129 s, 4.92x -> 4.74x). The extend keeps
-#: RETRY_STRETCH: there (2.0, 3.0) gave 42.5 s of motion where it gave 28.1 s.
+#: 17.5 s (the plan: 165 -> 129 s, 4.92x -> 4.74x). The extend's start at x1
+#: (EXTEND_STRETCH): there (2.0, 3.0) gave 42.5 s of motion where RETRY_STRETCH
+#: gave 28.1 s.
 RETRACT_STRETCH = (2.0, 3.0)
 #: Knots each side of a collision that its refinement window spans.
 WINDOW_PAD = 40
 #: Window refinement tries: the joint steps allowed between the refined knots, in
 #: grid steps at full speed, what the try starts from (the schedule, or the
-#: last try's knots: only its windows still in collision are refined again), and
+#: last or the first try's knots: only their windows still in collision are
+#: refined again), and
 #: its patience: "hasty" (groups give up where they stall, but in the last
 #: round; see :func:`planner.refine.refine_windows`), "hasty throughout" (in the
-#: last round too, which then widens no group still deep in collision) or
-#: "patient". At
+#: last round too, which then widens no group still deep in collision),
+#: "narrow" (hasty, one round, no group widened) or "patient". At
 #: 1x the retiming has little to stretch (sdss5-500-s1: 1.32x the bound, where 2x
 #: gave 1.92x); 2x has more room to get clear. From the last try, only the groups
 #: it left in collision move faster than the grid (sdss5 10,000, one pair left at
@@ -1143,8 +1154,7 @@ WINDOW_PAD = 40
 WINDOW_TRIES = ((1.0, "schedule", "hasty"), (2.0, "last try", "patient"),
                 (2.0, "schedule", "patient"))
 #: The window tries of ``scheduled`` on fields of TAIL_FIELD_MIN positioners or
-#: more, and of ``staged``'s phases, where what they leave in collision rests and
-#: gets a tail (moons-batch2-1006: 5.38x in 370 s with WINDOW_TRIES, 4.92x in
+#: more, where what they leave in collision rests and gets a tail (moons-batch2-1006: 5.38x in 370 s with WINDOW_TRIES, 4.92x in
 #: 184 s with these, 13 positioners rested by the retract instead of 3): not the third,
 #: which refines every window of the field again from the schedule (nextgen
 #: 26,000: the three tries left 1.1, 0.9 and 1.0 mm of overlap after 4,187, 791
@@ -1155,6 +1165,24 @@ WINDOW_TRIES = ((1.0, "schedule", "hasty"), (2.0, "last try", "patient"),
 #: 10,000 170 -> 153 s of planning at 1.366x -> 1.388x; 5,000 92 -> 71 s of
 #: ``planner plan``, the same plan at 1.400x).
 TAIL_WINDOW_TRIES = (WINDOW_TRIES[0][:2] + ("hasty throughout",), WINDOW_TRIES[1])
+#: ``staged``'s phases (see :func:`_phase`). From random starts the deep pairs
+#: mostly do not get clear at 1x: the widened groups and later rounds of a 1x
+#: try spent most of a phase's refinement and then failed. So the first try is
+#: narrow (one round, no group widened). The retract's second is a narrow 2x
+#: one (what it leaves, its tail folds, with everyone else folded: on
+#: moons-batch2-1006 the patient 2x try took 26 s and left 10 of 27 in
+#: collision anyway). The extend's is the patient 2x try from the narrow one;
+#: where that fails, the 1x try with widened groups, back from the narrow
+#: try's knots (from the 2x try's, it fails too), then 2x again
+#: (moons-batch2-0481: 1.85x in 59 s, where the narrow and the 2x tries alone
+#: left five to a tail, 2.44x in 90 s). The extend's deadlines stop at x2: at
+#: x1.5 its search moved 18 pairs to 18, at x3 17 to 14, 4-7 s each, and the
+#: windows clear what is left. moons-batch2-1006 with all three: 92 s of
+#: planning -> 64 s, 2.325x -> 2.270x.
+EXTEND_STRETCH = (1.0, 1.1, 1.2, 1.35, 2.0)
+EXTEND_WINDOW_TRIES = ((1.0, "schedule", "narrow"), WINDOW_TRIES[1],
+                       (1.0, "first try", "hasty throughout"), WINDOW_TRIES[1])
+RETRACT_WINDOW_TRIES = ((1.0, "schedule", "narrow"), (2.0, "last try", "narrow"))
 #: The quick window try of fields below TAIL_FIELD_MIN (``scheduled`` and its
 #: variants, not ``staged``'s phases) where the schedule left at most
 #: QUICK_PAIRS pairs in conflict, before WINDOW_TRIES: the joint steps allowed,

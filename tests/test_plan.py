@@ -190,11 +190,12 @@ def test_staged_plans_the_extend_around_what_the_retract_cannot_fold(monkeypatch
     assert "; tail for" in detail
 
 
-def test_staged_phases_make_the_tail_window_tries(monkeypatch):
+def test_staged_phases_make_the_staged_window_tries(monkeypatch):
     """What a phase's window tries leave rests and the tail takes home, so both
-    phases make the tail fields' tries (the first hasty throughout, no third);
-    the retract's deadlines are RETRACT_STRETCH, the extend's RETRY_STRETCH;
-    with the retiming on, their knots are retimed without the speedups."""
+    phases make narrow first tries (one round, no group widened; no third):
+    the retract's deadlines and tries are RETRACT_STRETCH and
+    RETRACT_WINDOW_TRIES, the extend's EXTEND_STRETCH and EXTEND_WINDOW_TRIES;
+    with the retiming on, their knots are retimed without the smoothing."""
     import sys
     from dataclasses import replace
     from planner import GenerateSettings, PlanSettings, generate
@@ -204,23 +205,26 @@ def test_staged_phases_make_the_tail_window_tries(monkeypatch):
 
     def spy(scenario, graph, start, goal, st, settings, *a, **kw):
         retract = np.array_equal(goal, scenario.start)
-        seen.append((kw.get("tries"), retract, settings.stretch, kw.get("speedups")))
+        seen.append((kw.get("tries"), retract, settings.stretch, kw.get("smoothing")))
+        assert kw["tries"][0] == (1.0, "schedule", "narrow")
         return real(scenario, graph, start, goal, st, settings, *a, **kw)
     monkeypatch.setattr(module, "_schedule_grid", spy)
     scenario = generate(GenerateSettings(preset="moons", n=20, seed=2, start="random"))
     st = PlanSettings(strategies=("staged",))
     result = plan(scenario, replace(st, schedule=replace(st.schedule, workers=1)))
     assert result.status is PlanStatus.COMPLETE
-    assert len(seen) >= 2 and all(t is module.TAIL_WINDOW_TRIES for t, _, _, _ in seen)
-    assert {(retract, stretch) for _, retract, stretch, _ in seen} == {
-        (True, module.RETRACT_STRETCH), (False, module.RETRY_STRETCH)}
-    assert all(speedups is False for *_, speedups in seen)
+    assert len(seen) >= 2
+    assert {(tries, retract, stretch) for tries, retract, stretch, _ in seen} == {
+        (module.RETRACT_WINDOW_TRIES, True, module.RETRACT_STRETCH),
+        (module.EXTEND_WINDOW_TRIES, False, module.EXTEND_STRETCH)}
+    assert all(smoothing is False for *_, smoothing in seen)
 
 
-def test_retiming_without_the_speedups_only_times_the_knots(monkeypatch):
-    """_retimed without ``speedups`` (for a grid the per-positioner retiming times
-    again) leaves the knots as they are and times them as knot_times does,
-    without calling slow_down or smooth."""
+def test_retiming_without_the_smoothing_skips_smooth_but_not_slow_down(monkeypatch):
+    """_retimed without ``smoothing`` (for a grid the per-positioner retiming times
+    again): at 1x the knots stay as they are, timed as knot_times does, with
+    neither slow_down nor smooth called; at 2x, slow_down runs (and its knots
+    are kept where they retime shorter), smooth does not."""
     import sys
     from planner.generate import GenerateSettings, generate
     from planner.refine import RefineSettings, knot_times
@@ -229,15 +233,20 @@ def test_retiming_without_the_speedups_only_times_the_knots(monkeypatch):
     pos = s.positioners
     g = neighbour_graph(pos, s.fiducials)
     q = np.linspace(s.start, resolve_goals(s, check(s, g), g)[0], 30)
+    faster = np.concatenate([q[::2], np.repeat(q[-1:], 15, axis=0)])  # twice the steps
     called = []
-    monkeypatch.setattr(module, "slow_down", lambda *a, **k: called.append("slow"))
+    monkeypatch.setattr(module, "slow_down",
+                        lambda *a, **k: called.append("slow") or (faster, 3, 7))
     monkeypatch.setattr(module, "smooth", lambda *a, **k: called.append("smooth"))
     st = PlanSettings().schedule
     h0 = np.full(len(q) - 1, st.dt_s)
-    times, out, detail = module._retimed(pos, g, q, h0, 2.0, pos.vmax * st.dt_s, st, 0.995,
-                                         RefineSettings(), None, speedups=False)
+    args = (pos, g, q, h0, 1.0, pos.vmax * st.dt_s, st, 0.995, RefineSettings(), None)
+    times, out, detail = module._retimed(*args, smoothing=False)
     assert out is q and detail == "" and not called
     assert np.allclose(times, knot_times(pos, q, 0.995, h0=h0))
+    times, out, detail = module._retimed(*args[:4], 2.0, *args[5:], smoothing=False)
+    assert called == ["slow"] and "3 positioners slowed" in detail
+    assert out is q     # twice the steps at the same spacing retime longer: not kept
 
 
 def test_a_plan_far_above_the_bound_lets_the_next_strategies_try(monkeypatch):
@@ -333,6 +342,46 @@ def test_a_tail_phase_brings_home_the_positioners_a_grid_left_short():
     # nothing short: the grid is returned as it is
     done = (np.array([0.0, 1.0]), np.stack([s.start, goal]))
     assert module._tail(s, graph, PlanSettings(), done, goal)[2] == ""
+
+
+def test_the_extend_window_tries_narrow_first_and_back_to_it(monkeypatch):
+    """The extend's tries: a "narrow" one (one round, no group widened), the
+    patient 2x from its knots; where that leaves collisions, a 1x try with
+    widened groups from the narrow try's knots (not the 2x try's), then 2x."""
+    import sys
+    from planner.refine import RefineResult
+    from planner.schedule import ScheduleResult
+    from planner.workers import Workers
+    module = sys.modules["planner.plan"]
+    s = load_scenario(SCENARIOS / "swap-2.json")
+    graph = neighbour_graph(s.positioners, s.fiducials)
+    goal, _ = resolve_goals(s, check(s, graph), graph)
+    k = 40     # straight lines, which cross
+    q = s.start[None] + np.linspace(0.0, 1.0, k)[:, None, None] * (goal - s.start)[None]
+    crossed = ScheduleResult(False, np.arange(k) * 0.1, q, np.zeros(2, dtype=np.int64), 1.2,
+                             0, graph.pairs)
+    calls = []
+
+    def stuck(pos, graph, q, *a, **kw):     # each try leaves its own knots, still crossed
+        calls.append((q, kw))
+        out = q.copy()
+        out[1:-1] += 1e-3
+        clear = clearances(pos, out, graph.pairs)
+        return RefineResult(out, False, (2,), 1, float(clear.min()), 0.0, clear)
+    monkeypatch.setattr(module, "refine_windows", stuck)
+    st = PlanSettings()
+    with Workers(1) as workers:
+        module._windowed(s.positioners, graph, crossed, st, st.schedule, s.start,
+                         module.EXTEND_WINDOW_TRIES, False, workers)
+    kws = [kw for _, kw in calls]
+    assert [(kw.get("rounds"), kw.get("widen")) for kw in kws] == [(1, 0)] + [(None, None)] * 3
+    assert [kw["hasty"] for kw in kws] == [True, False, True, False]
+    assert [kw["patient_last"] for kw in kws][2] is False      # hasty throughout
+    first = calls[0][0] + np.where(np.arange(k)[:, None, None] % (k - 1) == 0, 0.0, 1e-3)
+    assert calls[0][0] is q and kws[0]["clear"] is None
+    np.testing.assert_array_equal(calls[1][0], first)          # the 2x from the narrow try
+    np.testing.assert_array_equal(calls[2][0], first)          # and the 1x, back to it
+    assert not np.array_equal(calls[3][0], first)              # the last from the 1x try
 
 
 def test_on_large_fields_scheduled_rests_what_refinement_leaves_and_adds_a_tail(monkeypatch):

@@ -352,7 +352,8 @@ def _warped(scenario: Scenario, graph: NeighbourGraph, st: PlanSettings,
     sooner; and the attempt's record."""
     ts = time.perf_counter()
     table = best[0]
-    result = warp(scenario.positioners, graph, q, st.warp, limit_s=table.makespan_s)
+    result = warp(scenario.positioners, graph, q, st.warp, limit_s=table.makespan_s,
+                  threads=st.schedule.workers)
     detail = (f"{table.makespan_s:.2f} -> {result.makespan_s:.2f} s in {result.rounds} "
               f"rounds" + ("" if result.converged else " (accelerations not repaired)"))
     if not result.converged or result.makespan_s >= table.makespan_s:
@@ -920,7 +921,14 @@ def _staged(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarray,
     """Retract, then extend: a schedule from the folded pose to the start, played
     backwards (everybody folds), then one from the folded pose to the goal. Both
     start folded, where the schedule is at its best; the makespan is the sum.
-    The two run side by side (:func:`_retract`). Where a phase's refinement
+    The two run side by side (:func:`_retract`): the retract in one worker
+    process without workers of its own (its search, windows and tail one
+    after another), the extend with ``st.schedule.workers``. The two phases
+    fill two cores already; with a pool of its own, the retract had the
+    extend's search share them with three other processes (moons-batch2-1006:
+    that search takes 34 s alone, took 42 s so; the plan 60 -> 59 s, and
+    2.270x -> 2.190x, the retract's search without the side-by-side searches
+    of its lattice moves). Its plan is then the one a single worker gives. Where a phase's refinement
     leaves positioners in collision, they rest where the phase starts them (on
     their starts, or folded; see :func:`_schedule_grid`). The retract's get a
     tail of their own that folds them, with everyone else folded (room that
@@ -938,8 +946,9 @@ def _staged(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarray,
     if (pair_clearance(pos, elbow, tip, graph.pairs) < 0).any():
         return None, "folded poses collide"
     with Workers(st.schedule.workers) as pool:
-        if pool.parallel(2):
-            retract = pool.submit(_retract, scenario, graph, st, fold).result
+        if pool.parallel(2):    # one process, no pool of its own: see above
+            alone = replace(st, schedule=replace(st.schedule, workers=1))
+            retract = pool.submit(_retract, scenario, graph, alone, fold).result
         else:
             first = _retract(scenario, graph, st, fold)   # one after the other
             retract = lambda: first            # noqa: E731

@@ -33,6 +33,7 @@ until none does (``rounds``).
 """
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numba
@@ -106,12 +107,13 @@ class WarpResult:
 
 
 def build_warp(pos: Positioners, graph: NeighbourGraph, q: np.ndarray,
-               settings: WarpSettings | None = None) -> WarpProblem:
+               settings: WarpSettings | None = None, threads: int = 1) -> WarpProblem:
     """The retiming problem of grid q (K, N, 2) deg (see the module docstring).
     Each segment starts at the velocity limits, whatever the grid's interval
     there (on moons-batch2-1006, segments no shorter than the grid's made its
     104.4 s 111.8 s, where this gives 63.2 s: each is rounded up to a tick on
-    its own)."""
+    its own). The pairs' constraints are found in ``threads`` threads (the
+    same problem with any number)."""
     st = settings or WarpSettings()
     k_count, n = q.shape[:2]
     dq = np.abs(np.diff(q, axis=0))                                  # (K-1, N, 2)
@@ -126,11 +128,21 @@ def build_warp(pos: Positioners, graph: NeighbourGraph, q: np.ndarray,
     travel = 0.25 * (dq[..., 0] * (pos.l_alpha + pos.l_beta)[None]
                      + dq[..., 1] * pos.l_beta[None]) * DEG
     pairs = graph.pairs.astype(np.int64)
-    after, together, ordered = _constraints(elbow, tip, pairs, pos.buffer + 0.5 * st.margin_mm,
-                                            travel, moving, st.window_knots)
+    reach = pos.buffer + 0.5 * st.margin_mm
+    chunks = np.array_split(np.arange(len(pairs)), max(1, threads) * PAIR_CHUNKS)
+    with ThreadPoolExecutor(max(1, threads)) as pool:     # the kernel releases the GIL
+        parts = list(pool.map(lambda rows: _constraints(elbow, tip, pairs[rows], reach, travel,
+                                                        moving, st.window_knots), chunks))
+    after, together, ordered = (np.concatenate([part[c] for part in parts]) for c in range(3))
     return WarpProblem(q, moving, ticks, after, together, pairs[ordered], st.window_knots,
                        st.tick_s)
 
+
+#: Chunks of the pairs per thread in :func:`build_warp` (neighbouring pairs cost
+#: alike, so a few chunks even the threads out; they are joined in pair order,
+#: so the constraints are those of one chunk). moons-batch2-1006's grid: 2.75 s
+#: in one thread, 1.6 s in two.
+PAIR_CHUNKS = 4
 
 #: A segment next to a knot that breaks an acceleration limit by the ratio r is
 #: lengthened by r ** GROWTH_POWER per round. Less than the square root (which
@@ -176,10 +188,11 @@ def solve_warp(pos: Positioners, problem: WarpProblem, settings: WarpSettings | 
 
 
 def warp(pos: Positioners, graph: NeighbourGraph, q: np.ndarray,
-         settings: WarpSettings | None = None, limit_s: float = np.inf) -> WarpResult:
-    """Grid q (K, N, 2) deg retimed per positioner (:func:`build_warp`, then
-    :func:`solve_warp`)."""
-    return solve_warp(pos, build_warp(pos, graph, q, settings), settings, limit_s)
+         settings: WarpSettings | None = None, limit_s: float = np.inf, threads: int = 1
+         ) -> WarpResult:
+    """Grid q (K, N, 2) deg retimed per positioner (:func:`build_warp` in
+    ``threads`` threads, then :func:`solve_warp`)."""
+    return solve_warp(pos, build_warp(pos, graph, q, settings, threads), settings, limit_s)
 
 
 @numba.njit(cache=True)
@@ -226,7 +239,7 @@ def _block_boxes(elbow: np.ndarray, tip: np.ndarray, k1: int, block: int) -> np.
     return out
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _constraints(elbow: np.ndarray, tip: np.ndarray, pairs: np.ndarray, reach: np.ndarray,
                  travel: np.ndarray, moving: np.ndarray, window: int):
     """``after`` (E, 4), ``together`` (S, 3) and the mask (P,) of pairs whose

@@ -67,6 +67,20 @@ def test_without_the_order_it_keeps_the_field_collides():
     assert any(v.kind == "collision" for v in checked.violations)
 
 
+def test_the_problem_is_the_same_in_any_number_of_threads():
+    """build_warp finds the pairs' constraints in chunks of pairs side by side;
+    joined in pair order, they are those of one thread, row for row."""
+    s = load_scenario(SCENARIOS / "moons-0100.json")
+    g = neighbour_graph(s.positioners, s.fiducials)
+    q = grid_from_table(plan(s, OFF).table)[1]
+    one = build_warp(s.positioners, g, q)
+    assert len(one.after) and len(one.together) and len(one.ordered)
+    for threads in (2, 3):
+        many = build_warp(s.positioners, g, q, threads=threads)
+        for field in ("after", "together", "ordered", "ticks", "moving"):
+            np.testing.assert_array_equal(getattr(many, field), getattr(one, field))
+
+
 def test_a_repair_that_runs_past_the_limit_stops_unconverged():
     """contention-7's direct plan moves everybody at once in small first steps:
     the repair slows it past the plan itself, and stops there."""

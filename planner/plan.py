@@ -867,8 +867,8 @@ def _retimed(pos: Positioners, graph: NeighbourGraph, q: np.ndarray, h0: np.ndar
     again: it takes only the paths, and the limits at the grid's spacing are
     not its), the slowed paths are still worth it: a 2x try's refined
     positioners run ahead of their neighbours, and the retiming has to move
-    them together (moons-batch1-0234 with STAGED_WINDOW_TRIES: 2.303x without
-    the slow-down, 2.094x with it)."""
+    them together (moons-batch1-0234, a narrow 1x try, then 2x: 2.303x
+    without the slow-down, 2.094x with it)."""
     times = knot_times(pos, q, margin, h0=h0)
     detail = ""
     if factor > 1.0:    # faster than the grid: slow down where clearance allows
@@ -928,7 +928,8 @@ def _staged(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarray,
     extend's search share them with three other processes (moons-batch2-1006:
     that search takes 34 s alone, took 42 s so; the plan 60 -> 59 s, and
     2.270x -> 2.190x, the retract's search without the side-by-side searches
-    of its lattice moves). Its plan is then the one a single worker gives. Where a phase's refinement
+    of its lattice moves). Its plan is then the one a single worker gives.
+    Where a phase's refinement
     leaves positioners in collision, they rest where the phase starts them (on
     their starts, or folded; see :func:`_schedule_grid`). The retract's get a
     tail of their own that folds them, with everyone else folded (room that

@@ -129,10 +129,17 @@ def build_warp(pos: Positioners, graph: NeighbourGraph, q: np.ndarray,
                      + dq[..., 1] * pos.l_beta[None]) * DEG
     pairs = graph.pairs.astype(np.int64)
     reach = pos.buffer + 0.5 * st.margin_mm
+    k1 = len(moving)
+    # What every chunk of pairs reads: each arm's boxes over blocks of segments
+    # and over the whole grid, and its largest travel in a segment.
+    boxes = _block_boxes(elbow, tip, k1, BOX_BLOCK)
+    everywhere = _block_boxes(elbow, tip, k1, max(k1, 1))[0]        # (N, 4)
+    tmax = travel.max(axis=0, initial=0.0)                          # (N,)
     chunks = np.array_split(np.arange(len(pairs)), max(1, threads) * PAIR_CHUNKS)
     with ThreadPoolExecutor(max(1, threads)) as pool:     # the kernel releases the GIL
-        parts = list(pool.map(lambda rows: _constraints(elbow, tip, pairs[rows], reach, travel,
-                                                        moving, st.window_knots), chunks))
+        parts = list(pool.map(lambda rows: _constraints(
+            elbow, tip, pairs[rows], reach, travel, moving, st.window_knots, boxes, everywhere,
+            tmax), chunks))
     after, together, ordered = (np.concatenate([part[c] for part in parts]) for c in range(3))
     return WarpProblem(q, moving, ticks, after, together, pairs[ordered], st.window_knots,
                        st.tick_s)
@@ -143,6 +150,8 @@ def build_warp(pos: Positioners, graph: NeighbourGraph, q: np.ndarray,
 #: so the constraints are those of one chunk). moons-batch2-1006's grid: 2.75 s
 #: in one thread, 1.6 s in two.
 PAIR_CHUNKS = 4
+#: Segments per box of an arm's motion in :func:`_constraints`' search.
+BOX_BLOCK = 8
 
 #: A segment next to a knot that breaks an acceleration limit by the ratio r is
 #: lengthened by r ** GROWTH_POWER per round. Less than the square root (which
@@ -241,24 +250,21 @@ def _block_boxes(elbow: np.ndarray, tip: np.ndarray, k1: int, block: int) -> np.
 
 @numba.njit(cache=True, nogil=True)
 def _constraints(elbow: np.ndarray, tip: np.ndarray, pairs: np.ndarray, reach: np.ndarray,
-                 travel: np.ndarray, moving: np.ndarray, window: int):
+                 travel: np.ndarray, moving: np.ndarray, window: int, boxes: np.ndarray,
+                 everywhere: np.ndarray, tmax: np.ndarray):
     """``after`` (E, 4), ``together`` (S, 3) and the mask (P,) of pairs whose
     segments beyond the window keep their order (see :class:`WarpProblem`).
-    ``reach`` (N,) mm: buffer plus half the margin. Of the segments of j before
+    ``reach`` (N,) mm: buffer plus half the margin; ``boxes`` (B, N, 4) each
+    arm's boxes over BOX_BLOCK segments, ``everywhere`` (N, 4) over the whole
+    grid, ``tmax`` (N,) mm its largest ``travel``. Of the segments of j before
     i's segment k that come near it, only the latest is kept (the others end
     before it)."""
     k1 = moving.shape[0]
-    block = 8
-    boxes = _block_boxes(elbow, tip, k1, block)
+    block = BOX_BLOCK
     after = np.empty((1024, 4), dtype=np.int64)
     together = np.empty((1024, 3), dtype=np.int64)
     ne = ns = 0
     ordered = np.zeros(len(pairs), dtype=np.bool_)
-    n = travel.shape[1]
-    tmax = np.zeros(n)
-    for i in range(n):
-        tmax[i] = travel[:, i].max() if k1 else 0.0
-    everywhere = _block_boxes(elbow, tip, k1, max(k1, 1))[0]     # (N, 4) over the whole grid
     for p in range(len(pairs)):
         i, j = pairs[p, 0], pairs[p, 1]
         base = reach[i] + reach[j]

@@ -1108,10 +1108,11 @@ def _phase(scenario: Scenario, graph: NeighbourGraph, st: PlanSettings, start: n
     retiming on (``st.warp``; ``staged`` plans from random starts end far above
     its threshold), the refined knots are retimed without the smoothing (only
     the slow-down, see :func:`_retimed`): the retiming takes only the paths.
-    The batch fields
-    (moons-batch2-1006, -0773, -0481, -0250, moons-batch1-0234): 3-25% less
-    planning, the plans 2% shorter to 3% longer (1006: 111 -> 98 s, 52.4 ->
-    51.9 s of motion; 0773: 193 -> 146 s, 61.6 -> 63.5 s)."""
+    Dropping the slow-down as well, with the phases' earlier window tries, was
+    3-25% less planning on the batch fields (moons-batch2-1006, -0773, -0481,
+    -0250, moons-batch1-0234), the plans 2% shorter to 3% longer (1006: 111 ->
+    98 s; 0773: 193 -> 146 s); with the narrow tries it cost 0234 2.094x ->
+    2.303x, so the slow-down stays."""
     settings = replace(st.schedule, stretch=stretch or EXTEND_STRETCH, park_poses=0)
     return _schedule_grid(scenario, graph, start, goal, st, settings,
                           lower_bound_s(scenario.positioners, start, goal), rest=rest,
@@ -1164,8 +1165,10 @@ WINDOW_PAD = 40
 WINDOW_TRIES = ((1.0, "schedule", "hasty"), (2.0, "last try", "patient"),
                 (2.0, "schedule", "patient"))
 #: The window tries of ``scheduled`` on fields of TAIL_FIELD_MIN positioners or
-#: more, where what they leave in collision rests and gets a tail (moons-batch2-1006: 5.38x in 370 s with WINDOW_TRIES, 4.92x in
-#: 184 s with these, 13 positioners rested by the retract instead of 3): not the third,
+#: more, where what they leave in collision rests and gets a tail (they were
+#: ``staged``'s phases' too, before RETRACT_ and EXTEND_WINDOW_TRIES:
+#: moons-batch2-1006 5.38x in 370 s with WINDOW_TRIES, 4.92x in 184 s with
+#: these, 13 positioners rested by the retract instead of 3): not the third,
 #: which refines every window of the field again from the schedule (nextgen
 #: 26,000: the three tries left 1.1, 0.9 and 1.0 mm of overlap after 4,187, 791
 #: and 3,464 QPs, and 21 positioners rested); and the first hasty throughout. Its

@@ -748,7 +748,8 @@ def _windowed(pos: Positioners, graph: NeighbourGraph, r: ScheduleResult, st: Pl
     move). With ``quick``, where the schedule left at most
     QUICK_PAIRS pairs in conflict, the quick try (QUICK_TRY) first, kept if it
     retimes within QUICK_SLACK of the schedule's makespan; else the shorter of
-    it and what the tries give. ``restart``: where the first try leaves
+    it and what the tries give (the first of them narrow where it retimed
+    within QUICK_FAIR). ``restart``: where the first try leaves
     collisions (and nothing rests), a restart of the search (the grid, or None,
     and its detail) run before the other tries; its grid, where it has one, is
     kept (or the quick try's, if shorter): on nextgen-200-s2 the 2x tries took
@@ -764,11 +765,12 @@ def _windowed(pos: Positioners, graph: NeighbourGraph, r: ScheduleResult, st: Pl
                                   settings, st.timing.limit_margin, refine_st, workers,
                                   smoothing)
         return times, q, (f"; {moved} late positioners moved earlier" if moved else "") + more
-    detail, fallback = "", None
+    detail, fallback, narrow_first = "", None, False
     if quick and len(r.conflicts) <= QUICK_PAIRS:
         fallback, detail = _quick_try(pos, graph, r, refine_st, step, retime, workers)
         if fallback is not None and fallback[0][-1] <= QUICK_SLACK * r.times[-1]:
             return fallback, detail + "; knots retimed", none
+        narrow_first = fallback is not None and fallback[0][-1] <= QUICK_FAIR * r.times[-1]
         detail += "" if fallback is None else (
             f"; knots retimed ({fallback[0][-1]:.2f} s, over {QUICK_SLACK:g}x the "
             f"schedule's {r.times[-1]:.2f} s)")
@@ -776,6 +778,7 @@ def _windowed(pos: Positioners, graph: NeighbourGraph, r: ScheduleResult, st: Pl
     tried = []
     resting = none
     for attempt, (factor, source, patience) in enumerate(tries or WINDOW_TRIES):
+        patience = "narrow" if attempt == 0 and narrow_first else patience
         narrow = {"rounds": 1, "widen": 0} if patience == "narrow" else {}
         res = refine_windows(pos, graph, knots[source][0], refine_st,
                              pad=WINDOW_PAD, step_max=factor * step, workers=workers,
@@ -1210,6 +1213,16 @@ RETRACT_WINDOW_TRIES = ((1.0, "schedule", "narrow"), (2.0, "last try", "narrow")
 QUICK_TRY = 2.0
 QUICK_PAIRS = 2
 QUICK_SLACK = 1.03
+#: Where the quick try retimes over QUICK_SLACK but within QUICK_FAIR of the
+#: schedule's makespan, the first of the tries is narrow (one round, no group
+#: widened): the most it can win is that excess, and its widened groups cost
+#: more than a restart (SDSS-V 500 seed 9, 13% over: the 1x try's groups of 24
+#: took 23 s and failed, then the restart planned 1.126x; narrow, it fails in
+#: 1 s and the same restart follows: 40.7 -> 18.2 s). Over it, the tries as
+#: they are (seed 5, 34% over: the 1x try's widened group of 24 gets clear in
+#: 10 s, 1.101x; narrow, then the restart, whose quick try is as far over:
+#: 1.466x).
+QUICK_FAIR = 1.15
 #: OSQP tolerance of the window refinement (1e-4 took 3-5x longer for the same
 #: clearance; the clearances are measured again after every QP).
 WINDOW_EPS = 1e-3

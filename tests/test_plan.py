@@ -577,13 +577,15 @@ def test_ends_covered_by_rows_left_on_their_starts_wait_on_their_folds():
 
 @pytest.mark.parametrize("quick_s, slow_s, kept, pairs", [
     (3.95, None, "quick", 2), (4.5, 4.2, "tries", 2), (4.5, 4.8, "quick", 2),
-    (None, 4.2, "tries", 0)])
+    (4.2, 4.0, "tries", 2), (None, 4.2, "tries", 0)])
 def test_the_quick_window_try_is_kept_when_it_retimes_short(monkeypatch, quick_s, slow_s,
                                                             kept, pairs):
     """_windowed: where the schedule leaves at most QUICK_PAIRS pairs, the quick
     2x try from the schedule comes first and is kept, without the tries, if it
     retimes within QUICK_SLACK of the schedule's makespan; else the tries run
-    and the shorter plan wins. With more pairs, only the tries run."""
+    and the shorter plan wins, the first of them narrow (one round, no group
+    widened) where the quick try retimed within QUICK_FAIR. With more pairs,
+    only the tries run."""
     import sys
     from planner.refine import RefineResult
     from planner.schedule import ScheduleResult, ScheduleSettings
@@ -594,10 +596,11 @@ def test_the_quick_window_try_is_kept_when_it_retimes_short(monkeypatch, quick_s
     q = np.repeat(s.start[None], k, axis=0)
     r = ScheduleResult(False, np.arange(k) * 0.1, q, np.zeros(2, dtype=np.int64), 1.2, 0,
                        graph.pairs)      # makespan 3.9 s, one pair left
-    steps, makespans = [], [m for m in (quick_s, slow_s) if m is not None]
+    steps, narrow, makespans = [], [], [m for m in (quick_s, slow_s) if m is not None]
 
     def refined(pos, graph, q, *a, **kw):   # every try gets clear
         steps.append(round(float(kw["step_max"].max() / (pos.vmax.max() * 0.995 * 0.1)), 6))
+        narrow.append(kw.get("rounds") == 1 and kw.get("widen") == 0)
         return RefineResult(q, True, (2,), 1, 1.0, 0.0,
                             np.ones((2 * len(q) - 1, len(graph.pairs))))
 
@@ -611,6 +614,8 @@ def test_the_quick_window_try_is_kept_when_it_retimes_short(monkeypatch, quick_s
     quick_only = quick_s is not None and quick_s <= module.QUICK_SLACK * 3.9
     assert steps == ([module.QUICK_TRY] if quick_only else [1.0] if quick_s is None
                      else [module.QUICK_TRY, 1.0])
+    fair = quick_s is not None and quick_s <= module.QUICK_FAIR * 3.9
+    assert narrow[1:] == ([fair] if len(steps) == 2 else [])
     assert grid[0][-1] == pytest.approx(quick_s if kept == "quick" else slow_s)
     assert ("the quick try kept" in detail) == (kept == "quick" and len(steps) == 2)
 

@@ -207,7 +207,7 @@ def motion_arms(samples: np.ndarray, delta: np.ndarray, q0: np.ndarray, kind: np
     return q, elbow, tip
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def bounded_distances(elbow: np.ndarray, tip: np.ndarray, i: np.ndarray, j: np.ndarray,
                       cutoff: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Beta-arm distances (H, P) mm of pairs (i[p], j[p]) at each of H samples

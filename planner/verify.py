@@ -22,10 +22,12 @@ scenario and the table (nothing from the optimiser):
 from __future__ import annotations
 
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
 
+from .errors import SettingsError
 from .export import CommandTable
 from .geometry import DEG, fiducial_clearance, forward_kinematics, pair_clearance
 from .neighbours import neighbour_graph
@@ -40,7 +42,8 @@ class VerifySettings:
     """Tolerances: start_tol_deg for the first knot; time_tol_s for the common
     end time; limit_rel_tol relative slack on velocity and acceleration limits
     (for the 6 decimals of the file); max_step_deg joint motion between clearance
-    samples; target_tol_mm (the spec's 0.01 mm)."""
+    samples; target_tol_mm (the spec's 0.01 mm); threads: chunks of samples whose
+    clearances are found at once (the same result with any number)."""
 
     start_tol_deg: float = 1e-5
     time_tol_s: float = 1e-6
@@ -49,6 +52,11 @@ class VerifySettings:
     max_step_deg: float = 0.2
     target_tol_mm: float = 0.01
     max_bisections: int = 30
+    threads: int = 2
+
+    def __post_init__(self) -> None:
+        if self.threads < 1:
+            raise SettingsError("verify threads", self.threads, "must be >= 1")
 
 
 @dataclass(frozen=True)
@@ -209,16 +217,13 @@ def _check_clearance(scenario: Scenario, table: CommandTable, col: np.ndarray,
             continue
         seen: set[int] = set()
         between: list[Violation] = []
-        for t0 in range(0, max(len(times) - 1, 1), CLEARANCE_CHUNK):
-            t1 = min(len(times), t0 + CLEARANCE_CHUNK + 1)      # (one sample shared)
-            clear = _clearance(scenario, q[t0:t1], pairs, kind)             # (T, P)
+        for t0, t1, clear, delta in _chunks(scenario, q, reach, pairs, kind, st.threads):
             min_clear = min(min_clear, float(clear.min()))
             first = 0 if t0 == 0 else 1
             _report_samples(scenario, clear[first:], times[t0 + first:t1], pairs, kind, v,
                             seen)
             # Intervals whose conservative bound is negative, with both ends clear.
             a, b = clear[:-1], clear[1:]
-            delta = _delta(q[t0:t1 - 1], q[t0 + 1:t1], reach, pairs, kind)
             todo = np.argwhere((a >= 0) & (b >= 0) & (a + b < delta))  # (interval, pair)
             for k, p in todo:
                 k += t0
@@ -237,14 +242,34 @@ def _check_clearance(scenario: Scenario, table: CommandTable, col: np.ndarray,
     return float(min_clear), samples
 
 
+def _chunks(scenario: Scenario, q: np.ndarray, reach: np.ndarray, pairs: np.ndarray,
+            kind: str, threads: int):
+    """For each chunk of the samples q (T, N, 2) deg (CLEARANCE_CHUNK over
+    ``threads``), in order: its first
+    and end sample (t0, t1; neighbouring chunks share one), the clearances
+    (t1 - t0, P) mm of ``pairs`` and the bound (t1 - t0 - 1, P) mm on how much
+    they drop over each interval. ``threads`` chunks at a time, side by side
+    (the distance kernel releases the GIL; at most that many chunks held)."""
+    size = max(1, CLEARANCE_CHUNK // max(1, threads))   # as much memory as one chunk
+    spans = [(t0, min(len(q), t0 + size + 1)) for t0 in range(0, max(len(q) - 1, 1), size)]
+
+    def one(span: tuple[int, int]) -> tuple[int, int, np.ndarray, np.ndarray]:
+        t0, t1 = span
+        return (t0, t1, _clearance(scenario, q[t0:t1], pairs, kind),
+                _delta(q[t0:t1 - 1], q[t0 + 1:t1], reach, pairs, kind))
+    with ThreadPoolExecutor(max(1, threads)) as pool:
+        for w in range(0, len(spans), max(1, threads)):
+            yield from pool.map(one, spans[w:w + max(1, threads)])
+
+
 def _clearance(scenario: Scenario, q: np.ndarray, pairs: np.ndarray, kind: str) -> np.ndarray:
     pos, fid = scenario.positioners, scenario.fiducials
     out = np.empty((len(q), len(pairs)))
     for k0 in range(0, len(q), 64):  # chunks of samples bound memory
         elbow, tip = forward_kinematics(pos, q[k0:k0 + 64])
         if kind == "collision":  # exact below 1 mm: plenty for the interval bound
-            for s in range(elbow.shape[0]):
-                out[k0 + s] = pair_clearance(pos, elbow[s], tip[s], pairs, exact_below=1.0)
+            out[k0:k0 + elbow.shape[0]] = pair_clearance(pos, elbow, tip, pairs,
+                                                         exact_below=1.0)
         else:
             out[k0:k0 + elbow.shape[0]] = fiducial_clearance(pos, elbow, tip, fid.xy,
                                                              fid.radius, pairs)

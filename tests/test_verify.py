@@ -155,3 +155,29 @@ def test_clearances_in_chunks_find_the_same(plan, monkeypatch):
     assert chunked.violations == whole.violations
     assert chunked.min_clearance_mm == whole.min_clearance_mm
     assert chunked.samples == whole.samples
+
+
+@pytest.mark.parametrize("threads", [1, 2, 3])
+def test_clearances_in_threads_find_the_same(plan, monkeypatch, threads):
+    """Chunks of samples checked side by side in threads report what one thread
+    reports: the planted collision, the same minimum clearance and samples."""
+    import sys
+    from planner.verify import VerifySettings
+    module = sys.modules["planner.verify"]
+    s, table = plan
+    slow = CommandTable(table.ids, table.offsets, table.t_s * 100, table.q_deg)
+    bad = slow.with_knot(0, slow.knot_counts[0] // 2, np.array([0.0, 0.0]))
+    monkeypatch.setattr(module, "CLEARANCE_CHUNK", 6)     # several chunks a wave
+    one = verify(s, bad, VerifySettings(threads=1))
+    many = verify(s, bad, VerifySettings(threads=threads))
+    assert "collision" in kinds(one)
+    assert many.violations == one.violations
+    assert many.min_clearance_mm == one.min_clearance_mm
+    assert many.samples == one.samples
+
+
+def test_verify_threads_must_be_positive():
+    from planner.errors import SettingsError
+    from planner.verify import VerifySettings
+    with pytest.raises(SettingsError, match="threads"):
+        VerifySettings(threads=0)

@@ -14,9 +14,9 @@ scenario and the table (nothing from the optimiser):
   interval where the joints move by (d alpha, d beta), no point of a beta arm
   moves more than ``delta = ((l_alpha + l_beta) |d alpha| + l_beta |d beta|) pi/180``,
   so a pair's clearance there is at least ``(c0 + c1 - delta_i - delta_j) / 2``.
-  Intervals where that bound is negative are bisected until it is not, or until no
-  joint moves more than ``max_step_deg`` in a piece whose sampled clearances
-  are all >= 0 (then the sampled check of the spec holds), or a sample collides;
+  Intervals where that bound is negative (with both ends clear) are sampled so
+  that no joint moves more than ``max_step_deg`` between samples (the spec's
+  sampled check), every such interval of the table at once;
 - targets reached: the last knot puts the tip within ``target_tol_mm``.
 """
 from __future__ import annotations
@@ -29,7 +29,8 @@ import numpy as np
 
 from .errors import SettingsError
 from .export import CommandTable
-from .geometry import DEG, fiducial_clearance, forward_kinematics, pair_clearance
+from .geometry import (DEG, fiducial_clearance, forward_kinematics, pair_clearance,
+                       point_segment_distance, segment_distance)
 from .neighbours import neighbour_graph
 from .scenario import Scenario
 
@@ -51,7 +52,6 @@ class VerifySettings:
     range_tol_deg: float = 1e-6
     max_step_deg: float = 0.2
     target_tol_mm: float = 0.01
-    max_bisections: int = 30
     threads: int = 2
 
     def __post_init__(self) -> None:
@@ -225,16 +225,15 @@ def _check_clearance(scenario: Scenario, table: CommandTable, col: np.ndarray,
             # Intervals whose conservative bound is negative, with both ends clear.
             a, b = clear[:-1], clear[1:]
             todo = np.argwhere((a >= 0) & (b >= 0) & (a + b < delta))  # (interval, pair)
-            for k, p in todo:
-                k += t0
-                lo, hi = _refine(scenario, table, col, pairs[p], kind, times[k], times[k + 1],
-                                 reach, st)
-                samples += hi
-                if lo < 0:
-                    min_clear = min(min_clear, lo)
-                    i, j = pairs[p]
+            for c in range(0, len(todo), BETWEEN_CHUNK):
+                k, p = todo[c:c + BETWEEN_CHUNK].T
+                lowest, more = _between(scenario, q[t0 + k], q[t0 + k + 1], pairs[p], kind, st)
+                samples += more
+                for r in np.flatnonzero(lowest < 0):
+                    min_clear = min(min_clear, float(lowest[r]))
+                    i, j = pairs[p[r]]
                     between.append(Violation(
-                        kind, int(pos.ids[i]), float(times[k]), lo, 0.0,
+                        kind, int(pos.ids[i]), float(times[t0 + k[r]]), float(lowest[r]), 0.0,
                         "capsules overlap between knots" if kind == "collision"
                         else "arm overlaps the fiducial between knots",
                         other=int(pos.ids[j]) if kind == "collision" else int(j)))
@@ -302,44 +301,40 @@ def _report_samples(scenario: Scenario, clear: np.ndarray, times: np.ndarray, pa
                            other=int(ids[j]) if kind == "collision" else int(j)))
 
 
-def _pair_at(scenario: Scenario, table: CommandTable, col: np.ndarray, pair: np.ndarray,
-             kind: str, t: float) -> tuple[float, np.ndarray]:
-    """Clearance (mm) of one pair at time t, and the members' joints (m, 2) deg."""
-    fid = scenario.fiducials
-    members = pair if kind == "collision" else pair[:1]
-    q = table.sample(np.array([t]), col[members])[0]
-    sub = scenario.positioners.subset(members)
-    elbow, tip = forward_kinematics(sub, q)
+#: Intervals of pairs sampled at once between their knots (memory: their samples).
+BETWEEN_CHUNK = 20000
+
+
+def _between(scenario: Scenario, qa: np.ndarray, qb: np.ndarray, pairs: np.ndarray,
+             kind: str, st: VerifySettings) -> tuple[np.ndarray, int]:
+    """The lowest clearance (M,) mm of M intervals of ``pairs`` (M, 2) (positioner
+    rows, or [row, fiducial]) inside them, from the poses qa to qb (M, N, 2) deg
+    of their ends (the motion is linear between them): sampled so that no joint
+    moves more than ``max_step_deg`` between samples (the spec's check; their
+    ends, clear, are the caller's). Also the samples evaluated."""
+    pos, fid = scenario.positioners, scenario.fiducials
+    m = 2 if kind == "collision" else 1
+    rows = pairs[:, :m]                                             # (M, m)
+    pick = np.arange(len(pairs))[:, None]
+    a0, a1 = qa[pick, rows], qb[pick, rows]                         # (M, m, 2)
+    step = np.abs(a1 - a0).max(axis=(1, 2), initial=0.0)
+    n = np.maximum(1, np.ceil(step / st.max_step_deg - 1e-9)).astype(np.int64)
+    item = np.repeat(np.arange(len(pairs)), n - 1)                  # interior samples
+    first = np.repeat(np.cumsum(n - 1) - (n - 1), n - 1)
+    frac = (np.arange(len(item)) - first + 1) / n[item]
+    qs = a0[item] + frac[:, None, None] * (a1 - a0)[item]           # (S, m, 2)
+    r = rows[item]
+    ang = (qs[..., 0] + pos.alpha_offset[r]) * DEG
+    ang_b = ang + qs[..., 1] * DEG
+    elbow = pos.base[r] + pos.l_alpha[r][..., None] * np.stack([np.cos(ang), np.sin(ang)], -1)
+    tip = elbow + pos.l_beta[r][..., None] * np.stack([np.cos(ang_b), np.sin(ang_b)], -1)
     if kind == "collision":
-        return float(pair_clearance(sub, elbow, tip, np.array([[0, 1]]))[0]), q
-    return float(fiducial_clearance(sub, elbow, tip, fid.xy, fid.radius,
-                                    np.array([[0, pair[1]]]))[0]), q
-
-
-def _refine(scenario: Scenario, table: CommandTable, col: np.ndarray, pair: np.ndarray,
-            kind: str, ta: float, tb: float, reach: np.ndarray,
-            st: VerifySettings) -> tuple[float, int]:
-    """Bisect [ta, tb] for one pair until every piece is certified by the bound, or
-    its joints move at most max_step_deg with both ends clear; returns (lowest
-    clearance sampled, samples evaluated). Stops at the first sample that collides."""
-    members = pair if kind == "collision" else pair[:1]
-    arm = reach[members]                                          # (m, 2) mm/deg
-    ca, qa = _pair_at(scenario, table, col, pair, kind, ta)
-    cb, qb = _pair_at(scenario, table, col, pair, kind, tb)
-    stack = [(ta, ca, qa, tb, cb, qb, 0)]
-    lowest, samples = min(ca, cb), 2
-    while stack:
-        a, ca, qa, b, cb, qb, depth = stack.pop()
-        step = np.abs(qb - qa)
-        if ca + cb >= float(np.sum(step * arm)) or step.max() <= st.max_step_deg:
-            continue  # certified, or as fine as the spec's sampled check
-        if depth >= st.max_bisections:
-            return min(lowest, -1e-9), samples  # cannot certify: treat as a violation
-        m = 0.5 * (a + b)
-        cm, qm = _pair_at(scenario, table, col, pair, kind, m)
-        samples += 1
-        lowest = min(lowest, cm)
-        if cm < 0:
-            return lowest, samples
-        stack += [(a, ca, qa, m, cm, qm, depth + 1), (m, cm, qm, b, cb, qb, depth + 1)]
-    return lowest, samples
+        d = (segment_distance(elbow[:, 0], tip[:, 0], elbow[:, 1], tip[:, 1])
+             - pos.buffer[r[:, 0]] - pos.buffer[r[:, 1]])
+    else:
+        f = pairs[item, 1]
+        d = (point_segment_distance(fid.xy[f], elbow[:, 0], tip[:, 0]) - pos.buffer[r[:, 0]]
+             - fid.radius[f])
+    lowest = np.full(len(pairs), np.inf)
+    np.minimum.at(lowest, item, d)
+    return lowest, len(item)

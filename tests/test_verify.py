@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from planner import check
 from planner.export import (CommandTable, CommandTableError, read_commands, table_from_grid,
@@ -181,3 +183,38 @@ def test_verify_threads_must_be_positive():
     from planner.verify import VerifySettings
     with pytest.raises(SettingsError, match="threads"):
         VerifySettings(threads=0)
+
+
+@settings(max_examples=60, deadline=None)
+@given(a0=st.floats(0.0, 360.0), b0=st.floats(0.0, 180.0), a1=st.floats(0.0, 360.0),
+       b1=st.floats(0.0, 180.0), c0=st.floats(0.0, 360.0), c1=st.floats(0.0, 360.0))
+def test_sampled_check_matches_a_dense_one(a0, b0, a1, b1, c0, c1):
+    """Two neighbours, one sweeping from (a0, b0) to (a1, b1), the other turning
+    alpha from c0 to c1 at beta 60, in one slow interval: where a dense sampling
+    (0.01 deg) of the motion finds the capsules 0.2 mm into each other, verify
+    reports a collision; where it finds them clear, none; its minimum clearance
+    (up to 1 mm) is never below the dense one (it only reports clearances it
+    sampled)."""
+    import json
+    from conftest import three_doc
+    from planner.geometry import forward_kinematics, pair_clearance
+    doc = three_doc()
+    doc["positioners"] = doc["positioners"][:2]
+    doc["targets"], doc["fiducials"] = [], []
+    doc["positioners"][0].update(alpha0=a0, beta0=b0)
+    doc["positioners"][1].update(alpha0=c0, beta0=60.0)
+    s = scenario_from_json(json.loads(json.dumps(doc)))
+    end = np.array([[a1, b1], [c1, 60.0]])
+    table = CommandTable(s.positioners.ids, np.array([0, 2, 4]), np.array([0.0, 1e4, 0.0, 1e4]),
+                         np.array([s.start[0], end[0], s.start[1], end[1]]))
+    steps = int(np.ceil(np.abs(end - s.start).max() / 0.01)) + 1
+    f = np.linspace(0.0, 1.0, max(steps, 2))[:, None, None]
+    e, t = forward_kinematics(s.positioners, s.start[None] + f * (end - s.start)[None])
+    dense = float(pair_clearance(s.positioners, e, t, np.array([[0, 1]])).min())
+    r = verify(s, table)
+    if dense < -0.2:
+        assert "collision" in kinds(r)
+    if dense > 0:
+        assert "collision" not in kinds(r)
+    # (clearances above 1 mm are bounds, not exact: see verify._clearance)
+    assert min(r.min_clearance_mm, 1.0) >= min(dense, 1.0) - 1e-9

@@ -227,7 +227,7 @@ def _check_clearance(scenario: Scenario, table: CommandTable, col: np.ndarray,
             todo = np.argwhere((a >= 0) & (b >= 0) & (a + b < delta))  # (interval, pair)
             for c in range(0, len(todo), BETWEEN_CHUNK):
                 k, p = todo[c:c + BETWEEN_CHUNK].T
-                lowest, more = _between(scenario, q[t0 + k], q[t0 + k + 1], pairs[p], kind, st)
+                lowest, more = _between(scenario, q, t0 + k, pairs[p], kind, st)
                 samples += more
                 for r in np.flatnonzero(lowest < 0):
                     min_clear = min(min_clear, float(lowest[r]))
@@ -305,18 +305,17 @@ def _report_samples(scenario: Scenario, clear: np.ndarray, times: np.ndarray, pa
 BETWEEN_CHUNK = 20000
 
 
-def _between(scenario: Scenario, qa: np.ndarray, qb: np.ndarray, pairs: np.ndarray,
+def _between(scenario: Scenario, q: np.ndarray, k: np.ndarray, pairs: np.ndarray,
              kind: str, st: VerifySettings) -> tuple[np.ndarray, int]:
-    """The lowest clearance (M,) mm of M intervals of ``pairs`` (M, 2) (positioner
-    rows, or [row, fiducial]) inside them, from the poses qa to qb (M, N, 2) deg
-    of their ends (the motion is linear between them): sampled so that no joint
-    moves more than ``max_step_deg`` between samples (the spec's check; their
-    ends, clear, are the caller's). Also the samples evaluated."""
+    """The lowest clearance (M,) mm inside M intervals (from sample k (M,) of the
+    poses q (T, N, 2) deg to k + 1: the motion is linear between them) of
+    ``pairs`` (M, 2) (positioner rows, or [row, fiducial]): sampled so that no
+    joint moves more than ``max_step_deg`` between samples (the spec's check;
+    their ends, clear, are the caller's). Also the samples evaluated."""
     pos, fid = scenario.positioners, scenario.fiducials
     m = 2 if kind == "collision" else 1
     rows = pairs[:, :m]                                             # (M, m)
-    pick = np.arange(len(pairs))[:, None]
-    a0, a1 = qa[pick, rows], qb[pick, rows]                         # (M, m, 2)
+    a0, a1 = q[k[:, None], rows], q[k[:, None] + 1, rows]           # (M, m, 2)
     step = np.abs(a1 - a0).max(axis=(1, 2), initial=0.0)
     n = np.maximum(1, np.ceil(step / st.max_step_deg - 1e-9)).astype(np.int64)
     item = np.repeat(np.arange(len(pairs)), n - 1)                  # interior samples

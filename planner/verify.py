@@ -301,8 +301,11 @@ def _report_samples(scenario: Scenario, clear: np.ndarray, times: np.ndarray, pa
                            other=int(ids[j]) if kind == "collision" else int(j)))
 
 
-#: Intervals of pairs sampled at once between their knots (memory: their samples).
+#: Intervals of pairs looked at at once between their knots, and samples inside
+#: them evaluated at once (memory: a coarse table, e.g. two knots a positioner,
+#: has every pair's interval sampled, up to 1,800 samples each).
 BETWEEN_CHUNK = 20000
+BETWEEN_SAMPLES = 400_000
 
 
 def _between(scenario: Scenario, q: np.ndarray, k: np.ndarray, pairs: np.ndarray,
@@ -312,12 +315,26 @@ def _between(scenario: Scenario, q: np.ndarray, k: np.ndarray, pairs: np.ndarray
     ``pairs`` (M, 2) (positioner rows, or [row, fiducial]): sampled so that no
     joint moves more than ``max_step_deg`` between samples (the spec's check;
     their ends, clear, are the caller's). Also the samples evaluated."""
-    pos, fid = scenario.positioners, scenario.fiducials
     m = 2 if kind == "collision" else 1
     rows = pairs[:, :m]                                             # (M, m)
     a0, a1 = q[k[:, None], rows], q[k[:, None] + 1, rows]           # (M, m, 2)
     step = np.abs(a1 - a0).max(axis=(1, 2), initial=0.0)
     n = np.maximum(1, np.ceil(step / st.max_step_deg - 1e-9)).astype(np.int64)
+    lowest = np.full(len(pairs), np.inf)
+    # Groups of intervals of at most BETWEEN_SAMPLES interior samples (or one).
+    group = np.cumsum(n - 1) // BETWEEN_SAMPLES
+    cuts = np.flatnonzero(np.diff(group)) + 1
+    for part in np.split(np.arange(len(pairs)), cuts):
+        lowest[part] = _sampled(scenario, a0[part], a1[part], n[part], pairs[part], kind)
+    return lowest, int((n - 1).sum())
+
+
+def _sampled(scenario: Scenario, a0: np.ndarray, a1: np.ndarray, n: np.ndarray,
+             pairs: np.ndarray, kind: str) -> np.ndarray:
+    """The lowest clearance (M,) mm at the n - 1 interior samples of each interval,
+    from the members' poses a0 to a1 (M, m, 2) deg (inf where there are none)."""
+    pos, fid = scenario.positioners, scenario.fiducials
+    rows = pairs[:, :a0.shape[1]]
     item = np.repeat(np.arange(len(pairs)), n - 1)                  # interior samples
     first = np.repeat(np.cumsum(n - 1) - (n - 1), n - 1)
     frac = (np.arange(len(item)) - first + 1) / n[item]
@@ -336,4 +353,4 @@ def _between(scenario: Scenario, q: np.ndarray, k: np.ndarray, pairs: np.ndarray
              - fid.radius[f])
     lowest = np.full(len(pairs), np.inf)
     np.minimum.at(lowest, item, d)
-    return lowest, len(item)
+    return lowest

@@ -218,3 +218,20 @@ def test_sampled_check_matches_a_dense_one(a0, b0, a1, b1, c0, c1):
         assert "collision" not in kinds(r)
     # (clearances above 1 mm are bounds, not exact: see verify._clearance)
     assert min(r.min_clearance_mm, 1.0) >= min(dense, 1.0) - 1e-9
+
+
+def test_intervals_sampled_in_groups_find_the_same(plan, monkeypatch):
+    """The intervals between knots sampled a few at a time (as a coarse table of a
+    large field needs) report what one group reports."""
+    import sys
+    module = sys.modules["planner.verify"]
+    s, table = plan
+    bad = table.with_knot(0, table.knot_counts[0] // 2, np.array([0.0, 0.0]))
+    whole = verify(s, bad)
+    assert whole.samples > len(np.unique(bad.t_s))        # intervals were sampled
+    monkeypatch.setattr(module, "BETWEEN_SAMPLES", 3)
+    monkeypatch.setattr(module, "BETWEEN_CHUNK", 2)
+    grouped = verify(s, bad)
+    assert grouped.violations == whole.violations
+    assert grouped.min_clearance_mm == whole.min_clearance_mm
+    assert grouped.samples == whole.samples

@@ -779,11 +779,9 @@ def _windowed(pos: Positioners, graph: NeighbourGraph, r: ScheduleResult, st: Pl
     resting = none
     for attempt, (factor, source, patience) in enumerate(tries or WINDOW_TRIES):
         patience = "narrow" if attempt == 0 and narrow_first else patience
-        narrow = {"rounds": 1, "widen": 0} if patience == "narrow" else {}
         res = refine_windows(pos, graph, knots[source][0], refine_st,
                              pad=WINDOW_PAD, step_max=factor * step, workers=workers,
-                             hasty=patience != "patient", clear=knots[source][1],
-                             patient_last=patience != "hasty throughout", **narrow)
+                             clear=knots[source][1], **_patience(patience))
         knots["last try"] = (res.q, res.clearance)
         knots.setdefault("first try", knots["last try"])
         crossed = len(_crossed(graph, res.clearance))
@@ -815,16 +813,22 @@ def _windowed(pos: Positioners, graph: NeighbourGraph, r: ScheduleResult, st: Pl
     return (times, q), detail + more + "; knots retimed", resting
 
 
+def _patience(patience: str) -> dict[str, object]:
+    """refine_windows' arguments for a window try's patience (see WINDOW_TRIES)."""
+    narrow = {"rounds": 1, "widen": 0} if patience == "narrow" else {}
+    return {"hasty": patience != "patient", "patient_last": patience != "hasty throughout",
+            **narrow}
+
+
 def _quick_try(pos: Positioners, graph: NeighbourGraph, r: ScheduleResult,
                refine_st: RefineSettings, step: np.ndarray, retime: Callable, workers: Workers
                ) -> tuple[tuple[np.ndarray, np.ndarray] | None, str]:
-    """The quick try (QUICK_TRY x the grid's ``step`` from schedule r, hasty, one
-    round, no group widened: on nextgen-200-s2's restart, widened groups of 22
+    """The quick try (QUICK_TRY x the grid's ``step`` from schedule r, narrow:
+    hasty, one round, no group widened: on nextgen-200-s2's restart, widened groups of 22
     took 18 s where the 1x try then got clear in 3 s), retimed: times (K,) s and
     knots (K, N, 2) deg, or None where it leaves collisions; and its detail."""
     res = refine_windows(pos, graph, r.q, refine_st, pad=WINDOW_PAD,
-                         step_max=QUICK_TRY * step, rounds=1, widen=0, workers=workers,
-                         hasty=True)
+                         step_max=QUICK_TRY * step, workers=workers, **_patience("narrow"))
     detail = _window_detail(QUICK_TRY, "schedule", res, len(_crossed(graph, res.clearance)))
     if res.min_clearance_mm < 0:
         return None, detail

@@ -244,21 +244,21 @@ def _check_clearance(scenario: Scenario, table: CommandTable, col: np.ndarray,
 def _chunks(scenario: Scenario, q: np.ndarray, reach: np.ndarray, pairs: np.ndarray,
             kind: str, threads: int):
     """For each chunk of the samples q (T, N, 2) deg (CLEARANCE_CHUNK over
-    ``threads``), in order: its first
-    and end sample (t0, t1; neighbouring chunks share one), the clearances
-    (t1 - t0, P) mm of ``pairs`` and the bound (t1 - t0 - 1, P) mm on how much
-    they drop over each interval. ``threads`` chunks at a time, side by side
-    (the distance kernel releases the GIL; at most that many chunks held)."""
-    size = max(1, CLEARANCE_CHUNK // max(1, threads))   # as much memory as one chunk
+    ``threads`` samples), in order: its first and end sample (t0, t1;
+    neighbouring chunks share one), the clearances (t1 - t0, P) mm of ``pairs``
+    and the bound (t1 - t0 - 1, P) mm on how much they drop over each interval.
+    ``threads`` (>= 1) chunks at a time, side by side (the distance kernel
+    releases the GIL; at most that many chunks held)."""
+    size = max(1, CLEARANCE_CHUNK // threads)   # as much memory as one chunk
     spans = [(t0, min(len(q), t0 + size + 1)) for t0 in range(0, max(len(q) - 1, 1), size)]
 
     def one(span: tuple[int, int]) -> tuple[int, int, np.ndarray, np.ndarray]:
         t0, t1 = span
         return (t0, t1, _clearance(scenario, q[t0:t1], pairs, kind),
                 _delta(q[t0:t1 - 1], q[t0 + 1:t1], reach, pairs, kind))
-    with ThreadPoolExecutor(max(1, threads)) as pool:
-        for w in range(0, len(spans), max(1, threads)):
-            yield from pool.map(one, spans[w:w + max(1, threads)])
+    with ThreadPoolExecutor(threads) as pool:
+        for w in range(0, len(spans), threads):
+            yield from pool.map(one, spans[w:w + threads])
 
 
 def _clearance(scenario: Scenario, q: np.ndarray, pairs: np.ndarray, kind: str) -> np.ndarray:

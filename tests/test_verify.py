@@ -23,6 +23,14 @@ def plan(doc):
     return s, table_from_grid(s.positioners.ids, t, q)
 
 
+@pytest.fixture
+def planted(plan):
+    """The plan slowed 100x, with 10's arm pointed at 11's base for one knot."""
+    s, table = plan
+    slow = CommandTable(table.ids, table.offsets, table.t_s * 100, table.q_deg)
+    return s, slow.with_knot(0, slow.knot_counts[0] // 2, np.array([0.0, 0.0]))
+
+
 def kinds(result):
     return {v.kind for v in result.violations}
 
@@ -140,16 +148,13 @@ def test_malformed_tables_rejected(tmp_path, text, line):
     assert err.value.line == line
 
 
-def test_clearances_in_chunks_find_the_same(plan, monkeypatch):
+def test_clearances_in_chunks_find_the_same(planted, monkeypatch):
     """Clearances taken a few samples at a time (as on large retimed tables)
     report what one array of every sample reports: the planted collision, the
     same minimum clearance."""
     import sys
     module = sys.modules["planner.verify"]
-    s, table = plan
-    slow = CommandTable(table.ids, table.offsets, table.t_s * 100, table.q_deg)
-    k = slow.knot_counts[0] // 2
-    bad = slow.with_knot(0, k, np.array([0.0, 0.0]))
+    s, bad = planted
     whole = verify(s, bad)
     monkeypatch.setattr(module, "CLEARANCE_CHUNK", 3)
     chunked = verify(s, bad)
@@ -160,15 +165,13 @@ def test_clearances_in_chunks_find_the_same(plan, monkeypatch):
 
 
 @pytest.mark.parametrize("threads", [1, 2, 3])
-def test_clearances_in_threads_find_the_same(plan, monkeypatch, threads):
+def test_clearances_in_threads_find_the_same(planted, monkeypatch, threads):
     """Chunks of samples checked side by side in threads report what one thread
     reports: the planted collision, the same minimum clearance and samples."""
     import sys
     from planner.verify import VerifySettings
     module = sys.modules["planner.verify"]
-    s, table = plan
-    slow = CommandTable(table.ids, table.offsets, table.t_s * 100, table.q_deg)
-    bad = slow.with_knot(0, slow.knot_counts[0] // 2, np.array([0.0, 0.0]))
+    s, bad = planted
     monkeypatch.setattr(module, "CLEARANCE_CHUNK", 6)     # several chunks a wave
     one = verify(s, bad, VerifySettings(threads=1))
     many = verify(s, bad, VerifySettings(threads=threads))

@@ -196,8 +196,8 @@ def test_sampled_check_matches_a_dense_one(a0, b0, a1, b1, c0, c1):
     alpha from c0 to c1 at beta 60, in one slow interval: where a dense sampling
     (0.01 deg) of the motion finds the capsules 0.2 mm into each other, verify
     reports a collision; where it finds them clear, none; its minimum clearance
-    (up to 1 mm) is never below the dense one (it only reports clearances it
-    sampled)."""
+    (up to 1 mm) is never below the least the dense one allows between its
+    samples (it only reports clearances it sampled)."""
     import json
     from conftest import three_doc
     from planner.geometry import forward_kinematics, pair_clearance
@@ -214,13 +214,19 @@ def test_sampled_check_matches_a_dense_one(a0, b0, a1, b1, c0, c1):
     f = np.linspace(0.0, 1.0, max(steps, 2))[:, None, None]
     e, t = forward_kinematics(s.positioners, s.start[None] + f * (end - s.start)[None])
     dense = float(pair_clearance(s.positioners, e, t, np.array([[0, 1]])).min())
+    # The dense minimum is itself sampled: between its samples the clearance
+    # can dip by half what both arms move in one of its steps (verify's bound).
+    pos = s.positioners
+    move = np.abs(end - s.start) / (max(steps, 2) - 1)
+    dip = 0.5 * float(np.sum(((pos.l_alpha + pos.l_beta) * move[:, 0]
+                              + pos.l_beta * move[:, 1]) * np.pi / 180))
     r = verify(s, table)
     if dense < -0.2:
         assert "collision" in kinds(r)
     if dense > 0:
         assert "collision" not in kinds(r)
     # (clearances above 1 mm are bounds, not exact: see verify._clearance)
-    assert min(r.min_clearance_mm, 1.0) >= min(dense, 1.0) - 1e-9
+    assert min(r.min_clearance_mm, 1.0) >= min(dense - dip, 1.0) - 1e-9
 
 
 def test_intervals_sampled_in_groups_find_the_same(plan, monkeypatch):

@@ -91,29 +91,45 @@ _SKIP_MARGIN_MM = 1e-9
 
 @numba.njit(cache=True)
 def _travel(e: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(A,), (A,) mm: the most the midpoint, and the most either end, of each arm
-    a (elbow e, tip t (A, T, 2)) moves between two samples (a little over,
-    against rounding)."""
-    mid = np.zeros(e.shape[0])
-    end = np.zeros(e.shape[0])
-    for a in range(e.shape[0]):
-        for k in range(e.shape[1] - 1):
+    """(A, T), (A, T) mm: how far the midpoint, and either end, of each arm a
+    (elbow e, tip t (A, T, 2)) has moved by each sample, summed step by step
+    (a little over, against rounding): by the triangle inequality no further
+    between samples s < u than travel[u] - travel[s]."""
+    n_a, n_t = e.shape[0], e.shape[1]
+    mid = np.zeros((n_a, n_t))
+    end = np.zeros((n_a, n_t))
+    for a in range(n_a):
+        m_sum, e_sum = 0.0, 0.0
+        for k in range(n_t - 1):
             ex, ey = e[a, k + 1, 0] - e[a, k, 0], e[a, k + 1, 1] - e[a, k, 1]
             tx, ty = t[a, k + 1, 0] - t[a, k, 0], t[a, k + 1, 1] - t[a, k, 1]
             mx, my = 0.5 * (ex + tx), 0.5 * (ey + ty)
-            mid[a] = max(mid[a], math.sqrt(mx * mx + my * my))
-            end[a] = max(end[a], math.sqrt(ex * ex + ey * ey), math.sqrt(tx * tx + ty * ty))
-        mid[a] = mid[a] * (1.0 + 1e-9) + 1e-12
-        end[a] = end[a] * (1.0 + 1e-9) + 1e-12
+            m2, e2 = mx * mx + my * my, max(ex * ex + ey * ey, tx * tx + ty * ty)
+            if m2 > 0.0:                                  # at rest: no travel
+                m_sum += math.sqrt(m2) * (1.0 + 1e-9) + 1e-12
+            if e2 > 0.0:
+                e_sum += math.sqrt(e2) * (1.0 + 1e-9) + 1e-12
+            mid[a, k + 1], end[a, k + 1] = m_sum, e_sum
     return mid, end
 
 
 @numba.njit(cache=True, inline="always")
-def _ahead(gap: float, rate: float, n_t: int) -> int:
-    """Samples after this one that a distance ``gap`` (mm) over its limit,
-    shrinking by at most ``rate`` (mm) a sample, surely stays over it."""
-    steps = (gap - _SKIP_MARGIN_MM) / rate
-    return int(min(steps, n_t)) if steps > 0.0 else 0
+def _after(travel_a: np.ndarray, travel_b: np.ndarray, s: int, gap: float) -> int:
+    """The first sample u > s at which two arms, ``gap`` (mm) over their limit at
+    sample s, can have closed it: where their summed travel (see :func:`_travel`)
+    since s first reaches it (T if it never does)."""
+    n_t = len(travel_a)
+    target = travel_a[s] + travel_b[s] + gap - _SKIP_MARGIN_MM
+    if travel_a[n_t - 1] + travel_b[n_t - 1] < target:
+        return n_t
+    lo, hi = s + 1, n_t - 1
+    while lo < hi:
+        m = (lo + hi) >> 1
+        if travel_a[m] + travel_b[m] >= target:
+            hi = m
+        else:
+            lo = m + 1
+    return lo
 
 
 @numba.njit(cache=True)
@@ -123,10 +139,11 @@ def closer_any(ea: np.ndarray, ta: np.ndarray, eb: np.ndarray, tb: np.ndarray,
     limit[b] mm to arm b (eb, tb (B, T, 2)) at some sample; half[b] (mm) bounds
     the two arms' half lengths summed (segments whose midpoints are further apart
     than half + limit cannot be closer). Stops at the first such sample. After a
-    sample where the arms are apart by more than that, the samples that cannot
-    close the gap are skipped (every point of a segment moves at most as far as
-    its ends; the midpoint test by its midpoint's travel): none of them could be
-    closer, so the answer is that of looking at every sample."""
+    sample where the arms are apart by more than that, the samples at which they
+    cannot have closed the gap yet are skipped (every point of a segment moves at
+    most as far as its ends; the midpoint test by its midpoints' travel; see
+    :func:`_after`): none of them could be closer, so the answer is that of
+    looking at every sample."""
     n_a, n_t, n_b = ea.shape[0], ea.shape[1], eb.shape[0]
     out = np.zeros((n_a, n_b), dtype=np.bool_)
     mid_a, end_a = _travel(ea, ta)
@@ -141,14 +158,14 @@ def closer_any(ea: np.ndarray, ta: np.ndarray, eb: np.ndarray, tb: np.ndarray,
                 my = 0.5 * (ea[a, t, 1] + ta[a, t, 1] - eb[b, t, 1] - tb[b, t, 1])
                 gap2 = mx * mx + my * my
                 if gap2 >= reach2:
-                    t += 1 + _ahead(math.sqrt(gap2) - reach, mid_a[a] + mid_b[b], n_t)
+                    t = _after(mid_a[a], mid_b[b], t, math.sqrt(gap2) - reach)
                     continue
                 d = segment_distance_xy(ea[a, t, 0], ea[a, t, 1], ta[a, t, 0], ta[a, t, 1],
                                         eb[b, t, 0], eb[b, t, 1], tb[b, t, 0], tb[b, t, 1])
                 if d < limit[b]:
                     out[a, b] = True
                     break
-                t += 1 + _ahead(d - limit[b], end_a[a] + end_b[b], n_t)
+                t = _after(end_a[a], end_b[b], t, d - limit[b])
     return out
 
 
@@ -202,6 +219,10 @@ def motion_arms(samples: np.ndarray, delta: np.ndarray, q0: np.ndarray, kind: np
             qa = min(max(qa, lo[0]), hi[0])
             qb = min(max(qb, lo[1]), hi[1])
             q[k, t, 0], q[k, t, 1] = qa, qb
+            if t > 0 and qa == q[k, t - 1, 0] and qb == q[k, t - 1, 1]:   # at rest
+                elbow[k, t, 0], elbow[k, t, 1] = elbow[k, t - 1, 0], elbow[k, t - 1, 1]
+                tip[k, t, 0], tip[k, t, 1] = tip[k, t - 1, 0], tip[k, t - 1, 1]
+                continue
             elbow[k, t, 0], elbow[k, t, 1], tip[k, t, 0], tip[k, t, 1] = arm_xy(
                 base[0], base[1], offset, l_alpha, l_beta, qa, qb)
     return q, elbow, tip

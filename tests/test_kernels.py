@@ -4,7 +4,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from planner.geometry import segment_closest
-from planner.kernels import closer_any, closer_rows, format_rows
+from planner.kernels import arm_xy, closer_any, closer_rows, format_rows, motion_arms
 
 
 def _arms(rng, n, t, centre):
@@ -39,26 +39,32 @@ def test_closer_any_sees_a_crossing_the_midpoints_hide():
 
 
 
-def _sweeps(rng, n, t, centre):
-    """Arms of n positioners at ``centre`` turning smoothly over t samples."""
+def _sweeps(rng, n, t, centre, rests=False):
+    """Arms of n positioners at ``centre`` turning smoothly over t samples; with
+    ``rests``, resting, turning, resting, turning and resting again (long runs
+    of samples with no travel at all, which the test skips whole)."""
     elbow = np.empty((n, t, 2))
     tip = np.empty((n, t, 2))
     for k in range(n):
-        alpha = rng.uniform(0, 2 * np.pi) + np.linspace(0, rng.uniform(-3, 3), t)
-        beta = rng.uniform(0, np.pi) + np.linspace(0, rng.uniform(-3, 3), t)
+        ramp = (np.interp(np.arange(t), np.sort(rng.integers(0, t, 4)), [0.0, 0.5, 0.5, 1.0])
+                if rests else np.linspace(0.0, 1.0, t))
+        alpha = rng.uniform(0, 2 * np.pi) + rng.uniform(-3, 3) * ramp
+        beta = rng.uniform(0, np.pi) + rng.uniform(-3, 3) * ramp
         elbow[k] = centre + 7.4 * np.stack([np.cos(alpha), np.sin(alpha)], axis=-1)
         tip[k] = elbow[k] + 15.0 * np.stack([np.cos(alpha + beta), np.sin(alpha + beta)], -1)
     return elbow, tip
 
 
-@settings(max_examples=60, deadline=None)
-@given(st.integers(0, 2**32 - 1), st.floats(0.5, 8.0), st.integers(2, 400))
-def test_closer_any_skipping_far_samples_sees_what_every_sample_shows(seed, limit, samples):
+@settings(max_examples=120, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.floats(0.5, 8.0), st.integers(2, 400), st.booleans())
+def test_closer_any_skipping_far_samples_sees_what_every_sample_shows(seed, limit, samples,
+                                                                      rests):
     """Smooth motions, where most samples are skipped as too far apart to close
-    the gap: the answer is still that of every sample's distance."""
+    the gap (with ``rests``, whole runs at rest, up to where a motion could close
+    it): the answer is still that of every sample's distance."""
     rng = np.random.default_rng(seed)
-    ea, ta = _sweeps(rng, 6, samples, np.array([0.0, 0.0]))
-    eb, tb = _sweeps(rng, 4, samples, np.array([22.4, 0.0]))
+    ea, ta = _sweeps(rng, 6, samples, np.array([0.0, 0.0]), rests)
+    eb, tb = _sweeps(rng, 4, samples, np.array([22.4, 0.0]), rests)
     lim = limit * rng.uniform(0.5, 1.5, 4)
     half = np.full(4, 15.0)
     d = segment_closest(ea[:, None], ta[:, None], eb[None], tb[None])[0]    # (6, 4, T)
@@ -104,3 +110,20 @@ def test_values_just_off_a_half_round_as_printf_does():
         assert out[:used].tobytes().decode() == "".join(
             fmt % (i, *v) for i, v in zip((1, 2), values, strict=True))
 
+
+
+def test_motion_arms_at_rest_are_the_arms_of_their_pose():
+    """Candidates that wait, move and hold: every sample's arms, those copied
+    over a rest too, are the forward kinematics of that sample's joints."""
+    samples = np.clip(np.linspace(-0.2, 1.2, 30), 0.0, 1.0)[None].repeat(2, axis=0)
+    delta = np.array([[40.0, -25.0], [-10.0, 60.0]])
+    kind = np.array([[0, -1], [0, 1], [1, -1]])
+    start = np.array([[5, 0], [0, 40], [70, 0]])
+    lo, hi = np.array([0.0, 0.0]), np.array([360.0, 180.0])
+    q, elbow, tip = motion_arms(samples, delta, np.array([100.0, 90.0]), kind, start, 120,
+                                lo, hi, np.array([3.0, -2.0]), 30.0, 7.4, 15.0)
+    assert (np.diff(q, axis=1) == 0).all(axis=2).any()          # some samples rest
+    for k in range(3):
+        for t in range(120):
+            expect = arm_xy(3.0, -2.0, 30.0, 7.4, 15.0, q[k, t, 0], q[k, t, 1])
+            assert (elbow[k, t, 0], elbow[k, t, 1], tip[k, t, 0], tip[k, t, 1]) == expect

@@ -929,13 +929,17 @@ def _staged(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarray,
     backwards (everybody folds), then one from the folded pose to the goal. Both
     start folded, where the schedule is at its best; the makespan is the sum.
     The two run side by side (:func:`_retract`): the retract in one worker
-    process without workers of its own (its search, windows and tail one
-    after another), the extend with ``st.schedule.workers``. The two phases
-    fill two cores already; with a pool of its own, the retract had the
-    extend's search share them with three other processes (moons-batch2-1006:
-    that search takes 34 s alone, took 42 s so; the plan 60 -> 59 s, and
-    2.270x -> 2.190x, the retract's search without the side-by-side searches
-    of its lattice moves). Its plan is then the one a single worker gives.
+    process without workers of its own for its search and windows, the extend
+    with ``st.schedule.workers``. The two phases fill two cores already; with
+    a pool of its own, the retract had the extend's search share them with
+    three other processes (moons-batch2-1006: that search took 34 s alone, 42
+    s so; the plan 60 -> 59 s, and 2.270x -> 2.190x, the retract's search
+    without the side-by-side searches of its lattice moves). Its plan is then
+    the one a single worker gives. Its tail, last, refines its three warm
+    starts side by side in ``st.schedule.workers`` processes of its own (the
+    same tail: they are independent), when the extend is mostly done
+    (moons-batch2-1006, the retract on the critical path once the extend's
+    search took 30 s: 53.0-55.4 -> 50.8-52.0 s, the same plan).
     Where a phase's refinement
     leaves positioners in collision, they rest where the phase starts them (on
     their starts, or folded; see :func:`_schedule_grid`). The retract's get a
@@ -956,7 +960,8 @@ def _staged(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarray,
     with Workers(st.schedule.workers) as pool:
         if pool.parallel(2):    # one process, no pool of its own: see above
             alone = replace(st, schedule=replace(st.schedule, workers=1))
-            retract = pool.submit(_retract, scenario, graph, alone, fold).result
+            retract = pool.submit(_retract, scenario, graph, alone, fold,
+                                  st.schedule.workers).result
         else:
             first = _retract(scenario, graph, st, fold)   # one after the other
             retract = lambda: first            # noqa: E731
@@ -985,11 +990,13 @@ def _staged(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarray,
     return table_from_grid(pos.ids, times, q), "; ".join(notes) + f"; {sums} = {times[-1]:.2f} s"
 
 
-def _retract(scenario: Scenario, graph: NeighbourGraph, st: PlanSettings, fold: np.ndarray
+def _retract(scenario: Scenario, graph: NeighbourGraph, st: PlanSettings, fold: np.ndarray,
+             tail_workers: int | None = None
              ) -> tuple[tuple[np.ndarray, np.ndarray], str, np.ndarray]:
     """``staged``'s retract (in a worker process, beside the extend): the phase
     from ``fold`` (N, 2) deg to the start played backwards, then a tail
-    (:func:`_tail`) that folds those it leaves on their starts. Its grid (knot
+    (:func:`_tail`) that folds those it leaves on their starts (with
+    ``tail_workers``, if given, instead of ``st.schedule.workers``). Its grid (knot
     times (K,) s, knots (K, N, 2) deg), detail, and the rows still unfolded at
     its end (resting on their starts throughout)."""
     (t_a, q_a), detail, _, unfolded = _phase(scenario, graph, st, fold, scenario.start,
@@ -997,7 +1004,9 @@ def _retract(scenario: Scenario, graph: NeighbourGraph, st: PlanSettings, fold: 
                                              RETRACT_WINDOW_TRIES)
     times, q = t_a[-1] - t_a[::-1], q_a[::-1]
     if len(unfolded):
-        times, q, tail = _tail(scenario, graph, st, (times, q), fold, "their folded poses")
+        tail_st = st if tail_workers is None else replace(
+            st, schedule=replace(st.schedule, workers=tail_workers))
+        times, q, tail = _tail(scenario, graph, tail_st, (times, q), fold, "their folded poses")
         detail += f"; retract {tail}"
         unfolded = _unreached_rows(q[-1], fold)
     return (times, q), detail, unfolded

@@ -21,6 +21,7 @@ limits the schedule's own pieces keep.
 from __future__ import annotations
 
 import logging
+import math
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -276,14 +277,37 @@ def _moves(grid: np.ndarray, n_a: int, n_b: int, g0: int, reach: int,
 
 
 def _geometry(pos: Positioners, i: int, obs: Obstacles) -> tuple:
-    """What :func:`_pose_blocked` needs of row i and its obstacles: (base x, y,
-    l_alpha, l_beta, alpha_offset), the neighbours' arms, limits and screening
-    distances (:func:`_screen`), the fiducials and their limits."""
+    """What :func:`_pose_slack` needs of row i and its obstacles: (base x, y,
+    l_alpha, l_beta, alpha_offset), the neighbours' arms, limits and squared
+    screening distances (:func:`_screen`), the fiducials and their limits; the
+    screening distances, and how far the neighbours' arms have moved by each
+    step (:func:`_obstacle_travel`)."""
     arm = np.array([pos.base[i, 0], pos.base[i, 1], pos.l_alpha[i], pos.l_beta[i],
                     pos.alpha_offset[i]], dtype=float)
     c = lambda a: np.ascontiguousarray(a, dtype=float)  # noqa: E731
-    return (arm, c(obs.elbow), c(obs.tip), c(obs.limit), c(_screen(pos, i, obs)),
-            c(obs.fid_xy).reshape(-1, 2), c(obs.fid_limit))
+    elbow, tip, reach2 = c(obs.elbow), c(obs.tip), c(_screen(pos, i, obs))
+    return (arm, elbow, tip, c(obs.limit), reach2, c(obs.fid_xy).reshape(-1, 2),
+            c(obs.fid_limit), np.sqrt(reach2), _obstacle_travel(elbow, tip))
+
+
+@numba.njit(cache=True)
+def _obstacle_travel(elbow: np.ndarray, tip: np.ndarray) -> np.ndarray:
+    """(T,) mm: how far the neighbours' arms (elbow, tip (T, m, 2) mm) have
+    moved by each step, the fastest end of any of them step by step (a little
+    over, against rounding): none moves further between steps k < u than
+    travel[u] - travel[k]."""
+    out = np.zeros(elbow.shape[0])
+    total = 0.0
+    for k in range(elbow.shape[0] - 1):
+        step = 0.0
+        for j in range(elbow.shape[1]):
+            ex, ey = elbow[k + 1, j, 0] - elbow[k, j, 0], elbow[k + 1, j, 1] - elbow[k, j, 1]
+            tx, ty = tip[k + 1, j, 0] - tip[k, j, 0], tip[k + 1, j, 1] - tip[k, j, 1]
+            step = max(step, ex * ex + ey * ey, tx * tx + ty * ty)
+        if step > 0.0:                                   # all at rest: no travel
+            total += math.sqrt(step) * (1.0 + 1e-9) + 1e-12
+        out[k + 1] = total
+    return out
 
 
 def _path(grid: np.ndarray, moves: _Moves, chain: np.ndarray, start: np.ndarray,
@@ -328,32 +352,69 @@ def latest_path(pos: Positioners, i: int, start: np.ndarray, goal: np.ndarray,
 _UNKNOWN, _CLEAR, _BLOCKED = 0, 1, 2
 
 
+#: Margin (mm) by which a pose the tests below skip stays further from its
+#: limits than the one they looked at, against rounding.
+_SKIP_MARGIN_MM = 1e-9
+
+
+@numba.njit(cache=True)
+def _pose_slack(geo, qa: float, qb: float, k: int) -> float:
+    """How far (mm) row pose (qa, qb) deg at grid step k is from coming closer
+    than its limit to a neighbour (``geo``: see :func:`_geometry`) or a
+    fiducial, at least; -1 where it does. (To a neighbour whose midpoint is past
+    its screening distance, the excess of that distance.)"""
+    arm, obs_elbow, obs_tip, limit, reach2 = geo[0], geo[1], geo[2], geo[3], geo[4]
+    fid_xy, fid_limit, reach = geo[5], geo[6], geo[7]
+    ex, ey, tx, ty = arm_xy(arm[0], arm[1], arm[4], arm[2], arm[3], qa, qb)
+    t = min(k, obs_elbow.shape[0] - 1)
+    slack = np.inf
+    for j in range(limit.shape[0]):
+        mx = 0.5 * (ex + tx - obs_elbow[t, j, 0] - obs_tip[t, j, 0])
+        my = 0.5 * (ey + ty - obs_elbow[t, j, 1] - obs_tip[t, j, 1])
+        m2 = mx * mx + my * my
+        if m2 >= reach2[j]:
+            within = reach[j] + slack        # the root only where it could be the least
+            if m2 < within * within:
+                slack = min(slack, math.sqrt(m2) - reach[j])
+            continue
+        d = segment_distance_xy(ex, ey, tx, ty, obs_elbow[t, j, 0], obs_elbow[t, j, 1],
+                                obs_tip[t, j, 0], obs_tip[t, j, 1])
+        if d < limit[j]:
+            return -1.0
+        slack = min(slack, d - limit[j])
+    for f in range(fid_limit.shape[0]):
+        d = point_segment_xy(fid_xy[f, 0], fid_xy[f, 1], ex, ey, tx, ty)
+        if d < fid_limit[f]:
+            return -1.0
+        slack = min(slack, d - fid_limit[f])
+    return slack
+
+
 @numba.njit(cache=True)
 def _pose_blocked(geo, qa: float, qb: float, k: int) -> bool:
     """Row pose (qa, qb) deg at grid step k comes closer than its limit to a
     neighbour (``geo``: see :func:`_geometry`) or a fiducial."""
-    arm, obs_elbow, obs_tip, limit, reach2, fid_xy, fid_limit = geo
-    ex, ey, tx, ty = arm_xy(arm[0], arm[1], arm[4], arm[2], arm[3], qa, qb)
-    t = min(k, obs_elbow.shape[0] - 1)
-    for j in range(limit.shape[0]):
-        mx = 0.5 * (ex + tx - obs_elbow[t, j, 0] - obs_tip[t, j, 0])
-        my = 0.5 * (ey + ty - obs_elbow[t, j, 1] - obs_tip[t, j, 1])
-        if mx * mx + my * my >= reach2[j]:
-            continue
-        if segment_distance_xy(ex, ey, tx, ty, obs_elbow[t, j, 0], obs_elbow[t, j, 1],
-                               obs_tip[t, j, 0], obs_tip[t, j, 1]) < limit[j]:
-            return True
-    for f in range(fid_limit.shape[0]):
-        if point_segment_xy(fid_xy[f, 0], fid_xy[f, 1], ex, ey, tx, ty) < fid_limit[f]:
-            return True
-    return False
+    return _pose_slack(geo, qa, qb, k) < 0.0
 
 
 @numba.njit(cache=True)
 def _rest_clear(geo, grid: np.ndarray, rest: np.ndarray, w: int, k: int) -> bool:
-    """Resting on waypoint w is clear at grid step k (``rest`` (W, T) filled in)."""
+    """Resting on waypoint w is clear at grid step k (``rest`` (W, T) filled in;
+    with it, the steps after k that the neighbours cannot reach yet, their
+    travel (``geo``) short of the pose's slack at k)."""
     if rest[w, k] == _UNKNOWN:
-        rest[w, k] = _BLOCKED if _pose_blocked(geo, grid[w, 0], grid[w, 1], k) else _CLEAR
+        slack = _pose_slack(geo, grid[w, 0], grid[w, 1], k)
+        if slack < 0.0:
+            rest[w, k] = _BLOCKED
+            return False
+        rest[w, k] = _CLEAR
+        travel = geo[8]
+        last = len(travel) - 1
+        reach = travel[min(k, last)] + slack - _SKIP_MARGIN_MM
+        u = k + 1
+        while u < rest.shape[1] and travel[min(u, last)] < reach:
+            rest[w, u] = _CLEAR
+            u += 1
     return rest[w, k] == _CLEAR
 
 
@@ -381,13 +442,26 @@ def _clear_from(geo, grid: np.ndarray, rest: np.ndarray, w: int, k0: int, k1: in
 def _piece_blocked(geo, grid: np.ndarray, bank: np.ndarray, start: int, length: int,
                    w: int, t: int, k0: int) -> bool:
     """The piece from waypoint w to t leaving at step k0, path parameter
-    bank[start:start + length] at its steps, comes too close somewhere."""
-    for j in range(length):
+    bank[start:start + length] at its steps, comes too close somewhere. After
+    a clear step, the steps are skipped at which the arm (no point of it moves
+    further than l_alpha |d alpha| + l_beta |d alpha + d beta| along the
+    straight joint path) and the neighbours (their travel, ``geo``) cannot
+    have used up its slack yet: none of them could be blocked."""
+    d_a, d_b = grid[t, 0] - grid[w, 0], grid[t, 1] - grid[w, 1]
+    arm, travel = geo[0], geo[8]
+    rate = (arm[2] * abs(d_a) + arm[3] * abs(d_a + d_b)) * (math.pi / 180.0) \
+        * (1.0 + 1e-9) + 1e-12                     # mm per unit of path parameter
+    last = len(travel) - 1
+    j = 0
+    while j < length:
         s = bank[start + j]
-        qa = grid[w, 0] + s * (grid[t, 0] - grid[w, 0])
-        qb = grid[w, 1] + s * (grid[t, 1] - grid[w, 1])
-        if _pose_blocked(geo, qa, qb, k0 + j):
+        slack = _pose_slack(geo, grid[w, 0] + s * d_a, grid[w, 1] + s * d_b, k0 + j)
+        if slack < 0.0:
             return True
+        reach = travel[min(k0 + j, last)] + slack - _SKIP_MARGIN_MM
+        j += 1
+        while j < length and rate * abs(bank[start + j] - s) + travel[min(k0 + j, last)] < reach:
+            j += 1
     return False
 
 

@@ -9,8 +9,9 @@ from hypothesis import strategies as st
 
 from planner import load_scenario
 from planner.geometry import forward_kinematics, point_segment_distance, segment_distance
-from planner.lattice import (LatticeSettings, Obstacles, _geometry, _pose_blocked,
-                             lattice_values, latest_path, search_path)
+from planner.lattice import (LatticeSettings, Obstacles, _geometry, _piece_blocked,
+                             _pose_blocked, _rest_row, lattice_values, latest_path,
+                             search_path)
 
 from conftest import SCENARIOS
 
@@ -118,3 +119,34 @@ def test_a_pose_is_blocked_where_the_distances_say(pair, seed):
         near = segment_distance(e[0], t[0], e[1], t[1]) < obs.limit[0]
         near |= bool((point_segment_distance(fid, e[0], t[0]) < obs.fid_limit).any())
         assert _pose_blocked(geo, q[0], q[1], k) == near
+
+
+def _resting_sweep(rng, steps: int) -> np.ndarray:
+    """(T, 2) deg: a neighbour that rests, turns, rests, turns and rests."""
+    ramp = np.interp(np.arange(steps), np.sort(rng.integers(0, steps, 4)), [0, 0.5, 0.5, 1])
+    return np.column_stack([rng.uniform(0, 360) + rng.uniform(-120, 120) * ramp,
+                            rng.uniform(0, 180) + rng.uniform(-90, 90) * ramp]) % [360, 180]
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1))
+def test_skipping_pieces_and_rests_sees_what_every_step_shows(pair, seed):
+    """The piece test skips the steps at which neither arm can have used up the
+    slack, and a rest's clear step marks those after it: both answer what the
+    pose test at every step answers, among a neighbour that rests and moves."""
+    rng = np.random.default_rng(seed)
+    steps = 80
+    obs = _obstacles(pair, _resting_sweep(rng, steps), float(rng.uniform(0.5, 6.0)))
+    geo = _geometry(pair, 0, obs)
+    grid = np.column_stack([rng.uniform(0, 360, 8), rng.uniform(0, 180, 8)])
+    bank = np.concatenate([np.zeros(3), np.sort(rng.uniform(0, 1, 60)), np.ones(3)])
+    for w in range(0, 8, 2):          # four pieces, waypoint w to w + 1
+        t = w + 1
+        k0 = int(rng.integers(0, steps))
+        poses = grid[w] + bank[:, None] * (grid[t] - grid[w])
+        every = any(_pose_blocked(geo, qa, qb, k0 + j) for j, (qa, qb) in enumerate(poses))
+        assert _piece_blocked(geo, grid, bank, 0, len(bank), w, t, k0) == every
+    for w in range(2):
+        rest = np.zeros((8, steps + 5), dtype=np.int8)
+        expect = [not _pose_blocked(geo, grid[w, 0], grid[w, 1], k) for k in range(steps + 5)]
+        assert _rest_row(geo, grid, rest, w).tolist() == expect

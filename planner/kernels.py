@@ -85,8 +85,9 @@ def segment_distance(p0: np.ndarray, p1: np.ndarray, q0: np.ndarray, q1: np.ndar
 
 
 #: Margin (mm) by which the arms stay further apart at a sample that
-#: :func:`closer_any` skips than at which it would look, against rounding.
-_SKIP_MARGIN_MM = 1e-9
+#: :func:`closer_any` (or the lattice search's pose tests) skips than at which
+#: it would look, against rounding.
+SKIP_MARGIN_MM = 1e-9
 
 
 @numba.njit(cache=True)
@@ -119,7 +120,7 @@ def _after(travel_a: np.ndarray, travel_b: np.ndarray, s: int, gap: float) -> in
     sample s, can have closed it: where their summed travel (see :func:`_travel`)
     since s first reaches it (T if it never does)."""
     n_t = len(travel_a)
-    target = travel_a[s] + travel_b[s] + gap - _SKIP_MARGIN_MM
+    target = travel_a[s] + travel_b[s] + gap - SKIP_MARGIN_MM
     if travel_a[n_t - 1] + travel_b[n_t - 1] < target:
         return n_t
     lo, hi = s + 1, n_t - 1

@@ -30,7 +30,7 @@ import numpy as np
 from ruckig import Synchronization
 
 from .errors import SettingsError
-from .kernels import arm_xy, point_segment_xy, segment_distance_xy
+from .kernels import SKIP_MARGIN_MM, arm_xy, point_segment_xy, segment_distance_xy
 from .scenario import Positioners
 from .timing import _rest_to_rest
 
@@ -352,11 +352,6 @@ def latest_path(pos: Positioners, i: int, start: np.ndarray, goal: np.ndarray,
 _UNKNOWN, _CLEAR, _BLOCKED = 0, 1, 2
 
 
-#: Margin (mm) by which a pose the tests below skip stays further from its
-#: limits than the one they looked at, against rounding.
-_SKIP_MARGIN_MM = 1e-9
-
-
 @numba.njit(cache=True)
 def _pose_slack(geo, qa: float, qb: float, k: int) -> float:
     """How far (mm) row pose (qa, qb) deg at grid step k is from coming closer
@@ -410,7 +405,7 @@ def _rest_clear(geo, grid: np.ndarray, rest: np.ndarray, w: int, k: int) -> bool
         rest[w, k] = _CLEAR
         travel = geo[8]
         last = len(travel) - 1
-        reach = travel[min(k, last)] + slack - _SKIP_MARGIN_MM
+        reach = travel[min(k, last)] + slack - SKIP_MARGIN_MM
         u = k + 1
         while u < rest.shape[1] and travel[min(u, last)] < reach:
             rest[w, u] = _CLEAR
@@ -458,7 +453,7 @@ def _piece_blocked(geo, grid: np.ndarray, bank: np.ndarray, start: int, length: 
         slack = _pose_slack(geo, grid[w, 0] + s * d_a, grid[w, 1] + s * d_b, k0 + j)
         if slack < 0.0:
             return True
-        reach = travel[min(k0 + j, last)] + slack - _SKIP_MARGIN_MM
+        reach = travel[min(k0 + j, last)] + slack - SKIP_MARGIN_MM
         j += 1
         while j < length and rate * abs(bank[start + j] - s) + travel[min(k0 + j, last)] < reach:
             j += 1

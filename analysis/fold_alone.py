@@ -1,18 +1,20 @@
 """How far a retract-then-extend plan could go on a random-start field: the
-ideal with alpha held while beta folds, and the positioners for which that
-cannot be (beta folding alone meets a neighbour whatever it does).
+ideal where each positioner folds and then extends without waiting, and the
+positioners that cannot fold alone (their fold meets a neighbour whatever it
+does), for two folded poses: alpha held at its start, and the planner's
+(``planner.plan.folded_pose``: alpha turned against beta's fold by TUCK of it).
 
     python analysis/fold_alone.py [SCENARIO ...] [--samples 46]
 
 For each positioner, at its motor limits (Ruckig's time-optimal moves): its
 single move start -> goal (the bound is the largest), its fold start -> folded
-pose (beta only), then its extend folded pose -> goal. "ideal staged" is the
-largest fold plus extend of one positioner, against the bound. "cannot fold
-alone" counts the positioners whose beta sweep from the start to the fold
-(``--samples`` poses) comes within the buffers of some neighbour's arm both
-at that neighbour's start, at its folded pose, and at every pose of its own
-fold sweep: they must move alpha to retract, whatever the order of the folds.
-Prints one line per scenario.
+pose, then its extend folded pose -> goal. "ideal" is the largest fold plus
+extend of one positioner, against the bound. "cannot fold alone" counts the
+positioners whose sweep from the start to the fold (joint-linear, ``--samples``
+poses) comes within the buffers of some neighbour's arm both at that
+neighbour's start, at its folded pose, and at every pose of its own fold
+sweep: they must do something else to retract, whatever the order of the
+folds. Prints one line per scenario and folded pose.
 """
 from __future__ import annotations
 
@@ -41,28 +43,32 @@ def _sweep_clearance(pos, pairs, arms_i, arms_j) -> np.ndarray:
     return d.min(axis=(0, 1)) - pos.buffer[i] - pos.buffer[j]
 
 
-def fold_alone(path: Path, samples: int) -> dict[str, float]:
+def fold_alone(path: Path, samples: int) -> dict[str, dict[str, float]]:
     scenario = load_scenario(path)
     pos = scenario.positioners
     graph = neighbour_graph(pos, scenario.fiducials)
     goal, _ = resolve_goals(scenario, check(scenario), graph)
-    fold = folded_pose(scenario)
     single = min_durations(pos, scenario.start, goal)
-    staged = min_durations(pos, scenario.start, fold) + min_durations(pos, fold, goal)
-    s = np.linspace(0.0, 1.0, samples)[:, None, None]
-    sweep = forward_kinematics(pos, scenario.start[None] + s * (fold - scenario.start)[None])
-    at_start = forward_kinematics(pos, scenario.start[None])
-    folded = forward_kinematics(pos, fold[None])
-    stuck = np.zeros(pos.n, dtype=bool)
-    for mover, other in ((0, 1), (1, 0)):           # each side of every pair folds
-        pairs = graph.pairs[:, [mover, other]]
-        meets = np.ones(len(pairs), dtype=bool)
-        for arms in (at_start, folded, sweep):      # whatever the neighbour does
-            meets &= _sweep_clearance(pos, pairs, sweep, arms) < 0
-        stuck[pairs[meets, 0]] = True
-    bound = float(single.max())
-    return {"n": pos.n, "bound_s": bound, "ideal_staged": float(staged.max()) / bound,
-            "cannot_fold_alone": int(stuck.sum())}
+    held = folded_pose(scenario)
+    held[:, 0] = scenario.start[:, 0]
+    out = {}
+    for name, fold in (("alpha held", held), ("tucked", folded_pose(scenario))):
+        staged = min_durations(pos, scenario.start, fold) + min_durations(pos, fold, goal)
+        s = np.linspace(0.0, 1.0, samples)[:, None, None]
+        sweep = forward_kinematics(pos, scenario.start[None] + s * (fold - scenario.start)[None])
+        at_start = forward_kinematics(pos, scenario.start[None])
+        folded = forward_kinematics(pos, fold[None])
+        stuck = np.zeros(pos.n, dtype=bool)
+        for mover, other in ((0, 1), (1, 0)):           # each side of every pair folds
+            pairs = graph.pairs[:, [mover, other]]
+            meets = np.ones(len(pairs), dtype=bool)
+            for arms in (at_start, folded, sweep):      # whatever the neighbour does
+                meets &= _sweep_clearance(pos, pairs, sweep, arms) < 0
+            stuck[pairs[meets, 0]] = True
+        out[name] = {"n": pos.n, "bound_s": float(single.max()),
+                     "ideal": float(staged.max() / single.max()),
+                     "cannot_fold_alone": int(stuck.sum())}
+    return out
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -72,9 +78,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--samples", type=int, default=46)
     args = parser.parse_args(argv)
     for path in args.scenarios:
-        r = fold_alone(path, args.samples)
-        print(f"{path.stem}: n {r['n']}, bound {r['bound_s']:.2f} s, ideal staged "
-              f"{r['ideal_staged']:.3f}x, cannot fold alone {r['cannot_fold_alone']}")
+        for name, r in fold_alone(path, args.samples).items():
+            print(f"{path.stem} ({name}): n {r['n']}, bound {r['bound_s']:.2f} s, ideal "
+                  f"{r['ideal']:.3f}x, cannot fold alone {r['cannot_fold_alone']}")
     return 0
 
 

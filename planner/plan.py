@@ -915,11 +915,27 @@ def schedule_dt(pos: Positioners, dt_s: float) -> float:
     return dt_s if fits >= dt_s else max(1e-3, np.floor(fits * 1000.0) / 1000.0)
 
 
+#: ``staged``'s folded pose turns alpha against beta by this fraction of beta's
+#: fold (within alpha's range), so that the tip heads for the centre instead of
+#: sweeping sideways into the neighbours (exactly so for equal arms). With
+#: alpha held, 225 of moons-batch2-1006's 1,006 positioners cannot fold
+#: whatever a neighbour does (at its start, folded or folding), 125 so
+#: (``analysis/fold_alone.py``); the plans: 1006 2.190x -> 2.102x, 0773
+#: 1.974x -> 1.668x, 0481 1.850x -> 1.693x, 0250 2.156x -> 1.716x, 0234
+#: 2.136x -> 1.947x, every one planned faster (0773 55 -> 38 s, 0481 56 -> 15
+#: s). At 0.75: 1006 1.928x, but 0773 2.004x in 96 s.
+TUCK = 0.5
+
+
 def folded_pose(scenario: Scenario) -> np.ndarray:
-    """(N, 2) deg: every positioner at its start alpha with beta folded (its range
-    maximum, where the arm fits inside its own cell)."""
+    """(N, 2) deg: every positioner with beta folded (its range maximum, where
+    the arm fits inside its own cell) and alpha turned from its start against
+    beta's fold by TUCK of it, within alpha's range."""
+    pos = scenario.positioners
     fold = scenario.start.copy()
-    fold[:, 1] = scenario.positioners.beta_range[:, 1]
+    fold[:, 1] = pos.beta_range[:, 1]
+    fold[:, 0] = np.clip(scenario.start[:, 0] - TUCK * (fold[:, 1] - scenario.start[:, 1]),
+                         pos.joint_range[:, 0, 0], pos.joint_range[:, 0, 1])
     return fold
 
 

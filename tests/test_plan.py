@@ -3,6 +3,7 @@ unreached target; the report's fields."""
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -116,6 +117,26 @@ def test_staged_plans_retract_to_the_folded_pose_then_extend():
     q = result.table.sample(t)
     folded = np.abs(q - folded_pose(scenario)[None]).max(axis=(1, 2)) < 1e-6
     assert folded.any() and not folded[0] and not folded[-1]
+
+
+def test_the_folded_pose_tucks_alpha_against_the_fold():
+    """Beta at its range maximum, alpha turned from its start against beta's
+    fold by TUCK of it (so the tip heads for the centre), within alpha's range;
+    a folded start stays where it is."""
+    from planner import GenerateSettings, generate
+    from planner.plan import TUCK, folded_pose
+    scenario = generate(GenerateSettings(preset="moons", n=60, seed=4, start="random"))
+    pos = scenario.positioners
+    fold = folded_pose(scenario)
+    lo, hi = pos.joint_range[:, 0, 0], pos.joint_range[:, 0, 1]
+    turned = scenario.start[:, 0] - TUCK * (pos.beta_range[:, 1] - scenario.start[:, 1])
+    assert np.array_equal(fold[:, 1], pos.beta_range[:, 1])
+    assert np.allclose(fold[:, 0], np.clip(turned, lo, hi))
+    inside = (turned > lo) & (turned < hi)
+    assert inside.any() and (~inside).any()          # both cases are in the field
+    assert np.all(fold[:, 0] >= lo) and np.all(fold[:, 0] <= hi)
+    at_fold = replace(scenario, start=fold)
+    assert np.array_equal(folded_pose(at_fold), fold)
 
 
 def _rest_one_row(scenario, graph, phase_out):
@@ -561,7 +582,9 @@ def test_ends_covered_by_rows_left_on_their_starts_wait_on_their_folds():
     for i in range(pos.n):      # rows whose start covers a neighbour's goal
         q = goal.copy()
         q[i] = s.start[i]
-        if len(overlaps(q)):
+        at_fold = fold.copy()   # (and is clear of the folds, as where a retract ends)
+        at_fold[i] = s.start[i]
+        if len(overlaps(q)) and not len(overlaps(at_fold)):
             covering.append(i)
     assert len(covering) >= 2
     fixed = np.array(covering[:2])

@@ -22,11 +22,19 @@ _DEGENERATE_MM2 = 1e-18
 
 def forward_kinematics(pos: Positioners, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Elbow and tip positions (..., N, 2) mm for joints ``q`` (..., N, 2) deg."""
+    return arms_at(q, pos.base, pos.alpha_offset, pos.l_alpha, pos.l_beta)
+
+
+def arms_at(q: np.ndarray, base: np.ndarray, alpha_offset: np.ndarray, l_alpha: np.ndarray,
+            l_beta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`forward_kinematics` of joints ``q`` (..., 2) deg, each of an arm
+    with its own base (..., 2) mm, alpha offset (...) deg and lengths (...) mm
+    (broadcast against q's leading axes: e.g. a row's parameters per sample)."""
     q = np.asarray(q, dtype=float)
-    a = (q[..., 0] + pos.alpha_offset) * DEG
+    a = (q[..., 0] + alpha_offset) * DEG
     ab = a + q[..., 1] * DEG
-    elbow = pos.base + pos.l_alpha[:, None] * np.stack([np.cos(a), np.sin(a)], axis=-1)
-    tip = elbow + pos.l_beta[:, None] * np.stack([np.cos(ab), np.sin(ab)], axis=-1)
+    elbow = base + l_alpha[..., None] * np.stack([np.cos(a), np.sin(a)], axis=-1)
+    tip = elbow + l_beta[..., None] * np.stack([np.cos(ab), np.sin(ab)], axis=-1)
     return elbow, tip
 
 

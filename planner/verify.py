@@ -29,7 +29,7 @@ import numpy as np
 
 from .errors import SettingsError
 from .export import CommandTable
-from .geometry import (DEG, fiducial_clearance, forward_kinematics, pair_clearance,
+from .geometry import (DEG, arms_at, fiducial_clearance, forward_kinematics, pair_clearance,
                        point_segment_distance, segment_distance)
 from .neighbours import neighbour_graph
 from .scenario import Scenario
@@ -340,10 +340,7 @@ def _sampled(scenario: Scenario, a0: np.ndarray, a1: np.ndarray, n: np.ndarray,
     frac = (np.arange(len(item)) - first + 1) / n[item]
     qs = a0[item] + frac[:, None, None] * (a1 - a0)[item]           # (S, m, 2)
     r = rows[item]
-    ang = (qs[..., 0] + pos.alpha_offset[r]) * DEG
-    ang_b = ang + qs[..., 1] * DEG
-    elbow = pos.base[r] + pos.l_alpha[r][..., None] * np.stack([np.cos(ang), np.sin(ang)], -1)
-    tip = elbow + pos.l_beta[r][..., None] * np.stack([np.cos(ang_b), np.sin(ang_b)], -1)
+    elbow, tip = arms_at(qs, pos.base[r], pos.alpha_offset[r], pos.l_alpha[r], pos.l_beta[r])
     if kind == "collision":
         d = (segment_distance(elbow[:, 0], tip[:, 0], elbow[:, 1], tip[:, 1])
              - pos.buffer[r[:, 0]] - pos.buffer[r[:, 1]])

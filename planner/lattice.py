@@ -129,10 +129,9 @@ class RestToRest:
 
 
 def _screen(pos: Positioners, i: int, obs: Obstacles) -> np.ndarray:
-    """(m,) mm^2: the squared midpoint distance under which row i's arm and each
+    """(m,) mm: the midpoint distance under which row i's arm and each
     neighbour's may be too close (half lengths plus the limit)."""
-    reach = obs.limit + 0.5 * (pos.l_beta[i] + obs.l_beta)
-    return reach * reach
+    return obs.limit + 0.5 * (pos.l_beta[i] + obs.l_beta)
 
 
 def search_path(pos: Positioners, i: int, start: np.ndarray, goal: np.ndarray,
@@ -285,9 +284,9 @@ def _geometry(pos: Positioners, i: int, obs: Obstacles) -> tuple:
     arm = np.array([pos.base[i, 0], pos.base[i, 1], pos.l_alpha[i], pos.l_beta[i],
                     pos.alpha_offset[i]], dtype=float)
     c = lambda a: np.ascontiguousarray(a, dtype=float)  # noqa: E731
-    elbow, tip, reach2 = c(obs.elbow), c(obs.tip), c(_screen(pos, i, obs))
-    return (arm, elbow, tip, c(obs.limit), reach2, c(obs.fid_xy).reshape(-1, 2),
-            c(obs.fid_limit), np.sqrt(reach2), _obstacle_travel(elbow, tip))
+    elbow, tip, reach = c(obs.elbow), c(obs.tip), c(_screen(pos, i, obs))
+    return (arm, elbow, tip, c(obs.limit), reach * reach, c(obs.fid_xy).reshape(-1, 2),
+            c(obs.fid_limit), reach, _obstacle_travel(elbow, tip))
 
 
 @numba.njit(cache=True)

@@ -51,12 +51,12 @@ def fold_alone(path: Path, samples: int) -> dict[str, dict[str, float]]:
     single = min_durations(pos, scenario.start, goal)
     held = folded_pose(scenario)
     held[:, 0] = scenario.start[:, 0]
+    s = np.linspace(0.0, 1.0, samples)[:, None, None]
+    at_start = forward_kinematics(pos, scenario.start[None])
     out = {}
     for name, fold in (("alpha held", held), ("tucked", folded_pose(scenario))):
         staged = min_durations(pos, scenario.start, fold) + min_durations(pos, fold, goal)
-        s = np.linspace(0.0, 1.0, samples)[:, None, None]
         sweep = forward_kinematics(pos, scenario.start[None] + s * (fold - scenario.start)[None])
-        at_start = forward_kinematics(pos, scenario.start[None])
         folded = forward_kinematics(pos, fold[None])
         stuck = np.zeros(pos.n, dtype=bool)
         for mover, other in ((0, 1), (1, 0)):           # each side of every pair folds

@@ -58,7 +58,12 @@ class WarpSettings:
     velocity and acceleration limits used."""
 
     active: bool = True
-    min_ratio: float = 1.5
+    #: 1.5 before: the plans between 1.2x and 1.5x gained where the retiming
+    #: was shorter (moons-batch1-0106 1.387x -> 1.240x, moons-batch2-0054 1.389x
+    #: -> 1.354x, moons-batch2-0114 1.489x -> 1.363x) and lost 1-2 s where it
+    #: was not (nextgen 500 and 1,000 at 1.20-1.30x); nearer the bound the
+    #: schedule's own timing is the shorter (sdss5-0500: 33.96 -> 35.82 s).
+    min_ratio: float = 1.2
     window_knots: int = 160
     margin_mm: float = 0.2
     tick_s: float = 0.02

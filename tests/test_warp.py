@@ -141,6 +141,24 @@ def test_plan_keeps_a_retiming_that_verifies_and_ends_sooner(monkeypatch):
                                atol=1e-6)
 
 
+def test_plans_over_the_threshold_are_retimed_and_only_those():
+    """A grid is handed to the retiming when its makespan is over min_ratio
+    times the bound (1.2 by default: a plan at 1.3x is retimed, one at 1.1x is
+    not), and never with the retiming off."""
+    import sys
+    module = sys.modules["planner.plan"]
+    from planner.export import table_from_grid
+    s = scenario_from_json(three_doc())
+    q = np.stack([s.start, s.start + 1.0, s.start])      # out by 1 deg and back
+    table = table_from_grid(s.positioners.ids, np.array([0.0, 5.0, 13.0]), q)
+    st = PlanSettings()
+    assert st.warp.min_ratio == pytest.approx(1.2)
+    assert module._warp_grid(st, table, 13.0 / 1.3, s.positioners.ids) is not None
+    assert module._warp_grid(st, table, 13.0 / 1.1, s.positioners.ids) is None
+    off = replace(st, warp=WarpSettings(active=False))
+    assert module._warp_grid(off, table, 13.0 / 1.3, s.positioners.ids) is None
+
+
 @pytest.mark.parametrize("bad", [{"window_knots": 0}, {"tick_s": 0.0}, {"margin_mm": -1.0},
                                  {"limit_margin": 1.5}, {"rounds": 0}])
 def test_bad_warp_settings_are_rejected(bad):

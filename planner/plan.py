@@ -1224,6 +1224,9 @@ TAIL_WINDOW_TRIES = (WINDOW_TRIES[0][:2] + ("hasty throughout",), WINDOW_TRIES[1
 #: x1.5 its search moved 18 pairs to 18, at x3 17 to 14, 4-7 s each, and the
 #: windows clear what is left. moons-batch2-1006 with all three: 92 s of
 #: planning -> 64 s, 2.325x -> 2.270x.
+#: (Dec 18: stopping at x1.2 gave moons-batch2-1006 1.909x against 2.070x,
+#: 0773 1.596x and 0234 1.756x, but random-start MOONS 700 seed 2 3.460x
+#: against 1.829x: its window tries failed without the longer deadlines.)
 EXTEND_STRETCH = (1.0, 1.1, 1.2, 1.35, 2.0)
 EXTEND_WINDOW_TRIES = ((1.0, "schedule", "narrow"), WINDOW_TRIES[1],
                        (1.0, "first try", "hasty throughout"), WINDOW_TRIES[1])

@@ -39,6 +39,16 @@ log = logging.getLogger(__name__)
 
 
 #: Linear penalty (per mm of violated linearised clearance) of the slack variables.
+#: Tried, not kept: a proximal term mu |x - x_cur|^2 in the QPs of the hasty
+#: widened groups. It cuts OSQP's iterations 2-9x (the smoothness Hessian is
+#: ill-conditioned), SDSS-V 500 seed 11 21 -> 11 s and seed 5 28 -> 16 s, but
+#: it keeps the displacement local where crossed arms need a broad one: at mu
+#: 1 and 0.1 moons-1000-s1 1.103x -> 1.17-1.18x and nextgen-500-s2 16.7 -> 32.5
+#: s (1.205x -> 1.227x); at 0.01 nextgen-500-s2 still 16.7 -> 30.2 s. On every
+#: group, seed 1 failed its 1x try. Also tried: a signed distance for crossed
+#: arms (minus the least distance from an end of one to the other, with its
+#: gradient) in the linearisation: seed 1's groups all stayed crossed (384 s,
+#: incomplete); the direction between the bases at r = 0 works better.
 SLACK_PENALTY = 1e3
 #: In a hasty window refinement (:func:`refine_windows`), a group that may still be
 #: widened gives up after STALL_PATIENCE QPs in a row

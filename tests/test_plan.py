@@ -17,6 +17,7 @@ from planner.refine import clearances
 from planner.timing import TimingSettings, synchronous_segment
 from planner.scenario import scenario_from_json
 from planner.verify import verify
+from planner.warp import WarpSettings
 
 from conftest import SCENARIOS
 
@@ -107,7 +108,6 @@ def test_staged_plans_retract_to_the_folded_pose_then_extend():
     in the middle of a ``staged`` plan every positioner is folded at once."""
     from planner import GenerateSettings, PlanSettings, generate
     from planner.plan import folded_pose
-    from planner.warp import WarpSettings
     scenario = generate(GenerateSettings(preset="moons", n=20, seed=2, start="random"))
     result = plan(scenario, PlanSettings(strategies=("staged",),
                                          warp=WarpSettings(active=False)))
@@ -288,7 +288,8 @@ def test_a_plan_far_above_the_bound_lets_the_next_strategies_try(monkeypatch):
     monkeypatch.setitem(module._STRATEGY, "scheduled", slowed(2.0))
     monkeypatch.setitem(module._STRATEGY, "staged", slowed(1.2))
     monkeypatch.setitem(module._STRATEGY, "refined", slowed(1.1))
-    r = plan(s, PlanSettings(strategies=("direct", "scheduled", "staged", "refined")))
+    r = plan(s, PlanSettings(strategies=("direct", "scheduled", "staged", "refined"),
+                             warp=WarpSettings(active=False)))   # (it would retime the 1.2x)
     # 3x and 2x are above SHORT_ENOUGH: go on; 1.2x is short enough: stop there.
     assert calls == [3.0, 2.0, 1.2] and r.strategy == "staged"
     assert [a.ok for a in r.attempts] == [True, True, True]

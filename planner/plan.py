@@ -73,7 +73,8 @@ from .scenario import Positioners, Scenario
 from .simplify import SimplifyResult, SimplifySettings, simplify
 from .speedup import slow_down, smooth
 from .tiles import schedule_tiled
-from .schedule import FAMILIES, ScheduleResult, ScheduleSettings, rested, schedule, tighten
+from .schedule import (FAMILIES, ScheduleResult, ScheduleSettings, rested, schedule, tighten,
+                       untangle)
 from .timing import TimingSettings, lower_bound_s, synchronous_segment
 from .verify import VerifyResult, VerifySettings, verify
 from .warp import WarpSettings, warp
@@ -715,6 +716,12 @@ def _schedule_grid(scenario: Scenario, graph: NeighbourGraph, start: np.ndarray,
     went_on = resume if resume is not None else part
     detail = _schedule_detail(r) + f", grid {settings.dt_s:g} s" + (
         "" if went_on is None else f" (went on from x{went_on.stretch:g})")
+    if not r.converged:
+        u = untangle(pos, graph, scenario.fiducials, start, goal, bound_s, r, settings)
+        detail += (f"; untangled: {len(u.conflicts)} pairs left, "
+                   f"{r.times[-1]:.2f} -> {u.times[-1]:.2f} s")
+        if len(u.conflicts) < len(r.conflicts) and u.times[-1] <= QUICK_SLACK * r.times[-1]:
+            r = u
     if r.converged:
         return (r.times, r.q), detail, r, none
     tightened = None if not settings.tighten_rows else (

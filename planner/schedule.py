@@ -581,7 +581,7 @@ def _single_moves(fld: _Field, prof: Profiles, state: _State, start: np.ndarray,
 
 def _lattice_moves(fld: _Field, state: _State, start: np.ndarray, goal: np.ndarray,
                    deadline: int, settings: ScheduleSettings, min_steps: np.ndarray,
-                   pool: Workers, profiles: dict[int, RestToRest]) -> int:
+                   pool: Workers, profiles: dict[int, RestToRest], aside: bool = False) -> int:
     """Lattice paths (:mod:`planner.lattice`) for positioners in conflict, most
     conflicts first: each alone, clear of all its neighbours as they are now;
     where that fails, one that ignores its conflict partners, after which each
@@ -591,8 +591,9 @@ def _lattice_moves(fld: _Field, state: _State, start: np.ndarray, goal: np.ndarr
     yet re-planned count as resting on their starts), in two orders (longest
     move first, and the reverse), and in time's mirror image
     (latest departures; those not yet re-planned rest on their goals); then,
-    for pairs still in conflict, park-and-pass moves (either row parks). A move is
-    kept only if every search in it succeeds. Repeated while conflicts go away.
+    for pairs still in conflict, park-and-pass moves (either row parks); with
+    ``aside``, only the pass-and-step-aside moves instead (see :func:`untangle`).
+    A move is kept only if every search in it succeeds. Repeated while conflicts go away.
     With a pool, positioners alone that are not neighbours are searched at once
     first. ``profiles``: each row's rest-to-rest pieces, kept between searches
     (filled in). Returns the searches run."""
@@ -679,6 +680,35 @@ def _lattice_moves(fld: _Field, state: _State, start: np.ndarray, goal: np.ndarr
     def take(i: int, path) -> None:
         _take_path(fld, state, i, path)
 
+    def pass_and_step_aside(first: int, second: int) -> bool:
+        """Row ``first`` moves clear of everyone with ``second`` resting on its
+        start; ``second`` then moves clear of everyone but one neighbour,
+        ``blocker`` (each in turn, nearest first), which is then re-planned clear
+        of everybody (earliest arrival, else latest departure). It takes the
+        third positioner that a pair's own moves cannot: on SDSS-V 500 seed 1,
+        two positioners sweeping alpha by 345 deg left two pairs in conflict at
+        every deadline and every search seed; each of their partners got a path
+        only with one other neighbour out of the way, and that neighbour then got
+        one around them both."""
+        path = find(first, resting=np.array([second]))
+        if path is None:
+            return False
+        take(first, path)
+        if search(second):
+            return True
+        nb = fld.neighbours(second)[0]
+        dist = np.hypot(*(fld.pos.base[nb] - fld.pos.base[second]).T)
+        for blocker in nb[np.argsort(dist, kind="stable")]:
+            blocker = int(blocker)
+            if blocker == first:
+                continue
+            snap = _snapshot(state, np.array([second, blocker]))
+            if search(second, skip=np.array([blocker])) and (
+                    search(blocker) or search(blocker, latest=True)):
+                return True
+            _restore(state, snap)
+        return False
+
     def alone_in_parallel() -> None:
         """Each positioner in conflict alone (earliest arrival, else latest
         departure), positioners that are not neighbours searched at once."""
@@ -723,40 +753,76 @@ def _lattice_moves(fld: _Field, state: _State, start: np.ndarray, goal: np.ndarr
 
     for _ in range(LATTICE_ROUNDS):
         before = int(state.count.sum())
-        if pool.parallel(int((state.count > 0).sum()), PARALLEL_MIN):
-            alone_in_parallel()
-        for i in most_conflicted():
-            if state.count[i] > 0 and not search(i):
-                search(i, latest=True)
-        for i in most_conflicted():
-            if state.count[i] > 0:
-                nb, pid = fld.neighbours(i)
-                partners = nb[state.conflict[pid]]
-                partners = partners[np.argsort(-min_steps[partners], kind="stable")]
-                for late in (False, True):  # the partners arrive first, or leave last
-                    if attempt(np.concatenate([[i], partners]), lambda i=i, p=partners, x=late: (
-                            search(i, p, latest=not x) if j == i else search(int(j), latest=x)
-                            for j in [i, *p])):
+        if aside:
+            for a, b in fld.pairs[state.conflict]:
+                if state.conflict[_pair_index(fld, int(a), int(b))]:
+                    for first, second in ((int(a), int(b)), (int(b), int(a))):
+                        if attempt(np.union1d([a, b], fld.neighbours(second)[0]),
+                                   lambda f=first, s=second: [pass_and_step_aside(f, s)]):
+                            break
+        else:
+            if pool.parallel(int((state.count > 0).sum()), PARALLEL_MIN):
+                alone_in_parallel()
+            for i in most_conflicted():
+                if state.count[i] > 0 and not search(i):
+                    search(i, latest=True)
+            for i in most_conflicted():
+                if state.count[i] > 0:
+                    nb, pid = fld.neighbours(i)
+                    partners = nb[state.conflict[pid]]
+                    partners = partners[np.argsort(-min_steps[partners], kind="stable")]
+                    for late in (False, True):  # the partners arrive first, or leave last
+                        if attempt(np.concatenate([[i], partners]),
+                                   lambda i=i, p=partners, x=late: (
+                                       search(i, p, latest=not x) if j == i
+                                       else search(int(j), latest=x) for j in [i, *p])):
+                            break
+            for a, b in fld.pairs[state.conflict]:
+                if not state.conflict[_pair_index(fld, int(a), int(b))]:
+                    continue
+                members = _blockers(fld, state, np.array([a, b]), start, goal)
+                longest = members[np.argsort(-min_steps[members], kind="stable")]
+                for order, late in ((longest, False), (longest[::-1], False), (longest, True)):
+                    if attempt(members, lambda order=order, late=late: (
+                            search(int(j), resting=order[k + 1:], latest=late)
+                            for k, j in enumerate(order))):
                         break
-        for a, b in fld.pairs[state.conflict]:
-            if not state.conflict[_pair_index(fld, int(a), int(b))]:
-                continue
-            members = _blockers(fld, state, np.array([a, b]), start, goal)
-            longest = members[np.argsort(-min_steps[members], kind="stable")]
-            for order, late in ((longest, False), (longest[::-1], False), (longest, True)):
-                if attempt(members, lambda order=order, late=late: (
-                        search(int(j), resting=order[k + 1:], latest=late)
-                        for k, j in enumerate(order))):
-                    break
-        for a, b in fld.pairs[state.conflict] if settings.park_poses else ():
-            if state.conflict[_pair_index(fld, int(a), int(b))]:
-                for first, second in ((int(a), int(b)), (int(b), int(a))):
-                    if attempt(np.array([a, b]), lambda f=first, s=second: [
-                            park_and_pass(f, s)]):
-                        break
+            for a, b in fld.pairs[state.conflict] if settings.park_poses else ():
+                if state.conflict[_pair_index(fld, int(a), int(b))]:
+                    for first, second in ((int(a), int(b)), (int(b), int(a))):
+                        if attempt(np.array([a, b]), lambda f=first, s=second: [
+                                park_and_pass(f, s)]):
+                            break
         if int(state.count.sum()) in (0, before):
             break
     return searches[0]
+
+
+def untangle(pos: Positioners, graph: NeighbourGraph, fiducials: Fiducials,
+             start: np.ndarray, goal: np.ndarray, lower_bound_s: float,
+             result: ScheduleResult, settings: ScheduleSettings | None = None
+             ) -> ScheduleResult:
+    """``result`` (a schedule of these arguments that left pairs in conflict) with
+    pass-and-step-aside moves tried on those pairs at its last deadline: one row
+    of the pair moves with the other resting on its start, then the other moves
+    with one of its neighbours out of the way, which is then re-planned around
+    them both (a lattice path each, clear of everybody). A last resort before the
+    window refinement, not one of the search's own moves: in the search it
+    changed where the search went (SDSS-V 500 seed 2 at x1.1: one pair left
+    either way, the plan 1.012x in 7 s -> 1.083x in 31 s), and a schedule that
+    goes on from ``result`` (``resume``) is the same as one run from the start."""
+    st_ = settings or ScheduleSettings()
+    state, rng = copy.deepcopy(result.continuation)
+    fld = _field(pos, graph, fiducials, start, goal, st_.margin_mm)
+    deadline = len(state.q) - 1         # the search's grid ends on its last deadline
+    with Workers(st_.workers) as pool:
+        profiles: dict[int, RestToRest] = {}
+        searches = _lattice_moves(fld, state, start, goal, deadline, st_,
+                                  np.zeros(pos.n, dtype=np.int64), pool, profiles, aside=True)
+    if st_.tighten_rows:
+        _tighten(fld, state, start, goal, lower_bound_s,
+                 min_durations(pos, start, goal) / st_.limit_margin, st_, profiles)
+    return _result(state, fld, goal, st_.dt_s, result.stretch, result.iterations + searches, rng)
 
 
 def _take_path(fld: _Field, state: _State, i: int, path: LatticePath) -> None:

@@ -423,6 +423,7 @@ def test_on_large_fields_scheduled_rests_what_refinement_leaves_and_adds_a_tail(
     crossed = ScheduleResult(False, np.arange(k) * 0.1, q, np.zeros(2, dtype=np.int64), 1.2,
                              0, graph.pairs)
     monkeypatch.setattr(module, "schedule_tiled", lambda *a, **kw: crossed)
+    monkeypatch.setattr(module, "untangle", lambda *a, **kw: crossed)   # nothing untangled
 
     tries = []
 

@@ -20,7 +20,7 @@ from planner.neighbours import neighbour_graph
 from planner.plan import PlanStatus, plan, resolve_goals, schedule_dt
 from planner.refine import clearances
 from planner.schedule import (FAMILIES, LINE, ScheduleSettings, build_profiles, motions,
-                              schedule, trajectories)
+                              schedule, trajectories, untangle)
 from planner.timing import lower_bound_s
 from planner.verify import verify
 
@@ -168,6 +168,32 @@ def test_a_resumed_schedule_equals_one_run_from_the_start():
     assert resumed.converged and resumed.stretch == whole.stretch
     np.testing.assert_array_equal(resumed.q, whole.q)
     assert resumed.iterations == whole.iterations
+
+
+def test_untangle_clears_a_pair_whose_partner_needs_a_third_row_out_of_the_way():
+    """SDSS-V 500 seed 1 around one of its sweeps (27 positioners): row 200
+    turns alpha by 345 deg past rows 188 and 152, and the search leaves a pair in
+    conflict at every deadline. Untangled, 200 goes first with its partner
+    resting, the partner goes with one neighbour ignored, that neighbour goes
+    around them both: clear, from the starts to the goals, within the limits,
+    and the schedule it went on from is as it was."""
+    sc = generate(GenerateSettings(preset="sdss5", n=500, seed=1))
+    g = neighbour_graph(sc.positioners, sc.fiducials)
+    sub = sc.subset(g.with_neighbours(np.array([188, 200, 152])))
+    g = neighbour_graph(sub.positioners, sub.fiducials)
+    goal, _ = resolve_goals(sub, check(sub, g), g)
+    bound = lower_bound_s(sub.positioners, sub.start, goal)
+    st_ = ScheduleSettings(dt_s=schedule_dt(sub.positioners, 0.1))
+    r = schedule(sub.positioners, g, sub.fiducials, sub.start, goal, bound, st_)
+    assert not r.converged and len(r.conflicts) == 1
+    q_before = r.continuation[0].q.copy()
+    u = untangle(sub.positioners, g, sub.fiducials, sub.start, goal, bound, r, st_)
+    assert u.converged and not len(u.conflicts)
+    np.testing.assert_array_equal(r.continuation[0].q, q_before)
+    np.testing.assert_allclose(u.q[0], sub.start)
+    np.testing.assert_allclose(u.q[-1], goal)
+    assert verify(sub, table_from_grid(sub.positioners.ids, u.times, u.q)).ok
+    assert u.times[-1] <= 1.2 * bound + st_.dt_s        # within the last deadline
 
 
 def test_a_park_and_pass_clears_a_pair_single_searches_leave():

@@ -14,7 +14,7 @@ from planner.neighbours import neighbour_graph
 from planner.plan import PlanSettings, PlanStatus, plan
 from planner.scenario import scenario_from_json
 from planner.verify import verify
-from planner.warp import WarpSettings, build_warp, solve_warp, warp
+from planner.warp import WarpSettings, build_warp, solve_warp, tick_for, warp
 
 from conftest import SCENARIOS, three_doc
 
@@ -83,12 +83,13 @@ def test_the_problem_is_the_same_in_any_number_of_threads():
 
 def test_a_repair_that_runs_past_the_limit_stops_unconverged():
     """contention-7's direct plan moves everybody at once in small first steps:
-    the repair slows it past the plan itself, and stops there."""
+    at 20 ms ticks the repair slows it past the plan itself, and stops there (at
+    the default 5 ms it uses up its rounds short of it, unconverged too)."""
     s = load_scenario(SCENARIOS / "contention-7.json")
     r = plan(s, OFF)
     limit = r.makespan_s
     result = warp(s.positioners, neighbour_graph(s.positioners, s.fiducials),
-                  grid_from_table(r.table)[1], limit_s=limit)
+                  grid_from_table(r.table)[1], WarpSettings(tick_s=0.02), limit_s=limit)
     assert not result.converged and limit <= result.makespan_s < 2 * limit
     assert result.rounds < WarpSettings().rounds
 
@@ -159,8 +160,17 @@ def test_plans_over_the_threshold_are_retimed_and_only_those():
     assert module._warp_grid(off, table, 13.0 / 1.3, s.positioners.ids) is None
 
 
+def test_the_tick_is_the_finest_within_the_knot_budget_and_never_coarser_than_the_coarsest():
+    st = WarpSettings(tick_s=0.005, max_tick_s=0.02, knot_budget=2e7)
+    assert tick_for(st, 1006, 90.0) == pytest.approx(0.005)     # 1.8e7 knot times
+    assert tick_for(st, 2500, 45.0) == pytest.approx(0.006)     # whole ms over it
+    assert tick_for(st, 26000, 120.0) == pytest.approx(0.02)    # capped
+    assert tick_for(st, 0, 0.0) == pytest.approx(0.005)
+
+
 @pytest.mark.parametrize("bad", [{"window_knots": 0}, {"tick_s": 0.0}, {"margin_mm": -1.0},
-                                 {"limit_margin": 1.5}, {"rounds": 0}])
+                                 {"limit_margin": 1.5}, {"rounds": 0},
+                                 {"tick_s": 0.05, "max_tick_s": 0.02}, {"knot_budget": 0.0}])
 def test_bad_warp_settings_are_rejected(bad):
     with pytest.raises(SettingsError):
         WarpSettings(**bad)

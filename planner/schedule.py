@@ -815,10 +815,9 @@ def untangle(pos: Positioners, graph: NeighbourGraph, fiducials: Fiducials,
     state, rng = copy.deepcopy(result.continuation)
     fld = _field(pos, graph, fiducials, start, goal, st_.margin_mm)
     deadline = len(state.q) - 1         # the search's grid ends on its last deadline
-    with Workers(st_.workers) as pool:
-        profiles: dict[int, RestToRest] = {}
-        searches = _lattice_moves(fld, state, start, goal, deadline, st_,
-                                  np.zeros(pos.n, dtype=np.int64), pool, profiles, aside=True)
+    profiles: dict[int, RestToRest] = {}
+    searches = _lattice_moves(fld, state, start, goal, deadline, st_,
+                              np.zeros(pos.n, dtype=np.int64), Workers(1), profiles, aside=True)
     if st_.tighten_rows:
         _tighten(fld, state, start, goal, lower_bound_s,
                  min_durations(pos, start, goal) / st_.limit_margin, st_, profiles)

@@ -74,8 +74,10 @@ class WarpSettings:
     #: exact). At 0.005: 1006 2.070x -> 1.914x, 0114 1.363x -> 1.285x, 0106
     #: 1.240x -> 1.190x, random-start MOONS 300-700 3-6% shorter; the verification
     #: samples every knot time of the table, about four times as many (1006:
-    #: 1.1 -> 3.8 s). 0.002 gained 1-2% more for twice that.
-    tick_s: float = 0.005
+    #: 1.1 -> 3.8 s). At 0.002 another 1-2% (0114 1.267x, 0052 1.293x) for
+    #: twice the verification, so only within the knot budget (which keeps
+    #: 1006 at 0.005).
+    tick_s: float = 0.002
     max_tick_s: float = 0.02
     knot_budget: float = 2e7
     rounds: int = 200
@@ -99,8 +101,9 @@ def tick_for(settings: WarpSettings, n: int, makespan_s: float) -> float:
     """The tick (s) of a retiming of ``n`` positioners whose plan lasts
     ``makespan_s``: ``settings.tick_s``, or coarser (whole ms, up to
     ``max_tick_s``) where n x makespan_s / tick_s would pass ``knot_budget``
-    (moons-batch2-1006's staged plan of 80-90 s: 5 ms; MOONS 10,000 and
-    next-gen 26,000: 20 ms, as before; their verification alone takes 12-27 s)."""
+    (the random-start batches up to 500 positioners: 2 ms; moons-batch2-1006's
+    staged plan of 80-90 s: 5 ms; MOONS 10,000 and next-gen 26,000: 20 ms, as
+    before; their verification alone takes 12-27 s)."""
     coarse = np.ceil(n * makespan_s / settings.knot_budget * 1000.0) / 1000.0
     return float(min(settings.max_tick_s, max(settings.tick_s, coarse)))
 

@@ -718,11 +718,18 @@ def _schedule_grid(scenario: Scenario, graph: NeighbourGraph, start: np.ndarray,
     went_on = resume if resume is not None else part
     detail = _schedule_detail(r) + f", grid {settings.dt_s:g} s" + (
         "" if went_on is None else f" (went on from x{went_on.stretch:g})")
+    # The untangle (pairs it clears need no windows) is kept where it ends no
+    # later than the schedule, or clears every pair within QUICK_SLACK of it. A
+    # later partial one costs what the windows would have won: on SDSS-V 2,500
+    # seed 1 it cleared 3 of 4 pairs, 35.98 -> 36.18 s, and the windows then
+    # gave 1.190x, where on all four they gave 1.110x (their grid, tightened,
+    # ends before the schedule's); seed 12 of 500 was clear but 3.8% later.
     if not r.converged:
         u = untangle(pos, graph, scenario.fiducials, start, goal, bound_s, r, settings)
         detail += (f"; untangled: {len(u.conflicts)} pairs left, "
                    f"{r.times[-1]:.2f} -> {u.times[-1]:.2f} s")
-        if len(u.conflicts) < len(r.conflicts) and u.times[-1] <= QUICK_SLACK * r.times[-1]:
+        if len(u.conflicts) < len(r.conflicts) and (u.times[-1] <= r.times[-1] or (
+                u.converged and u.times[-1] <= QUICK_SLACK * r.times[-1])):
             r = u
     if r.converged:
         return (r.times, r.q), detail, r, none

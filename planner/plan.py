@@ -726,11 +726,11 @@ def _schedule_grid(scenario: Scenario, graph: NeighbourGraph, start: np.ndarray,
     # ends before the schedule's); seed 12 of 500 was clear but 3.8% later.
     if not r.converged:
         u = untangle(pos, graph, scenario.fiducials, start, goal, bound_s, r, settings)
+        kept = len(u.conflicts) < len(r.conflicts) and (u.times[-1] <= r.times[-1] or (
+            u.converged and u.times[-1] <= QUICK_SLACK * r.times[-1]))
         detail += (f"; untangled: {len(u.conflicts)} pairs left, "
-                   f"{r.times[-1]:.2f} -> {u.times[-1]:.2f} s")
-        if len(u.conflicts) < len(r.conflicts) and (u.times[-1] <= r.times[-1] or (
-                u.converged and u.times[-1] <= QUICK_SLACK * r.times[-1])):
-            r = u
+                   f"{r.times[-1]:.2f} -> {u.times[-1]:.2f} s" + ("" if kept else ", not kept"))
+        r = u if kept else r
     if r.converged:
         return (r.times, r.q), detail, r, none
     tightened = None if not settings.tighten_rows else (

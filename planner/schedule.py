@@ -751,15 +751,22 @@ def _lattice_moves(fld: _Field, state: _State, start: np.ndarray, goal: np.ndarr
         _restore(state, snap)
         return False
 
+    def each_pair(move, rows_of) -> None:
+        """``move(first, second)`` on each pair still in conflict, either row
+        first, until one clears it; each kept only if it succeeds (the rows
+        ``rows_of(first, second)`` restored where it does not)."""
+        for a, b in fld.pairs[state.conflict]:
+            if state.conflict[_pair_index(fld, int(a), int(b))]:
+                for first, second in ((int(a), int(b)), (int(b), int(a))):
+                    if attempt(rows_of(first, second),
+                               lambda f=first, s=second: [move(f, s)]):
+                        break
+
     for _ in range(LATTICE_ROUNDS):
         before = int(state.count.sum())
         if aside:
-            for a, b in fld.pairs[state.conflict]:
-                if state.conflict[_pair_index(fld, int(a), int(b))]:
-                    for first, second in ((int(a), int(b)), (int(b), int(a))):
-                        if attempt(np.union1d([a, b], fld.neighbours(second)[0]),
-                                   lambda f=first, s=second: [pass_and_step_aside(f, s)]):
-                            break
+            each_pair(pass_and_step_aside,
+                      lambda f, s: np.union1d([f, s], fld.neighbours(s)[0]))
         else:
             if pool.parallel(int((state.count > 0).sum()), PARALLEL_MIN):
                 alone_in_parallel()
@@ -787,12 +794,8 @@ def _lattice_moves(fld: _Field, state: _State, start: np.ndarray, goal: np.ndarr
                             search(int(j), resting=order[k + 1:], latest=late)
                             for k, j in enumerate(order))):
                         break
-            for a, b in fld.pairs[state.conflict] if settings.park_poses else ():
-                if state.conflict[_pair_index(fld, int(a), int(b))]:
-                    for first, second in ((int(a), int(b)), (int(b), int(a))):
-                        if attempt(np.array([a, b]), lambda f=first, s=second: [
-                                park_and_pass(f, s)]):
-                            break
+            if settings.park_poses:
+                each_pair(park_and_pass, lambda f, s: np.array([f, s]))
         if int(state.count.sum()) in (0, before):
             break
     return searches[0]

@@ -259,6 +259,116 @@ def bounded_distances(elbow: np.ndarray, tip: np.ndarray, i: np.ndarray, j: np.n
     return dist, exact
 
 
+@numba.njit(cache=True, inline="always")
+def _pose_at(t: np.ndarray, q: np.ndarray, k: int, hi: int, tau: float) -> tuple[float, float]:
+    """Joints (deg) at time tau of the knots t, q from row k (the last at or
+    before tau, or the first) to hi: linear between knots, held outside them."""
+    if k + 1 >= hi or tau <= t[k]:
+        return q[k, 0], q[k, 1]
+    f = (tau - t[k]) / (t[k + 1] - t[k])
+    return q[k, 0] + f * (q[k + 1, 0] - q[k, 0]), q[k, 1] + f * (q[k + 1, 1] - q[k, 1])
+
+
+@numba.njit(cache=True, inline="always")
+def _next_knot(t: np.ndarray, k: int, hi: int, tau: float) -> float:
+    """The first knot time after tau of the knots from row k (see
+    :func:`_pose_at`) to hi (inf: none)."""
+    if t[k] > tau:
+        return t[k]
+    return t[k + 1] if k + 1 < hi else np.inf
+
+
+@numba.njit(cache=True, inline="always")
+def _sweep_clearance(geo: np.ndarray, i: int, j: int, fid: np.ndarray, f: int,
+                     ai: float, bi: float, aj: float, bj: float) -> float:
+    """Capsule clearance (mm) of positioner row i at (ai, bi) deg against row j
+    at (aj, bj) deg, or (j < 0) against fiducial row f."""
+    eix, eiy, tix, tiy = arm_xy(geo[i, 0], geo[i, 1], geo[i, 2], geo[i, 3], geo[i, 4], ai, bi)
+    if j < 0:
+        return point_segment_xy(fid[f, 0], fid[f, 1], eix, eiy, tix, tiy) - geo[i, 5] - fid[f, 2]
+    ejx, ejy, tjx, tjy = arm_xy(geo[j, 0], geo[j, 1], geo[j, 2], geo[j, 3], geo[j, 4], aj, bj)
+    return segment_distance_xy(eix, eiy, tix, tiy, ejx, ejy, tjx, tjy) - geo[i, 5] - geo[j, 5]
+
+
+@numba.njit(cache=True, nogil=True)
+def sweep_pairs(t: np.ndarray, q: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+                geo: np.ndarray, pairs: np.ndarray, fid: np.ndarray, max_step: float,
+                out: np.ndarray, samples: np.ndarray) -> None:
+    """The clearance check of :mod:`planner.verify`, pair by pair. Positioner row
+    r's knots are t[lo[r]:hi[r]] s (increasing), q[lo[r]:hi[r]] (., 2) deg; geo
+    (N, 6): base x, y (mm), alpha offset (deg), l_alpha, l_beta, buffer (mm).
+    ``pairs`` (P, 2): rows [i, j], or with ``fid`` (F, 3: x, y, radius mm) not
+    empty, [i, fiducial row]. Each pair is sampled at its own knot times (the
+    union of its members'; between them both move linearly), and an interval
+    whose clearance the conservative bound (ends c0, c1 >= 0, c0 + c1 < what
+    the arms move, ``(l_alpha + l_beta) |d alpha| + l_beta |d beta|`` in rad)
+    does not keep is sampled inside so that no joint moves more than
+    ``max_step`` deg. Writes out (P, 5): lowest clearance seen, time and
+    clearance of the first sample in collision, start time and lowest
+    clearance of the first interval in collision between clear ends (nan where
+    none); samples (P,): the samples evaluated."""
+    fiducial = fid.shape[0] > 0
+    for p in range(pairs.shape[0]):
+        i = pairs[p, 0]
+        j = -1 if fiducial else pairs[p, 1]
+        f = pairs[p, 1] if fiducial else 0
+        ki, hi_i = lo[i], hi[i]
+        kj, hi_j = (lo[j], hi[j]) if j >= 0 else (0, 0)
+        tau = t[ki] if j < 0 else min(t[ki], t[kj])
+        lowest, hit_t, hit_c, dip_t, dip_c = np.inf, np.nan, np.nan, np.nan, np.nan
+        count = 0
+        prev_c, pai, pbi, paj, pbj, prev_t = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+        first = True
+        while True:
+            while ki + 1 < hi_i and t[ki + 1] <= tau:
+                ki += 1
+            ai, bi = _pose_at(t, q, ki, hi_i, tau)
+            aj, bj = 0.0, 0.0
+            if j >= 0:
+                while kj + 1 < hi_j and t[kj + 1] <= tau:
+                    kj += 1
+                aj, bj = _pose_at(t, q, kj, hi_j, tau)
+            if not first and ai == pai and bi == pbi and aj == paj and bj == pbj:
+                c = prev_c                               # neither moved
+            else:
+                c = _sweep_clearance(geo, i, j, fid, f, ai, bi, aj, bj)
+                count += 1
+                if not first and prev_c >= 0.0 and c >= 0.0:
+                    da, db = abs(ai - pai), abs(bi - pbi)
+                    move = ((geo[i, 3] + geo[i, 4]) * da + geo[i, 4] * db) * _DEG
+                    step = max(da, db)
+                    if j >= 0:
+                        ea, eb = abs(aj - paj), abs(bj - pbj)
+                        move += ((geo[j, 3] + geo[j, 4]) * ea + geo[j, 4] * eb) * _DEG
+                        step = max(step, max(ea, eb))
+                    if prev_c + c < move:
+                        n = max(1, int(math.ceil(step / max_step - 1e-9)))
+                        dip = np.inf
+                        for s in range(1, n):
+                            g = s / n
+                            d = _sweep_clearance(geo, i, j, fid, f, pai + g * (ai - pai),
+                                                 pbi + g * (bi - pbi), paj + g * (aj - paj),
+                                                 pbj + g * (bj - pbj))
+                            dip = min(dip, d)
+                        count += n - 1
+                        lowest = min(lowest, dip)
+                        if dip < 0.0 and np.isnan(dip_t):
+                            dip_t, dip_c = prev_t, dip
+            if c < 0.0 and np.isnan(hit_t):
+                hit_t, hit_c = tau, c
+            lowest = min(lowest, c)
+            first = False
+            prev_c, pai, pbi, paj, pbj, prev_t = c, ai, bi, aj, bj, tau
+            nxt = _next_knot(t, ki, hi_i, tau)
+            if j >= 0:
+                nxt = min(nxt, _next_knot(t, kj, hi_j, tau))
+            if nxt == np.inf:
+                break
+            tau = nxt
+        out[p, 0], out[p, 1], out[p, 2], out[p, 3], out[p, 4] = lowest, hit_t, hit_c, dip_t, dip_c
+        samples[p] = count
+
+
 #: Veltkamp's splitting factor for doubles (2^27 + 1).
 _SPLIT = 134217729.0
 

@@ -10,13 +10,15 @@ scenario and the table (nothing from the optimiser):
 - segment velocities ``|dq/dt| <= vmax`` and knot accelerations (the spec's
   finite differences) ``<= amax`` per joint;
 - capsule clearance between every neighbour pair and against fiducials along the
-  linearly interpolated motion, by a *conservative continuous* check: over an
-  interval where the joints move by (d alpha, d beta), no point of a beta arm
-  moves more than ``delta = ((l_alpha + l_beta) |d alpha| + l_beta |d beta|) pi/180``,
-  so a pair's clearance there is at least ``(c0 + c1 - delta_i - delta_j) / 2``.
-  Intervals where that bound is negative (with both ends clear) are sampled so
-  that no joint moves more than ``max_step_deg`` between samples (the spec's
-  sampled check), every such interval of the table at once;
+  linearly interpolated motion, each pair at its own knot times (the union of
+  its two positioners': between them both move linearly), by a *conservative
+  continuous* check: over an interval where the joints move by (d alpha, d
+  beta), no point of a beta arm moves more than
+  ``delta = ((l_alpha + l_beta) |d alpha| + l_beta |d beta|) pi/180``, so a pair's
+  clearance there is at least ``(c0 + c1 - delta_i - delta_j) / 2``. Intervals
+  where that bound is negative (with both ends clear) are sampled so that no
+  joint moves more than ``max_step_deg`` between samples (the spec's sampled
+  check);
 - targets reached: the last knot puts the tip within ``target_tol_mm``.
 """
 from __future__ import annotations
@@ -29,8 +31,8 @@ import numpy as np
 
 from .errors import SettingsError
 from .export import CommandTable
-from .geometry import (DEG, arms_at, fiducial_clearance, forward_kinematics, pair_clearance,
-                       point_segment_distance, segment_distance)
+from .geometry import forward_kinematics
+from .kernels import sweep_pairs
 from .neighbours import neighbour_graph
 from .scenario import Scenario
 
@@ -43,8 +45,8 @@ class VerifySettings:
     """Tolerances: start_tol_deg for the first knot; time_tol_s for the common
     end time; limit_rel_tol relative slack on velocity and acceleration limits
     (for the 6 decimals of the file); max_step_deg joint motion between clearance
-    samples; target_tol_mm (the spec's 0.01 mm); threads: chunks of samples whose
-    clearances are found at once (the same result with any number)."""
+    samples; target_tol_mm (the spec's 0.01 mm); threads: parts of the pairs whose
+    clearances are checked at once (the same result with any number)."""
 
     start_tol_deg: float = 1e-5
     time_tol_s: float = 1e-6
@@ -82,7 +84,7 @@ class Violation:
 class VerifyResult:
     """ok: no violation. reached (N,) bool per scenario positioner (targets
     within tolerance; True without target); min_clearance_mm over all pairs and
-    samples; makespan_s; samples: clearance samples evaluated."""
+    samples; makespan_s; samples: clearance samples evaluated (pair poses)."""
 
     violations: tuple[Violation, ...]
     reached: np.ndarray
@@ -196,158 +198,52 @@ def _check_limits(scenario: Scenario, table: CommandTable, col: np.ndarray,
                            f"{'alpha' if j == 0 else 'beta'} knot acceleration deg/s^2"))
 
 
-#: Samples whose clearances are held at once (a retimed table of a large field
-#: samples thousands of times: 26,000 positioners' 200,000 pairs at 3,500 samples
-#: would take 5.6 GB in one array).
-CLEARANCE_CHUNK = 256
-
-
 def _check_clearance(scenario: Scenario, table: CommandTable, col: np.ndarray,
                      st: VerifySettings, v: list[Violation]) -> tuple[float, int]:
+    """Every neighbour pair (and positioner-fiducial pair) checked along the
+    motion at its own knot times (:func:`planner.kernels.sweep_pairs`); one
+    violation per pair and kind of finding (at a sample, between clear ones):
+    its first. The lowest clearance seen and the samples evaluated."""
     pos, fid = scenario.positioners, scenario.fiducials
     graph = neighbour_graph(pos, fid)
-    times = np.unique(np.concatenate([table.knots(c)[0] for c in col]))
-    q = table.sample(times, col)
-    # Radius of motion (mm/deg) per joint: how far an arm point moves per degree.
-    reach = np.stack([pos.l_alpha + pos.l_beta, pos.l_beta], axis=1) * DEG
-    min_clear = np.inf
-    samples = len(times)
-    for kind, pairs in (("collision", graph.pairs), ("fiducial_collision", graph.fiducial_pairs)):
+    geo = np.column_stack([pos.base, pos.alpha_offset, pos.l_alpha, pos.l_beta, pos.buffer])
+    fid_geo = np.column_stack([fid.xy, fid.radius]) if len(fid.radius) else np.zeros((0, 3))
+    min_clear, samples = np.inf, 0
+    ids = pos.ids
+    for kind, pairs, other in (("collision", graph.pairs, np.zeros((0, 3))),
+                               ("fiducial_collision", graph.fiducial_pairs, fid_geo)):
         if not len(pairs):
             continue
-        seen: set[int] = set()
-        between: list[Violation] = []
-        for t0, t1, clear, delta in _chunks(scenario, q, reach, pairs, kind, st.threads):
-            min_clear = min(min_clear, float(clear.min()))
-            first = 0 if t0 == 0 else 1
-            _report_samples(scenario, clear[first:], times[t0 + first:t1], pairs, kind, v,
-                            seen)
-            # Intervals whose conservative bound is negative, with both ends clear.
-            a, b = clear[:-1], clear[1:]
-            todo = np.argwhere((a >= 0) & (b >= 0) & (a + b < delta))  # (interval, pair)
-            for c in range(0, len(todo), BETWEEN_CHUNK):
-                k, p = todo[c:c + BETWEEN_CHUNK].T
-                lowest, more = _between(scenario, q, t0 + k, pairs[p], kind, st)
-                samples += more
-                for r in np.flatnonzero(lowest < 0):
-                    min_clear = min(min_clear, float(lowest[r]))
-                    i, j = pairs[p[r]]
-                    between.append(Violation(
-                        kind, int(pos.ids[i]), float(times[t0 + k[r]]), float(lowest[r]), 0.0,
-                        "capsules overlap between knots" if kind == "collision"
-                        else "arm overlaps the fiducial between knots",
-                        other=int(pos.ids[j]) if kind == "collision" else int(j)))
-        v.extend(between)
+        out, count = _sweep(table, col, geo, pairs, other, st)
+        min_clear = min(min_clear, float(out[:, 0].min()))
+        samples += int(count.sum())
+        where = "capsules overlap" if kind == "collision" else "arm overlaps the fiducial"
+        for at, value, detail in ((1, 2, "at a knot"), (3, 4, "between knots")):
+            for p in np.flatnonzero(~np.isnan(out[:, at])):
+                i, j = pairs[p]
+                v.append(Violation(kind, int(ids[i]), float(out[p, at]), float(out[p, value]),
+                                   0.0, f"{where} {detail}",
+                                   other=int(ids[j]) if kind == "collision" else int(j)))
     return float(min_clear), samples
 
 
-def _chunks(scenario: Scenario, q: np.ndarray, reach: np.ndarray, pairs: np.ndarray,
-            kind: str, threads: int):
-    """For each chunk of the samples q (T, N, 2) deg (CLEARANCE_CHUNK over
-    ``threads`` samples), in order: its first and end sample (t0, t1;
-    neighbouring chunks share one), the clearances (t1 - t0, P) mm of ``pairs``
-    and the bound (t1 - t0 - 1, P) mm on how much they drop over each interval.
-    ``threads`` (>= 1) chunks at a time, side by side (the distance kernel
-    releases the GIL; at most that many chunks held)."""
-    size = max(1, CLEARANCE_CHUNK // threads)   # as much memory as one chunk
-    spans = [(t0, min(len(q), t0 + size + 1)) for t0 in range(0, max(len(q) - 1, 1), size)]
+def _sweep(table: CommandTable, col: np.ndarray, geo: np.ndarray, pairs: np.ndarray,
+           fid: np.ndarray, st: VerifySettings) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`planner.kernels.sweep_pairs` of ``pairs`` (P, 2) in ``st.threads``
+    parts side by side (the kernel releases the GIL; the same result with any
+    number): its (P, 5) findings and (P,) sample counts."""
+    t = np.ascontiguousarray(table.t_s, dtype=float)
+    q = np.ascontiguousarray(table.q_deg, dtype=float)
+    lo = np.ascontiguousarray(table.offsets[col], dtype=np.int64)
+    hi = np.ascontiguousarray(table.offsets[col + 1], dtype=np.int64)
+    pairs = np.ascontiguousarray(pairs, dtype=np.int64)
+    out = np.empty((len(pairs), 5))
+    count = np.zeros(len(pairs), dtype=np.int64)
+    cuts = np.linspace(0, len(pairs), min(st.threads, len(pairs)) + 1).astype(np.int64)
 
-    def one(span: tuple[int, int]) -> tuple[int, int, np.ndarray, np.ndarray]:
-        t0, t1 = span
-        return (t0, t1, _clearance(scenario, q[t0:t1], pairs, kind),
-                _delta(q[t0:t1 - 1], q[t0 + 1:t1], reach, pairs, kind))
-    with ThreadPoolExecutor(threads) as pool:
-        for w in range(0, len(spans), threads):
-            yield from pool.map(one, spans[w:w + threads])
-
-
-def _clearance(scenario: Scenario, q: np.ndarray, pairs: np.ndarray, kind: str) -> np.ndarray:
-    pos, fid = scenario.positioners, scenario.fiducials
-    out = np.empty((len(q), len(pairs)))
-    for k0 in range(0, len(q), 64):  # chunks of samples bound memory
-        elbow, tip = forward_kinematics(pos, q[k0:k0 + 64])
-        if kind == "collision":  # exact below 1 mm: plenty for the interval bound
-            out[k0:k0 + elbow.shape[0]] = pair_clearance(pos, elbow, tip, pairs,
-                                                         exact_below=1.0)
-        else:
-            out[k0:k0 + elbow.shape[0]] = fiducial_clearance(pos, elbow, tip, fid.xy,
-                                                             fid.radius, pairs)
-    return out
-
-
-def _delta(q0: np.ndarray, q1: np.ndarray, reach: np.ndarray, pairs: np.ndarray,
-           kind: str) -> np.ndarray:
-    """(T-1, P) bound on how much a pair's clearance can drop over each interval."""
-    move = np.einsum("tnj,nj->tn", np.abs(q1 - q0), reach)           # mm per positioner
-    if kind == "collision":
-        return move[:, pairs[:, 0]] + move[:, pairs[:, 1]]
-    return move[:, pairs[:, 0]]
-
-
-def _report_samples(scenario: Scenario, clear: np.ndarray, times: np.ndarray, pairs: np.ndarray,
-                    kind: str, v: list[Violation], seen: set[int]) -> None:
-    """A violation for each pair colliding at a sample, its first (pairs in
-    ``seen`` are not reported again; those reported are added)."""
-    ids = scenario.positioners.ids
-    hit_t, hit_p = np.nonzero(clear < 0)
-    for k, p in zip(hit_t, hit_p, strict=True):
-        if p in seen:  # one violation per pair: its first
-            continue
-        seen.add(int(p))
-        i, j = pairs[p]
-        v.append(Violation(kind, int(ids[i]), float(times[k]), float(clear[k, p]), 0.0,
-                           "capsules overlap at a knot" if kind == "collision"
-                           else "arm overlaps the fiducial at a knot",
-                           other=int(ids[j]) if kind == "collision" else int(j)))
-
-
-#: Intervals of pairs looked at at once between their knots, and samples inside
-#: them evaluated at once (memory: a coarse table, e.g. two knots a positioner,
-#: has every pair's interval sampled, up to 1,800 samples each).
-BETWEEN_CHUNK = 20000
-BETWEEN_SAMPLES = 400_000
-
-
-def _between(scenario: Scenario, q: np.ndarray, k: np.ndarray, pairs: np.ndarray,
-             kind: str, st: VerifySettings) -> tuple[np.ndarray, int]:
-    """The lowest clearance (M,) mm inside M intervals (from sample k (M,) of the
-    poses q (T, N, 2) deg to k + 1: the motion is linear between them) of
-    ``pairs`` (M, 2) (positioner rows, or [row, fiducial]): sampled so that no
-    joint moves more than ``max_step_deg`` between samples (the spec's check;
-    their ends, clear, are the caller's). Also the samples evaluated."""
-    m = 2 if kind == "collision" else 1
-    rows = pairs[:, :m]                                             # (M, m)
-    a0, a1 = q[k[:, None], rows], q[k[:, None] + 1, rows]           # (M, m, 2)
-    step = np.abs(a1 - a0).max(axis=(1, 2), initial=0.0)
-    n = np.maximum(1, np.ceil(step / st.max_step_deg - 1e-9)).astype(np.int64)
-    lowest = np.full(len(pairs), np.inf)
-    # Groups of intervals of at most BETWEEN_SAMPLES interior samples (or one).
-    group = np.cumsum(n - 1) // BETWEEN_SAMPLES
-    cuts = np.flatnonzero(np.diff(group)) + 1
-    for part in np.split(np.arange(len(pairs)), cuts):
-        lowest[part] = _sampled(scenario, a0[part], a1[part], n[part], pairs[part], kind)
-    return lowest, int((n - 1).sum())
-
-
-def _sampled(scenario: Scenario, a0: np.ndarray, a1: np.ndarray, n: np.ndarray,
-             pairs: np.ndarray, kind: str) -> np.ndarray:
-    """The lowest clearance (M,) mm at the n - 1 interior samples of each interval,
-    from the members' poses a0 to a1 (M, m, 2) deg (inf where there are none)."""
-    pos, fid = scenario.positioners, scenario.fiducials
-    rows = pairs[:, :a0.shape[1]]
-    item = np.repeat(np.arange(len(pairs)), n - 1)                  # interior samples
-    first = np.repeat(np.cumsum(n - 1) - (n - 1), n - 1)
-    frac = (np.arange(len(item)) - first + 1) / n[item]
-    qs = a0[item] + frac[:, None, None] * (a1 - a0)[item]           # (S, m, 2)
-    r = rows[item]
-    elbow, tip = arms_at(qs, pos.base[r], pos.alpha_offset[r], pos.l_alpha[r], pos.l_beta[r])
-    if kind == "collision":
-        d = (segment_distance(elbow[:, 0], tip[:, 0], elbow[:, 1], tip[:, 1])
-             - pos.buffer[r[:, 0]] - pos.buffer[r[:, 1]])
-    else:
-        f = pairs[item, 1]
-        d = (point_segment_distance(fid.xy[f], elbow[:, 0], tip[:, 0]) - pos.buffer[r[:, 0]]
-             - fid.radius[f])
-    lowest = np.full(len(pairs), np.inf)
-    np.minimum.at(lowest, item, d)
-    return lowest
+    def part(k: int) -> None:
+        a, b = cuts[k], cuts[k + 1]
+        sweep_pairs(t, q, lo, hi, geo, pairs[a:b], fid, st.max_step_deg, out[a:b], count[a:b])
+    with ThreadPoolExecutor(len(cuts) - 1) as pool:
+        list(pool.map(part, range(len(cuts) - 1)))
+    return out, count

@@ -148,31 +148,12 @@ def test_malformed_tables_rejected(tmp_path, text, line):
     assert err.value.line == line
 
 
-def test_clearances_in_chunks_find_the_same(planted, monkeypatch):
-    """Clearances taken a few samples at a time (as on large retimed tables)
-    report what one array of every sample reports: the planted collision, the
-    same minimum clearance."""
-    import sys
-    module = sys.modules["planner.verify"]
-    s, bad = planted
-    whole = verify(s, bad)
-    monkeypatch.setattr(module, "CLEARANCE_CHUNK", 3)
-    chunked = verify(s, bad)
-    assert "collision" in kinds(whole)
-    assert chunked.violations == whole.violations
-    assert chunked.min_clearance_mm == whole.min_clearance_mm
-    assert chunked.samples == whole.samples
-
-
 @pytest.mark.parametrize("threads", [1, 2, 3])
-def test_clearances_in_threads_find_the_same(planted, monkeypatch, threads):
-    """Chunks of samples checked side by side in threads report what one thread
+def test_clearances_in_threads_find_the_same(planted, threads):
+    """Parts of the pairs checked side by side in threads report what one thread
     reports: the planted collision, the same minimum clearance and samples."""
-    import sys
     from planner.verify import VerifySettings
-    module = sys.modules["planner.verify"]
     s, bad = planted
-    monkeypatch.setattr(module, "CLEARANCE_CHUNK", 6)     # several chunks a wave
     one = verify(s, bad, VerifySettings(threads=1))
     many = verify(s, bad, VerifySettings(threads=threads))
     assert "collision" in kinds(one)
@@ -188,6 +169,37 @@ def test_verify_threads_must_be_positive():
         VerifySettings(threads=0)
 
 
+def _dense_clearance(s, table, step_deg=0.01):
+    """The lowest clearance of the table's two positioners at samples of every
+    interval between their knots where no joint moves more than ``step_deg``,
+    and how much it can dip between those samples (verify's bound)."""
+    from planner.geometry import forward_kinematics, pair_clearance
+    pos = s.positioners
+    union = np.unique(table.t_s)
+    times = [union[:1]]
+    for t0, t1 in zip(union[:-1], union[1:], strict=True):
+        q0, q1 = table.sample(np.array([t0, t1]))
+        n = int(np.ceil(np.abs(q1 - q0).max() / step_deg)) + 1
+        times.append(np.linspace(t0, t1, max(n, 2))[1:])
+    q = table.sample(np.concatenate(times))
+    e, t = forward_kinematics(pos, q)
+    move = np.abs(np.diff(q, axis=0))
+    arm = ((pos.l_alpha + pos.l_beta) * move[..., 0] + pos.l_beta * move[..., 1]) * np.pi / 180
+    return (float(pair_clearance(pos, e, t, np.array([[0, 1]])).min()),
+            0.5 * float(arm.sum(axis=1).max(initial=0.0)))
+
+
+def _agrees_with_dense(r, dense, dip):
+    """verify's result r against the dense check: a collision where the dense one
+    finds the capsules 0.2 mm into each other, none where it finds them clear,
+    and a minimum clearance never below what the dense one allows."""
+    if dense < -0.2:
+        assert "collision" in kinds(r)
+    if dense > 0:
+        assert "collision" not in kinds(r)
+    assert r.min_clearance_mm >= dense - dip - 1e-9
+
+
 @settings(max_examples=60, deadline=None)
 @given(a0=st.floats(0.0, 360.0), b0=st.floats(0.0, 180.0), a1=st.floats(0.0, 360.0),
        b1=st.floats(0.0, 180.0), c0=st.floats(0.0, 360.0), c1=st.floats(0.0, 360.0))
@@ -196,11 +208,10 @@ def test_sampled_check_matches_a_dense_one(a0, b0, a1, b1, c0, c1):
     alpha from c0 to c1 at beta 60, in one slow interval: where a dense sampling
     (0.01 deg) of the motion finds the capsules 0.2 mm into each other, verify
     reports a collision; where it finds them clear, none; its minimum clearance
-    (up to 1 mm) is never below the least the dense one allows between its
-    samples (it only reports clearances it sampled)."""
+    is never below the least the dense one allows between its samples (it
+    only reports clearances it sampled)."""
     import json
     from conftest import three_doc
-    from planner.geometry import forward_kinematics, pair_clearance
     doc = three_doc()
     doc["positioners"] = doc["positioners"][:2]
     doc["targets"], doc["fiducials"] = [], []
@@ -210,37 +221,56 @@ def test_sampled_check_matches_a_dense_one(a0, b0, a1, b1, c0, c1):
     end = np.array([[a1, b1], [c1, 60.0]])
     table = CommandTable(s.positioners.ids, np.array([0, 2, 4]), np.array([0.0, 1e4, 0.0, 1e4]),
                          np.array([s.start[0], end[0], s.start[1], end[1]]))
-    steps = int(np.ceil(np.abs(end - s.start).max() / 0.01)) + 1
-    f = np.linspace(0.0, 1.0, max(steps, 2))[:, None, None]
-    e, t = forward_kinematics(s.positioners, s.start[None] + f * (end - s.start)[None])
-    dense = float(pair_clearance(s.positioners, e, t, np.array([[0, 1]])).min())
-    # The dense minimum is itself sampled: between its samples the clearance
-    # can dip by half what both arms move in one of its steps (verify's bound).
-    pos = s.positioners
-    move = np.abs(end - s.start) / (max(steps, 2) - 1)
-    dip = 0.5 * float(np.sum(((pos.l_alpha + pos.l_beta) * move[:, 0]
-                              + pos.l_beta * move[:, 1]) * np.pi / 180))
+    _agrees_with_dense(verify(s, table), *_dense_clearance(s, table))
+
+
+@settings(max_examples=60, deadline=None)
+@given(data=st.data())
+def test_knots_at_different_times_match_a_dense_check(data):
+    """Two neighbours whose knots fall at different times (as in a retimed table:
+    verify samples each pair at the union of its members' knot times, the other
+    interpolated there): where a dense sampling of the motion finds the capsules
+    0.2 mm into each other, verify reports a collision; where it finds them
+    clear, none; its minimum clearance is never below what the dense one allows."""
+    import json
+    from conftest import three_doc
+    doc = three_doc()
+    doc["positioners"] = doc["positioners"][:2]
+    doc["targets"], doc["fiducials"] = [], []
+    knots = []
+    for _ in range(2):
+        count = data.draw(st.integers(2, 4))
+        inner = sorted(data.draw(st.sets(st.integers(1, 99), min_size=count - 2,
+                                         max_size=count - 2)))
+        t = np.array([0.0, *(10.0 * x for x in inner), 1000.0])
+        q = np.array([[data.draw(st.floats(0.0, 360.0)), data.draw(st.floats(0.0, 180.0))]
+                      for _ in t])
+        knots.append((t, q))
+    for p, (_, q) in zip(doc["positioners"], knots, strict=True):
+        p.update(alpha0=float(q[0, 0]), beta0=float(q[0, 1]))
+    s = scenario_from_json(json.loads(json.dumps(doc)))
+    offsets = np.array([0, len(knots[0][0]), len(knots[0][0]) + len(knots[1][0])])
+    table = CommandTable(s.positioners.ids, offsets, np.concatenate([k[0] for k in knots]),
+                         np.concatenate([k[1] for k in knots]))
+    _agrees_with_dense(verify(s, table), *_dense_clearance(s, table))
+
+
+def test_a_collision_between_one_positioners_knots_is_found():
+    """B, unfolded, sweeps alpha through A's folded arm between its only two
+    knots, while A (at rest) has knots of its own in between: B is interpolated
+    at A's knot times, and the collision is found inside B's sweep."""
+    import json
+    from conftest import three_doc
+    doc = three_doc()
+    doc["positioners"] = doc["positioners"][:2]
+    doc["targets"], doc["fiducials"] = [], []
+    doc["positioners"][1].update(alpha0=90.0, beta0=0.0)       # B's arm points up
+    s = scenario_from_json(json.loads(json.dumps(doc)))
+    table = CommandTable(s.positioners.ids, np.array([0, 4, 6]),
+                         np.array([0.0, 30.0, 70.0, 100.0, 0.0, 100.0]),
+                         np.array([[0.0, 180.0]] * 4 + [[90.0, 0.0], [270.0, 0.0]]))
     r = verify(s, table)
-    if dense < -0.2:
-        assert "collision" in kinds(r)
-    if dense > 0:
-        assert "collision" not in kinds(r)
-    # (clearances above 1 mm are bounds, not exact: see verify._clearance)
-    assert min(r.min_clearance_mm, 1.0) >= min(dense - dip, 1.0) - 1e-9
-
-
-def test_intervals_sampled_in_groups_find_the_same(plan, monkeypatch):
-    """The intervals between knots sampled a few at a time (as a coarse table of a
-    large field needs) report what one group reports."""
-    import sys
-    module = sys.modules["planner.verify"]
-    s, table = plan
-    bad = table.with_knot(0, table.knot_counts[0] // 2, np.array([0.0, 0.0]))
-    whole = verify(s, bad)
-    assert whole.samples > len(np.unique(bad.t_s))        # intervals were sampled
-    monkeypatch.setattr(module, "BETWEEN_SAMPLES", 3)
-    monkeypatch.setattr(module, "BETWEEN_CHUNK", 2)
-    grouped = verify(s, bad)
-    assert grouped.violations == whole.violations
-    assert grouped.min_clearance_mm == whole.min_clearance_mm
-    assert grouped.samples == whole.samples
+    hits = [v for v in r.violations if v.kind == "collision"]
+    assert len(hits) >= 1 and all({v.positioner, v.other} == {10, 11} for v in hits)
+    assert 0.0 < hits[0].t_s < 100.0 and r.min_clearance_mm < 0
+    assert not [v for v in r.violations if v.kind != "collision"]

@@ -77,7 +77,7 @@ from .schedule import (FAMILIES, ScheduleResult, ScheduleSettings, rested, sched
                        untangle)
 from .timing import TimingSettings, lower_bound_s, synchronous_segment
 from .verify import VerifyResult, VerifySettings, verify
-from .warp import WarpSettings, tick_for, warp
+from .warp import WarpSettings, warp
 from .workers import Workers, run_all
 
 #: Every strategy, in the order tried; the first that verifies wins (``direct``,
@@ -353,11 +353,10 @@ def _warped(scenario: Scenario, graph: NeighbourGraph, st: PlanSettings,
     sooner; and the attempt's record."""
     ts = time.perf_counter()
     table = best[0]
-    tick = tick_for(st.warp, scenario.n, table.makespan_s)
-    result = warp(scenario.positioners, graph, q, replace(st.warp, tick_s=tick),
-                  limit_s=table.makespan_s, threads=st.schedule.workers)
+    result = warp(scenario.positioners, graph, q, st.warp, limit_s=table.makespan_s,
+                  threads=st.schedule.workers)
     detail = (f"{table.makespan_s:.2f} -> {result.makespan_s:.2f} s in {result.rounds} "
-              f"rounds, tick {tick * 1000:g} ms"
+              f"rounds, tick {st.warp.tick_s * 1000:g} ms"
               + ("" if result.converged else " (accelerations not repaired)"))
     if not result.converged or result.makespan_s >= table.makespan_s:
         return best, Attempt("warp", False, result.makespan_s, detail + "; not kept",

@@ -53,10 +53,8 @@ class WarpSettings:
     plan over this many times the lower bound is retimed; window_knots: the
     grid knots either side within which segment pairs are checked (beyond, their
     order is kept); margin_mm: clearance demanded beyond the buffers of segment
-    pairs that may overlap in time; tick_s: the time quantum of the segments
-    (the finest: see :func:`tick_for`), max_tick_s the coarsest and knot_budget
-    the positioners times knot times (the plan's makespan over the tick) up to
-    which the finest is used; rounds: acceleration repair rounds at most;
+    pairs that may overlap in time; tick_s: the time quantum of the segments;
+    rounds: acceleration repair rounds at most;
     limit_margin: fraction of the velocity and acceleration limits used."""
 
     active: bool = True
@@ -72,14 +70,12 @@ class WarpSettings:
     #: positioner that moves in 500 of the grid's 0.1 s segments lost up to 7 s
     #: that way (moons-batch2-1006: its longest path 37.9 s in ticks, 30.9 s
     #: exact). At 0.005: 1006 2.070x -> 1.914x, 0114 1.363x -> 1.285x, 0106
-    #: 1.240x -> 1.190x, random-start MOONS 300-700 3-6% shorter; the verification
-    #: samples every knot time of the table, about four times as many (1006:
-    #: 1.1 -> 3.8 s). At 0.002 another 1-2% (0114 1.267x, 0052 1.293x) for
-    #: twice the verification, so only within the knot budget (which keeps
-    #: 1006 at 0.005).
-    tick_s: float = 0.002
-    max_tick_s: float = 0.02
-    knot_budget: float = 2e7
+    #: 1.240x -> 1.190x; at 0.002 another 1-2% (0114 1.267x, 0052 1.293x). Finer
+    #: ticks were kept to a budget of 2e7 positioner knot times while the
+    #: verification sampled every knot time of the table (1006 at 5 ms: 5.7 s);
+    #: it samples each pair at its own now (0.5 s), and at 1 ms everywhere: 1006
+    #: 1.925x -> 1.890x (warp 10 -> 4 s), MOONS 10,000 1.600x -> 1.516x (at 2 ms).
+    tick_s: float = 0.001
     rounds: int = 200
     limit_margin: float = 0.995
 
@@ -91,21 +87,6 @@ class WarpSettings:
             raise SettingsError("warp tick_s/margin_mm/limit_margin",
                                 (self.tick_s, self.margin_mm, self.limit_margin),
                                 "need tick_s > 0, margin_mm >= 0, 0 < limit_margin <= 1")
-        if not (self.max_tick_s >= self.tick_s and self.knot_budget > 0):
-            raise SettingsError("warp max_tick_s/knot_budget", (self.max_tick_s,
-                                                                 self.knot_budget),
-                                "need max_tick_s >= tick_s and knot_budget > 0")
-
-
-def tick_for(settings: WarpSettings, n: int, makespan_s: float) -> float:
-    """The tick (s) of a retiming of ``n`` positioners whose plan lasts
-    ``makespan_s``: ``settings.tick_s``, or coarser (whole ms, up to
-    ``max_tick_s``) where n x makespan_s / tick_s would pass ``knot_budget``
-    (the random-start batches up to 500 positioners: 2 ms; moons-batch2-1006's
-    staged plan of 80-90 s: 5 ms; MOONS 10,000 and next-gen 26,000: 20 ms, as
-    before; their verification alone takes 12-27 s)."""
-    coarse = np.ceil(n * makespan_s / settings.knot_budget * 1000.0) / 1000.0
-    return float(min(settings.max_tick_s, max(settings.tick_s, coarse)))
 
 
 @dataclass(frozen=True)

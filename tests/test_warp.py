@@ -14,7 +14,7 @@ from planner.neighbours import neighbour_graph
 from planner.plan import PlanSettings, PlanStatus, plan
 from planner.scenario import scenario_from_json
 from planner.verify import verify
-from planner.warp import WarpSettings, build_warp, solve_warp, tick_for, warp
+from planner.warp import WarpSettings, build_warp, solve_warp, warp
 
 from conftest import SCENARIOS, three_doc
 
@@ -160,17 +160,8 @@ def test_plans_over_the_threshold_are_retimed_and_only_those():
     assert module._warp_grid(off, table, 13.0 / 1.3, s.positioners.ids) is None
 
 
-def test_the_tick_is_the_finest_within_the_knot_budget_and_never_coarser_than_the_coarsest():
-    st = WarpSettings(tick_s=0.005, max_tick_s=0.02, knot_budget=2e7)
-    assert tick_for(st, 1006, 90.0) == pytest.approx(0.005)     # 1.8e7 knot times
-    assert tick_for(st, 2500, 45.0) == pytest.approx(0.006)     # whole ms over it
-    assert tick_for(st, 26000, 120.0) == pytest.approx(0.02)    # capped
-    assert tick_for(st, 0, 0.0) == pytest.approx(0.005)
-
-
 @pytest.mark.parametrize("bad", [{"window_knots": 0}, {"tick_s": 0.0}, {"margin_mm": -1.0},
-                                 {"limit_margin": 1.5}, {"rounds": 0},
-                                 {"tick_s": 0.05, "max_tick_s": 0.02}, {"knot_budget": 0.0}])
+                                 {"limit_margin": 1.5}, {"rounds": 0}])
 def test_bad_warp_settings_are_rejected(bad):
     with pytest.raises(SettingsError):
         WarpSettings(**bad)

@@ -62,8 +62,13 @@ class WarpSettings:
     #: was shorter (moons-batch1-0106 1.387x -> 1.240x, moons-batch2-0054 1.389x
     #: -> 1.354x, moons-batch2-0114 1.489x -> 1.363x) and lost 1-2 s where it
     #: was not (nextgen 500 and 1,000 at 1.20-1.30x); nearer the bound the
-    #: schedule's own timing is the shorter (sdss5-0500: 33.96 -> 35.82 s).
-    min_ratio: float = 1.2
+    #: schedule's own timing was the shorter at 20 ms ticks (sdss5-0500: 33.96
+    #: -> 35.82 s). 1.2 before: at 1 ms ticks, with the verification of a retimed
+    #: table no slower than the plan's, it is shorter there too (sdss5-0500
+    #: 1.105x -> 1.100x, SDSS-V 500 seed 1 1.120x -> 1.096x, seed 3 1.098x ->
+    #: 1.061x, about 1 s each). Plans within 1% of the bound (``direct`` is
+    #: within the limit margin of it) are left as they are.
+    min_ratio: float = 1.01
     window_knots: int = 160
     margin_mm: float = 0.2
     #: 0.02 before: every segment's duration is rounded up to whole ticks, and a

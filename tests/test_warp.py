@@ -144,8 +144,8 @@ def test_plan_keeps_a_retiming_that_verifies_and_ends_sooner(monkeypatch):
 
 def test_plans_over_the_threshold_are_retimed_and_only_those():
     """A grid is handed to the retiming when its makespan is over min_ratio
-    times the bound (1.2 by default: a plan at 1.3x is retimed, one at 1.1x is
-    not), and never with the retiming off."""
+    times the bound (1.01 by default: a plan at 1.3x or 1.05x is retimed, one at
+    1.005x is not), and never with the retiming off."""
     import sys
     module = sys.modules["planner.plan"]
     from planner.export import table_from_grid
@@ -153,9 +153,10 @@ def test_plans_over_the_threshold_are_retimed_and_only_those():
     q = np.stack([s.start, s.start + 1.0, s.start])      # out by 1 deg and back
     table = table_from_grid(s.positioners.ids, np.array([0.0, 5.0, 13.0]), q)
     st = PlanSettings()
-    assert st.warp.min_ratio == pytest.approx(1.2)
+    assert st.warp.min_ratio == pytest.approx(1.01)
     assert module._warp_grid(st, table, 13.0 / 1.3, s.positioners.ids) is not None
-    assert module._warp_grid(st, table, 13.0 / 1.1, s.positioners.ids) is None
+    assert module._warp_grid(st, table, 13.0 / 1.05, s.positioners.ids) is not None
+    assert module._warp_grid(st, table, 13.0 / 1.005, s.positioners.ids) is None
     off = replace(st, warp=WarpSettings(active=False))
     assert module._warp_grid(off, table, 13.0 / 1.3, s.positioners.ids) is None
 

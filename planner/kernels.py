@@ -1,7 +1,8 @@
 """Compiled (numba) kernels for the hot loops of the searches: exact distances
 between the 2-D segments of beta arms (and from a point to one), and the
 "closer than a limit at some sample" test of candidate motions against their
-neighbours; and the formatting
+neighbours; the verification's sweep of each pair along its own knot times
+(:func:`sweep_pairs`); and the formatting
 of command-table rows (:func:`format_rows`, what ``printf`` would write).
 
 Each kernel does in one pass, without temporaries, what the numpy expressions

@@ -40,7 +40,7 @@ import numba
 import numpy as np
 
 from .errors import SettingsError
-from .export import CommandTable
+from .export import DECIMALS, CommandTable
 from .geometry import DEG, forward_kinematics
 from .kernels import segment_distance_xy
 from .neighbours import NeighbourGraph
@@ -132,8 +132,14 @@ def build_warp(pos: Positioners, graph: NeighbourGraph, q: np.ndarray,
     there (on moons-batch2-1006, segments no shorter than the grid's made its
     104.4 s 111.8 s, where this gives 63.2 s: each is rounded up to a tick on
     its own). The pairs' constraints are found in ``threads`` threads (the
-    same problem with any number)."""
+    same problem with any number). The knots are taken at the command table's
+    decimals (DECIMALS), so that the retimed table is the one written: a
+    segment of a few 1 ms ticks turns the file's rounding of its knots (5e-7
+    deg) into finite-difference accelerations of about 1 deg/s^2
+    (moons-batch2-1006's table, verified unrounded, read back at 46 deg/s^2
+    against 45)."""
     st = settings or WarpSettings()
+    q = np.round(q, DECIMALS)
     k_count, n = q.shape[:2]
     dq = np.abs(np.diff(q, axis=0))                                  # (K-1, N, 2)
     moving = (dq > 1e-9).any(axis=2)
@@ -451,4 +457,5 @@ def _table(ids: np.ndarray, q: np.ndarray, moving: np.ndarray, begin: np.ndarray
         counts[i] = len(t)
     return CommandTable(ids=np.asarray(ids, dtype=np.int64),
                         offsets=np.concatenate([[0], np.cumsum(counts)]),
-                        t_s=np.concatenate(t_parts) * tick_s, q_deg=np.concatenate(q_parts))
+                        t_s=np.round(np.concatenate(t_parts) * tick_s, DECIMALS),
+                        q_deg=np.concatenate(q_parts))

@@ -37,7 +37,13 @@ def test_positioners_that_never_meet_move_at_once():
 
 
 @pytest.mark.parametrize("name", ["swap-2", "moons-0100", "moons-batch2-0054"])
-def test_retimed_plans_verify_and_end_where_they_did(name):
+def test_retimed_plans_verify_and_end_where_they_did(name, tmp_path):
+    """The retimed table verifies, ends on the grid's last knots and starts on
+    the start, and is the table as written: its knots and times are already at
+    the file's decimals, so that the file read back verifies too (a segment of
+    a few 1 ms ticks turns the file's rounding into accelerations of about 1
+    deg/s^2)."""
+    from planner.export import DECIMALS, read_commands, write_commands
     s = load_scenario(SCENARIOS / f"{name}.json")
     r = plan(s, OFF)
     q = grid_from_table(r.table)[1]
@@ -50,6 +56,11 @@ def test_retimed_plans_verify_and_end_where_they_did(name):
     np.testing.assert_allclose(t.q_deg[last], q[-1], atol=1e-6)
     np.testing.assert_allclose(t.t_s[last], result.makespan_s)
     np.testing.assert_allclose(t.q_deg[t.offsets[:-1]], s.start)
+    assert np.array_equal(np.round(t.q_deg, DECIMALS), t.q_deg)
+    assert np.array_equal(np.round(t.t_s, DECIMALS), t.t_s)
+    write_commands(t, tmp_path / "commands.csv")
+    back = verify(s, read_commands(tmp_path / "commands.csv"))
+    assert back.ok, back.violations[:3]
 
 
 def test_without_the_order_it_keeps_the_field_collides():

@@ -80,6 +80,12 @@ class CommandTable:
         """(R, 2) deg: the last knot of each positioner of ``ids`` (R,)."""
         return self.q_deg[self.offsets[self.rows_of(ids) + 1] - 1]
 
+    def as_written(self) -> CommandTable:
+        """The table as the CSV holds it: times and angles at DECIMALS (what
+        :func:`planner.plan.plan` verifies, so that the file read back verifies)."""
+        return CommandTable(self.ids, self.offsets, np.round(self.t_s, DECIMALS),
+                            np.round(self.q_deg, DECIMALS))
+
     def with_knot(self, k: int, m: int, q: np.ndarray) -> CommandTable:
         """A copy with knot m of positioner k moved to q (deg): for tests and repair."""
         qq = self.q_deg.copy()

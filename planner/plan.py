@@ -292,6 +292,7 @@ def plan(scenario: Scenario, settings: PlanSettings | None = None,
         if table is None:
             attempts.append(Attempt(name, False, float("nan"), detail, tv - ts))
             continue
+        table = table.as_written()      # what is verified is what the file holds
         stage(f"verify {name}")
         result = verify(scenario, table, st.verify)
         timings[f"verify_{name}"] = time.perf_counter() - tv

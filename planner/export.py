@@ -81,8 +81,9 @@ class CommandTable:
         return self.q_deg[self.offsets[self.rows_of(ids) + 1] - 1]
 
     def as_written(self) -> CommandTable:
-        """The table as the CSV holds it: times and angles at DECIMALS (what
-        :func:`planner.plan.plan` verifies, so that the file read back verifies)."""
+        """The table as the CSV holds it: times and angles at DECIMALS (what the
+        plan's strategies, the retiming and the knot budget hand on to be
+        verified, so that the file read back verifies)."""
         return CommandTable(self.ids, self.offsets, np.round(self.t_s, DECIMALS),
                             np.round(self.q_deg, DECIMALS))
 

@@ -152,6 +152,7 @@ def simplify(scenario: Scenario, table: CommandTable, settings: SimplifySettings
         source = table if stretch == 1.0 else CommandTable(table.ids, table.offsets,
                                                            table.t_s * stretch, table.q_deg)
         out, dev = build_simplified(source, tol, settings.max_knots)
+        out = out.as_written()          # a stretch moves the times off the file's decimals
         result = verify(scenario, out, verify_settings)
         if result.ok:
             break

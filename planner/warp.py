@@ -457,5 +457,5 @@ def _table(ids: np.ndarray, q: np.ndarray, moving: np.ndarray, begin: np.ndarray
         counts[i] = len(t)
     return CommandTable(ids=np.asarray(ids, dtype=np.int64),
                         offsets=np.concatenate([[0], np.cumsum(counts)]),
-                        t_s=np.round(np.concatenate(t_parts) * tick_s, DECIMALS),
-                        q_deg=np.concatenate(q_parts))
+                        t_s=np.concatenate(t_parts) * tick_s,
+                        q_deg=np.concatenate(q_parts)).as_written()

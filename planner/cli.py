@@ -36,6 +36,7 @@ from .simplify import SimplifySettings
 from .seek import SeekSettings, seek
 from .timing import TimingSettings
 from .verify import verify
+from .shorten import ShortenSettings
 from .warp import WarpSettings
 
 EXIT_OK, EXIT_INFEASIBLE, EXIT_INPUT, EXIT_NO_PLAN = 0, 1, 2, 3
@@ -258,6 +259,8 @@ def _plan_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-warp", action="store_true",
                    help="keep the plan's one clock: no per-positioner retiming of a plan "
                    f"over {WarpSettings.min_ratio:g}x the lower bound")
+    p.add_argument("--no-shorten", action="store_true",
+                   help="retime the plan's own paths: no shortcuts before the retiming")
     p.add_argument("--tolerance", type=float, metavar="DEG",
                    help="drop knots while the motion stays within DEG deg of the planned "
                    "one (with --max-knots: whichever binds first)")
@@ -268,7 +271,8 @@ def _plan_settings(args: argparse.Namespace) -> PlanSettings:
                         schedule=ScheduleSettings(seed=args.seed),
                         simplify=SimplifySettings(max_knots=args.max_knots,
                                                   tolerance_deg=args.tolerance),
-                        warp=WarpSettings(active=not args.no_warp))
+                        warp=WarpSettings(active=not args.no_warp),
+                        shorten=ShortenSettings(active=not args.no_shorten))
 
 
 def _field_settings(args: argparse.Namespace, scenario: Scenario) -> FieldSettings:

@@ -70,6 +70,7 @@ from .neighbours import NeighbourGraph, neighbour_graph
 from .refine import RefineSettings, clearances, knot_times, refine, refine_windows
 from .rollout import RolloutSettings, build_rollout, run_rollout
 from .scenario import Positioners, Scenario
+from .shorten import ShortenSettings, shorten
 from .simplify import SimplifyResult, SimplifySettings, simplify
 from .speedup import slow_down, smooth
 from .tiles import schedule_tiled
@@ -108,6 +109,7 @@ class PlanSettings:
     verify: VerifySettings = field(default_factory=VerifySettings)
     simplify: SimplifySettings = field(default_factory=SimplifySettings)
     warp: WarpSettings = field(default_factory=WarpSettings)
+    shorten: ShortenSettings = field(default_factory=ShortenSettings)
     strategies: tuple[str, ...] = STRATEGIES
     whole_field_max: int = 150
 
@@ -336,39 +338,58 @@ def plan(scenario: Scenario, settings: PlanSettings | None = None,
 
 
 def _warp_grid(st: PlanSettings, table: CommandTable, bound: float, ids: np.ndarray
-               ) -> np.ndarray | None:
-    """The knots (K, N, 2) deg of the verified ``table`` where it is to be retimed:
-    a grid (:func:`planner.export.grid_from_table`, rows in the order of ``ids``)
-    over ``st.warp.min_ratio`` times the bound; else None."""
+               ) -> tuple[np.ndarray, np.ndarray] | None:
+    """The knot times (K,) s and knots (K, N, 2) deg of the verified ``table``
+    where it is to be retimed: a grid (:func:`planner.export.grid_from_table`,
+    rows in the order of ``ids``) over ``st.warp.min_ratio`` times the bound;
+    else None."""
     if not st.warp.active or table.makespan_s <= st.warp.min_ratio * bound:
         return None
     grid = grid_from_table(table)
-    return grid[1] if grid is not None and np.array_equal(table.ids, ids) else None
+    return grid if grid is not None and np.array_equal(table.ids, ids) else None
 
 
 def _warped(scenario: Scenario, graph: NeighbourGraph, st: PlanSettings,
-            best: tuple[CommandTable, VerifyResult, str], q: np.ndarray
+            best: tuple[CommandTable, VerifyResult, str], grid: tuple[np.ndarray, np.ndarray]
             ) -> tuple[tuple[CommandTable, VerifyResult, str], Attempt]:
-    """``best`` (table, verification, strategy), or the retiming of its knots q
-    (K, N, 2) deg (:func:`planner.warp.warp`) where that verifies and ends
-    sooner; and the attempt's record."""
+    """``best`` (table, verification, strategy), or the shortest retiming of its
+    grid (times (K,) s, knots (K, N, 2) deg; :func:`planner.warp.warp`) that
+    verifies and ends sooner; and the attempt's record. The grid's own paths
+    are retimed, and, where ``st.shorten`` is active, each of its variants of
+    shortened paths (:func:`planner.shorten.shorten`), each retiming stopped
+    once it is no shorter than the best so far. Which ends soonest varies from
+    field to field and is not the one with the shortest paths: a path laid
+    evenly over the grid's knots moves in more of them, next to more of its
+    neighbours' moves, which it then keeps pace with (random-start MOONS 300,
+    seed 1: 1.553x the bound retimed as planned, 1.567x with the three layouts,
+    1.548x with the early one; moons-batch2-1006: 1.889x, 1.714x, 1.733x)."""
     ts = time.perf_counter()
-    table = best[0]
-    result = warp(scenario.positioners, graph, q, st.warp, limit_s=table.makespan_s,
-                  threads=st.schedule.workers)
-    detail = (f"{table.makespan_s:.2f} -> {result.makespan_s:.2f} s in {result.rounds} "
-              f"rounds, tick {st.warp.tick_s * 1000:g} ms"
-              + ("" if result.converged else " (accelerations not repaired)"))
-    if not result.converged or result.makespan_s >= table.makespan_s:
-        return best, Attempt("warp", False, result.makespan_s, detail + "; not kept",
-                             time.perf_counter() - ts)
-    checked = verify(scenario, result.table, st.verify)
-    if not checked.ok:
-        return best, Attempt("warp", False, result.makespan_s, detail + f"; verification "
-                             f"failed: {len(checked.violations)} violations; not kept",
-                             time.perf_counter() - ts)
-    return ((result.table, checked, best[2]),
-            Attempt("warp", True, result.makespan_s, detail, time.perf_counter() - ts))
+    pos = scenario.positioners
+    variants = [("own paths", grid[1])]
+    runs = []
+    for layouts in (st.shorten.variants if st.shorten.active else ()):
+        short = shorten(pos, graph, scenario.fiducials, *grid, st.shorten, layouts)
+        variants.append((f"shortened ({'/'.join(layouts)}: {short.shortcuts} shortcuts, "
+                         f"longest path {short.travel_before_s.max():.2f} -> "
+                         f"{short.travel_s.max():.2f} s)", short.q))
+    limit = best[0].makespan_s
+    for name, q in variants:
+        result = warp(pos, graph, q, st.warp, limit_s=limit, threads=st.schedule.workers)
+        ok = result.converged and result.makespan_s < limit
+        runs.append((name, result, ok))
+        limit = result.makespan_s if ok else limit
+    details = [f"{name}: {best[0].makespan_s:.2f} -> {r.makespan_s:.2f} s in {r.rounds} rounds"
+               + ("" if ok else " (not kept)") for name, r, ok in runs]
+    detail = f"tick {st.warp.tick_s * 1000:g} ms; " + "; ".join(details)
+    for name, result, _ in sorted((run for run in runs if run[2]),
+                                  key=lambda run: run[1].makespan_s):
+        checked = verify(scenario, result.table, st.verify)
+        if checked.ok:
+            return ((result.table, checked, best[2]),
+                    Attempt("warp", True, result.makespan_s, detail + f"; kept: {name}",
+                            time.perf_counter() - ts))
+        detail += f"; {name}: verification failed ({len(checked.violations)} violations)"
+    return best, Attempt("warp", False, float("nan"), detail, time.perf_counter() - ts)
 
 
 #: Makespan (x the lower bound) under which the first verified plan wins. Above it,

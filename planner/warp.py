@@ -33,6 +33,7 @@ until none does (``rounds``).
 """
 from __future__ import annotations
 
+import math
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
@@ -81,7 +82,7 @@ class WarpSettings:
     #: it samples each pair at its own now (0.5 s), and at 1 ms everywhere: 1006
     #: 1.925x -> 1.890x (warp 10 -> 4 s), MOONS 10,000 1.600x -> 1.516x (at 2 ms).
     tick_s: float = 0.001
-    rounds: int = 200
+    rounds: int = 1000
     limit_margin: float = 0.995
 
     def __post_init__(self) -> None:
@@ -158,13 +159,14 @@ def build_warp(pos: Positioners, graph: NeighbourGraph, q: np.ndarray,
     # What every chunk of pairs reads: each arm's boxes over blocks of segments
     # and over the whole grid, and its largest travel in a segment.
     boxes = _block_boxes(elbow, tip, k1, BOX_BLOCK)
+    segment_boxes = _block_boxes(elbow, tip, k1, 1)                # (K-1, N, 4)
     everywhere = _block_boxes(elbow, tip, k1, max(k1, 1))[0]        # (N, 4)
     tmax = travel.max(axis=0, initial=0.0)                          # (N,)
     chunks = np.array_split(np.arange(len(pairs)), max(1, threads) * PAIR_CHUNKS)
     with ThreadPoolExecutor(max(1, threads)) as pool:     # the kernel releases the GIL
         parts = list(pool.map(lambda rows: _constraints(
-            elbow, tip, pairs[rows], reach, travel, moving, st.window_knots, boxes, everywhere,
-            tmax), chunks))
+            elbow, tip, pairs[rows], reach, travel, moving, st.window_knots, boxes,
+            segment_boxes, everywhere, tmax), chunks))
     after, together, ordered = (np.concatenate([part[c] for part in parts]) for c in range(3))
     return WarpProblem(q, moving, ticks, after, together, pairs[ordered], st.window_knots,
                        st.tick_s)
@@ -202,21 +204,18 @@ def solve_warp(pos: Positioners, problem: WarpProblem, settings: WarpSettings | 
     s_ptr = np.searchsorted(together[:, 0], np.arange(k1 + 1))
     dq = np.diff(pb.q, axis=0)
     amax = pos.amax * st.limit_margin * pb.tick_s ** 2        # deg per tick^2
+    grow = np.zeros(ticks.shape)
     converged, rounds = False, 0
     while rounds < st.rounds:
         rounds += 1
         begin, end = _asap(pb.moving, ticks, after, a_ptr, together, s_ptr, pb.ordered,
                            pb.window)
-        grow = _accel_excess(pb.moving, begin, end, dq, amax)
-        if not grow.any():
+        if not _accel_excess(pb.moving, begin, end, dq, amax, grow):
             converged = True
             break
         if end[-1].max(initial=0) * pb.tick_s >= limit_s:
             break
-        used = end[1:] - begin        # (a segment moved with others lasts as long as they)
-        ticks = np.where(grow > 1.0,
-                         np.maximum(ticks, np.ceil(used * grow ** GROWTH_POWER * (1 + 1e-3))),
-                         ticks).astype(np.int64)
+        _grown(ticks, grow, begin, end, GROWTH_POWER)
     table = _table(pos.ids, pb.q, pb.moving, begin, end, pb.tick_s)
     return WarpResult(converged, table, table.makespan_s, rounds)
 
@@ -261,6 +260,32 @@ def _close(elbow: np.ndarray, tip: np.ndarray, i: int, k: int, j: int, kk: int,
 
 
 @numba.njit(cache=True)
+def _blocks_near(boxes: np.ndarray, a: int, b: int, limit: float, back: int) -> np.ndarray:
+    """(B,) bool: whether a's box over each block of segments is within ``limit``
+    of b's over that block or any of the ``back`` blocks before it."""
+    count = boxes.shape[0]
+    out = np.zeros(count, dtype=np.bool_)
+    for c in range(count):
+        ba = boxes[c, a]
+        for cc in range(c, max(-1, c - back - 1), -1):
+            bb = boxes[cc, b]
+            if _box_gap((ba[0], ba[1], ba[2], ba[3]), (bb[0], bb[1], bb[2], bb[3])) < limit:
+                out[c] = True
+                break
+    return out
+
+
+@numba.njit(cache=True, inline="always")
+def _near(elbow: np.ndarray, tip: np.ndarray, segment_boxes: np.ndarray, box: tuple, i: int,
+          k: int, j: int, kk: int, limit: float) -> bool:
+    """:func:`_close`, after the boxes of the two segments (``box`` is i's)."""
+    bb = segment_boxes[kk, j]
+    if _box_gap(box, (bb[0], bb[1], bb[2], bb[3])) >= limit:
+        return False
+    return _close(elbow, tip, i, k, j, kk, limit)
+
+
+@numba.njit(cache=True)
 def _block_boxes(elbow: np.ndarray, tip: np.ndarray, k1: int, block: int) -> np.ndarray:
     """(B, N, 4) boxes (x0, y0, x1, y1) of each positioner's arm over blocks of
     ``block`` segments."""
@@ -276,16 +301,19 @@ def _block_boxes(elbow: np.ndarray, tip: np.ndarray, k1: int, block: int) -> np.
 @numba.njit(cache=True, nogil=True)
 def _constraints(elbow: np.ndarray, tip: np.ndarray, pairs: np.ndarray, reach: np.ndarray,
                  travel: np.ndarray, moving: np.ndarray, window: int, boxes: np.ndarray,
-                 everywhere: np.ndarray, tmax: np.ndarray):
+                 segment_boxes: np.ndarray, everywhere: np.ndarray, tmax: np.ndarray):
     """``after`` (E, 4), ``together`` (S, 3) and the mask (P,) of pairs whose
     segments beyond the window keep their order (see :class:`WarpProblem`).
     ``reach`` (N,) mm: buffer plus half the margin; ``boxes`` (B, N, 4) each
-    arm's boxes over BOX_BLOCK segments, ``everywhere`` (N, 4) over the whole
-    grid, ``tmax`` (N,) mm its largest ``travel``. Of the segments of j before
+    arm's boxes over BOX_BLOCK segments, ``segment_boxes`` (K-1, N, 4) over each
+    segment (which no two samples closer than a limit can be that far apart),
+    ``everywhere`` (N, 4) over the whole grid, ``tmax`` (N,) mm its largest
+    ``travel``. Of the segments of j before
     i's segment k that come near it, only the latest is kept (the others end
     before it)."""
     k1 = moving.shape[0]
     block = BOX_BLOCK
+    reach_back = window // block + 1        # the blocks back that a window can reach
     after = np.empty((1024, 4), dtype=np.int64)
     together = np.empty((1024, 3), dtype=np.int64)
     ne = ns = 0
@@ -298,26 +326,31 @@ def _constraints(elbow: np.ndarray, tip: np.ndarray, pairs: np.ndarray, reach: n
         if _box_gap((wi[0], wi[1], wi[2], wi[3]), (wj[0], wj[1], wj[2], wj[3])) >= whole:
             continue        # never near each other: no order kept at all
         ordered[p] = True
+        near_ij = _blocks_near(boxes, i, j, whole, reach_back)
+        near_ji = _blocks_near(boxes, j, i, whole, reach_back)
         for k in range(k1):
             for (a, b) in ((i, j), (j, i)):
                 if not moving[k, a]:
                     continue
-                box = _box(elbow, tip, a, 2 * k, 2 * k + 3)
+                near = near_ij[k // block] if a == i else near_ji[k // block]
+                box = (segment_boxes[k, a, 0], segment_boxes[k, a, 1], segment_boxes[k, a, 2],
+                       segment_boxes[k, a, 3])
                 if (a < b and moving[k, b]
-                        and _close(elbow, tip, a, k, b, k, base + travel[k, a] + travel[k, b])):
+                        and _near(elbow, tip, segment_boxes, box, a, k, b, k,
+                                  base + travel[k, a] + travel[k, b])):
                     if ns == len(together):
                         together = np.concatenate((together, np.empty_like(together)))
                     together[ns, 0], together[ns, 1], together[ns, 2] = k, a, b
                     ns += 1
                 kk, lo = k - 1, max(0, k - window)
-                while kk >= lo:         # b's latest segment before k that comes near
+                while near and kk >= lo:    # b's latest segment before k that comes near
                     c = kk // block
                     bb = boxes[c, b]
                     if _box_gap(box, (bb[0], bb[1], bb[2], bb[3])) >= whole:
                         kk = c * block - 1
                         continue
-                    if moving[kk, b] and _close(elbow, tip, a, k, b, kk,
-                                                base + travel[k, a] + travel[kk, b]):
+                    if moving[kk, b] and _near(elbow, tip, segment_boxes, box, a, k, b, kk,
+                                               base + travel[k, a] + travel[kk, b]):
                         if ne == len(after):
                             after = np.concatenate((after, np.empty_like(after)))
                         after[ne, 0], after[ne, 1], after[ne, 2], after[ne, 3] = k, a, b, kk
@@ -387,51 +420,79 @@ def _asap(moving: np.ndarray, ticks: np.ndarray, after: np.ndarray, a_ptr: np.nd
 
 @numba.njit(cache=True)
 def _accel_excess(moving: np.ndarray, begin: np.ndarray, end: np.ndarray, dq: np.ndarray,
-                  amax: np.ndarray) -> np.ndarray:
-    """(K-1, N): for each moving segment next to a knot of its positioner that
-    breaks an acceleration limit (amax (N, 2) deg/tick^2; its own knots, waits
-    included), the excess ratio; 0 elsewhere."""
+                  amax: np.ndarray, grow: np.ndarray) -> bool:
+    """``grow`` (K-1, N), zeros on entry: for each moving segment next to a knot
+    of its positioner that breaks an acceleration limit (amax (N, 2)
+    deg/tick^2; its own knots, waits included), the excess ratio; whether there
+    is any. Segment by segment for all positioners at once (the arrays' order)."""
     k1, n = moving.shape
-    grow = np.zeros((k1, n))
     makespan = end[k1].max()
-    for i in range(n):
-        hp, vpa, vpb, segp, t = 0, 0.0, 0.0, -1, 0     # the interval before the knot at t
-        for k in range(k1):
+    hp = np.zeros(n, dtype=np.int64)        # the interval before each one's last knot,
+    vpa = np.zeros(n)                       # its velocities,
+    vpb = np.zeros(n)
+    segp = np.full(n, -1, dtype=np.int64)   # its segment (-1: a wait),
+    t = np.zeros(n, dtype=np.int64)         # and that knot's time
+    hit = False
+    for k in range(k1):
+        for i in range(n):
             if not moving[k, i]:
                 continue
             s = begin[k, i]
-            if s > t:       # a wait before this segment
-                if hp > 0:
-                    _check(grow, segp, -1, hp, s - t, vpa, vpb, 0.0, 0.0, amax[i], i)
-                hp, vpa, vpb, segp = s - t, 0.0, 0.0, -1
+            if s > t[i]:       # a wait before this segment
+                if hp[i] > 0:
+                    hit |= _check(grow, segp[i], -1, hp[i], s - t[i], vpa[i], vpb[i], 0.0,
+                                  0.0, amax, i)
+                hp[i], vpa[i], vpb[i], segp[i] = s - t[i], 0.0, 0.0, -1
             h = end[k + 1, i] - s
             va, vb = dq[k, i, 0] / h, dq[k, i, 1] / h
-            if hp > 0:
-                _check(grow, segp, k, hp, h, vpa, vpb, va, vb, amax[i], i)
-            hp, vpa, vpb, segp, t = h, va, vb, k, end[k + 1, i]
-        if t < makespan and hp > 0:     # it rests at the end
-            _check(grow, segp, -1, hp, makespan - t, vpa, vpb, 0.0, 0.0, amax[i], i)
-    return grow
+            if hp[i] > 0:
+                hit |= _check(grow, segp[i], k, hp[i], h, vpa[i], vpb[i], va, vb, amax, i)
+            hp[i], vpa[i], vpb[i], segp[i], t[i] = h, va, vb, k, end[k + 1, i]
+    for i in range(n):
+        if t[i] < makespan and hp[i] > 0:     # it rests at the end
+            hit |= _check(grow, segp[i], -1, hp[i], makespan - t[i], vpa[i], vpb[i], 0.0, 0.0,
+                          amax, i)
+    return hit
 
 
 @numba.njit(cache=True)
+def _grown(ticks: np.ndarray, grow: np.ndarray, begin: np.ndarray, end: np.ndarray,
+           power: float) -> None:
+    """Segments with an excess ratio r in ``grow`` lengthened in ``ticks`` (in
+    place) to at least their duration as scheduled times r ** power (a segment
+    moved with others lasts as long as they); ``grow`` zeroed again."""
+    k1, n = ticks.shape
+    for k in range(k1):
+        for i in range(n):
+            r = grow[k, i]
+            if r > 1.0:
+                used = end[k + 1, i] - begin[k, i]
+                ticks[k, i] = max(ticks[k, i], np.int64(math.ceil(used * r ** power
+                                                                  * (1 + 1e-3))))
+            grow[k, i] = 0.0
+
+
+@numba.njit(cache=True, inline="always")
 def _check(grow: np.ndarray, before: int, after: int, h0: float, h1: float, v0: float,
-           v0b: float, v1: float, v1b: float, amax: np.ndarray, i: int) -> None:
+           v0b: float, v1: float, v1b: float, amax: np.ndarray, i: int) -> bool:
     """Where the knot between segments ``before`` and ``after`` of positioner i
     (-1: a wait or the rest at the end; durations h0, h1 ticks, joint velocities
-    (v0, v0b), (v1, v1b) deg/tick) breaks a limit, its excess ratio goes to the
+    (v0, v0b), (v1, v1b) deg/tick; amax (N, 2) deg/tick^2) breaks a limit (returns
+    whether), its excess ratio goes to the
     faster of the two (in the joint that breaks it most), which is the one to
     slow: slowing the slower one too only lengthens the motion (on
     moons-batch2-1006, 52.44 -> 49.66 s with the growth of GROWTH_POWER 0.5)."""
     if h0 <= 0 or h1 <= 0:
-        return
+        return False
     mid = 0.5 * (h0 + h1)
-    ra, rb = abs(v1 - v0) / mid / amax[0], abs(v1b - v0b) / mid / amax[1]
+    ra, rb = abs(v1 - v0) / mid / amax[i, 0], abs(v1b - v0b) / mid / amax[i, 1]
     ratio = max(ra, rb)
-    if ratio > 1.0:
-        faster_after = abs(v1) >= abs(v0) if ra >= rb else abs(v1b) >= abs(v0b)
-        seg = after if (faster_after and after >= 0) or before < 0 else before
-        grow[seg, i] = max(grow[seg, i], ratio)
+    if ratio <= 1.0:
+        return False
+    faster_after = abs(v1) >= abs(v0) if ra >= rb else abs(v1b) >= abs(v0b)
+    seg = after if (faster_after and after >= 0) or before < 0 else before
+    grow[seg, i] = max(grow[seg, i], ratio)
+    return True
 
 
 def _table(ids: np.ndarray, q: np.ndarray, moving: np.ndarray, begin: np.ndarray,

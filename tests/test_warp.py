@@ -115,7 +115,8 @@ def test_the_acceleration_repair_slows_the_faster_segment(speeds, grown):
     begin = np.array([[0], [10]])
     end = np.array([[0], [10], [20]])
     dq = np.array([[[speeds[0], 0.0]], [[speeds[1], 0.0]]])       # deg per 10 ticks
-    grow = _accel_excess(moving, begin, end, dq, np.array([[0.01, 0.01]]))
+    grow = np.zeros((2, 1))
+    assert _accel_excess(moving, begin, end, dq, np.array([[0.01, 0.01]]), grow)
     assert grow[grown, 0] == pytest.approx(9.0) and grow[1 - grown, 0] == 0.0
 
 

@@ -70,7 +70,7 @@ from .neighbours import NeighbourGraph, neighbour_graph
 from .refine import RefineSettings, clearances, knot_times, refine, refine_windows
 from .rollout import RolloutSettings, build_rollout, run_rollout
 from .scenario import Positioners, Scenario
-from .shorten import ShortenSettings, shorten
+from .shorten import ShortenSettings, shorten, variants_for
 from .simplify import SimplifyResult, SimplifySettings, simplify
 from .speedup import slow_down, smooth
 from .tiles import schedule_tiled
@@ -356,7 +356,8 @@ def _warped(scenario: Scenario, graph: NeighbourGraph, st: PlanSettings,
     grid (times (K,) s, knots (K, N, 2) deg; :func:`planner.warp.warp`) that
     verifies and ends sooner; and the attempt's record. The grid's own paths
     are retimed, and, where ``st.shorten`` is active, each of its variants of
-    shortened paths (:func:`planner.shorten.shorten`), each retiming stopped
+    shortened paths within its budget (:func:`planner.shorten.shorten`,
+    :func:`planner.shorten.variants_for`), each retiming stopped
     once it is no shorter than the best so far. Which ends soonest varies from
     field to field and is not the one with the shortest paths: a path laid
     evenly over the grid's knots moves in more of them, next to more of its
@@ -367,7 +368,7 @@ def _warped(scenario: Scenario, graph: NeighbourGraph, st: PlanSettings,
     pos = scenario.positioners
     variants = [("own paths", grid[1])]
     runs = []
-    for layouts in (st.shorten.variants if st.shorten.active else ()):
+    for layouts in variants_for(st.shorten, *grid[1].shape[:2]):
         short = shorten(pos, graph, scenario.fiducials, *grid, st.shorten, layouts)
         variants.append((f"shortened ({'/'.join(layouts)}: {short.shortcuts} shortcuts, "
                          f"longest path {short.travel_before_s.max():.2f} -> "

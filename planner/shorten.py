@@ -48,21 +48,31 @@ class ShortenSettings:
     shortenings tried, each the layouts (:data:`LAYOUTS`) a shortcut may take,
     in the order tried (the retiming of each, and of the grid's own paths, is
     made, and the shortest that verifies kept: which ends sooner varies from
-    field to field, see :func:`planner.plan._warped`); passes over all
+    field to field, see :func:`planner.plan._warped`); budget: the most knots
+    times positioners of the shortened variants retimed (the first variants
+    whose grids fit: two of a 1,006-positioner grid of 566 knots, all five of
+    grids up to 300,000); passes over all
     positioners; margin_mm: the clearance a shortcut keeps (or the grid's own,
     where less); sample_deg: the largest joint step between samples."""
 
     active: bool = True
-    variants: tuple[tuple[str, ...], ...] = (("early",), ("even", "early", "late"))
+    #: Tried on six random-start MOONS fields (300-700 positioners) and
+    #: moons-batch2-0773 and -1006, each variant was the shortest on one or
+    #: more, none on most; each within a few % of the others.
+    variants: tuple[tuple[str, ...], ...] = (
+        ("early",), ("even", "early", "late"), ("late", "early"), ("even",),
+        ("late", "even", "early"))
+    budget: int = 1_500_000
     passes: int = 2
     margin_mm: float = 0.1
     sample_deg: float = 0.5
 
     def __post_init__(self) -> None:
-        if self.passes < 1 or not (self.margin_mm >= 0 and self.sample_deg > 0):
-            raise SettingsError("shorten passes/margin_mm/sample_deg",
-                                (self.passes, self.margin_mm, self.sample_deg),
-                                "need passes >= 1, margin_mm >= 0, sample_deg > 0")
+        if self.passes < 1 or self.budget < 0 or not (self.margin_mm >= 0
+                                                       and self.sample_deg > 0):
+            raise SettingsError("shorten passes/budget/margin_mm/sample_deg",
+                                (self.passes, self.budget, self.margin_mm, self.sample_deg),
+                                "need passes >= 1, budget >= 0, margin_mm >= 0, sample_deg > 0")
         unknown = [name for v in self.variants for name in v if name not in LAYOUTS]
         if unknown or not all(self.variants):
             raise SettingsError("shorten variants", self.variants,
@@ -79,6 +89,15 @@ class ShortenResult:
     shortcuts: int
     travel_s: np.ndarray
     travel_before_s: np.ndarray
+
+
+def variants_for(settings: ShortenSettings, k_count: int, n: int) -> tuple[tuple[str, ...], ...]:
+    """The variants of ``settings`` tried on a grid of ``k_count`` knots and ``n``
+    positioners: the first ones within its budget (none where inactive)."""
+    if not settings.active:
+        return ()
+    fit = settings.budget // max(1, k_count * n)
+    return settings.variants[:fit]
 
 
 def path_travel_s(pos: Positioners, q: np.ndarray) -> np.ndarray:

@@ -56,7 +56,8 @@ class WarpSettings:
     order is kept); margin_mm: clearance demanded beyond the buffers of segment
     pairs that may overlap in time; tick_s: the time quantum of the segments;
     rounds: acceleration repair rounds at most;
-    limit_margin: fraction of the velocity and acceleration limits used."""
+    limit_margin: fraction of the velocity and acceleration limits used;
+    rest_ends: whether motions start and end at rest (see below)."""
 
     active: bool = True
     #: 1.5 before: the plans between 1.2x and 1.5x gained where the retiming
@@ -84,6 +85,12 @@ class WarpSettings:
     tick_s: float = 0.001
     rounds: int = 1000
     limit_margin: float = 0.995
+    #: The spec's finite-difference accelerations have no knot before t = 0 or
+    #: after the makespan, so a retimed positioner could start (or stop) at full
+    #: speed: SDSS-V 500 seed 4, shortened, ended its longest move 0.2% under
+    #: Ruckig's time from rest to rest. Its first and last segments are checked
+    #: as if it rested that long before and after.
+    rest_ends: bool = True
 
     def __post_init__(self) -> None:
         if self.window_knots < 1 or self.rounds < 1:
@@ -210,7 +217,7 @@ def solve_warp(pos: Positioners, problem: WarpProblem, settings: WarpSettings | 
         rounds += 1
         begin, end = _asap(pb.moving, ticks, after, a_ptr, together, s_ptr, pb.ordered,
                            pb.window)
-        if not _accel_excess(pb.moving, begin, end, dq, amax, grow):
+        if not _accel_excess(pb.moving, begin, end, dq, amax, grow, st.rest_ends):
             converged = True
             break
         if end[-1].max(initial=0) * pb.tick_s >= limit_s:
@@ -420,11 +427,14 @@ def _asap(moving: np.ndarray, ticks: np.ndarray, after: np.ndarray, a_ptr: np.nd
 
 @numba.njit(cache=True)
 def _accel_excess(moving: np.ndarray, begin: np.ndarray, end: np.ndarray, dq: np.ndarray,
-                  amax: np.ndarray, grow: np.ndarray) -> bool:
+                  amax: np.ndarray, grow: np.ndarray, rest_ends: bool = True) -> bool:
     """``grow`` (K-1, N), zeros on entry: for each moving segment next to a knot
     of its positioner that breaks an acceleration limit (amax (N, 2)
     deg/tick^2; its own knots, waits included), the excess ratio; whether there
-    is any. Segment by segment for all positioners at once (the arrays' order)."""
+    is any. With ``rest_ends``, a motion that starts at t = 0 or ends at the
+    makespan is checked as if it had rested as long as its first (last)
+    segment before (after) it. Segment by segment for all positioners at once
+    (the arrays' order)."""
     k1, n = moving.shape
     makespan = end[k1].max()
     hp = np.zeros(n, dtype=np.int64)        # the interval before each one's last knot,
@@ -447,11 +457,15 @@ def _accel_excess(moving: np.ndarray, begin: np.ndarray, end: np.ndarray, dq: np
             va, vb = dq[k, i, 0] / h, dq[k, i, 1] / h
             if hp[i] > 0:
                 hit |= _check(grow, segp[i], k, hp[i], h, vpa[i], vpb[i], va, vb, amax, i)
+            elif rest_ends:     # it starts at t = 0
+                hit |= _check(grow, -1, k, h, h, 0.0, 0.0, va, vb, amax, i)
             hp[i], vpa[i], vpb[i], segp[i], t[i] = h, va, vb, k, end[k + 1, i]
     for i in range(n):
         if t[i] < makespan and hp[i] > 0:     # it rests at the end
             hit |= _check(grow, segp[i], -1, hp[i], makespan - t[i], vpa[i], vpb[i], 0.0, 0.0,
                           amax, i)
+        elif rest_ends and hp[i] > 0:         # it ends at the makespan
+            hit |= _check(grow, segp[i], -1, hp[i], hp[i], vpa[i], vpb[i], 0.0, 0.0, amax, i)
     return hit
 
 

@@ -14,7 +14,7 @@ from planner.geometry import forward_kinematics, point_segment_distance, segment
 from planner.neighbours import neighbour_graph
 from planner.refine import clearances
 from planner.scenario import scenario_from_json
-from planner.shorten import ShortenSettings, _clear, path_travel_s, shorten
+from planner.shorten import ShortenSettings, _clear, path_travel_s, shorten, variants_for
 
 from conftest import three_doc
 
@@ -143,3 +143,13 @@ def test_settings_are_checked():
         ShortenSettings(passes=0)
     with pytest.raises(SettingsError):
         ShortenSettings(sample_deg=0.0)
+
+
+def test_the_variants_tried_fit_the_budget():
+    st = ShortenSettings(budget=1_500_000)
+    assert len(variants_for(st, 566, 1006)) == 2
+    assert variants_for(st, 400, 300) == st.variants
+    assert variants_for(ShortenSettings(budget=0), 10, 10) == ()
+    assert variants_for(ShortenSettings(active=False), 10, 10) == ()
+    with pytest.raises(SettingsError, match="variants"):
+        ShortenSettings(variants=(("sideways",),))

@@ -116,8 +116,25 @@ def test_the_acceleration_repair_slows_the_faster_segment(speeds, grown):
     end = np.array([[0], [10], [20]])
     dq = np.array([[[speeds[0], 0.0]], [[speeds[1], 0.0]]])       # deg per 10 ticks
     grow = np.zeros((2, 1))
-    assert _accel_excess(moving, begin, end, dq, np.array([[0.01, 0.01]]), grow)
+    assert _accel_excess(moving, begin, end, dq, np.array([[0.01, 0.01]]), grow,
+                         rest_ends=False)
     assert grow[grown, 0] == pytest.approx(9.0) and grow[1 - grown, 0] == 0.0
+
+
+def test_motions_start_and_end_at_rest():
+    """One segment from t = 0 to the makespan at 1 deg/tick: the spec's
+    differences see no knot next to it, but it is checked as if it rested as
+    long before and after (1 deg/tick over 10 ticks: 0.1 deg/tick^2, 10x a
+    limit of 0.01); at 0.01 deg/tick it is within the limit."""
+    from planner.warp import _accel_excess
+    moving = np.ones((1, 1), dtype=bool)
+    begin, end = np.array([[0]]), np.array([[0], [10]])
+    amax = np.array([[0.01, 0.01]])
+    for fast, rest_ends, hit in ((10.0, True, True), (10.0, False, False), (0.1, True, False)):
+        grow = np.zeros((1, 1))
+        dq = np.array([[[fast, 0.0]]])
+        assert _accel_excess(moving, begin, end, dq, amax, grow, rest_ends) is hit
+        assert grow[0, 0] == (pytest.approx(10.0) if hit else 0.0)
 
 
 def test_plan_keeps_a_retiming_that_verifies_and_ends_sooner(monkeypatch):

@@ -43,7 +43,9 @@ Stages (each timed in the result):
    verifies, there is no plan (and nothing is written by the CLI);
 5. **warp**: a winning grid over ``warp.min_ratio`` times the bound is retimed
    per positioner (:mod:`planner.warp`: paths kept, waits on neighbours that
-   cannot touch removed), verified, and kept where it ends sooner;
+   cannot touch removed), verified, and kept where it ends sooner; over
+   ``shorten.min_ratio``, variants with its paths shortened
+   (:mod:`planner.shorten`) are retimed too, and the shortest kept;
 6. **simplify** (off by default): the knot budget, verified again.
 
 Status: COMPLETE (verified, every feasible target reached), INCOMPLETE (verified,
@@ -315,7 +317,7 @@ def plan(scenario: Scenario, settings: PlanSettings | None = None,
     if grid is not None:
         ts = time.perf_counter()
         stage("warp")
-        best, attempt = _warped(scenario, graph, st, best, grid)
+        best, attempt = _warped(scenario, graph, st, best, grid, bound)
         attempts.append(attempt)
         timings["warp"] = time.perf_counter() - ts
     simplified = None
@@ -350,12 +352,13 @@ def _warp_grid(st: PlanSettings, table: CommandTable, bound: float, ids: np.ndar
 
 
 def _warped(scenario: Scenario, graph: NeighbourGraph, st: PlanSettings,
-            best: tuple[CommandTable, VerifyResult, str], grid: tuple[np.ndarray, np.ndarray]
-            ) -> tuple[tuple[CommandTable, VerifyResult, str], Attempt]:
+            best: tuple[CommandTable, VerifyResult, str], grid: tuple[np.ndarray, np.ndarray],
+            bound: float) -> tuple[tuple[CommandTable, VerifyResult, str], Attempt]:
     """``best`` (table, verification, strategy), or the shortest retiming of its
     grid (times (K,) s, knots (K, N, 2) deg; :func:`planner.warp.warp`) that
     verifies and ends sooner; and the attempt's record. The grid's own paths
-    are retimed, and, where ``st.shorten`` is active, each of its variants of
+    are retimed, and, where ``st.shorten`` is active and the plan is over its
+    ``min_ratio`` times the ``bound`` (s), each of its variants of
     shortened paths within its budget (:func:`planner.shorten.shorten`,
     :func:`planner.shorten.variants_for`), each retiming stopped
     once it is no shorter than the best so far. Which ends soonest varies from
@@ -368,7 +371,8 @@ def _warped(scenario: Scenario, graph: NeighbourGraph, st: PlanSettings,
     pos = scenario.positioners
     variants = [("own paths", grid[1])]
     runs = []
-    for layouts in variants_for(st.shorten, *grid[1].shape[:2]):
+    far = best[0].makespan_s > st.shorten.min_ratio * bound
+    for layouts in variants_for(st.shorten, *grid[1].shape[:2]) if far else ():
         short = shorten(pos, graph, scenario.fiducials, *grid, st.shorten, layouts)
         variants.append((f"shortened ({'/'.join(layouts)}: {short.shortcuts} shortcuts, "
                          f"longest path {short.travel_before_s.max():.2f} -> "

@@ -51,7 +51,8 @@ class ShortenSettings:
     field to field, see :func:`planner.plan._warped`); budget: the most knots
     times positioners of the shortened variants retimed (the first variants
     whose grids fit: two of a 1,006-positioner grid of 566 knots, all five of
-    grids up to 300,000); passes over all
+    grids up to 300,000); min_ratio: only plans over this many times the
+    lower bound are shortened; passes over all
     positioners; margin_mm: the clearance a shortcut keeps (or the grid's own,
     where less); sample_deg: the largest joint step between samples."""
 
@@ -63,6 +64,9 @@ class ShortenSettings:
         ("early",), ("even", "early", "late"), ("late", "early"), ("even",),
         ("late", "even", "early"))
     budget: int = 1_500_000
+    #: Plans nearer the bound gain little and pay for every variant: SDSS-V 500
+    #: seeds 1-12 (1.00-1.15x) 0.1-0.5 s of motion each, for 4-5 s of planning.
+    min_ratio: float = 1.2
     passes: int = 2
     margin_mm: float = 0.1
     sample_deg: float = 0.5

@@ -21,9 +21,11 @@ from .scenario import (FieldParameters, Fiducials, Positioners, RobotModel, Scen
                        load_scenario, write_scenario)
 from .schedule import ScheduleResult, ScheduleSettings, schedule
 from .seek import SeekResult, SeekSettings, seek
+from .shorten import ShortenSettings
 from .simplify import SimplifyResult, SimplifySettings, simplify
 from .plot import PlotSettings, animate_plan, plot_field
 from .verify import VerifyResult, VerifySettings, verify
+from .warp import WarpSettings
 
 #: ``planner.export(table, fmt, path)``: the CLI's ``export`` job. (Like ``schedule``,
 #: the name is the function; the module is ``sys.modules["planner.export"]``.)
@@ -41,5 +43,5 @@ __all__ = [
     "ScheduleResult", "ScheduleSettings", "schedule",
     "BatchResult", "BatchSettings", "FieldOutcome", "run_batch",
     "export", "export_table", "SimplifyResult", "SimplifySettings", "simplify",
-    "PlotSettings", "animate_plan", "plot_field",
+    "PlotSettings", "animate_plan", "plot_field", "ShortenSettings", "WarpSettings",
 ]

@@ -104,7 +104,8 @@ class PlanSettings:
     :data:`STRATEGIES`); whole_field_max: the most positioners the whole-field
     SCP strategies (:data:`WHOLE_FIELD`) are tried on; simplify: the knot budget
     applied to the verified table (:mod:`planner.simplify`; off by default); warp:
-    the per-positioner retiming of the best plan (:mod:`planner.warp`)."""
+    the per-positioner retiming of the best plan (:mod:`planner.warp`); shorten:
+    its paths shortened before that retiming (:mod:`planner.shorten`)."""
 
     timing: TimingSettings = field(default_factory=TimingSettings)
     schedule: ScheduleSettings = field(default_factory=ScheduleSettings)

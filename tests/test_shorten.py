@@ -153,3 +153,40 @@ def test_the_variants_tried_fit_the_budget():
     assert variants_for(ShortenSettings(active=False), 10, 10) == ()
     with pytest.raises(SettingsError, match="variants"):
         ShortenSettings(variants=(("sideways",),))
+
+
+def test_plan_keeps_the_shortened_retiming(monkeypatch):
+    """A plan in which each positioner, one after the other, first swings its
+    folded arm 90 deg out and back and then goes straight to its goal: the
+    retimed plan with its paths shortened (the swings cut) is verified and
+    shorter than the retiming of its own paths (--no-shorten)."""
+    import sys
+    from dataclasses import replace
+
+    from planner.export import table_from_grid
+    from planner.plan import PlanSettings, PlanStatus, plan
+    from planner.refine import knot_times
+    from planner.verify import verify
+    module = sys.modules["planner.plan"]
+    s = scenario_from_json(three_doc())
+
+    def swing_first(scenario, graph, goal, st, cache):
+        ramp = np.linspace(0.0, 1.0, 21)[1:, None]
+        knots = [scenario.start]
+        for i in range(scenario.n):
+            here = knots[-1][i].copy()
+            for to in (here + [90.0, 0.0], here, goal[i]):
+                q = np.repeat(knots[-1][None], len(ramp), axis=0)
+                q[:, i] = knots[-1][i] + ramp * (to - knots[-1][i])
+                knots.extend(q)
+        grid = np.array(knots)
+        return table_from_grid(scenario.positioners.ids, knot_times(scenario.positioners, grid),
+                               grid), "swing first"
+    monkeypatch.setitem(module._STRATEGY, "direct", swing_first)
+    st = replace(PlanSettings(), strategies=("direct",))
+    own = plan(s, replace(st, shorten=ShortenSettings(active=False)))
+    short = plan(s, st)
+    record = next(a for a in short.attempts if a.strategy == "warp")
+    assert short.status is PlanStatus.COMPLETE and verify(s, short.table).ok
+    assert "kept: shortened" in record.detail
+    assert short.makespan_s < own.makespan_s - 1.0, (short.makespan_s, own.makespan_s)

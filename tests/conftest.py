@@ -36,6 +36,26 @@ def three_doc() -> dict:
     })
 
 
+def one_at_a_time(scenario, goal, legs, knots_per_leg: int = 20):
+    """A command table in which the positioners move one after the other, each
+    through ``legs(i, pose, goal_i)`` (its poses to go through, in order) in
+    straight joint-space ramps of ``knots_per_leg`` knots, timed by
+    :func:`planner.refine.knot_times`."""
+    import numpy as np
+
+    from planner.export import table_from_grid
+    from planner.refine import knot_times
+    ramp = np.linspace(0.0, 1.0, knots_per_leg + 1)[1:, None]
+    knots = [scenario.start]
+    for i in range(scenario.n):
+        for to in legs(i, knots[-1][i].copy(), goal[i]):
+            q = np.repeat(knots[-1][None], len(ramp), axis=0)
+            q[:, i] = knots[-1][i] + ramp * (to - knots[-1][i])
+            knots.extend(q)
+    grid = np.array(knots)
+    return table_from_grid(scenario.positioners.ids, knot_times(scenario.positioners, grid), grid)
+
+
 @pytest.fixture
 def doc() -> dict:
     return three_doc()

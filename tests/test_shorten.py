@@ -16,7 +16,7 @@ from planner.refine import clearances
 from planner.scenario import scenario_from_json
 from planner.shorten import ShortenSettings, _clear, path_travel_s, shorten, variants_for
 
-from conftest import three_doc
+from conftest import one_at_a_time, three_doc
 
 
 def _three():
@@ -163,25 +163,14 @@ def test_plan_keeps_the_shortened_retiming(monkeypatch):
     import sys
     from dataclasses import replace
 
-    from planner.export import table_from_grid
     from planner.plan import PlanSettings, PlanStatus, plan
-    from planner.refine import knot_times
     from planner.verify import verify
     module = sys.modules["planner.plan"]
     s = scenario_from_json(three_doc())
 
     def swing_first(scenario, graph, goal, st, cache):
-        ramp = np.linspace(0.0, 1.0, 21)[1:, None]
-        knots = [scenario.start]
-        for i in range(scenario.n):
-            here = knots[-1][i].copy()
-            for to in (here + [90.0, 0.0], here, goal[i]):
-                q = np.repeat(knots[-1][None], len(ramp), axis=0)
-                q[:, i] = knots[-1][i] + ramp * (to - knots[-1][i])
-                knots.extend(q)
-        grid = np.array(knots)
-        return table_from_grid(scenario.positioners.ids, knot_times(scenario.positioners, grid),
-                               grid), "swing first"
+        return one_at_a_time(scenario, goal, lambda i, here, to: [
+            here + [90.0, 0.0], here, to]), "swing first"
     monkeypatch.setitem(module._STRATEGY, "direct", swing_first)
     st = replace(PlanSettings(), strategies=("direct",))
     own = plan(s, replace(st, shorten=ShortenSettings(active=False)))

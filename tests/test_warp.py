@@ -16,7 +16,7 @@ from planner.scenario import scenario_from_json
 from planner.verify import verify
 from planner.warp import WarpSettings, build_warp, solve_warp, warp
 
-from conftest import SCENARIOS, three_doc
+from conftest import SCENARIOS, one_at_a_time, three_doc
 
 OFF = replace(PlanSettings(), warp=WarpSettings(active=False))
 
@@ -142,21 +142,11 @@ def test_plan_keeps_a_retiming_that_verifies_and_ends_sooner(monkeypatch):
     is retimed: verified, shorter, the same end poses; with --no-warp it is not."""
     import sys
     module = sys.modules["planner.plan"]
-    from planner.export import table_from_grid
-    from planner.refine import knot_times
     s = scenario_from_json(three_doc())
 
     def one_by_one(scenario, graph, goal, st, cache):
         """Straight joint-space lines, 20 knots each, one positioner at a time."""
-        ramp = np.linspace(0.0, 1.0, 21)[1:, None]
-        knots = [scenario.start]
-        for i in range(scenario.n):
-            q = np.repeat(knots[-1][None], len(ramp), axis=0)
-            q[:, i] = knots[-1][i] + ramp * (goal[i] - knots[-1][i])
-            knots.extend(q)
-        grid = np.array(knots)
-        return table_from_grid(scenario.positioners.ids, knot_times(scenario.positioners, grid),
-                               grid), "one by one"
+        return one_at_a_time(scenario, goal, lambda i, here, to: [to]), "one by one"
     monkeypatch.setitem(module._STRATEGY, "direct", one_by_one)
     st = replace(PlanSettings(), strategies=("direct",))
     plain = plan(s, replace(st, warp=WarpSettings(active=False)))

@@ -51,7 +51,7 @@ class ShortenSettings:
     field to field, see :func:`planner.plan._warped`); budget: the most knots
     times positioners of the shortened variants retimed (the first variants
     whose grids fit: two of a 1,006-positioner grid of 566 knots, all five of
-    grids up to 300,000); min_ratio: only plans over this many times the
+    grids up to 300,000; the first one always); min_ratio: only plans over this many times the
     lower bound are shortened; passes over all
     positioners; margin_mm: the clearance a shortcut keeps (or the grid's own,
     where less); sample_deg: the largest joint step between samples."""
@@ -97,11 +97,13 @@ class ShortenResult:
 
 def variants_for(settings: ShortenSettings, k_count: int, n: int) -> tuple[tuple[str, ...], ...]:
     """The variants of ``settings`` tried on a grid of ``k_count`` knots and ``n``
-    positioners: the first ones within its budget (none where inactive)."""
+    positioners: the first ones within its budget, and the first one whatever
+    the grid (MOONS 2,500 seed 1, over the budget: 1.567x -> 1.241x the bound
+    with it); none where inactive."""
     if not settings.active:
         return ()
     fit = settings.budget // max(1, k_count * n)
-    return settings.variants[:fit]
+    return settings.variants[:max(1, fit)]
 
 
 def path_travel_s(pos: Positioners, q: np.ndarray) -> np.ndarray:

@@ -149,7 +149,7 @@ def test_the_variants_tried_fit_the_budget():
     st = ShortenSettings(budget=1_500_000)
     assert len(variants_for(st, 566, 1006)) == 2
     assert variants_for(st, 400, 300) == st.variants
-    assert variants_for(ShortenSettings(budget=0), 10, 10) == ()
+    assert variants_for(ShortenSettings(budget=0), 10, 10) == st.variants[:1]
     assert variants_for(ShortenSettings(active=False), 10, 10) == ()
     with pytest.raises(SettingsError, match="variants"):
         ShortenSettings(variants=(("sideways",),))

@@ -23,7 +23,9 @@ shortened paths of the one before). The grid stays a grid: same knots and
 times, only some rows' knots moved, so what it hands the retiming is clear
 wherever the sampling looked; the retimed table is verified anyway.
 
-moons-batch2-1006's staged grid: 1.889x -> 1.715x the bound once retimed.
+moons-batch2-1006's staged grid: 1.890x -> 1.725x the bound once retimed
+(the shortest of its own paths and two variants); MOONS 2,500 seed 1 1.567x ->
+1.241x.
 """
 from __future__ import annotations
 

@@ -189,6 +189,19 @@ def point_segment_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.nd
     return np.hypot(px - t * dx, py - t * dy)
 
 
+def kernel_arms(pos: Positioners) -> np.ndarray:
+    """(N, 6): each positioner's base x, y (mm), alpha offset (deg), l_alpha,
+    l_beta and collision buffer (mm), the rows the compiled kernels read
+    (:func:`planner.kernels.arm_xy` takes the first five)."""
+    return np.column_stack([pos.base, pos.alpha_offset, pos.l_alpha, pos.l_beta, pos.buffer])
+
+
+def kernel_fiducials(xy: np.ndarray, radius: np.ndarray) -> np.ndarray:
+    """(F, 3): each fiducial's x, y and radius (mm), the rows the compiled
+    kernels read (fiducials xy (F, 2), radius (F,))."""
+    return np.column_stack([xy, radius]) if len(radius) else np.zeros((0, 3))
+
+
 def pair_clearance(pos: Positioners, elbow: np.ndarray, tip: np.ndarray, pairs: np.ndarray,
                    exact_below: np.ndarray | float | None = None) -> np.ndarray:
     """Capsule clearance (..., P) mm of positioner pairs (P, 2): distance between

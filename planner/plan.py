@@ -365,9 +365,10 @@ def _warped(scenario: Scenario, graph: NeighbourGraph, st: PlanSettings,
     once it is no shorter than the best so far. Which ends soonest varies from
     field to field and is not the one with the shortest paths: a path laid
     evenly over the grid's knots moves in more of them, next to more of its
-    neighbours' moves, which it then keeps pace with (random-start MOONS 300,
-    seed 1: 1.553x the bound retimed as planned, 1.567x with the three layouts,
-    1.548x with the early one; moons-batch2-1006: 1.889x, 1.714x, 1.733x)."""
+    neighbours' moves, which it then keeps pace with (on their grids planned
+    without the retiming, before ``rest_ends``: random-start MOONS 300, seed 1,
+    1.553x the bound retimed as planned, 1.567x with the three layouts, 1.548x
+    with the early one; moons-batch2-1006 1.889x, 1.714x, 1.733x)."""
     ts = time.perf_counter()
     pos = scenario.positioners
     variants = [("own paths", grid[1])]

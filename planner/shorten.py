@@ -36,6 +36,7 @@ import numba
 import numpy as np
 
 from .errors import SettingsError
+from .geometry import kernel_arms, kernel_fiducials
 from .kernels import arm_xy, point_segment_xy, segment_distance_xy
 from .neighbours import NeighbourGraph
 from .scenario import Fiducials, Positioners
@@ -125,11 +126,13 @@ def shorten(pos: Positioners, graph: NeighbourGraph, fiducials: Fiducials, times
     times = np.asarray(times, dtype=float)
     if q.ndim != 3 or len(times) != len(q) or q.shape[1] != pos.n:
         raise ValueError(f"grid {q.shape} with {len(times)} times for {pos.n} positioners")
-    geo = np.column_stack([pos.base, pos.alpha_offset, pos.l_alpha, pos.l_beta, pos.buffer,
-                           pos.vmax])
+    geo = kernel_arms(pos)
     fid_rows = graph.fiducial_pairs[np.argsort(graph.fiducial_pairs[:, 0], kind="stable")]
     fid_ptr = np.searchsorted(fid_rows[:, 0], np.arange(pos.n + 1))
-    fid = np.column_stack([fiducials.xy, fiducials.radius]) if fiducials.f else np.zeros((0, 3))
+    fid = kernel_fiducials(fiducials.xy, fiducials.radius)
+    # The grid's median interval: the early and late layouts move at the velocity
+    # limits (vmax) in knots of it.
+    dt = float(np.median(np.diff(times))) if len(times) > 1 else 1.0
     before = path_travel_s(pos, q)
     codes = np.array([LAYOUTS[name] for name in layouts], dtype=np.int64)
     order = np.argsort(-before, kind="stable")
@@ -139,10 +142,9 @@ def shorten(pos: Positioners, graph: NeighbourGraph, fiducials: Fiducials, times
         for i in order:
             turns = _turns(q[:, i])
             if len(turns) > 2:
-                done += _shorten_row(q, times, int(i), turns, graph.indices[
-                    graph.indptr[i]:graph.indptr[i + 1]], geo,
-                    fid_rows[fid_ptr[i]:fid_ptr[i + 1], 1], fid, st.margin_mm, st.sample_deg,
-                    codes)
+                done += _shorten_row(q, pos.vmax, dt, int(i), turns, graph.neighbours(int(i)),
+                                     geo, fid_rows[fid_ptr[i]:fid_ptr[i + 1], 1], fid,
+                                     st.margin_mm, st.sample_deg, codes)
         cuts += done
         if not done:
             break
@@ -163,26 +165,26 @@ def _turns(qi: np.ndarray) -> np.ndarray:
 
 
 @numba.njit(cache=True)
-def _shorten_row(q: np.ndarray, times: np.ndarray, i: int, turns: np.ndarray, nb: np.ndarray,
-                 geo: np.ndarray, fids: np.ndarray, fid: np.ndarray, margin: float,
-                 step: float, layouts: np.ndarray) -> int:
+def _shorten_row(q: np.ndarray, vmax: np.ndarray, dt: float, i: int, turns: np.ndarray,
+                 nb: np.ndarray, geo: np.ndarray, fids: np.ndarray, fid: np.ndarray,
+                 margin: float, step: float, layouts: np.ndarray) -> int:
     """Row i's path in q shortened in place from turning point to turning point;
     the number of shortcuts taken."""
     cuts = 0
     ia = 0
     line = np.empty((len(q), 2))
-    dt = np.median(np.diff(times)) if len(times) > 1 else 1.0
     best = np.empty((len(q), 2))
     while ia < len(turns) - 2:
         a = turns[ia]
         lo, hi, found = ia + 1, len(turns) - 1, False
-        if _try(q, dt, i, a, turns[hi], nb, geo, fids, fid, margin, step, line, layouts):
+        if _try(q, vmax, dt, i, a, turns[hi], nb, geo, fids, fid, margin, step, line, layouts):
             lo, found = hi, True
             best[:turns[hi] - a + 1] = line[:turns[hi] - a + 1]
         else:
             while hi - lo > 1:
                 mid = (lo + hi) // 2
-                if _try(q, dt, i, a, turns[mid], nb, geo, fids, fid, margin, step, line, layouts):
+                if _try(q, vmax, dt, i, a, turns[mid], nb, geo, fids, fid, margin, step, line,
+                        layouts):
                     lo, found = mid, True
                     best[:turns[mid] - a + 1] = line[:turns[mid] - a + 1]
                 else:
@@ -196,15 +198,16 @@ def _shorten_row(q: np.ndarray, times: np.ndarray, i: int, turns: np.ndarray, nb
 
 
 @numba.njit(cache=True)
-def _try(q: np.ndarray, dt: float, i: int, a: int, b: int, nb: np.ndarray,
+def _try(q: np.ndarray, vmax: np.ndarray, dt: float, i: int, a: int, b: int, nb: np.ndarray,
          geo: np.ndarray, fids: np.ndarray, fid: np.ndarray, margin: float, step: float,
          line: np.ndarray, layouts: np.ndarray) -> bool:
     """Whether a straight line from knot a to knot b of row i, in one of the
-    layouts (in knots of ``dt`` s), is clear; that line in ``line[:b - a + 1]``."""
+    layouts (early and late at the velocity limits ``vmax`` (N, 2) deg/s, in
+    knots of ``dt`` s), is clear; that line in ``line[:b - a + 1]``."""
     span = float(b - a)
     need = 0.0
     for c in range(2):
-        need = max(need, abs(q[b, i, c] - q[a, i, c]) / geo[i, 6 + c] / dt)
+        need = max(need, abs(q[b, i, c] - q[a, i, c]) / vmax[i, c] / dt)
     need = max(need, 1e-9)      # (a line back to where it was: every layout rests)
     for layout in layouts:
         if layout > 0 and need >= span:

@@ -31,7 +31,7 @@ import numpy as np
 
 from .errors import SettingsError
 from .export import CommandTable
-from .geometry import forward_kinematics
+from .geometry import forward_kinematics, kernel_arms, kernel_fiducials
 from .kernels import sweep_pairs
 from .neighbours import neighbour_graph
 from .scenario import Scenario
@@ -206,8 +206,8 @@ def _check_clearance(scenario: Scenario, table: CommandTable, col: np.ndarray,
     its first. The lowest clearance seen and the samples evaluated."""
     pos, fid = scenario.positioners, scenario.fiducials
     graph = neighbour_graph(pos, fid)
-    geo = np.column_stack([pos.base, pos.alpha_offset, pos.l_alpha, pos.l_beta, pos.buffer])
-    fid_geo = np.column_stack([fid.xy, fid.radius]) if len(fid.radius) else np.zeros((0, 3))
+    geo = kernel_arms(pos)
+    fid_geo = kernel_fiducials(fid.xy, fid.radius)
     min_clear, samples = np.inf, 0
     ids = pos.ids
     for kind, pairs, other in (("collision", graph.pairs, np.zeros((0, 3))),

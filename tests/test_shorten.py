@@ -10,7 +10,8 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 from planner.errors import SettingsError
-from planner.geometry import forward_kinematics, point_segment_distance, segment_distance
+from planner.geometry import (forward_kinematics, kernel_arms, kernel_fiducials,
+                               point_segment_distance, segment_distance)
 from planner.neighbours import neighbour_graph
 from planner.refine import clearances
 from planner.scenario import scenario_from_json
@@ -121,9 +122,8 @@ def test_the_skipping_check_agrees_with_every_sample(path, line_ends, margin):
     a, b = 2, len(q) - 3
     line = np.asarray(line_ends[0]) + np.linspace(0, 1, b - a + 1)[:, None] * (
         np.asarray(line_ends[1]) - np.asarray(line_ends[0]))
-    geo = np.column_stack([pos.base, pos.alpha_offset, pos.l_alpha, pos.l_beta, pos.buffer,
-                           pos.vmax])
-    fid = np.column_stack([s.fiducials.xy, s.fiducials.radius])
+    geo = kernel_arms(pos)
+    fid = kernel_fiducials(s.fiducials.xy, s.fiducials.radius)
     fids = g.fiducial_pairs[g.fiducial_pairs[:, 0] == 1, 1].astype(np.int64)
     got = _clear(q, 1, a, b, g.neighbours(1).astype(np.int64), geo, fids, fid, margin, 2.0,
                  line)

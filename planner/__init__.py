@@ -22,6 +22,7 @@ from .scenario import (FieldParameters, Fiducials, Positioners, RobotModel, Scen
 from .schedule import ScheduleResult, ScheduleSettings, schedule
 from .seek import SeekResult, SeekSettings, seek
 from .shorten import ShortenSettings
+from .catchup import CatchUpSettings
 from .simplify import SimplifyResult, SimplifySettings, simplify
 from .plot import PlotSettings, animate_plan, plot_field
 from .verify import VerifyResult, VerifySettings, verify
@@ -44,4 +45,5 @@ __all__ = [
     "BatchResult", "BatchSettings", "FieldOutcome", "run_batch",
     "export", "export_table", "SimplifyResult", "SimplifySettings", "simplify",
     "PlotSettings", "animate_plan", "plot_field", "ShortenSettings", "WarpSettings",
+    "CatchUpSettings",
 ]

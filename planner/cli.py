@@ -37,6 +37,7 @@ from .seek import SeekSettings, seek
 from .timing import TimingSettings
 from .verify import verify
 from .shorten import ShortenSettings
+from .catchup import CatchUpSettings
 from .warp import WarpSettings
 
 EXIT_OK, EXIT_INFEASIBLE, EXIT_INPUT, EXIT_NO_PLAN = 0, 1, 2, 3
@@ -261,6 +262,9 @@ def _plan_flags(p: argparse.ArgumentParser) -> None:
                    f"over {WarpSettings.min_ratio:g}x the lower bound")
     p.add_argument("--no-shorten", action="store_true",
                    help="retime the plan's own paths: no shortcuts before the retiming")
+    p.add_argument("--no-catch-up", action="store_true",
+                   help="keep the retimed plan: the positioners that end it last are not "
+                   "re-timed around the others")
     p.add_argument("--tolerance", type=float, metavar="DEG",
                    help="drop knots while the motion stays within DEG deg of the planned "
                    "one (with --max-knots: whichever binds first)")
@@ -272,7 +276,8 @@ def _plan_settings(args: argparse.Namespace) -> PlanSettings:
                         simplify=SimplifySettings(max_knots=args.max_knots,
                                                   tolerance_deg=args.tolerance),
                         warp=WarpSettings(active=not args.no_warp),
-                        shorten=ShortenSettings(active=not args.no_shorten))
+                        shorten=ShortenSettings(active=not args.no_shorten),
+                        catch_up=CatchUpSettings(active=not args.no_catch_up))
 
 
 def _field_settings(args: argparse.Namespace, scenario: Scenario) -> FieldSettings:

@@ -46,6 +46,9 @@ Stages (each timed in the result):
    cannot touch removed), verified, and kept where it ends sooner; over
    ``shorten.min_ratio``, variants with its paths shortened
    (:mod:`planner.shorten`) are retimed too, and the shortest kept;
+5b. **catch-up**: over ``catch_up.min_ratio``, the positioners that end the
+   plan last are re-timed on a grid of their own, everyone else fixed
+   (:mod:`planner.catchup`), tier after tier, verified again;
 6. **simplify** (off by default): the knot budget, verified again.
 
 Status: COMPLETE (verified, every feasible target reached), INCOMPLETE (verified,
@@ -65,6 +68,7 @@ from . import __version__
 from .check import CheckResult, check
 from .errors import SettingsError
 from .atomic import atomic_write_json
+from .catchup import CatchUpSettings, catch_up
 from .export import CommandTable, grid_from_table, table_from_grid, write_commands
 from .fields import FieldSettings
 from .geometry import DEG, forward_kinematics, pair_clearance
@@ -105,7 +109,8 @@ class PlanSettings:
     SCP strategies (:data:`WHOLE_FIELD`) are tried on; simplify: the knot budget
     applied to the verified table (:mod:`planner.simplify`; off by default); warp:
     the per-positioner retiming of the best plan (:mod:`planner.warp`); shorten:
-    its paths shortened before that retiming (:mod:`planner.shorten`)."""
+    its paths shortened before that retiming (:mod:`planner.shorten`); catch_up:
+    the positioners that end it last re-timed (:mod:`planner.catchup`)."""
 
     timing: TimingSettings = field(default_factory=TimingSettings)
     schedule: ScheduleSettings = field(default_factory=ScheduleSettings)
@@ -113,6 +118,7 @@ class PlanSettings:
     simplify: SimplifySettings = field(default_factory=SimplifySettings)
     warp: WarpSettings = field(default_factory=WarpSettings)
     shorten: ShortenSettings = field(default_factory=ShortenSettings)
+    catch_up: CatchUpSettings = field(default_factory=CatchUpSettings)
     strategies: tuple[str, ...] = STRATEGIES
     whole_field_max: int = 150
 
@@ -321,6 +327,12 @@ def plan(scenario: Scenario, settings: PlanSettings | None = None,
         best, attempt = _warped(scenario, graph, st, best, grid, bound)
         attempts.append(attempt)
         timings["warp"] = time.perf_counter() - ts
+    if best is not None and _catching_up(st, best[0], bound, pos.ids):
+        ts = time.perf_counter()
+        stage("catch-up")
+        best, attempt = _caught_up(scenario, graph, st, best)
+        attempts.append(attempt)
+        timings["catch_up"] = time.perf_counter() - ts
     simplified = None
     if best is not None and st.simplify.active:
         ts = time.perf_counter()
@@ -338,6 +350,33 @@ def plan(scenario: Scenario, settings: PlanSettings | None = None,
     status = PlanStatus.COMPLETE if not unreached else PlanStatus.INCOMPLETE
     return PlanResult(status, best[0], best[1], best[2], tuple(unreached), scenario.targets.m,
                       bound, tuple(attempts), timings, st, simplified)
+
+
+def _catching_up(st: PlanSettings, table: CommandTable, bound: float, ids: np.ndarray
+                 ) -> bool:
+    """Whether the verified ``table`` gets its latecomers caught up: over
+    ``st.catch_up.min_ratio`` times the ``bound`` (s), rows in the order of ``ids``."""
+    return (st.catch_up.active and table.makespan_s > st.catch_up.min_ratio * bound
+            and np.array_equal(table.ids, ids))
+
+
+def _caught_up(scenario: Scenario, graph: NeighbourGraph, st: PlanSettings,
+               best: tuple[CommandTable, VerifyResult, str]
+               ) -> tuple[tuple[CommandTable, VerifyResult, str], Attempt]:
+    """``best`` (table, verification, strategy) with its latecomers caught up
+    (:func:`planner.catchup.catch_up`), verified again as a whole, where that
+    ends sooner; and the attempt's record."""
+    ts = time.perf_counter()
+    result = catch_up(scenario, graph, best[0], st.catch_up, st.verify)
+    detail = f"{result.qps} QPs; {result.detail}"
+    if result.table.makespan_s < best[0].makespan_s:
+        checked = verify(scenario, result.table, st.verify)
+        if checked.ok:
+            return ((result.table, checked, best[2]),
+                    Attempt("catch-up", True, result.table.makespan_s, detail,
+                            time.perf_counter() - ts))
+        detail += f"; verification failed ({len(checked.violations)} violations)"
+    return best, Attempt("catch-up", False, float("nan"), detail, time.perf_counter() - ts)
 
 
 def _warp_grid(st: PlanSettings, table: CommandTable, bound: float, ids: np.ndarray

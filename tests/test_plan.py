@@ -17,6 +17,7 @@ from planner.refine import clearances
 from planner.timing import TimingSettings, synchronous_segment
 from planner.scenario import scenario_from_json
 from planner.verify import verify
+from planner.catchup import CatchUpSettings
 from planner.warp import WarpSettings
 
 from conftest import SCENARIOS
@@ -104,13 +105,15 @@ def test_cli_verify_malformed_table_exits_2(tmp_path, capsys):
 
 
 def test_staged_plans_retract_to_the_folded_pose_then_extend():
-    """Without the retiming (which gives each positioner its own clock), somewhere
+    """Without the retiming (which gives each positioner its own clock) and the
+    catch-up (which re-times the last ones on grids of their own), somewhere
     in the middle of a ``staged`` plan every positioner is folded at once."""
     from planner import GenerateSettings, PlanSettings, generate
     from planner.plan import folded_pose
     scenario = generate(GenerateSettings(preset="moons", n=20, seed=2, start="random"))
     result = plan(scenario, PlanSettings(strategies=("staged",),
-                                         warp=WarpSettings(active=False)))
+                                         warp=WarpSettings(active=False),
+                                         catch_up=CatchUpSettings(active=False)))
     assert result.status is PlanStatus.COMPLETE and result.strategy == "staged"
     assert verify(scenario, result.table).ok
     t = result.table.t_s[: result.table.offsets[1]]
@@ -289,7 +292,8 @@ def test_a_plan_far_above_the_bound_lets_the_next_strategies_try(monkeypatch):
     monkeypatch.setitem(module._STRATEGY, "staged", slowed(1.2))
     monkeypatch.setitem(module._STRATEGY, "refined", slowed(1.1))
     r = plan(s, PlanSettings(strategies=("direct", "scheduled", "staged", "refined"),
-                             warp=WarpSettings(active=False)))   # (it would retime the 1.2x)
+                             warp=WarpSettings(active=False),   # (it would retime the 1.2x)
+                             catch_up=CatchUpSettings(active=False)))
     # 3x and 2x are above SHORT_ENOUGH: go on; 1.2x is short enough: stop there.
     assert calls == [3.0, 2.0, 1.2] and r.strategy == "staged"
     assert [a.ok for a in r.attempts] == [True, True, True]

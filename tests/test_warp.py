@@ -14,11 +14,13 @@ from planner.neighbours import neighbour_graph
 from planner.plan import PlanSettings, PlanStatus, plan
 from planner.scenario import scenario_from_json
 from planner.verify import verify
+from planner.catchup import CatchUpSettings
 from planner.warp import WarpSettings, build_warp, solve_warp, warp
 
 from conftest import SCENARIOS, one_at_a_time, three_doc
 
-OFF = replace(PlanSettings(), warp=WarpSettings(active=False))
+OFF = replace(PlanSettings(), warp=WarpSettings(active=False),
+              catch_up=CatchUpSettings(active=False))
 
 
 def test_positioners_that_never_meet_move_at_once():
@@ -148,8 +150,9 @@ def test_plan_keeps_a_retiming_that_verifies_and_ends_sooner(monkeypatch):
         """Straight joint-space lines, 20 knots each, one positioner at a time."""
         return one_at_a_time(scenario, goal, lambda i, here, to: [to]), "one by one"
     monkeypatch.setitem(module._STRATEGY, "direct", one_by_one)
-    st = replace(PlanSettings(), strategies=("direct",))
-    plain = plan(s, replace(st, warp=WarpSettings(active=False)))
+    st = replace(PlanSettings(), strategies=("direct",), catch_up=CatchUpSettings(active=False))
+    plain = plan(s, replace(st, warp=WarpSettings(active=False),
+                            catch_up=CatchUpSettings(active=False)))
     assert plain.status is PlanStatus.COMPLETE and plain.makespan_s > 1.5 * plain.lower_bound_s
     r = plan(s, st)
     record = next(a for a in r.attempts if a.strategy == "warp")

@@ -1,0 +1,460 @@
+"""Catching up the latecomers: the few positioners that end a verified plan
+well after everybody else, planned again in time with everybody else fixed.
+
+A retimed plan (:mod:`planner.warp`) often ends with a short tail of one to a
+few positioners that waited on each other for long (moons-batch1-0234: two of
+234 end at 37.6 and 40.0 s, the next at 30.9 s). Their paths are fine; their
+timing is not. :func:`catch_up` takes the latest of them (a *tier*: those that
+end more than ``gap`` of the makespan after the next), and gives them a new
+trajectory on a uniform grid of knots from t = 0 to when the next one ends,
+every other positioner fixed as a moving obstacle at its table's motion:
+
+1. warm start: each latecomer's own timed path with its waits shortened so
+   that it ends in time (:func:`squeezed`);
+2. SCP with OSQP over the grid's knots (the QP of :mod:`planner.refine`:
+   smoothness, linearised capsule clearances with slacks), with the start and
+   the goal fixed, and the steps and second differences within the motors'
+   velocity and acceleration limits at the grid's spacing, so that the knots,
+   written as they are, keep the limits; the first and last steps as if the
+   positioner rested before and after (see ``WarpSettings.rest_ends``);
+3. where that stays in collision, again with the latecomers' neighbours free
+   too (their own motion as warm start; they must end in time as well);
+4. the table with those rows replaced is verified (:func:`planner.verify.verify`);
+   kept if it does and ends sooner. Then the next tier, up to ``rounds``.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.sparse.csgraph import connected_components
+
+from .errors import SettingsError
+from .export import CommandTable
+from .neighbours import NeighbourGraph
+from .refine import (SECOND, SLACK_PENALTY, STALL_GAIN_MM, STEP, RefineSettings,
+                     _clearance_rows, _difference_rows, _exact_below, _group_setup, _need, _solve,
+                     clearances)
+from .scenario import Scenario, Positioners
+from .verify import VerifySettings, verify
+
+
+#: Joint speed (deg/s) under which an interval of a table counts as a wait.
+STILL_DEG_S = 1e-3
+#: Fraction of the acceleration limits that a stop into the rest may use
+#: (:func:`finish_times`).
+SETTLE_MARGIN = 0.99
+
+
+@dataclass(frozen=True)
+class CatchUpSettings:
+    """active; min_ratio: plans over this times the lower bound get it; dt_s:
+    the grid's spacing (s, at most); margin_mm: clearance demanded beyond the
+    buffers at the grid's knots and midpoints; gap: a tier ends more than this
+    fraction of the makespan after the next positioner; max_rows: latecomers
+    planned again at once, at most; rounds: tiers, one after another;
+    iterations: QPs per try; limit_margin: fraction of the motor limits used."""
+
+    active: bool = True
+    min_ratio: float = 1.2
+    dt_s: float = 0.1
+    margin_mm: float = 0.3
+    gaps: tuple[float, ...] = (0.03, 0.01)
+    max_rows: int = 24
+    rounds: int = 12
+    iterations: int = 30
+    patience: int = 5
+    widen: int = 3
+    trust_deg: float = 10.0
+    free_blocking: bool = True
+    qp_budget: int = 400
+    limit_margin: float = 0.97
+    smooth: float = 0.001
+    proximal: float = 1.0
+    eps: float = 1e-3
+
+    def __post_init__(self) -> None:
+        if not self.gaps or not all(0 < g < 1 for g in self.gaps):
+            raise SettingsError("catch_up gaps", self.gaps, "must be in (0, 1)")
+        for name in ("dt_s", "margin_mm"):
+            if not getattr(self, name) > 0:
+                raise SettingsError(f"catch_up {name}", getattr(self, name), "must be > 0")
+        for name in ("max_rows", "rounds", "iterations"):
+            if getattr(self, name) < 1:
+                raise SettingsError(f"catch_up {name}", getattr(self, name), "must be >= 1")
+        if not 0 < self.limit_margin <= 1:
+            raise SettingsError("catch_up limit_margin", self.limit_margin, "must be in (0, 1]")
+
+
+@dataclass(frozen=True)
+class CatchUpProblem:
+    """What one try works with: the latecomers ``late`` (rows), the rows free to
+    move ``free`` (the latecomers, maybe with neighbours), the grid's knot
+    times (K,) s from 0 to ``end_s``, and its knots q (K, N, 2) deg: everybody
+    at the table's motion, the free rows at their warm starts; ``until`` (F,):
+    the knot from which each free row rests on its goal (the latecomers from the
+    last, the others from where they ended before)."""
+
+    late: np.ndarray
+    free: np.ndarray
+    times: np.ndarray
+    q: np.ndarray
+    until: np.ndarray
+
+    @property
+    def end_s(self) -> float:
+        return float(self.times[-1])
+
+
+@dataclass(frozen=True)
+class CatchUpResult:
+    """The table (the one given where no tier was caught up), what was done (a
+    line per try), the QPs solved."""
+
+    table: CommandTable
+    tries: tuple[str, ...]
+    qps: int
+    wall_time_s: float
+
+    @property
+    def detail(self) -> str:
+        return "; ".join(self.tries) if self.tries else "no tier to catch up"
+
+
+def finish_times(table: CommandTable, amax: np.ndarray) -> np.ndarray:
+    """(N,) s: when each positioner of ``table`` (rows in positioner order, with
+    accelerations ``amax`` (N, 2) deg/s^2) has made its last move and may rest:
+    the end of that move, or later where it ends at speed. (A table may stop a
+    move at once before a long rest: the spec's finite differences spread the
+    stop over half the rest. The rest after it is then kept long enough.)"""
+    owner = np.repeat(np.arange(table.n), table.knot_counts)
+    h = np.diff(table.t_s)
+    step = np.abs(np.diff(table.q_deg, axis=0))
+    moving = (owner[1:] == owner[:-1]) & (step.max(axis=1) > STILL_DEG_S * h)
+    # The last moving interval of each row: the largest index flagged in its range.
+    index = np.where(moving, np.arange(len(h)), -1)
+    last = np.full(table.n, -1)
+    np.maximum.at(last, owner[:-1], index)
+    out = np.zeros(table.n)
+    rows = np.flatnonzero(last >= 0)
+    k = last[rows]
+    speed = step[k] / h[k][:, None]
+    stop = (2.0 * speed / (SETTLE_MARGIN * amax[rows])).max(axis=1) - h[k]
+    out[rows] = table.t_s[k + 1] + np.maximum(stop, 0.0)
+    return out
+
+
+def _last_move(t: np.ndarray, q: np.ndarray) -> int:
+    """The index of the last interval of knots (t (m,) s, q (m, 2) deg) in which
+    they move, or -1."""
+    moving = np.flatnonzero(np.abs(np.diff(q, axis=0)).max(axis=1, initial=0.0)
+                            > STILL_DEG_S * np.diff(t))
+    return int(moving[-1]) if len(moving) else -1
+
+
+def next_tier(finish: np.ndarray, gap: float, max_rows: int) -> tuple[np.ndarray, float] | None:
+    """The latest tier of ``finish`` (N,) s: the rows that end after ``gap`` of
+    the makespan before it, and that time (s); or, where there are more than
+    ``max_rows`` of those, the ``max_rows`` latest and when the next ends. None
+    where the next ends at the makespan."""
+    order = np.argsort(-finish, kind="stable")
+    end_s = finish[order[0]] * (1.0 - gap)
+    m = int((finish > end_s).sum())
+    if m > max_rows:
+        m, end_s = max_rows, finish[order[max_rows]]
+    if m >= len(order) or end_s >= finish[order[0]]:
+        return None
+    return np.sort(order[:m]), float(end_s)
+
+
+def squeezed(t: np.ndarray, q: np.ndarray, vmax: np.ndarray, end_s: float,
+             times: np.ndarray) -> np.ndarray | None:
+    """The motion of knots (t (m,) s, q (m, 2) deg) sped up to end at ``end_s``,
+    sampled at ``times`` (K,) s: (K, 2) deg. Each interval keeps the time it
+    needs at ``vmax`` (2,) deg/s and loses the same fraction of the rest (a
+    wait all of it can go). None where the path at full speed takes longer."""
+    h = np.diff(t)
+    need = (np.abs(np.diff(q, axis=0)) / vmax).max(axis=1, initial=0.0)
+    moving = np.flatnonzero(need > STILL_DEG_S / vmax.max() * h)
+    if not len(moving):
+        return np.repeat(q[:1], len(times), axis=0)
+    h, need = h[:moving[-1] + 1], need[:moving[-1] + 1]   # trailing rest is not a wait
+    spare = h - np.minimum(need, h)
+    if need.sum() > end_s:
+        return None
+    scale = 0.0 if spare.sum() == 0 else min(1.0, (end_s - need.sum()) / spare.sum())
+    t_new = np.concatenate([[0.0], np.cumsum(h - (1.0 - scale) * spare)])
+    q_kept = q[:len(t_new)]
+    return np.stack([np.interp(times, t_new, q_kept[:, j]) for j in range(2)], axis=1)
+
+
+def build_catch_up(pos: Positioners, table: CommandTable, late: np.ndarray, free: np.ndarray,
+                   end_s: float, settings: CatchUpSettings) -> CatchUpProblem | None:
+    """The try of re-timing rows ``free`` (which hold the latecomers ``late``) of
+    ``table`` (rows in positioner order) to end by ``end_s`` (s); None where a
+    free row's moves alone take longer than that."""
+    k_count = max(3, int(np.ceil(end_s / settings.dt_s)) + 1)
+    times = np.linspace(0.0, end_s, k_count)
+    q = table.sample(times)
+    finish = finish_times(table, pos.amax)
+    until = np.full(len(free), k_count - 1)
+    ramp = float((pos.vmax[free] / pos.amax[free]).max())
+    for a, r in enumerate(free):
+        own = min(end_s, float(finish[r]) + ramp)
+        warm = squeezed(*table.knots(int(r)), pos.vmax[r], own, times)
+        if warm is None:
+            return None
+        q[:, r] = warm
+        until[a] = min(k_count - 1, int(np.ceil(own / (times[1] - times[0]) - 1e-9)))
+    return CatchUpProblem(np.asarray(late), np.asarray(free), times, q, until)
+
+
+@dataclass(frozen=True)
+class CatchUpSolve:
+    """One try's outcome: the grid's knots q (K, N, 2) deg (the best iterate),
+    whether every clearance of the free rows holds half its need at knots and
+    midpoints, the QPs solved, their worst clearance (mm), and the fixed rows
+    of the pairs that stayed short of their need (those to free next)."""
+
+    q: np.ndarray
+    ok: bool
+    qps: int
+    worst_mm: float
+    blocking: np.ndarray
+
+
+def solve_catch_up(pos: Positioners, graph: NeighbourGraph, problem: CatchUpProblem,
+                   settings: CatchUpSettings) -> CatchUpSolve:
+    """SCP on the problem's free rows, the others fixed (see the module
+    docstring); it gives up after ``settings.patience`` QPs in a row that do
+    not raise the worst clearance by STALL_GAIN_MM."""
+    q, group = problem.q.copy(), problem.free
+    st = RefineSettings(margin_mm=settings.margin_mm, trust_deg=settings.trust_deg,
+                        eps=settings.eps)
+    su = _group_setup(pos, graph, q, group, st)
+    h = problem.times[1] - problem.times[0]
+    alim = pos.amax[group] * settings.limit_margin * h * h
+    limits = [_difference_rows(q[:, group], STEP, pos.vmax[group] * settings.limit_margin * h),
+              _difference_rows(q[:, group], SECOND, alim)]
+    lo_rng, hi_rng = _rest_bounds(q, group, problem.until, su.lo_rng, su.hi_rng, alim)
+    # The warm start is clear or not, but it need not keep the limits: the
+    # first QP makes it (and every iterate after it) keep them.
+    best, best_worst, gained, qps = q, -np.inf, 0, 0
+    while qps < settings.iterations:
+        c_rows, c_lo, worst = _clearance_rows(pos, q, su.pairs, su.need, su.local, st,
+                                              su.n_var, always=qps == 0)
+        if qps and worst > best_worst + STALL_GAIN_MM:
+            gained = qps
+        if qps and worst > best_worst:
+            best, best_worst = q, worst
+        if c_rows is None:
+            return CatchUpSolve(q, True, qps, worst, group[:0])
+        if qps - gained >= settings.patience:
+            break
+        x_cur = q[1:-1, group].reshape(-1)
+        x = _qp(su, limits, c_rows, c_lo, np.maximum(lo_rng, x_cur - st.trust_deg),
+                np.minimum(hi_rng, x_cur + st.trust_deg), x_cur, st, settings.smooth,
+                settings.proximal)
+        qps += 1
+        if x is None:
+            break
+        q = q.copy()
+        q[1:-1, group] = np.clip(x.reshape(-1, len(group), 2), su.rng[None, :, :, 0],
+                                 su.rng[None, :, :, 1])
+    else:
+        _, _, worst = _clearance_rows(pos, q, su.pairs, su.need, su.local, st, su.n_var)
+        if worst > best_worst:
+            best, best_worst = q, worst
+    if not np.isfinite(best_worst):     # no QP: (the first failed)
+        best_worst = worst
+    return CatchUpSolve(best, False, qps, best_worst,
+                        _blocking(pos, best, su.pairs, su.need, group, st))
+
+
+def _blocking(pos: Positioners, q: np.ndarray, pairs: np.ndarray, need: np.ndarray,
+              group: np.ndarray, st: RefineSettings) -> np.ndarray:
+    """The rows not in ``group`` of ``pairs`` (P, 2) whose clearance in grid q
+    (K, N, 2) deg is short of half their ``need`` (P,) mm somewhere."""
+    short = (clearances(pos, q, pairs, _exact_below(st)) < 0.5 * need).any(axis=0)
+    involved = np.unique(pairs[short])
+    return involved[~np.isin(involved, group)]
+
+
+def _rest_bounds(q: np.ndarray, group: np.ndarray, until: np.ndarray, lo: np.ndarray,
+                 hi: np.ndarray, alim: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The variables' bounds (interior knots x group x 2, knot-major) with each
+    member resting on its goal from knot ``until`` (G,) on, and its first step
+    and its last (into that rest) within ``alim`` (G, 2) deg, as if it rested
+    before the start and after the end."""
+    k_count, g = q.shape[0], len(group)
+    lo, hi = lo.reshape(k_count - 2, g, 2).copy(), hi.reshape(k_count - 2, g, 2).copy()
+    for a, r in enumerate(group):
+        end = int(min(until[a], k_count - 1))
+        goal = q[-1, r]
+        lo[end - 1:, a], hi[end - 1:, a] = goal, goal      # variable k is knot k + 1
+        for k, ref in ((0, q[0, r]), (end - 2, goal)):
+            if 0 <= k < k_count - 2:
+                lo[k, a] = np.maximum(lo[k, a], ref - alim[a])
+                hi[k, a] = np.minimum(hi[k, a], ref + alim[a])
+    return lo.reshape(-1), hi.reshape(-1)
+
+
+def _qp(su, limits: list, c_rows: sp.csc_matrix, c_lo: np.ndarray, lo: np.ndarray,
+        hi: np.ndarray, x_cur: np.ndarray, st: RefineSettings, smooth: float,
+        proximal: float) -> np.ndarray | None:
+    """One QP around x_cur: the smoothness objective (times ``smooth``) and
+    ``proximal`` |x - x_cur|^2, variables within [lo, hi], the difference
+    ``limits`` hard, the clearance rows with slacks. Its variables are the
+    steps from x_cur, so that OSQP's tolerance, relative to the largest row,
+    is small beside the limits at the grid's spacing (absolute angles reach
+    360 deg)."""
+    n_var, n_c = su.n_var, c_rows.shape[0]
+    eye_c = sp.identity(n_c, format="csc")
+    blocks = [sp.hstack([sp.identity(n_var, format="csc"), sp.csc_matrix((n_var, n_c))])]
+    l_all, u_all = [lo - x_cur], [hi - x_cur]
+    for rows, r_lo, r_hi in limits:
+        at = rows @ x_cur
+        blocks.append(sp.hstack([rows, sp.csc_matrix((rows.shape[0], n_c))]))
+        l_all.append(r_lo - at)
+        u_all.append(r_hi - at)
+    blocks += [sp.hstack([c_rows, eye_c]), sp.hstack([sp.csc_matrix((n_c, n_var)), eye_c])]
+    l_all += [c_lo - c_rows @ x_cur, np.zeros(n_c)]
+    u_all += [np.full(2 * n_c, np.inf)]
+    p_full = su.p_mat + sp.triu(su.p_mat, k=1).T        # (p_mat holds the upper triangle)
+    p_x = smooth * su.p_mat + sp.identity(n_var, format="csc") * (2.0 * proximal)
+    p_all = sp.block_diag([p_x, sp.csc_matrix((n_c, n_c))]).tocsc()
+    lin_x = smooth * (p_full @ x_cur + su.c_base - 2 * st.warm_weight * su.x_warm)
+    lin = np.concatenate([lin_x, np.full(n_c, SLACK_PENALTY)])
+    x, _ = _solve(p_all, lin, sp.vstack(blocks).tocsc(), np.concatenate(l_all),
+                  np.concatenate(u_all), np.zeros(n_var + n_c), st.eps)
+    return None if x is None else x_cur + x[:n_var]
+
+
+def replaced(table: CommandTable, rows: np.ndarray, times: np.ndarray, q: np.ndarray,
+             amax: np.ndarray) -> CommandTable:
+    """``table`` with rows ``rows`` moving on the knots (times (K,) s, q (K, N, 2)
+    deg) instead, every row ending at the new makespan: the later of the grid's
+    end and when the other rows may rest (:func:`finish_times`, with
+    accelerations ``amax`` (N, 2) deg/s^2)."""
+    finish = finish_times(table, amax)
+    free = np.zeros(table.n, dtype=bool)
+    free[rows] = True
+    makespan = max(float(times[-1]), float(finish[~free].max(initial=0.0)))
+    t_parts, q_parts, counts = [], [], np.zeros(table.n, dtype=np.int64)
+    for k in range(table.n):
+        t, qq = (times, q[:, k]) if free[k] else table.knots(k)
+        if not free[k]:     # up to its last move, then resting to the makespan
+            end = _last_move(t, qq) + 2
+            t, qq = t[:max(end, 1)], qq[:max(end, 1)]
+        if t[-1] < makespan - 1e-9 or len(t) == 1:
+            t, qq = np.append(t, makespan), np.concatenate([qq, qq[-1:]])
+        t_parts.append(t)
+        q_parts.append(qq)
+        counts[k] = len(t)
+    return CommandTable(table.ids, np.concatenate([[0], np.cumsum(counts)]),
+                        np.concatenate(t_parts), np.concatenate(q_parts)).as_written()
+
+
+def catch_up(scenario: Scenario, graph: NeighbourGraph, table: CommandTable,
+             settings: CatchUpSettings | None = None,
+             verify_settings: VerifySettings | None = None) -> CatchUpResult:
+    """The verified ``table`` (rows in positioner order) with its latest tiers
+    caught up where that verifies; see the module docstring."""
+    t0 = time.perf_counter()
+    st = settings or CatchUpSettings()
+    pos = scenario.positioners
+    tries: list[str] = []
+    gaps, qps = list(st.gaps), 0
+    for _ in range(st.rounds):
+        tier = next_tier(finish_times(table, pos.amax), gaps[0], st.max_rows)
+        if tier is None or qps >= st.qp_budget:
+            break
+        caught, lines, used = _catch_tier(scenario, graph, table, *tier, st, verify_settings)
+        tries += lines
+        qps += used
+        if caught is not None:
+            table = caught
+        elif len(gaps) > 1:
+            gaps.pop(0)         # a smaller step
+        else:
+            break
+    return CatchUpResult(table, tuple(tries), qps, time.perf_counter() - t0)
+
+
+def _catch_tier(scenario: Scenario, graph: NeighbourGraph, table: CommandTable,
+                late: np.ndarray, end_s: float, st: CatchUpSettings,
+                verify_settings: VerifySettings | None
+                ) -> tuple[CommandTable | None, list[str], int]:
+    """One tier: the latecomers ``late`` re-timed to end by ``end_s`` (s), a
+    group of neighbours after another, each against the others as they are by
+    then (:func:`_catch_group`); the table, where it verifies, or None; a line
+    per try; the QPs solved."""
+    lines: list[str] = []
+    before, qps = table.makespan_s, 0
+    for group in _linked_groups(graph, late):
+        caught, more, used = _catch_group(scenario, graph, table, group, end_s, st)
+        lines += more
+        qps += used
+        if caught is None:
+            return None, lines, qps
+        table = caught
+    checked = verify(scenario, table, verify_settings)
+    if not checked.ok:
+        return None, lines + [f"verification failed ({len(checked.violations)} violations, "
+                              f"the first {_first(checked)})"], qps
+    lines[-1] += f"; {len(late)} latecomers by {end_s:.2f} s: {before:.2f} -> " \
+                 f"{table.makespan_s:.2f} s"
+    return table, lines, qps
+
+
+def _linked_groups(graph: NeighbourGraph, rows: np.ndarray) -> list[np.ndarray]:
+    """``rows`` split into groups of neighbours (connected in ``graph``)."""
+    member = np.zeros(graph.n, dtype=bool)
+    member[rows] = True
+    pairs = graph.pairs[member[graph.pairs[:, 0]] & member[graph.pairs[:, 1]]]
+    local = np.searchsorted(rows, pairs)
+    adj = sp.coo_matrix((np.ones(len(pairs)), (local[:, 0], local[:, 1])),
+                        shape=(len(rows), len(rows)))
+    count, label = connected_components(adj, directed=False)
+    return [rows[label == c] for c in range(count)]
+
+
+def _catch_group(scenario: Scenario, graph: NeighbourGraph, table: CommandTable,
+                 late: np.ndarray, end_s: float, st: CatchUpSettings
+                 ) -> tuple[CommandTable | None, list[str], int]:
+    """The latecomers ``late`` (neighbours) re-timed to end by ``end_s`` (s),
+    freeing the fixed rows they stay short of clearance to, up to ``st.widen``
+    times: the table with their rows replaced where that gets clear (not yet
+    verified), or None; a line per try; the QPs solved."""
+    pos = scenario.positioners
+    free, lines, qps = late, [], 0
+    if st.free_blocking:
+        problem = build_catch_up(pos, table, late, free, end_s, st)
+        if problem is not None:
+            pairs = graph.pairs[np.isin(graph.pairs, late).any(axis=1)]
+            free = np.union1d(free, _blocking(
+                pos, problem.q, pairs, _need(pos, problem.q, pairs, st.margin_mm), late,
+                RefineSettings(margin_mm=st.margin_mm)))
+    for _ in range(st.widen + 1):
+        problem = build_catch_up(pos, table, late, free, end_s, st)
+        name = f"{pos.ids[late].tolist()} by {end_s:.2f} s"
+        if problem is None:
+            return None, lines + [f"{name}: their moves alone take longer"], qps
+        out = solve_catch_up(pos, graph, problem, st)
+        qps += out.qps
+        line = f"{name}, {len(free)} free: {out.qps} QPs, min clearance {out.worst_mm:.3f} mm"
+        if out.ok:
+            return replaced(table, free, problem.times, out.q, pos.amax), lines + [line], qps
+        lines.append(line)
+        if not len(out.blocking):
+            break
+        free = np.union1d(free, out.blocking)
+    return None, lines, qps
+
+
+def _first(checked) -> str:
+    v = checked.violations[0]
+    return f"{v.kind} of {v.positioner}" + ("" if v.other is None else f" and {v.other}") \
+        + f" at {v.t_s:.2f} s"

@@ -35,10 +35,11 @@ from .errors import SettingsError
 from .export import CommandTable
 from .neighbours import NeighbourGraph
 from .refine import (SECOND, SLACK_PENALTY, STALL_GAIN_MM, STEP, RefineSettings,
-                     _clearance_rows, _difference_rows, _exact_below, _group_setup, _need, _solve,
+                     _clearance_rows, _difference_rows, EXACT_BELOW_MM, _exact_below, _group_setup, _need, _solve,
                      clearances)
 from .scenario import Scenario, Positioners
 from .verify import VerifySettings, verify
+from .workers import Workers, run_all
 
 
 #: Joint speed (deg/s) under which an interval of a table counts as a wait.
@@ -61,15 +62,16 @@ class CatchUpSettings:
     min_ratio: float = 1.2
     dt_s: float = 0.1
     margin_mm: float = 0.3
-    gaps: tuple[float, ...] = (0.03, 0.01)
-    max_rows: int = 24
-    rounds: int = 12
+    gaps: tuple[float, ...] = (0.1, 0.03, 0.01)
+    max_rows: int = 64
+    rounds: int = 20
     iterations: int = 30
     patience: int = 5
     widen: int = 3
     trust_deg: float = 10.0
     free_blocking: bool = True
-    qp_budget: int = 400
+    qp_budget: int = 100
+    max_free: int = 24
     limit_margin: float = 0.97
     smooth: float = 0.001
     proximal: float = 1.0
@@ -95,13 +97,19 @@ class CatchUpProblem:
     times (K,) s from 0 to ``end_s``, and its knots q (K, N, 2) deg: everybody
     at the table's motion, the free rows at their warm starts; ``until`` (F,):
     the knot from which each free row rests on its goal (the latecomers from the
-    last, the others from where they ended before)."""
+    last, the others from where they ended before); ``pairs`` (P, 2): the
+    neighbour pairs of the free rows, and ``had_mm`` (P,): their least
+    clearance in the table (at knots and midpoints of a grid as fine over its
+    whole motion), which is all that a pair is asked to keep where its margin
+    is more."""
 
     late: np.ndarray
     free: np.ndarray
     times: np.ndarray
     q: np.ndarray
     until: np.ndarray
+    pairs: np.ndarray
+    had_mm: np.ndarray
 
     @property
     def end_s(self) -> float:
@@ -190,8 +198,9 @@ def squeezed(t: np.ndarray, q: np.ndarray, vmax: np.ndarray, end_s: float,
     return np.stack([np.interp(times, t_new, q_kept[:, j]) for j in range(2)], axis=1)
 
 
-def build_catch_up(pos: Positioners, table: CommandTable, late: np.ndarray, free: np.ndarray,
-                   end_s: float, settings: CatchUpSettings) -> CatchUpProblem | None:
+def build_catch_up(pos: Positioners, graph: NeighbourGraph, table: CommandTable,
+                   late: np.ndarray, free: np.ndarray, end_s: float,
+                   settings: CatchUpSettings) -> CatchUpProblem | None:
     """The try of re-timing rows ``free`` (which hold the latecomers ``late``) of
     ``table`` (rows in positioner order) to end by ``end_s`` (s); None where a
     free row's moves alone take longer than that."""
@@ -207,8 +216,14 @@ def build_catch_up(pos: Positioners, table: CommandTable, late: np.ndarray, free
         if warm is None:
             return None
         q[:, r] = warm
-        until[a] = min(k_count - 1, int(np.ceil(own / (times[1] - times[0]) - 1e-9)))
-    return CatchUpProblem(np.asarray(late), np.asarray(free), times, q, until)
+        # (The last interval is a rest: the spec's finite differences see the stop
+        # into it spread over it, so the makespan can be the grid's end.)
+        until[a] = min(k_count - 2, int(np.ceil(own / (times[1] - times[0]) - 1e-9)))
+    pairs = graph.pairs[np.isin(graph.pairs, free).any(axis=1)]
+    before = table.sample(np.linspace(0.0, table.makespan_s,
+                                      max(3, int(np.ceil(table.makespan_s / settings.dt_s)) + 1)))
+    had = clearances(pos, before, pairs, EXACT_BELOW_MM).min(axis=0, initial=np.inf)
+    return CatchUpProblem(np.asarray(late), np.asarray(free), times, q, until, pairs, had)
 
 
 @dataclass(frozen=True)
@@ -234,6 +249,8 @@ def solve_catch_up(pos: Positioners, graph: NeighbourGraph, problem: CatchUpProb
     st = RefineSettings(margin_mm=settings.margin_mm, trust_deg=settings.trust_deg,
                         eps=settings.eps)
     su = _group_setup(pos, graph, q, group, st)
+    assert np.array_equal(su.pairs, problem.pairs)
+    su = su._replace(need=np.minimum(su.need, np.maximum(problem.had_mm, 0.0)))
     h = problem.times[1] - problem.times[0]
     alim = pos.amax[group] * settings.limit_margin * h * h
     limits = [_difference_rows(q[:, group], STEP, pos.vmax[group] * settings.limit_margin * h),
@@ -334,17 +351,19 @@ def _qp(su, limits: list, c_rows: sp.csc_matrix, c_lo: np.ndarray, lo: np.ndarra
 
 def replaced(table: CommandTable, rows: np.ndarray, times: np.ndarray, q: np.ndarray,
              amax: np.ndarray) -> CommandTable:
-    """``table`` with rows ``rows`` moving on the knots (times (K,) s, q (K, N, 2)
-    deg) instead, every row ending at the new makespan: the later of the grid's
+    """``table`` with rows ``rows`` (R,) moving on the knots (times (K,) s, q (K, R,
+    2) deg) instead, every row ending at the new makespan: the later of the grid's
     end and when the other rows may rest (:func:`finish_times`, with
     accelerations ``amax`` (N, 2) deg/s^2)."""
     finish = finish_times(table, amax)
     free = np.zeros(table.n, dtype=bool)
     free[rows] = True
+    column = np.full(table.n, -1)
+    column[rows] = np.arange(len(rows))
     makespan = max(float(times[-1]), float(finish[~free].max(initial=0.0)))
     t_parts, q_parts, counts = [], [], np.zeros(table.n, dtype=np.int64)
     for k in range(table.n):
-        t, qq = (times, q[:, k]) if free[k] else table.knots(k)
+        t, qq = (times, q[:, column[k]]) if free[k] else table.knots(k)
         if not free[k]:     # up to its last move, then resting to the makespan
             end = _last_move(t, qq) + 2
             t, qq = t[:max(end, 1)], qq[:max(end, 1)]
@@ -359,9 +378,12 @@ def replaced(table: CommandTable, rows: np.ndarray, times: np.ndarray, q: np.nda
 
 def catch_up(scenario: Scenario, graph: NeighbourGraph, table: CommandTable,
              settings: CatchUpSettings | None = None,
-             verify_settings: VerifySettings | None = None) -> CatchUpResult:
+             verify_settings: VerifySettings | None = None,
+             workers: Workers | None = None) -> CatchUpResult:
     """The verified ``table`` (rows in positioner order) with its latest tiers
-    caught up where that verifies; see the module docstring."""
+    caught up where that verifies; see the module docstring. ``workers``: a
+    tier's groups are solved side by side there (the same result as one after
+    another, see :func:`_catch_tier`)."""
     t0 = time.perf_counter()
     st = settings or CatchUpSettings()
     pos = scenario.positioners
@@ -371,10 +393,11 @@ def catch_up(scenario: Scenario, graph: NeighbourGraph, table: CommandTable,
         tier = next_tier(finish_times(table, pos.amax), gaps[0], st.max_rows)
         if tier is None or qps >= st.qp_budget:
             break
-        caught, lines, used = _catch_tier(scenario, graph, table, *tier, st, verify_settings)
+        caught, lines, used = _catch_tier(scenario, graph, table, *tier, st, verify_settings,
+                                          workers)
         tries += lines
         qps += used
-        if caught is not None:
+        if caught is not None and caught.makespan_s < table.makespan_s - 1e-3:
             table = caught
         elif len(gaps) > 1:
             gaps.pop(0)         # a smaller step
@@ -385,21 +408,34 @@ def catch_up(scenario: Scenario, graph: NeighbourGraph, table: CommandTable,
 
 def _catch_tier(scenario: Scenario, graph: NeighbourGraph, table: CommandTable,
                 late: np.ndarray, end_s: float, st: CatchUpSettings,
-                verify_settings: VerifySettings | None
+                verify_settings: VerifySettings | None, workers: Workers | None = None
                 ) -> tuple[CommandTable | None, list[str], int]:
     """One tier: the latecomers ``late`` re-timed to end by ``end_s`` (s), a
     group of neighbours after another, each against the others as they are by
     then (:func:`_catch_group`); the table, where it verifies, or None; a line
-    per try; the QPs solved."""
+    per try; the QPs solved. With ``workers``, the groups are first solved side
+    by side against the table as it was; a group whose free rows then neighbour
+    rows that a group before it moved is solved again, against the table as it
+    is by then (one whose do not sees the same obstacles either way)."""
+    pos = scenario.positioners
+    groups = _linked_groups(graph, late)
+    first = run_all(workers, _catch_group, [(scenario, graph, table, g, end_s, st)
+                                             for g in groups]) \
+        if workers is not None and workers.parallel(len(groups)) else [None] * len(groups)
     lines: list[str] = []
     before, qps = table.makespan_s, 0
-    for group in _linked_groups(graph, late):
-        caught, more, used = _catch_group(scenario, graph, table, group, end_s, st)
-        lines += more
-        qps += used
-        if caught is None:
+    moved = np.zeros(pos.n, dtype=bool)
+    for group, out in zip(groups, first, strict=True):
+        if out is not None:
+            qps += out.qps
+        if out is None or (out.free is not None and moved[graph.with_neighbours(out.free)].any()):
+            out = _catch_group(scenario, graph, table, group, end_s, st)
+            qps += out.qps
+        lines += out.lines
+        if out.q is None:
             return None, lines, qps
-        table = caught
+        table = replaced(table, out.free, out.times, out.q, pos.amax)
+        moved[out.free] = True
     checked = verify(scenario, table, verify_settings)
     if not checked.ok:
         return None, lines + [f"verification failed ({len(checked.violations)} violations, "
@@ -421,37 +457,50 @@ def _linked_groups(graph: NeighbourGraph, rows: np.ndarray) -> list[np.ndarray]:
     return [rows[label == c] for c in range(count)]
 
 
+@dataclass(frozen=True)
+class _GroupCaught:
+    """One group's catch-up: its free rows (R,) and their knots q (K, R, 2) deg at
+    the grid's ``times`` (K,) s (q None where it stayed short of clearance), a
+    line per try, the QPs solved."""
+
+    free: np.ndarray | None
+    times: np.ndarray | None
+    q: np.ndarray | None
+    lines: list[str]
+    qps: int
+
+
 def _catch_group(scenario: Scenario, graph: NeighbourGraph, table: CommandTable,
-                 late: np.ndarray, end_s: float, st: CatchUpSettings
-                 ) -> tuple[CommandTable | None, list[str], int]:
+                 late: np.ndarray, end_s: float, st: CatchUpSettings) -> _GroupCaught:
     """The latecomers ``late`` (neighbours) re-timed to end by ``end_s`` (s),
     freeing the fixed rows they stay short of clearance to, up to ``st.widen``
-    times: the table with their rows replaced where that gets clear (not yet
-    verified), or None; a line per try; the QPs solved."""
+    times (while at most ``st.max_free`` rows are free), where that gets clear
+    (not yet verified). Runs in a worker process, too."""
     pos = scenario.positioners
     free, lines, qps = late, [], 0
     if st.free_blocking:
-        problem = build_catch_up(pos, table, late, free, end_s, st)
+        problem = build_catch_up(pos, graph, table, late, free, end_s, st)
         if problem is not None:
-            pairs = graph.pairs[np.isin(graph.pairs, late).any(axis=1)]
-            free = np.union1d(free, _blocking(
-                pos, problem.q, pairs, _need(pos, problem.q, pairs, st.margin_mm), late,
-                RefineSettings(margin_mm=st.margin_mm)))
+            need = np.minimum(_need(pos, problem.q, problem.pairs, st.margin_mm),
+                              np.maximum(problem.had_mm, 0.0))
+            free = np.union1d(free, _blocking(pos, problem.q, problem.pairs, need, late,
+                                              RefineSettings(margin_mm=st.margin_mm)))
     for _ in range(st.widen + 1):
-        problem = build_catch_up(pos, table, late, free, end_s, st)
+        problem = build_catch_up(pos, graph, table, late, free, end_s, st)
         name = f"{pos.ids[late].tolist()} by {end_s:.2f} s"
         if problem is None:
-            return None, lines + [f"{name}: their moves alone take longer"], qps
+            return _GroupCaught(None, None, None,
+                                lines + [f"{name}: their moves alone take longer"], qps)
         out = solve_catch_up(pos, graph, problem, st)
         qps += out.qps
         line = f"{name}, {len(free)} free: {out.qps} QPs, min clearance {out.worst_mm:.3f} mm"
         if out.ok:
-            return replaced(table, free, problem.times, out.q, pos.amax), lines + [line], qps
+            return _GroupCaught(free, problem.times, out.q[:, free], lines + [line], qps)
         lines.append(line)
-        if not len(out.blocking):
+        if not len(out.blocking) or len(free) + len(out.blocking) > st.max_free:
             break
         free = np.union1d(free, out.blocking)
-    return None, lines, qps
+    return _GroupCaught(free, None, None, lines, qps)
 
 
 def _first(checked) -> str:

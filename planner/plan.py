@@ -367,7 +367,8 @@ def _caught_up(scenario: Scenario, graph: NeighbourGraph, st: PlanSettings,
     (:func:`planner.catchup.catch_up`), verified again as a whole, where that
     ends sooner; and the attempt's record."""
     ts = time.perf_counter()
-    result = catch_up(scenario, graph, best[0], st.catch_up, st.verify)
+    with Workers(st.schedule.workers) as pool:
+        result = catch_up(scenario, graph, best[0], st.catch_up, st.verify, pool)
     detail = f"{result.qps} QPs; {result.detail}"
     if result.table.makespan_s < best[0].makespan_s:
         checked = verify(scenario, result.table, st.verify)

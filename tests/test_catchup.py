@@ -1,0 +1,148 @@
+"""The catch-up (planner.catchup): latecomers re-timed with everyone else fixed."""
+from __future__ import annotations
+
+import sys
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from planner.catchup import (CatchUpSettings, build_catch_up, catch_up, finish_times,
+                             next_tier, solve_catch_up, squeezed)
+from planner.errors import SettingsError
+from planner.export import CommandTable
+from planner.neighbours import neighbour_graph
+from planner.plan import PlanSettings, PlanStatus, plan, resolve_goals
+from planner.check import check
+from planner.scenario import scenario_from_json
+from planner.verify import verify
+from planner.warp import WarpSettings
+
+from conftest import one_at_a_time, three_doc
+
+
+def _one_by_one():
+    """The three-positioner scenario, its graph, and a verified table in which
+    they move one after the other (the last ends at about 3x the bound)."""
+    s = scenario_from_json(three_doc())
+    graph = neighbour_graph(s.positioners, s.fiducials)
+    goal, _ = resolve_goals(s, check(s, graph), graph)
+    table = one_at_a_time(s, goal, lambda i, here, to: [to]).as_written()
+    assert verify(s, table).ok
+    return s, graph, goal, table
+
+
+def test_finish_times_keep_room_for_a_stop_the_finite_differences_spread_over_a_rest():
+    """A row that moves at 10 deg/s until t = 1 s and then rests 4 s may rest from
+    t = 1 + (2 * 10 / (0.99 * 45) - 0.1) s (the spec's acceleration at its last
+    moving knot is then within the limit); a row that never moves finishes at 0."""
+    table = CommandTable(ids=np.array([1, 2]), offsets=np.array([0, 4, 6]),
+                         t_s=np.array([0.0, 0.9, 1.0, 5.0, 0.0, 5.0]),
+                         q_deg=np.array([[0.0, 0], [0, 0], [1.0, 0], [1.0, 0],
+                                         [3.0, 4.0], [3.0, 4.0]]))
+    amax = np.full((2, 2), 45.0)
+    finish = finish_times(table, amax)
+    assert finish[0] == pytest.approx(1.0 + 2 * 10.0 / (0.99 * 45.0) - 0.1)
+    assert finish[1] == 0.0
+
+
+def test_the_next_tier_is_what_ends_after_the_gap_or_the_latest_few():
+    finish = np.array([10.0, 30.0, 29.5, 20.0, 28.0])
+    rows, end_s = next_tier(finish, 0.03, 8)           # after 29.1 s: rows 1 and 2
+    assert rows.tolist() == [1, 2] and end_s == pytest.approx(30.0 * 0.97)
+    rows, end_s = next_tier(finish, 0.5, 2)            # more than 2: the 2 latest
+    assert rows.tolist() == [1, 2] and end_s == pytest.approx(28.0)
+    assert next_tier(np.array([5.0, 5.0]), 0.03, 1) is None  # the next ends at the makespan
+
+
+def test_squeezed_motion_loses_its_waits_keeps_its_path_and_ends_in_time():
+    """Move 10 deg in 1 s, wait 5 s, move back in 1 s: at 10 deg/s, squeezed to
+    end by 4 s, it still goes out and back in 1 s each, waits 2 s, and ends at 4
+    s; by 1.5 s it cannot. At 20 deg/s it can: each interval keeps what it needs
+    at that speed and loses the same fraction of the rest."""
+    t = np.array([0.0, 1.0, 6.0, 7.0])
+    q = np.array([[0.0, 0.0], [10.0, 0.0], [10.0, 0.0], [0.0, 0.0]])
+    times = np.linspace(0.0, 4.0, 41)
+    out = squeezed(t, q, np.array([10.0, 10.0]), 4.0, times)
+    assert out[10, 0] == pytest.approx(10.0) and out[30, 0] == pytest.approx(10.0)
+    assert out[-1, 0] == pytest.approx(0.0) and out[35, 0] == pytest.approx(5.0)
+    assert squeezed(t, q, np.array([10.0, 10.0]), 1.5, times) is None
+    fast = squeezed(t, q, np.array([20.0, 20.0]), 1.5, np.linspace(0.0, 1.5, 16))
+    assert fast[-1, 0] == pytest.approx(0.0) and fast[6, 0] == pytest.approx(10.0)
+    assert fast[5, 0] == pytest.approx(10.0 * 0.5 / (0.5 + 0.5 / 12))
+
+
+def test_a_latecomer_is_caught_up_verified_with_the_same_end_poses():
+    s, graph, goal, table = _one_by_one()
+    result = catch_up(s, graph, table)
+    assert verify(s, result.table).ok
+    assert result.table.makespan_s < 0.8 * table.makespan_s, result.detail
+    assert result.qps > 0 and "latecomers" in result.detail
+    last = result.table.offsets[1:] - 1
+    np.testing.assert_allclose(result.table.q_deg[last], goal, atol=1e-6)
+
+
+def test_built_problem_frees_the_latecomers_and_rests_the_others_where_they_ended():
+    """The problem is built before it is solved: its free rows hold the
+    latecomer, its grid ends when asked, the free rows rest from their knot
+    ``until`` on (the latecomer for the last interval); solved, its rows keep
+    the limits at the grid's spacing."""
+    s, graph, goal, table = _one_by_one()
+    st = CatchUpSettings()
+    finish = finish_times(table, s.positioners.amax)
+    late, end_s = next_tier(finish, 0.03, st.max_rows)
+    assert late.tolist() == [2]
+    free = graph.with_neighbours(late)
+    problem = build_catch_up(s.positioners, graph, table, late, free, end_s, st)
+    assert problem.end_s == pytest.approx(end_s) and set(late) <= set(problem.free)
+    h = problem.times[1] - problem.times[0]
+    for a, r in enumerate(problem.free):
+        rest = problem.q[problem.until[a]:, r]
+        if r in late:       # on its goal for the last interval: the stop's room
+            assert problem.until[a] == len(problem.times) - 2
+        else:       # a neighbour rests from where it ended before (and time to stop)
+            ramp = (s.positioners.vmax[free] / s.positioners.amax[free]).max()
+            assert problem.until[a] * h <= min(end_s, finish[r] + ramp) + h
+            np.testing.assert_allclose(rest, rest[-1:].repeat(len(rest), axis=0), atol=1e-9)
+    out = solve_catch_up(s.positioners, graph, problem, st)
+    assert out.ok
+    steps = np.abs(np.diff(out.q[:, problem.free], axis=0))
+    seconds = np.abs(np.diff(out.q[:, problem.free], n=2, axis=0))
+    pos = s.positioners
+    assert (steps <= pos.vmax[problem.free] * h * (st.limit_margin + 0.01)).all()
+    assert (seconds <= pos.amax[problem.free] * h * h * (st.limit_margin + 0.01)).all()
+
+
+def test_a_tier_that_fails_verification_is_not_kept(monkeypatch):
+    s, graph, goal, table = _one_by_one()
+    module = sys.modules["planner.catchup"]
+    failed = replace(verify(s, table), violations=(object(),))
+    monkeypatch.setattr(module, "verify", lambda *a, **k: failed)
+    monkeypatch.setattr(module, "_first", lambda checked: "planted")
+    result = catch_up(s, graph, table)
+    assert result.table is table and "verification failed" in result.detail
+
+
+def test_plan_catches_up_a_slow_plan_and_not_with_catch_up_off(monkeypatch):
+    """A plan that moves three positioners one after the other, with the
+    retiming off, is caught up: verified and shorter; with --no-catch-up not."""
+    module = sys.modules["planner.plan"]
+    s = scenario_from_json(three_doc())
+
+    def one_by_one(scenario, graph, goal, st, cache):
+        return one_at_a_time(scenario, goal, lambda i, here, to: [to]), "one by one"
+    monkeypatch.setitem(module._STRATEGY, "direct", one_by_one)
+    st = PlanSettings(strategies=("direct",), warp=WarpSettings(active=False))
+    off = plan(s, replace(st, catch_up=CatchUpSettings(active=False)))
+    on = plan(s, st)
+    assert on.status is PlanStatus.COMPLETE and verify(s, on.table).ok
+    record = next(a for a in on.attempts if a.strategy == "catch-up")
+    assert record.ok and on.makespan_s < 0.8 * off.makespan_s
+    assert "catch_up" in on.timings_s and "catch_up" not in off.timings_s
+
+
+@pytest.mark.parametrize("bad", [{"dt_s": 0.0}, {"gaps": ()}, {"gaps": (1.5,)},
+                                 {"max_rows": 0}, {"limit_margin": 1.5}, {"margin_mm": -1.0}])
+def test_bad_catch_up_settings_are_rejected(bad):
+    with pytest.raises(SettingsError):
+        CatchUpSettings(**bad)

@@ -1,31 +1,47 @@
-"""Catching up the latecomers: the few positioners that end a verified plan
-well after everybody else, planned again in time with everybody else fixed.
+"""Catching up the latecomers: the positioners that end a verified plan last,
+planned again in time with everybody else fixed.
 
-A retimed plan (:mod:`planner.warp`) often ends with a short tail of one to a
-few positioners that waited on each other for long (moons-batch1-0234: two of
-234 end at 37.6 and 40.0 s, the next at 30.9 s). Their paths are fine; their
-timing is not. :func:`catch_up` takes the latest of them (a *tier*: those that
-end more than ``gap`` of the makespan after the next), and gives them a new
-trajectory on a uniform grid of knots from t = 0 to when the next one ends,
-every other positioner fixed as a moving obstacle at its table's motion:
+A retimed plan (:mod:`planner.warp`) often ends with a tail of positioners that
+waited on each other for long (moons-batch1-0234: two of 234 end at 37.6 and
+40.0 s, the next at 30.9 s; the bound is 21.2 s). Their paths are fine; their
+timing is not. :func:`catch_up` takes a *tier* of them, those that end in the
+last ``gaps[0]`` of the makespan (at most ``max_rows``: then the latest and
+when the next ends), and gives them new trajectories on a uniform grid of
+knots (``dt_s`` apart at most) from t = 0 to that time, every other positioner
+fixed as a moving obstacle at its table's motion. Group by group (latecomers
+that are neighbours together):
 
-1. warm start: each latecomer's own timed path with its waits shortened so
-   that it ends in time (:func:`squeezed`);
-2. SCP with OSQP over the grid's knots (the QP of :mod:`planner.refine`:
-   smoothness, linearised capsule clearances with slacks), with the start and
-   the goal fixed, and the steps and second differences within the motors'
-   velocity and acceleration limits at the grid's spacing, so that the knots,
-   written as they are, keep the limits; the first and last steps as if the
-   positioner rested before and after (see ``WarpSettings.rest_ends``);
-3. where that stays in collision, again with the latecomers' neighbours free
-   too (their own motion as warm start; they must end in time as well);
-4. the table with those rows replaced is verified (:func:`planner.verify.verify`);
-   kept if it does and ends sooner. Then the next tier, up to ``rounds``.
+1. warm start: each latecomer's own path, each interval of it kept as long
+   as it needs at full speed and the rest (waits above all) shortened in the
+   same proportion, to end in time (:func:`squeezed`); the fixed rows its warm
+   start comes too close to are freed as well (their own motion as warm start;
+   they must end where they ended before, and by then);
+2. SCP with OSQP over the grid's knots (the linearised clearances of
+   :mod:`planner.refine`, with slacks; a proximal objective), with the start
+   and the goal fixed, and the steps and second differences *hard* within the
+   motors' velocity and acceleration limits at the grid's spacing (x
+   ``limit_margin``), so that the knots, written as they are, keep the
+   limits; the first step as if the positioner rested before it, the last
+   interval a rest. Each pair keeps ``margin_mm`` at the knots and midpoints,
+   or the least clearance it had in the table if that is less;
+3. where that stays short of clearance, again with the fixed rows it stays
+   short to freed too, up to ``widen`` times and ``max_free`` rows;
+4. the table with the tier's rows replaced is verified
+   (:func:`planner.verify.verify`), and kept if it ends sooner. Then the next
+   tier; where one fails, the next smaller step of ``gaps``; until
+   ``rounds`` tiers or ``qp_budget`` QPs.
+
+A tier's groups are solved side by side in the plan's workers (the result
+does not depend on their number). Measured on the bundled random-start
+batches, after the retiming: moons-batch1-0234 1.885x -> 1.216x in 110 QPs,
+moons-batch2-1006 1.725x -> 1.467x in 107 QPs (37 s on this machine's 2
+cores; each QP takes 0.1-0.5 s, most of OSQP's iterations spent where the
+steps sit at the velocity limit).
 """
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import scipy.sparse as sp
@@ -34,14 +50,16 @@ from scipy.sparse.csgraph import connected_components
 from .errors import SettingsError
 from .export import CommandTable
 from .neighbours import NeighbourGraph
-from .refine import (SECOND, SLACK_PENALTY, STALL_GAIN_MM, STEP, RefineSettings,
-                     _clearance_rows, _difference_rows, EXACT_BELOW_MM, _exact_below, _group_setup, _need, _solve,
-                     clearances)
+from .refine import (EXACT_BELOW_MM, SECOND, SLACK_PENALTY, STALL_GAIN_MM, STEP,
+                     RefineSettings, _clearance_rows, _difference_rows, _exact_below,
+                     _group_setup, _need, clearances, solve_with_duals)
 from .scenario import Scenario, Positioners
 from .verify import VerifySettings, verify
 from .workers import Workers, run_all
 
 
+#: How a tier's line starts where its table failed verification.
+FAILED = "verification failed"
 #: Joint speed (deg/s) under which an interval of a table counts as a wait.
 STILL_DEG_S = 1e-3
 #: Fraction of the acceleration limits that a stop into the rest may use
@@ -51,16 +69,26 @@ SETTLE_MARGIN = 0.99
 
 @dataclass(frozen=True)
 class CatchUpSettings:
-    """active; min_ratio: plans over this times the lower bound get it; dt_s:
-    the grid's spacing (s, at most); margin_mm: clearance demanded beyond the
-    buffers at the grid's knots and midpoints; gap: a tier ends more than this
-    fraction of the makespan after the next positioner; max_rows: latecomers
-    planned again at once, at most; rounds: tiers, one after another;
-    iterations: QPs per try; limit_margin: fraction of the motor limits used."""
+    """active; min_ratio: plans over this times the lower bound get it; enough:
+    it stops once within this times the bound; dt_s: the grid's spacing (s, at
+    most), fine_dt_s: a tier's again where its table fails verification (a
+    pair closer between the knots than at them); margin_mm: clearance asked beyond the buffers at the grid's knots
+    and midpoints; gaps: a tier is what ends in the last gaps[0] of the
+    makespan, the next step of them used once a tier fails; max_rows:
+    latecomers in a tier, at most; rounds: tiers, at most; qp_budget: QPs, at
+    most (a tier under way is finished); iterations: QPs per try, and
+    patience: QPs in a row without gain before it gives up; widen: tries with
+    the fixed rows it stays short of clearance to freed, while at most
+    max_free rows are free; free_blocking: free those of the warm start from
+    the first try; trust_deg: each QP's trust region; limit_margin: fraction
+    of the motor limits the knots use (OSQP's tolerance comes out of it);
+    smooth, proximal: weights of the second differences and of the step from
+    the last iterate in the objective; eps: OSQP's tolerance."""
 
     active: bool = True
     min_ratio: float = 1.2
-    dt_s: float = 0.1
+    dt_s: float = 0.2
+    fine_dt_s: float = 0.1
     margin_mm: float = 0.3
     gaps: tuple[float, ...] = (0.1, 0.03, 0.01)
     max_rows: int = 64
@@ -71,6 +99,7 @@ class CatchUpSettings:
     trust_deg: float = 10.0
     free_blocking: bool = True
     qp_budget: int = 100
+    enough: float = 1.3
     max_free: int = 24
     limit_margin: float = 0.97
     smooth: float = 0.001
@@ -80,7 +109,7 @@ class CatchUpSettings:
     def __post_init__(self) -> None:
         if not self.gaps or not all(0 < g < 1 for g in self.gaps):
             raise SettingsError("catch_up gaps", self.gaps, "must be in (0, 1)")
-        for name in ("dt_s", "margin_mm"):
+        for name in ("dt_s", "fine_dt_s", "margin_mm"):
             if not getattr(self, name) > 0:
                 raise SettingsError(f"catch_up {name}", getattr(self, name), "must be > 0")
         for name in ("max_rows", "rounds", "iterations"):
@@ -194,7 +223,8 @@ def squeezed(t: np.ndarray, q: np.ndarray, vmax: np.ndarray, end_s: float,
         return None
     scale = 0.0 if spare.sum() == 0 else min(1.0, (end_s - need.sum()) / spare.sum())
     t_new = np.concatenate([[0.0], np.cumsum(h - (1.0 - scale) * spare)])
-    q_kept = q[:len(t_new)]
+    q_kept = q[:len(t_new)].copy()
+    q_kept[-1] = q[-1]       # (where the last moves were too slow to count, their end)
     return np.stack([np.interp(times, t_new, q_kept[:, j]) for j in range(2)], axis=1)
 
 
@@ -212,7 +242,12 @@ def build_catch_up(pos: Positioners, graph: NeighbourGraph, table: CommandTable,
     ramp = float((pos.vmax[free] / pos.amax[free]).max())
     for a, r in enumerate(free):
         own = min(end_s, float(finish[r]) + ramp)
-        warm = squeezed(*table.knots(int(r)), pos.vmax[r], own, times)
+        # At the speeds the QP allows, resting for the last interval; where that
+        # is too fast, at full speed (the QP then finds what it can).
+        warm = squeezed(*table.knots(int(r)), pos.vmax[r] * settings.limit_margin,
+                        own - (times[1] - times[0]), times)
+        if warm is None:
+            warm = squeezed(*table.knots(int(r)), pos.vmax[r], own, times)
         if warm is None:
             return None
         q[:, r] = warm
@@ -258,7 +293,7 @@ def solve_catch_up(pos: Positioners, graph: NeighbourGraph, problem: CatchUpProb
     lo_rng, hi_rng = _rest_bounds(q, group, problem.until, su.lo_rng, su.hi_rng, alim)
     # The warm start is clear or not, but it need not keep the limits: the
     # first QP makes it (and every iterate after it) keep them.
-    best, best_worst, gained, qps = q, -np.inf, 0, 0
+    best, best_worst, gained, qps, y_fixed = q, -np.inf, 0, 0, None
     while qps < settings.iterations:
         c_rows, c_lo, worst = _clearance_rows(pos, q, su.pairs, su.need, su.local, st,
                                               su.n_var, always=qps == 0)
@@ -271,15 +306,17 @@ def solve_catch_up(pos: Positioners, graph: NeighbourGraph, problem: CatchUpProb
         if qps - gained >= settings.patience:
             break
         x_cur = q[1:-1, group].reshape(-1)
-        x = _qp(su, limits, c_rows, c_lo, np.maximum(lo_rng, x_cur - st.trust_deg),
-                np.minimum(hi_rng, x_cur + st.trust_deg), x_cur, st, settings.smooth,
-                settings.proximal)
+        x, y_fixed = _qp(su, limits, c_rows, c_lo, np.maximum(lo_rng, x_cur - st.trust_deg),
+                         np.minimum(hi_rng, x_cur + st.trust_deg), x_cur, st, settings.smooth,
+                         settings.proximal, y_fixed)
         qps += 1
         if x is None:
             break
         q = q.copy()
         q[1:-1, group] = np.clip(x.reshape(-1, len(group), 2), su.rng[None, :, :, 0],
                                  su.rng[None, :, :, 1])
+        for a, r in enumerate(group):   # OSQP keeps the rest to its tolerance only
+            q[problem.until[a]:, r] = q[-1, r]
     else:
         _, _, worst = _clearance_rows(pos, q, su.pairs, su.need, su.local, st, su.n_var)
         if worst > best_worst:
@@ -320,13 +357,17 @@ def _rest_bounds(q: np.ndarray, group: np.ndarray, until: np.ndarray, lo: np.nda
 
 def _qp(su, limits: list, c_rows: sp.csc_matrix, c_lo: np.ndarray, lo: np.ndarray,
         hi: np.ndarray, x_cur: np.ndarray, st: RefineSettings, smooth: float,
-        proximal: float) -> np.ndarray | None:
+        proximal: float, y_fixed: np.ndarray | None
+        ) -> tuple[np.ndarray | None, np.ndarray | None]:
     """One QP around x_cur: the smoothness objective (times ``smooth``) and
     ``proximal`` |x - x_cur|^2, variables within [lo, hi], the difference
     ``limits`` hard, the clearance rows with slacks. Its variables are the
     steps from x_cur, so that OSQP's tolerance, relative to the largest row,
     is small beside the limits at the grid's spacing (absolute angles reach
-    360 deg)."""
+    360 deg). Warm-started at the duals ``y_fixed`` of the rows before the
+    clearance rows (the same in every QP of a group), where given: 20% fewer
+    OSQP iterations on moons-batch1-0234's QPs. Returns x and those duals, or
+    None twice."""
     n_var, n_c = su.n_var, c_rows.shape[0]
     eye_c = sp.identity(n_c, format="csc")
     blocks = [sp.hstack([sp.identity(n_var, format="csc"), sp.csc_matrix((n_var, n_c))])]
@@ -344,9 +385,12 @@ def _qp(su, limits: list, c_rows: sp.csc_matrix, c_lo: np.ndarray, lo: np.ndarra
     p_all = sp.block_diag([p_x, sp.csc_matrix((n_c, n_c))]).tocsc()
     lin_x = smooth * (p_full @ x_cur + su.c_base - 2 * st.warm_weight * su.x_warm)
     lin = np.concatenate([lin_x, np.full(n_c, SLACK_PENALTY)])
-    x, _ = _solve(p_all, lin, sp.vstack(blocks).tocsc(), np.concatenate(l_all),
-                  np.concatenate(u_all), np.zeros(n_var + n_c), st.eps)
-    return None if x is None else x_cur + x[:n_var]
+    a_mat = sp.vstack(blocks).tocsc()
+    fixed = a_mat.shape[0] - 2 * n_c        # the rows that every QP of the group shares
+    y0 = None if y_fixed is None else np.concatenate([y_fixed, np.zeros(2 * n_c)])
+    x, y, _ = solve_with_duals(p_all, lin, a_mat, np.concatenate(l_all),
+                               np.concatenate(u_all), np.zeros(n_var + n_c), y0, st.eps)
+    return (None, None) if x is None else (x_cur + x[:n_var], y[:fixed])
 
 
 def replaced(table: CommandTable, rows: np.ndarray, times: np.ndarray, q: np.ndarray,
@@ -379,11 +423,12 @@ def replaced(table: CommandTable, rows: np.ndarray, times: np.ndarray, q: np.nda
 def catch_up(scenario: Scenario, graph: NeighbourGraph, table: CommandTable,
              settings: CatchUpSettings | None = None,
              verify_settings: VerifySettings | None = None,
-             workers: Workers | None = None) -> CatchUpResult:
+             workers: Workers | None = None, bound_s: float | None = None) -> CatchUpResult:
     """The verified ``table`` (rows in positioner order) with its latest tiers
     caught up where that verifies; see the module docstring. ``workers``: a
     tier's groups are solved side by side there (the same result as one after
-    another, see :func:`_catch_tier`)."""
+    another, see :func:`_catch_tier`). ``bound_s``: the lower bound (s), if
+    known; it stops once the table is within ``settings.enough`` times it."""
     t0 = time.perf_counter()
     st = settings or CatchUpSettings()
     pos = scenario.positioners
@@ -391,10 +436,18 @@ def catch_up(scenario: Scenario, graph: NeighbourGraph, table: CommandTable,
     gaps, qps = list(st.gaps), 0
     for _ in range(st.rounds):
         tier = next_tier(finish_times(table, pos.amax), gaps[0], st.max_rows)
-        if tier is None or qps >= st.qp_budget:
+        if tier is None or qps >= st.qp_budget or (
+                bound_s is not None and table.makespan_s <= st.enough * bound_s):
             break
         caught, lines, used = _catch_tier(scenario, graph, table, *tier, st, verify_settings,
                                           workers)
+        if caught is None and lines[-1].startswith(FAILED) and st.dt_s > st.fine_dt_s:
+            # Between knots as far apart as these, a pair can come closer than at
+            # them: the tier again on a finer grid.
+            fine = replace(st, dt_s=st.fine_dt_s)
+            caught, more, extra = _catch_tier(scenario, graph, table, *tier, fine,
+                                              verify_settings, workers)
+            lines, used = lines + [f"on a {st.fine_dt_s:g} s grid:"] + more, used + extra
         tries += lines
         qps += used
         if caught is not None and caught.makespan_s < table.makespan_s - 1e-3:
@@ -438,7 +491,7 @@ def _catch_tier(scenario: Scenario, graph: NeighbourGraph, table: CommandTable,
         moved[out.free] = True
     checked = verify(scenario, table, verify_settings)
     if not checked.ok:
-        return None, lines + [f"verification failed ({len(checked.violations)} violations, "
+        return None, lines + [f"{FAILED} ({len(checked.violations)} violations, "
                               f"the first {_first(checked)})"], qps
     lines[-1] += f"; {len(late)} latecomers by {end_s:.2f} s: {before:.2f} -> " \
                  f"{table.makespan_s:.2f} s"

@@ -330,7 +330,7 @@ def plan(scenario: Scenario, settings: PlanSettings | None = None,
     if best is not None and _catching_up(st, best[0], bound, pos.ids):
         ts = time.perf_counter()
         stage("catch-up")
-        best, attempt = _caught_up(scenario, graph, st, best)
+        best, attempt = _caught_up(scenario, graph, st, best, bound)
         attempts.append(attempt)
         timings["catch_up"] = time.perf_counter() - ts
     simplified = None
@@ -361,14 +361,17 @@ def _catching_up(st: PlanSettings, table: CommandTable, bound: float, ids: np.nd
 
 
 def _caught_up(scenario: Scenario, graph: NeighbourGraph, st: PlanSettings,
-               best: tuple[CommandTable, VerifyResult, str]
+               best: tuple[CommandTable, VerifyResult, str], bound: float
                ) -> tuple[tuple[CommandTable, VerifyResult, str], Attempt]:
     """``best`` (table, verification, strategy) with its latecomers caught up
     (:func:`planner.catchup.catch_up`), verified again as a whole, where that
     ends sooner; and the attempt's record."""
     ts = time.perf_counter()
+    # Knots no further apart than the schedule's (DESI's fast arms: 0.02 s).
+    settings = replace(st.catch_up, dt_s=schedule_dt(scenario.positioners, st.catch_up.dt_s),
+                       fine_dt_s=schedule_dt(scenario.positioners, st.catch_up.fine_dt_s))
     with Workers(st.schedule.workers) as pool:
-        result = catch_up(scenario, graph, best[0], st.catch_up, st.verify, pool)
+        result = catch_up(scenario, graph, best[0], settings, st.verify, pool, bound)
     detail = f"{result.qps} QPs; {result.detail}"
     if result.table.makespan_s < best[0].makespan_s:
         checked = verify(scenario, result.table, st.verify)

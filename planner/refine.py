@@ -473,16 +473,29 @@ def _solve(p_all: sp.csc_matrix, lin: np.ndarray, a_mat: sp.csc_matrix, lo: np.n
            ) -> tuple[np.ndarray | None, str]:
     """OSQP on one QP, warm-started at x0: the solution (None unless solved and
     finite within ``max_iter`` iterations) and the status."""
+    x, _, status = solve_with_duals(p_all, lin, a_mat, lo, hi, x0, None, eps, max_iter)
+    return x, status
+
+
+def solve_with_duals(p_all: sp.csc_matrix, lin: np.ndarray, a_mat: sp.csc_matrix,
+                     lo: np.ndarray, hi: np.ndarray, x0: np.ndarray, y0: np.ndarray | None,
+                     eps: float, max_iter: int = 20000
+                     ) -> tuple[np.ndarray | None, np.ndarray | None, str]:
+    """:func:`_solve`, warm-started at duals ``y0`` too (one per row of
+    ``a_mat``) if given, also returning the duals (None where it failed)."""
     solver = osqp.OSQP()
     solver.setup(P=p_all, q=lin, A=a_mat, l=lo, u=hi, eps_abs=eps, eps_rel=eps,
                  max_iter=max_iter, polishing=True, verbose=False)
-    solver.warm_start(x=x0)
+    if y0 is None:
+        solver.warm_start(x=x0)
+    else:
+        solver.warm_start(x=x0, y=y0)
     res = solver.solve(raise_error=False)
     status = str(res.info.status).lower()
     if "solved" not in status or "unsolved" in status or res.x is None \
             or not np.all(np.isfinite(res.x)):
-        return None, status
-    return res.x, status
+        return None, None, status
+    return res.x, res.y, status
 
 
 def knot_times(pos: Positioners, q: np.ndarray, margin: float = 0.995,

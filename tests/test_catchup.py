@@ -125,7 +125,8 @@ def test_a_tier_that_fails_verification_is_not_kept(monkeypatch):
 
 def test_plan_catches_up_a_slow_plan_and_not_with_catch_up_off(monkeypatch):
     """A plan that moves three positioners one after the other, with the
-    retiming off, is caught up: verified and shorter; with --no-catch-up not."""
+    retiming off (1.54x the bound), is caught up: verified, within 1.3x the
+    bound, where it stops; with --no-catch-up not."""
     module = sys.modules["planner.plan"]
     s = scenario_from_json(three_doc())
 
@@ -137,7 +138,9 @@ def test_plan_catches_up_a_slow_plan_and_not_with_catch_up_off(monkeypatch):
     on = plan(s, st)
     assert on.status is PlanStatus.COMPLETE and verify(s, on.table).ok
     record = next(a for a in on.attempts if a.strategy == "catch-up")
-    assert record.ok and on.makespan_s < 0.8 * off.makespan_s
+    # It stops once within CatchUpSettings.enough times the bound.
+    assert record.ok and on.makespan_s <= CatchUpSettings().enough * on.lower_bound_s
+    assert off.makespan_s > 1.5 * off.lower_bound_s
     assert "catch_up" in on.timings_s and "catch_up" not in off.timings_s
 
 

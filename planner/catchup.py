@@ -33,10 +33,13 @@ that are neighbours together):
 
 A tier's groups are solved side by side in the plan's workers (the result
 does not depend on their number). Measured on the bundled random-start
-batches, after the retiming: moons-batch1-0234 1.885x -> 1.216x in 110 QPs,
-moons-batch2-1006 1.725x -> 1.467x in 107 QPs (37 s on this machine's 2
-cores; each QP takes 0.1-0.5 s, most of OSQP's iterations spent where the
-steps sit at the velocity limit).
+batches, after the retiming (this machine's 2 cores): moons-batch1-0234
+1.885x -> 1.299x (96 QPs, 18 s), moons-batch2-1006 1.725x -> 1.467x (about
+16 s), 0773 1.510x -> 1.371x, 0481 1.507x -> 1.307x, 0250 1.628x -> 1.419x.
+Each QP takes 0.05-0.5 s, most of OSQP's iterations spent where the steps
+sit at the velocity limit; with knots 0.1 s apart the plans were about the
+same for 2-4x the time (random-start SDSS-V 300: 1.371x in 83 s of catch-up,
+1.401x in 25 s at 0.2 s).
 """
 from __future__ import annotations
 

@@ -127,7 +127,8 @@ class CatchUpProblem:
     """What one try works with: the latecomers ``late`` (rows), the rows free to
     move ``free`` (the latecomers, maybe with neighbours), the grid's knot
     times (K,) s from 0 to ``end_s``, and its knots q (K, N, 2) deg: everybody
-    at the table's motion, the free rows at their warm starts; ``until`` (F,):
+    at the table's motion (only the free rows' neighbours: the others are 0), the
+    free rows at their warm starts; ``until`` (F,):
     the knot from which each free row rests on its goal (the latecomers from the
     last, the others from where they ended before); ``pairs`` (P, 2): the
     neighbour pairs of the free rows, and ``had_mm`` (P,): their least
@@ -239,7 +240,10 @@ def build_catch_up(pos: Positioners, graph: NeighbourGraph, table: CommandTable,
     free row's moves alone take longer than that."""
     k_count = max(3, int(np.ceil(end_s / settings.dt_s)) + 1)
     times = np.linspace(0.0, end_s, k_count)
-    q = table.sample(times)
+    # Only the free rows and their neighbours are looked at (the others stay 0).
+    near = graph.with_neighbours(free)
+    q = np.zeros((k_count, pos.n, 2))
+    q[:, near] = table.sample(times, near)
     finish = finish_times(table, pos.amax)
     until = np.full(len(free), k_count - 1)
     ramp = float((pos.vmax[free] / pos.amax[free]).max())
@@ -258,8 +262,8 @@ def build_catch_up(pos: Positioners, graph: NeighbourGraph, table: CommandTable,
         # into it spread over it, so the makespan can be the grid's end.)
         until[a] = min(k_count - 2, int(np.ceil(own / (times[1] - times[0]) - 1e-9)))
     pairs = graph.pairs[np.isin(graph.pairs, free).any(axis=1)]
-    before = table.sample(np.linspace(0.0, table.makespan_s,
-                                      max(3, int(np.ceil(table.makespan_s / settings.dt_s)) + 1)))
+    before = np.zeros((max(3, int(np.ceil(table.makespan_s / settings.dt_s)) + 1), pos.n, 2))
+    before[:, near] = table.sample(np.linspace(0.0, table.makespan_s, len(before)), near)
     had = clearances(pos, before, pairs, EXACT_BELOW_MM).min(axis=0, initial=np.inf)
     return CatchUpProblem(np.asarray(late), np.asarray(free), times, q, until, pairs, had)
 

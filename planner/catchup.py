@@ -95,7 +95,7 @@ class CatchUpSettings:
     margin_mm: float = 0.3
     gaps: tuple[float, ...] = (0.1, 0.03, 0.01)
     max_rows: int = 64
-    rounds: int = 20
+    rounds: int = 40
     iterations: int = 30
     patience: int = 5
     widen: int = 3
@@ -272,14 +272,17 @@ def build_catch_up(pos: Positioners, graph: NeighbourGraph, table: CommandTable,
 class CatchUpSolve:
     """One try's outcome: the grid's knots q (K, N, 2) deg (the best iterate),
     whether every clearance of the free rows holds half its need at knots and
-    midpoints, the QPs solved, their worst clearance (mm), and the fixed rows
-    of the pairs that stayed short of their need (those to free next)."""
+    midpoints, the QPs solved, their worst clearance (mm), the fixed rows of
+    the pairs that stayed short of their need (those to free next), and
+    whether a QP failed (OSQP found no solution: the rows cannot keep the
+    limits and end in time, or it ran out of iterations)."""
 
     q: np.ndarray
     ok: bool
     qps: int
     worst_mm: float
     blocking: np.ndarray
+    qp_failed: bool = False
 
 
 def solve_catch_up(pos: Positioners, graph: NeighbourGraph, problem: CatchUpProblem,
@@ -300,7 +303,7 @@ def solve_catch_up(pos: Positioners, graph: NeighbourGraph, problem: CatchUpProb
     lo_rng, hi_rng = _rest_bounds(q, group, problem.until, su.lo_rng, su.hi_rng, alim)
     # The warm start is clear or not, but it need not keep the limits: the
     # first QP makes it (and every iterate after it) keep them.
-    best, best_worst, gained, qps, y_fixed = q, -np.inf, 0, 0, None
+    best, best_worst, gained, qps, y_fixed, failed = q, -np.inf, 0, 0, None, False
     while qps < settings.iterations:
         c_rows, c_lo, worst = _clearance_rows(pos, q, su.pairs, su.need, su.local, st,
                                               su.n_var, always=qps == 0)
@@ -318,6 +321,7 @@ def solve_catch_up(pos: Positioners, graph: NeighbourGraph, problem: CatchUpProb
                          settings.proximal, y_fixed)
         qps += 1
         if x is None:
+            failed = True
             break
         q = q.copy()
         q[1:-1, group] = np.clip(x.reshape(-1, len(group), 2), su.rng[None, :, :, 0],
@@ -331,7 +335,7 @@ def solve_catch_up(pos: Positioners, graph: NeighbourGraph, problem: CatchUpProb
     if not np.isfinite(best_worst):     # no QP: (the first failed)
         best_worst = worst
     return CatchUpSolve(best, False, qps, best_worst,
-                        _blocking(pos, best, su.pairs, su.need, group, st))
+                        _blocking(pos, best, su.pairs, su.need, group, st), failed)
 
 
 def _blocking(pos: Positioners, q: np.ndarray, pairs: np.ndarray, need: np.ndarray,
@@ -553,7 +557,8 @@ def _catch_group(scenario: Scenario, graph: NeighbourGraph, table: CommandTable,
                                 lines + [f"{name}: their moves alone take longer"], qps)
         out = solve_catch_up(pos, graph, problem, st)
         qps += out.qps
-        line = f"{name}, {len(free)} free: {out.qps} QPs, min clearance {out.worst_mm:.3f} mm"
+        line = (f"{name}, {len(free)} free: {out.qps} QPs, min clearance {out.worst_mm:.3f} mm"
+                + (" (a QP found no solution)" if out.qp_failed else ""))
         if out.ok:
             return _GroupCaught(free, problem.times, out.q[:, free], lines + [line], qps)
         lines.append(line)

@@ -115,7 +115,7 @@ class CatchUpSettings:
         for name in ("dt_s", "fine_dt_s", "margin_mm"):
             if not getattr(self, name) > 0:
                 raise SettingsError(f"catch_up {name}", getattr(self, name), "must be > 0")
-        for name in ("max_rows", "rounds", "iterations"):
+        for name in ("max_rows", "rounds", "iterations", "qp_budget"):
             if getattr(self, name) < 1:
                 raise SettingsError(f"catch_up {name}", getattr(self, name), "must be >= 1")
         if not 0 < self.limit_margin <= 1:

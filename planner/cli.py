@@ -265,6 +265,9 @@ def _plan_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-catch-up", action="store_true",
                    help="keep the retimed plan: the positioners that end it last are not "
                    "re-timed around the others")
+    p.add_argument("--catch-up-qps", type=int, default=CatchUpSettings.qp_budget, metavar="N",
+                   help="QPs the catch-up may solve, at most (default "
+                   f"{CatchUpSettings.qp_budget}; more: shorter motion, longer planning)")
     p.add_argument("--tolerance", type=float, metavar="DEG",
                    help="drop knots while the motion stays within DEG deg of the planned "
                    "one (with --max-knots: whichever binds first)")
@@ -277,7 +280,8 @@ def _plan_settings(args: argparse.Namespace) -> PlanSettings:
                                                   tolerance_deg=args.tolerance),
                         warp=WarpSettings(active=not args.no_warp),
                         shorten=ShortenSettings(active=not args.no_shorten),
-                        catch_up=CatchUpSettings(active=not args.no_catch_up))
+                        catch_up=CatchUpSettings(active=not args.no_catch_up,
+                                                 qp_budget=args.catch_up_qps))
 
 
 def _field_settings(args: argparse.Namespace, scenario: Scenario) -> FieldSettings:

@@ -149,3 +149,18 @@ def test_plan_catches_up_a_slow_plan_and_not_with_catch_up_off(monkeypatch):
 def test_bad_catch_up_settings_are_rejected(bad):
     with pytest.raises(SettingsError):
         CatchUpSettings(**bad)
+
+
+def test_cli_catch_up_flags_reach_the_settings_and_a_bad_budget_exits_2(tmp_path, capsys):
+    from planner.cli import _plan_settings, build_parser, main
+    from conftest import SCENARIOS
+    args = build_parser().parse_args(["plan", str(SCENARIOS / "swap-2.json"), "--out",
+                                      str(tmp_path / "p"), "--catch-up-qps", "7"])
+    assert _plan_settings(args).catch_up == CatchUpSettings(qp_budget=7)
+    args = build_parser().parse_args(["plan", str(SCENARIOS / "swap-2.json"), "--out",
+                                      str(tmp_path / "p"), "--no-catch-up"])
+    assert _plan_settings(args).catch_up.active is False
+    out = tmp_path / "bad"
+    assert main(["plan", str(SCENARIOS / "swap-2.json"), "--out", str(out),
+                 "--catch-up-qps", "0"]) == 2
+    assert "qp_budget" in capsys.readouterr().err and not out.exists()

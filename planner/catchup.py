@@ -57,7 +57,7 @@ from .refine import (EXACT_BELOW_MM, SECOND, SLACK_PENALTY, STALL_GAIN_MM, STEP,
                      RefineSettings, _clearance_rows, _difference_rows, _exact_below,
                      _group_setup, _need, clearances, solve_with_duals)
 from .scenario import Scenario, Positioners
-from .verify import VerifySettings, verify
+from .verify import VerifyResult, VerifySettings, verify
 from .workers import Workers, run_all
 
 
@@ -152,12 +152,14 @@ class CatchUpProblem:
 @dataclass(frozen=True)
 class CatchUpResult:
     """The table (the one given where no tier was caught up), what was done (a
-    line per try), the QPs solved."""
+    line per try), the QPs solved, and the verification of the table (that of
+    its last tier; None where it is the one given)."""
 
     table: CommandTable
     tries: tuple[str, ...]
     qps: int
     wall_time_s: float
+    verification: VerifyResult | None = None
 
     @property
     def detail(self) -> str:
@@ -245,7 +247,7 @@ def build_catch_up(pos: Positioners, graph: NeighbourGraph, table: CommandTable,
     q = np.zeros((k_count, pos.n, 2))
     q[:, near] = table.sample(times, near)
     finish = finish_times(table, pos.amax)
-    until = np.full(len(free), k_count - 1)
+    until = np.empty(len(free), dtype=np.int64)
     ramp = float((pos.vmax[free] / pos.amax[free]).max())
     for a, r in enumerate(free):
         own = min(end_s, float(finish[r]) + ramp)
@@ -295,7 +297,7 @@ def solve_catch_up(pos: Positioners, graph: NeighbourGraph, problem: CatchUpProb
                         eps=settings.eps)
     su = _group_setup(pos, graph, q, group, st)
     assert np.array_equal(su.pairs, problem.pairs)
-    su = su._replace(need=np.minimum(su.need, np.maximum(problem.had_mm, 0.0)))
+    su = su._replace(need=asked_mm(pos, problem, settings.margin_mm))
     h = problem.times[1] - problem.times[0]
     alim = pos.amax[group] * settings.limit_margin * h * h
     limits = [_difference_rows(q[:, group], STEP, pos.vmax[group] * settings.limit_margin * h),
@@ -336,6 +338,14 @@ def solve_catch_up(pos: Positioners, graph: NeighbourGraph, problem: CatchUpProb
         best_worst = worst
     return CatchUpSolve(best, False, qps, best_worst,
                         _blocking(pos, best, su.pairs, su.need, group, st), failed)
+
+
+def asked_mm(pos: Positioners, problem: CatchUpProblem, margin_mm: float) -> np.ndarray:
+    """(P,) mm: the clearance each of the problem's pairs is asked for, the
+    margin (less where the grid's ends are closer: :func:`planner.refine._need`),
+    or what the pair had in the table if that is less."""
+    return np.minimum(_need(pos, problem.q, problem.pairs, margin_mm),
+                      np.maximum(problem.had_mm, 0.0))
 
 
 def _blocking(pos: Positioners, q: np.ndarray, pairs: np.ndarray, need: np.ndarray,
@@ -444,7 +454,7 @@ def catch_up(scenario: Scenario, graph: NeighbourGraph, table: CommandTable,
     st = settings or CatchUpSettings()
     pos = scenario.positioners
     tries: list[str] = []
-    gaps, qps = list(st.gaps), 0
+    gaps, qps, checked = list(st.gaps), 0, None
     for _ in range(st.rounds):
         tier = next_tier(finish_times(table, pos.amax), gaps[0], st.max_rows)
         if tier is None or qps >= st.qp_budget or (
@@ -461,23 +471,23 @@ def catch_up(scenario: Scenario, graph: NeighbourGraph, table: CommandTable,
             lines, used = lines + [f"on a {st.fine_dt_s:g} s grid:"] + more, used + extra
         tries += lines
         qps += used
-        if caught is not None and caught.makespan_s < table.makespan_s - 1e-3:
-            table = caught
+        if caught is not None and caught[0].makespan_s < table.makespan_s - 1e-3:
+            table, checked = caught
         elif len(gaps) > 1:
             gaps.pop(0)         # a smaller step
         else:
             break
-    return CatchUpResult(table, tuple(tries), qps, time.perf_counter() - t0)
+    return CatchUpResult(table, tuple(tries), qps, time.perf_counter() - t0, checked)
 
 
 def _catch_tier(scenario: Scenario, graph: NeighbourGraph, table: CommandTable,
                 late: np.ndarray, end_s: float, st: CatchUpSettings,
                 verify_settings: VerifySettings | None, workers: Workers | None = None
-                ) -> tuple[CommandTable | None, list[str], int]:
+                ) -> tuple[tuple[CommandTable, VerifyResult] | None, list[str], int]:
     """One tier: the latecomers ``late`` re-timed to end by ``end_s`` (s), a
     group of neighbours after another, each against the others as they are by
-    then (:func:`_catch_group`); the table, where it verifies, or None; a line
-    per try; the QPs solved. With ``workers``, the groups are first solved side
+    then (:func:`_catch_group`); the table and its verification, where it
+    verifies, or None; a line per try; the QPs solved. With ``workers``, the groups are first solved side
     by side against the table as it was; a group whose free rows then neighbour
     rows that a group before it moved is solved again, against the table as it
     is by then (one whose do not sees the same obstacles either way)."""
@@ -506,7 +516,7 @@ def _catch_tier(scenario: Scenario, graph: NeighbourGraph, table: CommandTable,
                               f"the first {_first(checked)})"], qps
     lines[-1] += f"; {len(late)} latecomers by {end_s:.2f} s: {before:.2f} -> " \
                  f"{table.makespan_s:.2f} s"
-    return table, lines, qps
+    return (table, checked), lines, qps
 
 
 def _linked_groups(graph: NeighbourGraph, rows: np.ndarray) -> list[np.ndarray]:
@@ -542,16 +552,15 @@ def _catch_group(scenario: Scenario, graph: NeighbourGraph, table: CommandTable,
     (not yet verified). Runs in a worker process, too."""
     pos = scenario.positioners
     free, lines, qps = late, [], 0
-    if st.free_blocking:
-        problem = build_catch_up(pos, graph, table, late, free, end_s, st)
-        if problem is not None:
-            need = np.minimum(_need(pos, problem.q, problem.pairs, st.margin_mm),
-                              np.maximum(problem.had_mm, 0.0))
-            free = np.union1d(free, _blocking(pos, problem.q, problem.pairs, need, late,
-                                              RefineSettings(margin_mm=st.margin_mm)))
+    problem = build_catch_up(pos, graph, table, late, free, end_s, st)
+    if st.free_blocking and problem is not None:
+        more = _blocking(pos, problem.q, problem.pairs, asked_mm(pos, problem, st.margin_mm),
+                         late, RefineSettings(margin_mm=st.margin_mm))
+        if len(more):
+            free = np.union1d(free, more)
+            problem = build_catch_up(pos, graph, table, late, free, end_s, st)
+    name = f"{pos.ids[late].tolist()} by {end_s:.2f} s"
     for _ in range(st.widen + 1):
-        problem = build_catch_up(pos, graph, table, late, free, end_s, st)
-        name = f"{pos.ids[late].tolist()} by {end_s:.2f} s"
         if problem is None:
             return _GroupCaught(None, None, None,
                                 lines + [f"{name}: their moves alone take longer"], qps)
@@ -565,6 +574,7 @@ def _catch_group(scenario: Scenario, graph: NeighbourGraph, table: CommandTable,
         if not len(out.blocking) or len(free) + len(out.blocking) > st.max_free:
             break
         free = np.union1d(free, out.blocking)
+        problem = build_catch_up(pos, graph, table, late, free, end_s, st)
     return _GroupCaught(free, None, None, lines, qps)
 
 

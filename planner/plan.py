@@ -364,8 +364,9 @@ def _caught_up(scenario: Scenario, graph: NeighbourGraph, st: PlanSettings,
                best: tuple[CommandTable, VerifyResult, str], bound: float
                ) -> tuple[tuple[CommandTable, VerifyResult, str], Attempt]:
     """``best`` (table, verification, strategy) with its latecomers caught up
-    (:func:`planner.catchup.catch_up`), verified again as a whole, where that
-    ends sooner; and the attempt's record."""
+    (:func:`planner.catchup.catch_up`, which verifies each tier's whole table
+    and keeps it only if it verifies), where that ends sooner; and the
+    attempt's record."""
     ts = time.perf_counter()
     # Knots no further apart than the schedule's (DESI's fast arms: 0.02 s).
     settings = replace(st.catch_up, dt_s=schedule_dt(scenario.positioners, st.catch_up.dt_s),
@@ -373,13 +374,10 @@ def _caught_up(scenario: Scenario, graph: NeighbourGraph, st: PlanSettings,
     with Workers(st.schedule.workers) as pool:
         result = catch_up(scenario, graph, best[0], settings, st.verify, pool, bound)
     detail = f"{result.qps} QPs; {result.detail}"
-    if result.table.makespan_s < best[0].makespan_s:
-        checked = verify(scenario, result.table, st.verify)
-        if checked.ok:
-            return ((result.table, checked, best[2]),
-                    Attempt("catch-up", True, result.table.makespan_s, detail,
-                            time.perf_counter() - ts))
-        detail += f"; verification failed ({len(checked.violations)} violations)"
+    if result.verification is not None and result.table.makespan_s < best[0].makespan_s:
+        return ((result.table, result.verification, best[2]),
+                Attempt("catch-up", True, result.table.makespan_s, detail,
+                        time.perf_counter() - ts))
     return best, Attempt("catch-up", False, float("nan"), detail, time.perf_counter() - ts)
 
 

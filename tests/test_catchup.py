@@ -75,7 +75,7 @@ def test_squeezed_motion_loses_its_waits_keeps_its_path_and_ends_in_time():
 def test_a_latecomer_is_caught_up_verified_with_the_same_end_poses():
     s, graph, goal, table = _one_by_one()
     result = catch_up(s, graph, table)
-    assert verify(s, result.table).ok
+    assert verify(s, result.table).ok and result.verification.ok   # (its last tier's)
     assert result.table.makespan_s < 0.8 * table.makespan_s, result.detail
     assert result.qps > 0 and "latecomers" in result.detail
     last = result.table.offsets[1:] - 1

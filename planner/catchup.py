@@ -58,11 +58,14 @@ from .refine import (EXACT_BELOW_MM, SECOND, SLACK_PENALTY, STALL_GAIN_MM, STEP,
                      _group_setup, _need, clearances, solve_with_duals)
 from .scenario import Scenario, Positioners
 from .verify import VerifyResult, VerifySettings, verify
-from .workers import Workers, run_all
+from .workers import Workers
 
 
 #: How a tier's line starts where its table failed verification.
 FAILED = "verification failed"
+#: Tries of a tier again after its table failed verification (on the finer grid,
+#: the pairs that collided asked their full margin).
+VERIFY_RETRIES = 2
 #: Joint speed (deg/s) under which an interval of a table counts as a wait.
 STILL_DEG_S = 1e-3
 #: Fraction of the acceleration limits that a stop into the rest may use
@@ -236,10 +239,14 @@ def squeezed(t: np.ndarray, q: np.ndarray, vmax: np.ndarray, end_s: float,
 
 def build_catch_up(pos: Positioners, graph: NeighbourGraph, table: CommandTable,
                    late: np.ndarray, free: np.ndarray, end_s: float,
-                   settings: CatchUpSettings) -> CatchUpProblem | None:
+                   settings: CatchUpSettings, strict: np.ndarray | None = None
+                   ) -> CatchUpProblem | None:
     """The try of re-timing rows ``free`` (which hold the latecomers ``late``) of
     ``table`` (rows in positioner order) to end by ``end_s`` (s); None where a
-    free row's moves alone take longer than that."""
+    free row's moves alone take longer than that. Pairs (rows, i < j) of
+    ``strict`` (M, 2), if given, are asked their full margin, however close
+    they were in the table (they collided between the knots of a try that
+    asked less: see :func:`catch_up`)."""
     k_count = max(3, int(np.ceil(end_s / settings.dt_s)) + 1)
     times = np.linspace(0.0, end_s, k_count)
     # Only the free rows and their neighbours are looked at (the others stay 0).
@@ -264,10 +271,21 @@ def build_catch_up(pos: Positioners, graph: NeighbourGraph, table: CommandTable,
         # into it spread over it, so the makespan can be the grid's end.)
         until[a] = min(k_count - 2, int(np.ceil(own / (times[1] - times[0]) - 1e-9)))
     pairs = graph.pairs[np.isin(graph.pairs, free).any(axis=1)]
-    before = np.zeros((max(3, int(np.ceil(table.makespan_s / settings.dt_s)) + 1), pos.n, 2))
-    before[:, near] = table.sample(np.linspace(0.0, table.makespan_s, len(before)), near)
+    # Sampled dt_s apart from 0 to the makespan or just past it (where all rest):
+    # the same samples of these rows whatever the other rows do to the makespan,
+    # so a group's problem does not depend on the groups solved before it.
+    before = np.zeros((max(3, int(np.ceil(table.makespan_s / settings.dt_s - 1e-9)) + 1),
+                       pos.n, 2))
+    before[:, near] = table.sample(settings.dt_s * np.arange(len(before)), near)
     had = clearances(pos, before, pairs, EXACT_BELOW_MM).min(axis=0, initial=np.inf)
+    if strict is not None and len(strict):
+        had[_pair_rows_in(pairs, strict, pos.n)] = np.inf
     return CatchUpProblem(np.asarray(late), np.asarray(free), times, q, until, pairs, had)
+
+
+def _pair_rows_in(pairs: np.ndarray, some: np.ndarray, n: int) -> np.ndarray:
+    """(P,) bool: which ``pairs`` (P, 2) rows, i < j, are among ``some`` (M, 2)."""
+    return np.isin(pairs[:, 0] * n + pairs[:, 1], some[:, 0] * n + some[:, 1])
 
 
 @dataclass(frozen=True)
@@ -460,15 +478,23 @@ def catch_up(scenario: Scenario, graph: NeighbourGraph, table: CommandTable,
         if tier is None or qps >= st.qp_budget or (
                 bound_s is not None and table.makespan_s <= st.enough * bound_s):
             break
-        caught, lines, used = _catch_tier(scenario, graph, table, *tier, st, verify_settings,
-                                          workers)
-        if caught is None and lines[-1].startswith(FAILED) and st.dt_s > st.fine_dt_s:
+        caught, lines, used, collided = _catch_tier(scenario, graph, table, *tier, st,
+                                                    verify_settings, workers)
+        strict = np.zeros((0, 2), dtype=np.int64)
+        for _ in range(VERIFY_RETRIES):
+            if caught is not None or not lines[-1].startswith(FAILED):
+                break
             # Between knots as far apart as these, a pair can come closer than at
-            # them: the tier again on a finer grid.
-            fine = replace(st, dt_s=st.fine_dt_s)
-            caught, more, extra = _catch_tier(scenario, graph, table, *tier, fine,
-                                              verify_settings, workers)
-            lines, used = lines + [f"on a {st.fine_dt_s:g} s grid:"] + more, used + extra
+            # them: the tier again on a finer grid, the pairs that collided asked
+            # their full margin (moons-batch2-1006: two neighbours 0.01 mm apart
+            # in the table collided between the knots on both grids).
+            fine = replace(st, dt_s=min(st.dt_s, st.fine_dt_s))
+            strict = np.unique(np.concatenate([strict, collided]), axis=0)
+            caught, more, extra, collided = _catch_tier(scenario, graph, table, *tier, fine,
+                                                        verify_settings, workers, strict)
+            lines += [f"on a {fine.dt_s:g} s grid, {len(strict)} pairs asked the "
+                      f"{st.margin_mm:g} mm margin:"] + more
+            used += extra
         tries += lines
         qps += used
         if caught is not None and caught[0].makespan_s < table.makespan_s - 1e-3:
@@ -482,41 +508,64 @@ def catch_up(scenario: Scenario, graph: NeighbourGraph, table: CommandTable,
 
 def _catch_tier(scenario: Scenario, graph: NeighbourGraph, table: CommandTable,
                 late: np.ndarray, end_s: float, st: CatchUpSettings,
-                verify_settings: VerifySettings | None, workers: Workers | None = None
-                ) -> tuple[tuple[CommandTable, VerifyResult] | None, list[str], int]:
+                verify_settings: VerifySettings | None, workers: Workers | None = None,
+                strict: np.ndarray | None = None
+                ) -> tuple[tuple[CommandTable, VerifyResult] | None, list[str], int, np.ndarray]:
     """One tier: the latecomers ``late`` re-timed to end by ``end_s`` (s), a
     group of neighbours after another, each against the others as they are by
     then (:func:`_catch_group`); the table and its verification, where it
-    verifies, or None; a line per try; the QPs solved. With ``workers``, the groups are first solved side
+    verifies, or None; a line per try; the QPs solved; the pairs (rows, i < j)
+    that collided where its table failed verification (else none). ``strict``:
+    see :func:`build_catch_up`. With ``workers``, the groups are first solved side
     by side against the table as it was; a group whose free rows then neighbour
     rows that a group before it moved is solved again, against the table as it
-    is by then (one whose do not sees the same obstacles either way)."""
+    is by then (one whose do not sees the same obstacles either way). Only the
+    QPs of the solutions used count, and once a group fails, the groups after
+    it not yet started are dropped: the lines, the QPs and the result are those
+    of the groups solved one after another, whatever the workers (on
+    moons-batch2-1006, the two tiers that failed took 7 s each, where the
+    groups before the first to fail took 1-2 s)."""
     pos = scenario.positioners
     groups = _linked_groups(graph, late)
-    first = run_all(workers, _catch_group, [(scenario, graph, table, g, end_s, st)
-                                             for g in groups]) \
-        if workers is not None and workers.parallel(len(groups)) else [None] * len(groups)
+    calls = [(scenario, graph, table, g, end_s, st, strict) for g in groups]
+    ahead = [workers.submit(_catch_group, *args) for args in calls] \
+        if workers is not None and workers.parallel(len(groups)) else []
     lines: list[str] = []
     before, qps = table.makespan_s, 0
     moved = np.zeros(pos.n, dtype=bool)
-    for group, out in zip(groups, first, strict=True):
-        if out is not None:
+    try:
+        for k, group in enumerate(groups):
+            out = ahead[k].result() if ahead else None
+            if out is None or (out.free is not None
+                               and moved[graph.with_neighbours(out.free)].any()):
+                out = _catch_group(scenario, graph, table, group, end_s, st, strict)
             qps += out.qps
-        if out is None or (out.free is not None and moved[graph.with_neighbours(out.free)].any()):
-            out = _catch_group(scenario, graph, table, group, end_s, st)
-            qps += out.qps
-        lines += out.lines
-        if out.q is None:
-            return None, lines, qps
-        table = replaced(table, out.free, out.times, out.q, pos.amax)
-        moved[out.free] = True
+            lines += out.lines
+            if out.q is None:
+                return None, lines, qps, _NO_PAIRS
+            table = replaced(table, out.free, out.times, out.q, pos.amax)
+            moved[out.free] = True
+    finally:
+        for job in ahead:
+            job.cancel()        # (those not started yet)
     checked = verify(scenario, table, verify_settings)
     if not checked.ok:
         return None, lines + [f"{FAILED} ({len(checked.violations)} violations, "
-                              f"the first {_first(checked)})"], qps
+                              f"the first {_first(checked)})"], qps, _collided(pos, checked)
     lines[-1] += f"; {len(late)} latecomers by {end_s:.2f} s: {before:.2f} -> " \
                  f"{table.makespan_s:.2f} s"
-    return (table, checked), lines, qps
+    return (table, checked), lines, qps, _NO_PAIRS
+
+
+_NO_PAIRS = np.zeros((0, 2), dtype=np.int64)
+
+
+def _collided(pos: Positioners, checked: VerifyResult) -> np.ndarray:
+    """(M, 2) rows, i < j: the pairs of positioners that ``checked`` found colliding."""
+    row = {int(pid): k for k, pid in enumerate(pos.ids)}
+    pairs = [sorted((row[v.positioner], row[v.other])) for v in checked.violations
+             if v.kind == "collision" and v.other in row]
+    return np.array(pairs, dtype=np.int64).reshape(-1, 2)
 
 
 def _linked_groups(graph: NeighbourGraph, rows: np.ndarray) -> list[np.ndarray]:
@@ -545,20 +594,21 @@ class _GroupCaught:
 
 
 def _catch_group(scenario: Scenario, graph: NeighbourGraph, table: CommandTable,
-                 late: np.ndarray, end_s: float, st: CatchUpSettings) -> _GroupCaught:
+                 late: np.ndarray, end_s: float, st: CatchUpSettings,
+                 strict: np.ndarray | None = None) -> _GroupCaught:
     """The latecomers ``late`` (neighbours) re-timed to end by ``end_s`` (s),
     freeing the fixed rows they stay short of clearance to, up to ``st.widen``
     times (while at most ``st.max_free`` rows are free), where that gets clear
     (not yet verified). Runs in a worker process, too."""
     pos = scenario.positioners
     free, lines, qps = late, [], 0
-    problem = build_catch_up(pos, graph, table, late, free, end_s, st)
+    problem = build_catch_up(pos, graph, table, late, free, end_s, st, strict)
     if st.free_blocking and problem is not None:
         more = _blocking(pos, problem.q, problem.pairs, asked_mm(pos, problem, st.margin_mm),
                          late, RefineSettings(margin_mm=st.margin_mm))
         if len(more):
             free = np.union1d(free, more)
-            problem = build_catch_up(pos, graph, table, late, free, end_s, st)
+            problem = build_catch_up(pos, graph, table, late, free, end_s, st, strict)
     name = f"{pos.ids[late].tolist()} by {end_s:.2f} s"
     for _ in range(st.widen + 1):
         if problem is None:
@@ -574,7 +624,7 @@ def _catch_group(scenario: Scenario, graph: NeighbourGraph, table: CommandTable,
         if not len(out.blocking) or len(free) + len(out.blocking) > st.max_free:
             break
         free = np.union1d(free, out.blocking)
-        problem = build_catch_up(pos, graph, table, late, free, end_s, st)
+        problem = build_catch_up(pos, graph, table, late, free, end_s, st, strict)
     return _GroupCaught(free, None, None, lines, qps)
 
 

@@ -15,7 +15,7 @@ from planner.neighbours import neighbour_graph
 from planner.plan import PlanSettings, PlanStatus, plan, resolve_goals
 from planner.check import check
 from planner.scenario import scenario_from_json
-from planner.verify import verify
+from planner.verify import Violation, verify
 from planner.warp import WarpSettings
 
 from conftest import one_at_a_time, three_doc
@@ -113,14 +113,61 @@ def test_built_problem_frees_the_latecomers_and_rests_the_others_where_they_ende
     assert (seconds <= pos.amax[problem.free] * h * h * (st.limit_margin + 0.01)).all()
 
 
-def test_a_tier_that_fails_verification_is_not_kept(monkeypatch):
+def test_a_groups_problem_does_not_depend_on_the_makespan_of_the_others():
+    """The latecomer's problem is the same when everybody rests 0.37 s longer at
+    the end (the makespan another group's catch-up moves): the same warm start,
+    rests and clearances it had (sampled from 0, not over the makespan), so a
+    tier solved side by side gives what one solved group after group does."""
+    s, graph, goal, table = _one_by_one()
+    longer = CommandTable(table.ids, table.offsets + np.arange(table.n + 1),
+                          np.concatenate([np.append(*[table.knots(k)[0], table.makespan_s + 0.37])
+                                          for k in range(table.n)]),
+                          np.concatenate([np.concatenate([table.knots(k)[1], table.knots(k)[1][-1:]])
+                                          for k in range(table.n)]))
+    assert longer.makespan_s == pytest.approx(table.makespan_s + 0.37)
+    st = CatchUpSettings()
+    late = np.array([2])
+    end_s = 0.8 * table.makespan_s
+    a, b = (build_catch_up(s.positioners, graph, t, late, late, end_s, st) for t in (table, longer))
+    np.testing.assert_array_equal(a.q, b.q)
+    np.testing.assert_array_equal(a.until, b.until)
+    np.testing.assert_array_equal(a.had_mm, b.had_mm)
+
+
+def test_a_tier_that_fails_verification_is_tried_again_strict_and_not_kept(monkeypatch):
+    """Each table of a tier fails verification with a planted collision of the
+    latecomer (the third) and the second: the tier is tried VERIFY_RETRIES times more on the
+    fine grid, that pair asked its full margin (the others not), and nothing
+    is kept."""
     s, graph, goal, table = _one_by_one()
     module = sys.modules["planner.catchup"]
-    failed = replace(verify(s, table), violations=(object(),))
+    ids = s.positioners.ids
+    planted = Violation("collision", int(ids[2]), 1.0, -0.1, 0.0, "capsules overlap",
+                        other=int(ids[1]))
+    failed = replace(verify(s, table), violations=(planted,))
     monkeypatch.setattr(module, "verify", lambda *a, **k: failed)
-    monkeypatch.setattr(module, "_first", lambda checked: "planted")
-    result = catch_up(s, graph, table)
-    assert result.table is table and "verification failed" in result.detail
+    built = []
+    real = module.build_catch_up
+
+    def spy(*a):
+        problem = real(*a)
+        built.append((a[6].dt_s, a[7], problem))
+        return problem
+    monkeypatch.setattr(module, "build_catch_up", spy)
+    st = CatchUpSettings(rounds=1)
+    result = catch_up(s, graph, table, st)
+    assert result.table is table and result.verification is None
+    assert result.detail.count("verification failed") == 1 + module.VERIFY_RETRIES
+    assert {dt for dt, strict, _ in built} == {st.dt_s, st.fine_dt_s}
+    strict = [(strict, problem) for dt, strict, problem in built if dt == st.fine_dt_s]
+    assert strict and all(np.array_equal(pairs, [[1, 2]]) for pairs, _ in strict)
+    asked = 0
+    for _, problem in strict:
+        is_pair = (problem.pairs == [1, 2]).all(axis=1)
+        assert np.isinf(problem.had_mm[is_pair]).all()
+        assert np.isfinite(problem.had_mm[~is_pair]).all()
+        asked += int(is_pair.sum())
+    assert asked > 0
 
 
 def test_plan_catches_up_a_slow_plan_and_not_with_catch_up_off(monkeypatch):

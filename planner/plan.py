@@ -84,7 +84,7 @@ from .schedule import (FAMILIES, ScheduleResult, ScheduleSettings, rested, sched
                        untangle)
 from .timing import TimingSettings, lower_bound_s, synchronous_segment
 from .verify import VerifyResult, VerifySettings, verify
-from .warp import WarpSettings, warp
+from .warp import WarpResult, WarpSettings, warp
 from .workers import Workers, run_all
 
 #: Every strategy, in the order tried; the first that verifies wins (``direct``,
@@ -403,7 +403,10 @@ def _warped(scenario: Scenario, graph: NeighbourGraph, st: PlanSettings,
     ``min_ratio`` times the ``bound`` (s), each of its variants of
     shortened paths within its budget (:func:`planner.shorten.shorten`,
     :func:`planner.shorten.variants_for`), each retiming stopped
-    once it is no shorter than the best so far. Which ends soonest varies from
+    once it is no shorter than ``best``; the variants side by side in
+    ``st.schedule.workers`` processes (:func:`_warp_variant`; moons-batch2-1006:
+    three variants, one of them shortening and retiming the grid alone at
+    1-1.7 cores). Which ends soonest varies from
     field to field and is not the one with the shortest paths: a path laid
     evenly over the grid's knots moves in more of them, next to more of its
     neighbours' moves, which it then keeps pace with (on their grids planned
@@ -411,21 +414,16 @@ def _warped(scenario: Scenario, graph: NeighbourGraph, st: PlanSettings,
     1.553x the bound retimed as planned, 1.567x with the three layouts, 1.548x
     with the early one; moons-batch2-1006 1.889x, 1.714x, 1.733x)."""
     ts = time.perf_counter()
-    pos = scenario.positioners
-    variants = [("own paths", grid[1])]
-    runs = []
     far = best[0].makespan_s > st.shorten.min_ratio * bound
-    for layouts in variants_for(st.shorten, *grid[1].shape[:2]) if far else ():
-        short = shorten(pos, graph, scenario.fiducials, *grid, st.shorten, layouts)
-        variants.append((f"shortened ({'/'.join(layouts)}: {short.shortcuts} shortcuts, "
-                         f"longest path {short.travel_before_s.max():.2f} -> "
-                         f"{short.travel_s.max():.2f} s)", short.q))
+    variants = [()] + list(variants_for(st.shorten, *grid[1].shape[:2]) if far else ())
     limit = best[0].makespan_s
-    for name, q in variants:
-        result = warp(pos, graph, q, st.warp, limit_s=limit, threads=st.schedule.workers)
-        ok = result.converged and result.makespan_s < limit
-        runs.append((name, result, ok))
-        limit = result.makespan_s if ok else limit
+    with Workers(st.schedule.workers) as pool:
+        threads = 1 if pool.parallel(len(variants)) else st.schedule.workers
+        # The last variants (more layouts) take longest: they go first (1006: the
+        # three layouts 7.5 s of one core, the grid's own paths and "early" 5.5 s).
+        outcomes = run_all(pool, _warp_variant, [(scenario, graph, grid, st, layouts, limit,
+                                                  threads) for layouts in variants[::-1]])[::-1]
+    runs = [(name, r, r.converged and r.makespan_s < limit) for name, r in outcomes]
     details = [f"{name}: {best[0].makespan_s:.2f} -> {r.makespan_s:.2f} s in {r.rounds} rounds"
                + ("" if ok else " (not kept)") for name, r, ok in runs]
     detail = f"tick {st.warp.tick_s * 1000:g} ms; " + "; ".join(details)
@@ -438,6 +436,24 @@ def _warped(scenario: Scenario, graph: NeighbourGraph, st: PlanSettings,
                             time.perf_counter() - ts))
         detail += f"; {name}: verification failed ({len(checked.violations)} violations)"
     return best, Attempt("warp", False, float("nan"), detail, time.perf_counter() - ts)
+
+
+def _warp_variant(scenario: Scenario, graph: NeighbourGraph, grid: tuple[np.ndarray, np.ndarray],
+                  st: PlanSettings, layouts: tuple[str, ...], limit_s: float, threads: int
+                  ) -> tuple[str, WarpResult]:
+    """One variant of :func:`_warped` (runs in a worker process too): grid (times
+    (K,) s, knots (K, N, 2) deg) with its paths shortened in ``layouts``
+    (:func:`planner.shorten.shorten`; its own paths where there are none),
+    retimed (:func:`planner.warp.warp`, stopped at ``limit_s``); its name and
+    the retiming."""
+    pos = scenario.positioners
+    name, q = "own paths", grid[1]
+    if layouts:
+        short = shorten(pos, graph, scenario.fiducials, *grid, st.shorten, layouts)
+        name, q = (f"shortened ({'/'.join(layouts)}: {short.shortcuts} shortcuts, "
+                   f"longest path {short.travel_before_s.max():.2f} -> "
+                   f"{short.travel_s.max():.2f} s)", short.q)
+    return name, warp(pos, graph, q, st.warp, limit_s=limit_s, threads=threads)
 
 
 #: Makespan (x the lower bound) under which the first verified plan wins. Above it,
@@ -1298,7 +1314,7 @@ TAIL_WINDOW_TRIES = (WINDOW_TRIES[0][:2] + ("hasty throughout",), WINDOW_TRIES[1
 #: ``staged``'s phases (see :func:`_phase`). From random starts the deep pairs
 #: mostly do not get clear at 1x: the widened groups and later rounds of a 1x
 #: try spent most of a phase's refinement and then failed. So the first try is
-#: narrow (one round, no group widened). The retract's second is a narrow 2x
+#: narrow (one round, no group widened; the extend's at 2x, see below). The retract's second is a narrow 2x
 #: one (what it leaves, its tail folds, with everyone else folded: on
 #: moons-batch2-1006 the patient 2x try took 26 s and left 10 of 27 in
 #: collision anyway). The extend's is the patient 2x try from the narrow one;
@@ -1312,8 +1328,18 @@ TAIL_WINDOW_TRIES = (WINDOW_TRIES[0][:2] + ("hasty throughout",), WINDOW_TRIES[1
 #: (Dec 18: stopping at x1.2 gave moons-batch2-1006 1.909x against 2.070x,
 #: 0773 1.596x and 0234 1.756x, but random-start MOONS 700 seed 2 3.460x
 #: against 1.829x: its window tries failed without the longer deadlines.)
+#: The extend's narrow first try is at 2x, not 1x: the retiming (``st.warp``)
+#: times its paths again anyway, and at 2x more windows get clear at once
+#: (moons-batch2-1006: the 1x try took 8 s and left 14 positioners in
+#: collision for the 2x try to clear in 0.3 s). Over the same warp and catch-up,
+#: the extend took 5-43% less time on every batch and random-start MOONS field
+#: tried but one, for plans 0-10% shorter (moons-batch2-0773 1.371x -> 1.287x,
+#: -0250 1.419x -> 1.294x, random-start MOONS 700 seed 2 1.362x -> 1.315x,
+#: seed 1 1.384x -> 1.369x, 300 seed 1 1.340x -> 1.299x), 1006 1.467x ->
+#: 1.477x and random-start MOONS 300 seed 2 1.289x -> 1.294x a little longer;
+#: moons-batch2-0481's extend took 14 -> 21 s for the same 1.307x.
 EXTEND_STRETCH = (1.0, 1.1, 1.2, 1.35, 2.0)
-EXTEND_WINDOW_TRIES = ((1.0, "schedule", "narrow"), WINDOW_TRIES[1],
+EXTEND_WINDOW_TRIES = ((2.0, "schedule", "narrow"), WINDOW_TRIES[1],
                        (1.0, "first try", "hasty throughout"), WINDOW_TRIES[1])
 RETRACT_WINDOW_TRIES = ((1.0, "schedule", "narrow"), (2.0, "last try", "narrow"))
 #: The quick window try of fields below TAIL_FIELD_MIN (``scheduled`` and its

@@ -230,7 +230,7 @@ def test_staged_phases_make_the_staged_window_tries(monkeypatch):
     def spy(scenario, graph, start, goal, st, settings, *a, **kw):
         retract = np.array_equal(goal, scenario.start)
         seen.append((kw.get("tries"), retract, settings.stretch, kw.get("smoothing")))
-        assert kw["tries"][0] == (1.0, "schedule", "narrow")
+        assert kw["tries"][0][1:] == ("schedule", "narrow")
         return real(scenario, graph, start, goal, st, settings, *a, **kw)
     monkeypatch.setattr(module, "_schedule_grid", spy)
     scenario = generate(GenerateSettings(preset="moons", n=20, seed=2, start="random"))

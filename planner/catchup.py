@@ -178,7 +178,7 @@ def finish_times(table: CommandTable, amax: np.ndarray) -> np.ndarray:
     owner = np.repeat(np.arange(table.n), table.knot_counts)
     h = np.diff(table.t_s)
     step = np.abs(np.diff(table.q_deg, axis=0))
-    moving = (owner[1:] == owner[:-1]) & (step.max(axis=1) > STILL_DEG_S * h)
+    moving = (owner[1:] == owner[:-1]) & (np.maximum(step[:, 0], step[:, 1]) > STILL_DEG_S * h)
     # The last moving interval of each row: the largest index flagged in its range.
     index = np.where(moving, np.arange(len(h)), -1)
     last = np.full(table.n, -1)
@@ -190,14 +190,6 @@ def finish_times(table: CommandTable, amax: np.ndarray) -> np.ndarray:
     stop = (2.0 * speed / (SETTLE_MARGIN * amax[rows])).max(axis=1) - h[k]
     out[rows] = table.t_s[k + 1] + np.maximum(stop, 0.0)
     return out
-
-
-def _last_move(t: np.ndarray, q: np.ndarray) -> int:
-    """The index of the last interval of knots (t (m,) s, q (m, 2) deg) in which
-    they move, or -1."""
-    moving = np.flatnonzero(np.abs(np.diff(q, axis=0)).max(axis=1, initial=0.0)
-                            > STILL_DEG_S * np.diff(t))
-    return int(moving[-1]) if len(moving) else -1
 
 
 def next_tier(finish: np.ndarray, gap: float, max_rows: int) -> tuple[np.ndarray, float] | None:
@@ -437,26 +429,45 @@ def replaced(table: CommandTable, rows: np.ndarray, times: np.ndarray, q: np.nda
     """``table`` with rows ``rows`` (R,) moving on the knots (times (K,) s, q (K, R,
     2) deg) instead, every row ending at the new makespan: the later of the grid's
     end and when the other rows may rest (:func:`finish_times`, with
-    accelerations ``amax`` (N, 2) deg/s^2)."""
+    accelerations ``amax`` (N, 2) deg/s^2). The other rows keep their knots up
+    to the end of their last move, then rest until the makespan (a knot there
+    where they ended before it). Vectorised over the table's knots (a loop
+    over its rows took 3.3 s of moons-batch2-1006's catch-up)."""
+    n, counts = table.n, table.knot_counts
     finish = finish_times(table, amax)
-    free = np.zeros(table.n, dtype=bool)
+    free = np.zeros(n, dtype=bool)
     free[rows] = True
-    column = np.full(table.n, -1)
-    column[rows] = np.arange(len(rows))
     makespan = max(float(times[-1]), float(finish[~free].max(initial=0.0)))
-    t_parts, q_parts, counts = [], [], np.zeros(table.n, dtype=np.int64)
-    for k in range(table.n):
-        t, qq = (times, q[:, column[k]]) if free[k] else table.knots(k)
-        if not free[k]:     # up to its last move, then resting to the makespan
-            end = _last_move(t, qq) + 2
-            t, qq = t[:max(end, 1)], qq[:max(end, 1)]
-        if t[-1] < makespan - 1e-9 or len(t) == 1:
-            t, qq = np.append(t, makespan), np.concatenate([qq, qq[-1:]])
-        t_parts.append(t)
-        q_parts.append(qq)
-        counts[k] = len(t)
-    return CommandTable(table.ids, np.concatenate([[0], np.cumsum(counts)]),
-                        np.concatenate(t_parts), np.concatenate(q_parts)).as_written()
+    # The fixed rows' knots kept: up to the end of the last interval they move in.
+    owner = np.repeat(np.arange(n), counts)
+    local = np.arange(len(table.t_s)) - table.offsets[owner]
+    step = np.abs(np.diff(table.q_deg, axis=0))
+    moving = (owner[1:] == owner[:-1]) & (
+        np.maximum(step[:, 0], step[:, 1]) > STILL_DEG_S * np.diff(table.t_s))
+    last = np.full(n, -1)
+    np.maximum.at(last, owner[:-1], np.where(moving, local[:-1], -1))
+    kept = np.where(free, 0, np.maximum(last + 2, 1))
+    keep = local < kept[owner]
+    # Each row's own knots (fixed: kept; free: the grid's), then a rest knot at
+    # the makespan where they end before it (or have a single knot).
+    k_count = len(times)
+    end_t = np.where(free, float(times[-1]), table.t_s[table.offsets[:-1] + kept - 1])
+    rest = (end_t < makespan - 1e-9) | (np.where(free, k_count, kept) == 1)
+    column = np.full(n, -1)
+    column[rows] = np.arange(len(rows))
+    f_rows = np.flatnonzero(free)
+    t_free = np.tile(times, len(f_rows))
+    q_free = q[:, column[f_rows]].transpose(1, 0, 2).reshape(-1, 2)
+    last_q = np.where(free[:, None], q[-1, np.maximum(column, 0)],
+                      table.q_deg[table.offsets[:-1] + kept - 1])
+    r_rows = np.flatnonzero(rest)
+    row_of = np.concatenate([owner[keep], np.repeat(f_rows, k_count), r_rows])
+    order = np.argsort(row_of, kind="stable")       # by row, each in its own order
+    t_all = np.concatenate([table.t_s[keep], t_free, np.full(len(r_rows), makespan)])
+    q_all = np.concatenate([table.q_deg[keep], q_free, last_q[r_rows]])
+    new_counts = np.where(free, k_count, kept) + rest
+    return CommandTable(table.ids, np.concatenate([[0], np.cumsum(new_counts)]),
+                        t_all[order], q_all[order]).as_written()
 
 
 def catch_up(scenario: Scenario, graph: NeighbourGraph, table: CommandTable,
@@ -546,8 +557,12 @@ def _catch_tier(scenario: Scenario, graph: NeighbourGraph, table: CommandTable,
             table = replaced(table, out.free, out.times, out.q, pos.amax)
             moved[out.free] = True
     finally:
-        for job in ahead:
-            job.cancel()        # (those not started yet)
+        # The groups not yet solved are not wanted: those not started are
+        # cancelled, and those under way stopped (1006: they held up the next
+        # tier's groups by 1-2 s).
+        running = [job for job in ahead if not job.cancel() and not job.done()]
+        if running:
+            workers.abandon()
     checked = verify(scenario, table, verify_settings)
     if not checked.ok:
         return None, lines + [f"{FAILED} ({len(checked.violations)} violations, "

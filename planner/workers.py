@@ -24,6 +24,22 @@ class Workers:
                                                 mp_context=multiprocessing.get_context("fork"))
         return self.executor.submit(fn, *args)
 
+    def abandon(self) -> None:
+        """Drop the jobs submitted so far: those not started are cancelled, the
+        worker processes running the others are stopped, and the next ``submit``
+        starts a new pool (for results no longer wanted that would hold the
+        workers up: a tier of the catch-up that failed)."""
+        if self.executor is None:
+            return
+        # (ProcessPoolExecutor keeps its processes by pid; it cannot stop them.)
+        processes = list((getattr(self.executor, "_processes", None) or {}).values())
+        self.executor.shutdown(wait=False, cancel_futures=True)
+        for process in processes:
+            process.terminate()
+        for process in processes:
+            process.join()
+        self.executor = None
+
     def close(self) -> None:
         if self.executor is not None:
             self.executor.shutdown()

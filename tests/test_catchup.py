@@ -7,8 +7,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from planner.catchup import (CatchUpSettings, build_catch_up, catch_up, finish_times,
-                             next_tier, solve_catch_up, squeezed)
+from planner.catchup import (STILL_DEG_S, CatchUpSettings, build_catch_up, catch_up,
+                             finish_times, next_tier, replaced, solve_catch_up, squeezed)
 from planner.errors import SettingsError
 from planner.export import CommandTable
 from planner.neighbours import neighbour_graph
@@ -111,6 +111,45 @@ def test_built_problem_frees_the_latecomers_and_rests_the_others_where_they_ende
     pos = s.positioners
     assert (steps <= pos.vmax[problem.free] * h * (st.limit_margin + 0.01)).all()
     assert (seconds <= pos.amax[problem.free] * h * h * (st.limit_margin + 0.01)).all()
+
+
+def _replaced_row_by_row(table, rows, times, q, amax):
+    """What :func:`planner.catchup.replaced` does, a row at a time: the free rows
+    on the grid, the others up to the end of their last move, each then
+    resting until the new makespan."""
+    finish = finish_times(table, amax)
+    free = np.isin(np.arange(table.n), rows)
+    makespan = max(times[-1], finish[~free].max(initial=0.0))
+    parts = []
+    for k in range(table.n):
+        if free[k]:
+            t, qq = times, q[:, list(rows).index(k)]
+        else:
+            t, qq = table.knots(k)
+            moving = np.flatnonzero(np.abs(np.diff(qq, axis=0)).max(axis=1, initial=0.0)
+                                    > STILL_DEG_S * np.diff(t))
+            end = (moving[-1] if len(moving) else -1) + 2
+            t, qq = t[:max(end, 1)], qq[:max(end, 1)]
+        if t[-1] < makespan - 1e-9 or len(t) == 1:
+            t, qq = np.append(t, makespan), np.concatenate([qq, qq[-1:]])
+        parts.append((t, qq))
+    counts = [len(t) for t, _ in parts]
+    return CommandTable(table.ids, np.concatenate([[0], np.cumsum(counts)]),
+                        np.concatenate([t for t, _ in parts]),
+                        np.concatenate([qq for _, qq in parts])).as_written()
+
+
+@pytest.mark.parametrize("rows", [[2], [0, 2], [1]])
+def test_replaced_rows_move_on_the_grid_and_the_others_rest_after_their_last_move(rows):
+    s, graph, goal, table = _one_by_one()
+    pos = s.positioners
+    rows = np.array(rows)
+    times = np.linspace(0.0, 0.7 * table.makespan_s, 41)
+    q = table.sample(times, rows) + np.random.default_rng(1).normal(0.0, 0.01, (41, len(rows), 2))
+    got = replaced(table, rows, times, q, pos.amax)
+    want = _replaced_row_by_row(table, rows, times, q, pos.amax)
+    for name in ("ids", "offsets", "t_s", "q_deg"):
+        np.testing.assert_array_equal(getattr(got, name), getattr(want, name))
 
 
 def test_a_groups_problem_does_not_depend_on_the_makespan_of_the_others():

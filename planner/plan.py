@@ -418,11 +418,12 @@ def _warped(scenario: Scenario, graph: NeighbourGraph, st: PlanSettings,
     variants = [()] + list(variants_for(st.shorten, *grid[1].shape[:2]) if far else ())
     limit = best[0].makespan_s
     with Workers(st.schedule.workers) as pool:
-        threads = 1 if pool.parallel(len(variants)) else st.schedule.workers
         # The last variants (more layouts) take longest: they go first (1006: the
         # three layouts 7.5 s of one core, the grid's own paths and "early" 5.5 s).
+        # Each builds its problem in as many threads (one variant may be left alone).
         outcomes = run_all(pool, _warp_variant, [(scenario, graph, grid, st, layouts, limit,
-                                                  threads) for layouts in variants[::-1]])[::-1]
+                                                  st.schedule.workers)
+                                                 for layouts in variants[::-1]])[::-1]
     runs = [(name, r, r.converged and r.makespan_s < limit) for name, r in outcomes]
     details = [f"{name}: {best[0].makespan_s:.2f} -> {r.makespan_s:.2f} s in {r.rounds} rounds"
                + ("" if ok else " (not kept)") for name, r, ok in runs]
@@ -1338,7 +1339,14 @@ TAIL_WINDOW_TRIES = (WINDOW_TRIES[0][:2] + ("hasty throughout",), WINDOW_TRIES[1
 #: seed 1 1.384x -> 1.369x, 300 seed 1 1.340x -> 1.299x), 1006 1.467x ->
 #: 1.477x and random-start MOONS 300 seed 2 1.289x -> 1.294x a little longer;
 #: moons-batch2-0481's extend took 14 -> 21 s for the same 1.307x.
-EXTEND_STRETCH = (1.0, 1.1, 1.2, 1.35, 2.0)
+#: Then without the x1.1 deadline (the search goes from x1 to x1.2 at once):
+#: every batch field sooner and shorter (moons-batch2-1006 61.3 -> 56.5 s of
+#: planning, 1.480x -> 1.477x; 0773 46.4 -> 41.9 s, 1.342x -> 1.332x; 0481
+#: 34.9 -> 31.6 s, 1.334x -> 1.321x; 0234 29.5 -> 23.3 s; 0250 1.307x ->
+#: 1.297x), the random-start MOONS fields of 300-700 the same within 1% but
+#: 500 seed 1 1.300x -> 1.342x and 700 seed 2 1.356x -> 1.461x (70 -> 112 s,
+#: most of it its catch-up); without x1.0 instead, 1006 took 92 s for 1.509x.
+EXTEND_STRETCH = (1.0, 1.2, 1.35, 2.0)
 EXTEND_WINDOW_TRIES = ((2.0, "schedule", "narrow"), WINDOW_TRIES[1],
                        (1.0, "first try", "hasty throughout"), WINDOW_TRIES[1])
 RETRACT_WINDOW_TRIES = ((1.0, "schedule", "narrow"), (2.0, "last try", "narrow"))

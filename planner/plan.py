@@ -38,8 +38,8 @@ Stages (each timed in the result):
    lines, the rollout, the straight lines);
 4. the first candidate that verifies wins (but see :data:`SHORT_ENOUGH`; the
    order is :data:`STRATEGIES`, except that on large
-   fields that mostly start unfolded ``staged`` comes second, see
-   :func:`strategy_order`). If none
+   fields that mostly start unfolded and whose straight moves cross often
+   ``staged`` comes second, see :func:`strategy_order`). If none
    verifies, there is no plan (and nothing is written by the CLI);
 5. **warp**: a winning grid over ``warp.min_ratio`` times the bound is retimed
    per positioner (:mod:`planner.warp`: paths kept, waits on neighbours that
@@ -284,10 +284,13 @@ def plan(scenario: Scenario, settings: PlanSettings | None = None,
                                 f"start poses collide ({len(start_problems)} problems)", 0.0))
     # Work shared between strategies: the lower bound, the CAPF warm start.
     cache: dict[str, object] = {"lower_bound_s": bound}
-    for name in ([] if start_problems else strategy_order(scenario, st)):
+    crossings = straight_crossings(scenario, graph, goal, st) \
+        if not start_problems and _large_and_unfolded(scenario, st) else 0.0
+    staged_first = crossings > STAGED_CROSSINGS
+    for name in ([] if start_problems else strategy_order(scenario, st, crossings)):
         if best is not None and not _worth_more(scenario, st, best[0], bound, best[2], name):
             continue
-        if best is None and partial is not None and _large_and_unfolded(scenario, st):
+        if best is None and partial is not None and staged_first:
             break   # the schedule from such a start leaves more (see strategy_order)
         if name == "scheduled-reseeded" and scenario.n > RESEED_MAX:
             continue
@@ -494,9 +497,12 @@ UNFOLDED_DEG = 10.0
 UNFOLDED_SHARE = 0.5
 
 
-def strategy_order(scenario: Scenario, st: PlanSettings) -> tuple[str, ...]:
+def strategy_order(scenario: Scenario, st: PlanSettings, crossings: float = np.inf
+                   ) -> tuple[str, ...]:
     """The strategies of ``st`` in the order tried. On a field too large for the
-    whole-field strategies whose positioners mostly start unfolded, ``staged``
+    whole-field strategies whose positioners mostly start unfolded, where the
+    straight moves cross in more than STAGED_CROSSINGS pairs per positioner
+    (``crossings``: :func:`straight_crossings`), ``staged``
     comes right after ``direct``: from such a start the schedule leaves more
     conflicts than the window refinement removes (moons-batch1-0234: 32 pairs
     left, ``scheduled`` and ``scheduled-slack`` failed after 562 s), while the
@@ -504,11 +510,37 @@ def strategy_order(scenario: Scenario, st: PlanSettings) -> tuple[str, ...]:
     On such a field a ``staged`` plan that leaves some positioners short of their
     goals also ends the search."""
     order = st.strategies
-    if "staged" not in order or not _large_and_unfolded(scenario, st):
+    if "staged" not in order or not _large_and_unfolded(scenario, st) \
+            or crossings <= STAGED_CROSSINGS:
         return order
     rest = [name for name in order if name != "staged"]
     at = 1 if rest[:1] == ["direct"] else 0
     return tuple(rest[:at] + ["staged"] + rest[at:])
+
+
+#: Pairs per positioner whose straight joint-space moves cross, above which a
+#: large field that starts unfolded is ``staged`` right after ``direct`` (see
+#: :func:`strategy_order`). From random starts: MOONS, SDSS-V and next-gen
+#: fields 0.74-0.83 (the batches 0.76-0.83); DESI 0.05 and PFS 0.16 (300
+#: positioners, seed 3), whose small arms leave their schedule little to
+#: untangle: ``scheduled`` plans them at 1.004x and 1.005x in under a second,
+#: where ``staged`` (everybody folds, then goes out) gave 1.733x and 1.295x.
+STAGED_CROSSINGS = 0.3
+
+
+def straight_crossings(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarray,
+                       st: PlanSettings) -> float:
+    """Neighbour pairs per positioner whose arms cross somewhere along the straight
+    joint-space moves from the start to ``goal`` (N, 2) deg (``direct``'s motion,
+    at its knots and midpoints)."""
+    if not scenario.n or not len(graph.pairs):
+        return 0.0
+    _, q = synchronous_segment(scenario.positioners, scenario.start, goal, st.timing)
+    crossed = np.zeros(len(graph.pairs), dtype=bool)
+    for k0 in range(0, max(len(q) - 1, 1), OVERLAP_CHUNK):
+        crossed |= (clearances(scenario.positioners, q[k0:k0 + OVERLAP_CHUNK + 1],
+                               graph.pairs) < 0).any(axis=0)
+    return float(crossed.sum()) / scenario.n
 
 
 def _large_and_unfolded(scenario: Scenario, st: PlanSettings) -> bool:

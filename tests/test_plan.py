@@ -467,6 +467,31 @@ def test_large_fields_that_start_unfolded_try_staged_second(name, second):
     assert order[:2] == ("direct", second) and sorted(order) == sorted(STRATEGIES)
 
 
+def test_a_large_unfolded_field_whose_straight_moves_seldom_cross_is_scheduled_first():
+    """Random-start DESI, 200 positioners: its straight moves cross in few pairs
+    per positioner (under STAGED_CROSSINGS), so ``staged`` keeps its place and
+    ``scheduled`` plans it near the bound; a MOONS batch crosses in most."""
+    import sys
+    from planner import GenerateSettings, generate
+    module = sys.modules["planner.plan"]
+    st = PlanSettings()
+    sparse = generate(GenerateSettings(preset="desi", n=200, seed=3, start="random"))
+    crowded = load_scenario(SCENARIOS / "moons-batch1-0234.json")
+    share = []
+    for s in (sparse, crowded):
+        graph = neighbour_graph(s.positioners, s.fiducials)
+        goal, _ = resolve_goals(s, check(s, graph), graph)
+        share.append(module.straight_crossings(s, graph, goal, st))
+        assert module._large_and_unfolded(s, st)
+    assert share[0] < module.STAGED_CROSSINGS < share[1]
+    assert module.strategy_order(sparse, st, share[0])[:2] == ("direct", "scheduled")
+    assert module.strategy_order(crowded, st, share[1])[:2] == ("direct", "staged")
+    result = plan(sparse, st)
+    assert result.status is PlanStatus.COMPLETE and result.strategy == "scheduled"
+    assert result.makespan_s < 1.1 * result.lower_bound_s
+    assert "staged" not in [a.strategy for a in result.attempts]
+
+
 def test_joined_phases_keep_the_acceleration_limits_where_they_meet():
     from planner.plan import joined
     pos = load_scenario(SCENARIOS / "headon-2.json").positioners

@@ -66,6 +66,8 @@ FAILED = "verification failed"
 #: Tries of a tier again after its table failed verification (on the finer grid,
 #: the pairs that collided asked their full margin).
 VERIFY_RETRIES = 2
+#: No pairs (rows, i < j).
+_NO_PAIRS = np.zeros((0, 2), dtype=np.int64)
 #: Joint speed (deg/s) under which an interval of a table counts as a wait.
 STILL_DEG_S = 1e-3
 #: Fraction of the acceleration limits that a stop into the rest may use
@@ -491,8 +493,8 @@ def catch_up(scenario: Scenario, graph: NeighbourGraph, table: CommandTable,
             break
         caught, lines, used, collided = _catch_tier(scenario, graph, table, *tier, st,
                                                     verify_settings, workers)
-        strict = np.zeros((0, 2), dtype=np.int64)
-        for _ in range(VERIFY_RETRIES):
+        strict = _NO_PAIRS
+        for retry in range(VERIFY_RETRIES):
             if caught is not None or not lines[-1].startswith(FAILED):
                 break
             # Between knots as far apart as these, a pair can come closer than at
@@ -500,7 +502,10 @@ def catch_up(scenario: Scenario, graph: NeighbourGraph, table: CommandTable,
             # their full margin (moons-batch2-1006: two neighbours 0.01 mm apart
             # in the table collided between the knots on both grids).
             fine = replace(st, dt_s=min(st.dt_s, st.fine_dt_s))
-            strict = np.unique(np.concatenate([strict, collided]), axis=0)
+            asked = np.unique(np.concatenate([strict, collided]), axis=0)
+            if retry and len(asked) == len(strict):
+                break       # (the same try again would fail the same way)
+            strict = asked
             caught, more, extra, collided = _catch_tier(scenario, graph, table, *tier, fine,
                                                         verify_settings, workers, strict)
             lines += [f"on a {fine.dt_s:g} s grid, {len(strict)} pairs asked the "
@@ -570,9 +575,6 @@ def _catch_tier(scenario: Scenario, graph: NeighbourGraph, table: CommandTable,
     lines[-1] += f"; {len(late)} latecomers by {end_s:.2f} s: {before:.2f} -> " \
                  f"{table.makespan_s:.2f} s"
     return (table, checked), lines, qps, _NO_PAIRS
-
-
-_NO_PAIRS = np.zeros((0, 2), dtype=np.int64)
 
 
 def _collided(pos: Positioners, checked: VerifyResult) -> np.ndarray:

@@ -175,16 +175,21 @@ def test_a_groups_problem_does_not_depend_on_the_makespan_of_the_others():
 
 def test_a_tier_that_fails_verification_is_tried_again_strict_and_not_kept(monkeypatch):
     """Each table of a tier fails verification with a planted collision of the
-    latecomer (the third) and the second: the tier is tried VERIFY_RETRIES times more on the
-    fine grid, that pair asked its full margin (the others not), and nothing
-    is kept."""
+    latecomer (the third) and the second, then of the latecomer and the first:
+    the tier is tried VERIFY_RETRIES times more on the fine grid, the pairs
+    that collided so far asked their full margin (the others not); where the
+    same pair collides again, no more tries; nothing is kept."""
     s, graph, goal, table = _one_by_one()
     module = sys.modules["planner.catchup"]
     ids = s.positioners.ids
-    planted = Violation("collision", int(ids[2]), 1.0, -0.1, 0.0, "capsules overlap",
-                        other=int(ids[1]))
-    failed = replace(verify(s, table), violations=(planted,))
-    monkeypatch.setattr(module, "verify", lambda *a, **k: failed)
+    plain = verify(s, table)
+    others = iter([1, 0, 0, 0])
+
+    def planted(*a, **k):
+        hit = Violation("collision", int(ids[2]), 1.0, -0.1, 0.0, "capsules overlap",
+                        other=int(ids[next(others)]))
+        return replace(plain, violations=(hit,))
+    monkeypatch.setattr(module, "verify", planted)
     built = []
     real = module.build_catch_up
 
@@ -197,16 +202,34 @@ def test_a_tier_that_fails_verification_is_tried_again_strict_and_not_kept(monke
     result = catch_up(s, graph, table, st)
     assert result.table is table and result.verification is None
     assert result.detail.count("verification failed") == 1 + module.VERIFY_RETRIES
-    assert {dt for dt, strict, _ in built} == {st.dt_s, st.fine_dt_s}
-    strict = [(strict, problem) for dt, strict, problem in built if dt == st.fine_dt_s]
-    assert strict and all(np.array_equal(pairs, [[1, 2]]) for pairs, _ in strict)
-    asked = 0
-    for _, problem in strict:
-        is_pair = (problem.pairs == [1, 2]).all(axis=1)
-        assert np.isinf(problem.had_mm[is_pair]).all()
-        assert np.isfinite(problem.had_mm[~is_pair]).all()
-        asked += int(is_pair.sum())
-    assert asked > 0
+    assert [0 if strict is None else len(strict) for _, strict, _ in built] == [0, 1, 2]
+    assert [dt for dt, _, _ in built] == [st.dt_s, st.fine_dt_s, st.fine_dt_s]
+    np.testing.assert_array_equal(built[1][1], [[1, 2]])
+    np.testing.assert_array_equal(built[2][1], [[0, 2], [1, 2]])
+    for (_, strict, problem) in built[1:]:
+        named = np.isin(problem.pairs[:, 0] * 3 + problem.pairs[:, 1],
+                        strict[:, 0] * 3 + strict[:, 1])
+        assert named.any()
+        assert np.isinf(problem.had_mm[named]).all()
+        assert np.isfinite(problem.had_mm[~named]).all()
+    # The same pair again: one try more, not two.
+    others = iter([1, 1, 1])
+    built.clear()
+    again = catch_up(s, graph, table, st)
+    assert again.detail.count("verification failed") == 2 and len(built) == 2
+
+
+def test_a_tier_that_fails_verification_without_a_collision_is_tried_again_once(monkeypatch):
+    """A planted velocity violation names no pair: the tier is tried again on the
+    fine grid once (a second try would be the same), and nothing is kept."""
+    s, graph, goal, table = _one_by_one()
+    module = sys.modules["planner.catchup"]
+    planted = Violation("velocity", int(s.positioners.ids[2]), 1.0, 99.0, 1.0, "too fast")
+    failed = replace(verify(s, table), violations=(planted,))
+    monkeypatch.setattr(module, "verify", lambda *a, **k: failed)
+    result = catch_up(s, graph, table, CatchUpSettings(rounds=1))
+    assert result.table is table and result.detail.count("verification failed") == 2
+    assert "on a 0.1 s grid, 0 pairs asked" in result.detail
 
 
 def test_plan_catches_up_a_slow_plan_and_not_with_catch_up_off(monkeypatch):

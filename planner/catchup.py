@@ -27,15 +27,22 @@ that are neighbours together):
 3. where that stays short of clearance, again with the fixed rows it stays
    short to freed too, up to ``widen`` times and ``max_free`` rows;
 4. the table with the tier's rows replaced is verified
-   (:func:`planner.verify.verify`), and kept if it ends sooner. Then the next
-   tier; where one fails, the next smaller step of ``gaps``; until
+   (:func:`planner.verify.verify`), and kept if it ends sooner; where it
+   fails, the tier is tried again on the ``fine_dt_s`` grid with the pairs
+   that collided asked their full margin (up to VERIFY_RETRIES times). Then
+   the next tier; where one fails, the next smaller step of ``gaps``; until
    ``rounds`` tiers or ``qp_budget`` QPs.
 
 A tier's groups are solved side by side in the plan's workers (the result
-does not depend on their number). Measured on the bundled random-start
-batches, after the retiming (this machine's 2 cores): moons-batch1-0234
-1.885x -> 1.299x (96 QPs, 18 s), moons-batch2-1006 1.725x -> 1.467x (about
-16 s), 0773 1.510x -> 1.371x, 0481 1.507x -> 1.307x, 0250 1.628x -> 1.419x.
+does not depend on their number: a group's problem depends only on the rows
+near it, one next to rows an earlier group moved is solved again, and only
+the QPs of the solutions used count; once a group fails, the later ones are
+dropped). Measured on the bundled random-start batches, after the retiming
+(this machine's 2 cores): moons-batch1-0234 1.885x -> 1.299x (96 QPs, 18 s),
+moons-batch2-1006 1.725x -> 1.467x (about 16 s; 1.477x in 9-11 s since the
+dropped groups, the vectorised table updates and the strict retries, from
+another retimed plan), 0773 1.510x -> 1.371x, 0481 1.507x -> 1.307x, 0250
+1.628x -> 1.419x.
 Each QP takes 0.05-0.5 s, most of OSQP's iterations spent where the steps
 sit at the velocity limit; with knots 0.1 s apart the plans were about the
 same for 2-4x the time (random-start SDSS-V 300: 1.371x in 83 s of catch-up,

@@ -6,7 +6,10 @@ union, where only the seams between tiles are left to repair.
 The search inside a tile is the one of :func:`planner.schedule.schedule`, whose
 cost per positioner does not depend on the field's size; the tiles are
 independent, so they use every worker. The cut depends only on the bases, not
-on the number of workers: one scenario gives one plan on any machine.
+on the number of workers. (The search itself does: with a pool, its lattice
+moves search positioners that are not neighbours side by side first, see
+:func:`planner.schedule._lattice_moves`; moons-batch2-1006's extend made 4,681
+moves with two workers and 4,057 with one.)
 """
 from __future__ import annotations
 

@@ -578,18 +578,18 @@ def _catch_tier(scenario: Scenario, graph: NeighbourGraph, table: CommandTable,
     checked = verify(scenario, table, verify_settings)
     if not checked.ok:
         return None, lines + [f"{FAILED} ({len(checked.violations)} violations, "
-                              f"the first {_first(checked)})"], qps, _collided(pos, checked)
+                              f"the first {_first(checked)})"], qps, _collided(table, checked)
     lines[-1] += f"; {len(late)} latecomers by {end_s:.2f} s: {before:.2f} -> " \
                  f"{table.makespan_s:.2f} s"
     return (table, checked), lines, qps, _NO_PAIRS
 
 
-def _collided(pos: Positioners, checked: VerifyResult) -> np.ndarray:
-    """(M, 2) rows, i < j: the pairs of positioners that ``checked`` found colliding."""
-    row = {int(pid): k for k, pid in enumerate(pos.ids)}
-    pairs = [sorted((row[v.positioner], row[v.other])) for v in checked.violations
-             if v.kind == "collision" and v.other in row]
-    return np.array(pairs, dtype=np.int64).reshape(-1, 2)
+def _collided(table: CommandTable, checked: VerifyResult) -> np.ndarray:
+    """(M, 2) rows of ``table``, i < j: the pairs of positioners that ``checked``
+    (its verification) found colliding."""
+    ids = [(v.positioner, v.other) for v in checked.violations if v.kind == "collision"]
+    rows = table.rows_of(np.array(ids, dtype=np.int64).reshape(-1)).reshape(-1, 2)
+    return np.sort(rows, axis=1)
 
 
 def _linked_groups(graph: NeighbourGraph, rows: np.ndarray) -> list[np.ndarray]:

@@ -537,9 +537,8 @@ def straight_crossings(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarr
         return 0.0
     _, q = synchronous_segment(scenario.positioners, scenario.start, goal, st.timing)
     crossed = np.zeros(len(graph.pairs), dtype=bool)
-    for k0 in range(0, max(len(q) - 1, 1), OVERLAP_CHUNK):
-        crossed |= (clearances(scenario.positioners, q[k0:k0 + OVERLAP_CHUNK + 1],
-                               graph.pairs) < 0).any(axis=0)
+    for k0 in _chunk_starts(q):     # (as :func:`_overlap`, over every chunk)
+        crossed |= _chunk_crossed(scenario.positioners, q, graph.pairs, int(k0))
     return float(crossed.sum()) / scenario.n
 
 
@@ -598,12 +597,23 @@ def _overlap(pos: Positioners, q: np.ndarray, pairs: np.ndarray) -> tuple[int, i
     meet mid-way, and a 10,000-positioner field is then told in a second)."""
     if not len(pairs):
         return None
-    starts = np.arange(0, max(len(q) - 1, 1), OVERLAP_CHUNK)
+    starts = _chunk_starts(q)
     for k0 in starts[np.argsort(np.abs(starts + OVERLAP_CHUNK / 2 - len(q) / 2), kind="stable")]:
-        crossed = (clearances(pos, q[k0:k0 + OVERLAP_CHUNK + 1], pairs) < 0).any(axis=0)
+        crossed = _chunk_crossed(pos, q, pairs, int(k0))
         if crossed.any():
             return int(k0), int(crossed.sum())
     return None
+
+
+def _chunk_starts(q: np.ndarray) -> np.ndarray:
+    """First knots of the chunks of OVERLAP_CHUNK intervals of q (K, N, 2) deg."""
+    return np.arange(0, max(len(q) - 1, 1), OVERLAP_CHUNK)
+
+
+def _chunk_crossed(pos: Positioners, q: np.ndarray, pairs: np.ndarray, k0: int) -> np.ndarray:
+    """(P,) bool: ``pairs`` whose arms overlap in grid q (K, N, 2) deg at a knot
+    of the chunk from knot k0, or halfway between two."""
+    return (clearances(pos, q[k0:k0 + OVERLAP_CHUNK + 1], pairs) < 0).any(axis=0)
 
 
 #: Joint motion (deg) between knots of the refinement's warm start, at most.

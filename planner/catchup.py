@@ -26,6 +26,13 @@ that are neighbours together):
    or the least clearance it had in the table if that is less;
 3. where that stays short of clearance, again with the fixed rows it stays
    short to freed too, up to ``widen`` times and ``max_free`` rows;
+   where it still does (or a latecomer's moves alone take longer), with
+   ``repath``, each latecomer of the group in turn (the latest first) gets
+   the earliest lattice path home by then through the others' motion
+   (:mod:`planner.repath`). Where the latecomer's own path is the limit,
+   that is what gets it home sooner: random-start moons-batch2-0250, seed 2,
+   1.662x -> 1.299x, where the QPs alone found no solution past the first
+   tiers;
 4. the table with the tier's rows replaced is verified
    (:func:`planner.verify.verify`), and kept if it ends sooner; where it
    fails, the tier is tried again on the ``fine_dt_s`` grid with the pairs
@@ -64,6 +71,8 @@ from .refine import (EXACT_BELOW_MM, SECOND, SLACK_PENALTY, STALL_GAIN_MM, STEP,
                      RefineSettings, _clearance_rows, _difference_rows, _exact_below,
                      _group_setup, _need, clearances, solve_with_duals)
 from .scenario import Scenario, Positioners
+from .lattice import LatticeSettings
+from .repath import REPATH_LATTICE, repath
 from .verify import VerifyResult, VerifySettings, verify
 from .workers import Workers
 
@@ -98,7 +107,9 @@ class CatchUpSettings:
     the first try; trust_deg: each QP's trust region; limit_margin: fraction
     of the motor limits the knots use (OSQP's tolerance comes out of it);
     smooth, proximal: weights of the second differences and of the step from
-    the last iterate in the objective; eps: OSQP's tolerance."""
+    the last iterate in the objective; eps: OSQP's tolerance; repath: a
+    group the QPs leave short of clearance is given new lattice paths
+    (:mod:`planner.repath`, on the ``fine_dt_s`` grid, with ``lattice``)."""
 
     active: bool = True
     min_ratio: float = 1.2
@@ -120,6 +131,8 @@ class CatchUpSettings:
     smooth: float = 0.001
     proximal: float = 1.0
     eps: float = 1e-3
+    repath: bool = True
+    lattice: LatticeSettings = REPATH_LATTICE
 
     def __post_init__(self) -> None:
         if not self.gaps or not all(0 < g < 1 for g in self.gaps):
@@ -359,12 +372,21 @@ def solve_catch_up(pos: Positioners, graph: NeighbourGraph, problem: CatchUpProb
                         _blocking(pos, best, su.pairs, su.need, group, st), failed)
 
 
+#: Clearance (mm) a pair is asked for at least where it had less in the table
+#: (unless the grid's ends are closer). What a pair "had" is sampled at the
+#: grid's midpoints, chords that the table does not run: below its true least
+#: clearance, even below 0 (moons-batch1-0234: -0.018 mm for a pair 0.027 mm
+#: apart in the table). Asked 0, OSQP's tolerance left such a pair at -8e-8 mm,
+#: short of 0, and the tier failed; the catch-up stopped there at 1.511x.
+HAD_FLOOR_MM = 0.01
+
+
 def asked_mm(pos: Positioners, problem: CatchUpProblem, margin_mm: float) -> np.ndarray:
     """(P,) mm: the clearance each of the problem's pairs is asked for, the
     margin (less where the grid's ends are closer: :func:`planner.refine._need`),
-    or what the pair had in the table if that is less."""
+    or what the pair had in the table if that is less, HAD_FLOOR_MM at least."""
     return np.minimum(_need(pos, problem.q, problem.pairs, margin_mm),
-                      np.maximum(problem.had_mm, 0.0))
+                      np.maximum(problem.had_mm, HAD_FLOOR_MM))
 
 
 def _blocking(pos: Positioners, q: np.ndarray, pairs: np.ndarray, need: np.ndarray,
@@ -623,8 +645,11 @@ def _catch_group(scenario: Scenario, graph: NeighbourGraph, table: CommandTable,
     """The latecomers ``late`` (neighbours) re-timed to end by ``end_s`` (s),
     freeing the fixed rows they stay short of clearance to, up to ``st.widen``
     times (while at most ``st.max_free`` rows are free), where that gets clear
-    (not yet verified). Runs in a worker process, too."""
+    (not yet verified); where it does not, with ``st.repath`` (and no
+    ``strict`` pairs), on new lattice paths instead (:func:`_repathed`). Runs
+    in a worker process, too."""
     pos = scenario.positioners
+    name = f"{pos.ids[late].tolist()} by {end_s:.2f} s"
     free, lines, qps = late, [], 0
     problem = build_catch_up(pos, graph, table, late, free, end_s, st, strict)
     if st.free_blocking and problem is not None:
@@ -633,11 +658,10 @@ def _catch_group(scenario: Scenario, graph: NeighbourGraph, table: CommandTable,
         if len(more):
             free = np.union1d(free, more)
             problem = build_catch_up(pos, graph, table, late, free, end_s, st, strict)
-    name = f"{pos.ids[late].tolist()} by {end_s:.2f} s"
     for _ in range(st.widen + 1):
         if problem is None:
-            return _GroupCaught(None, None, None,
-                                lines + [f"{name}: their moves alone take longer"], qps)
+            lines.append(f"{name}: their moves alone take longer")
+            break
         out = solve_catch_up(pos, graph, problem, st)
         qps += out.qps
         line = (f"{name}, {len(free)} free: {out.qps} QPs, min clearance {out.worst_mm:.3f} mm"
@@ -649,7 +673,27 @@ def _catch_group(scenario: Scenario, graph: NeighbourGraph, table: CommandTable,
             break
         free = np.union1d(free, out.blocking)
         problem = build_catch_up(pos, graph, table, late, free, end_s, st, strict)
-    return _GroupCaught(free, None, None, lines, qps)
+    if st.repath and strict is None:
+        return _repathed(scenario, graph, table, late, end_s, st, name, lines, qps)
+    return _GroupCaught(None, None, None, lines, qps)
+
+
+def _repathed(scenario: Scenario, graph: NeighbourGraph, table: CommandTable,
+              late: np.ndarray, end_s: float, st: CatchUpSettings, name: str,
+              lines: list[str], qps: int) -> _GroupCaught:
+    """The latecomers ``late`` on new lattice paths home by ``end_s`` (s), the
+    latest first (:func:`planner.repath.repath`), where each finds one (else
+    no knots); after the tries ``lines`` that solved ``qps`` QPs. A fallback:
+    a lattice search is no cheaper than a QP, and the QPs keep each path's
+    shape (moons-batch2-1006: the same plan either way, 12 s of catch-up with
+    the lattice paths as the fallback, 19 s with them tried first)."""
+    pos = scenario.positioners
+    order = late[np.argsort(-finish_times(table, pos.amax)[late], kind="stable")]
+    paths = repath(scenario, graph, table, order, end_s, st.fine_dt_s, st.margin_mm,
+                   st.lattice, st.limit_margin)
+    if paths is None:
+        return _GroupCaught(None, None, None, lines + [f"{name}: no lattice paths"], qps)
+    return _GroupCaught(order, *paths, lines + [f"{name}: lattice paths"], qps)
 
 
 def _first(checked) -> str:

@@ -1289,7 +1289,8 @@ def _phase(scenario: Scenario, graph: NeighbourGraph, st: PlanSettings, start: n
     -0250, moons-batch1-0234), the plans 2% shorter to 3% longer (1006: 111 ->
     98 s; 0773: 193 -> 146 s); with the narrow tries it cost 0234 2.094x ->
     2.303x, so the slow-down stays."""
-    settings = replace(st.schedule, stretch=stretch or EXTEND_STRETCH, park_poses=0)
+    settings = replace(st.schedule, stretch=stretch or EXTEND_STRETCH, park_poses=0,
+                       pair_moves=False)
     return _schedule_grid(scenario, graph, start, goal, st, settings,
                           lower_bound_s(scenario.positioners, start, goal), rest=rest,
                           tries=tries or EXTEND_WINDOW_TRIES, part=part,

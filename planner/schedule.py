@@ -127,7 +127,8 @@ class ScheduleSettings:
     at once (1: none started); park_poses: park poses a park-and-pass move
     tries per pair and order (0: no such moves); tighten: the lattice of the
     searches that move late rows earlier at the end (see :func:`_tighten`),
-    tighten_rows of them at most (0: none)."""
+    tighten_rows of them at most (0: none); pair_moves: the pair and cluster
+    moves after the lattice moves (see :func:`_pair_moves`)."""
 
     dt_s: float = 0.1
     margin_mm: float = 0.1
@@ -143,6 +144,7 @@ class ScheduleSettings:
     park_poses: int = 3
     tighten: LatticeSettings = TIGHTEN_LATTICE
     tighten_rows: int = 20
+    pair_moves: bool = True
 
     def __post_init__(self) -> None:
         for name in ("dt_s", "delay_step_s", "limit_margin"):
@@ -521,7 +523,7 @@ def schedule(pos: Positioners, graph: NeighbourGraph, fiducials: Fiducials,
                                          pool, profiles)
             log.debug("deadline x%.2f: %d pairs after lattice moves", stretch,
                       state.conflict.sum())
-            if (state.count > 0).any():
+            if st_.pair_moves and (state.count > 0).any():
                 iterations += _pair_moves(fld, prof, state, start, deadline, st_, rng)
                 log.debug("deadline x%.2f: %d pairs after pair moves", stretch,
                           state.conflict.sum())

@@ -7,12 +7,15 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from planner.catchup import (STILL_DEG_S, CatchUpSettings, build_catch_up, catch_up,
-                             finish_times, next_tier, replaced, solve_catch_up, squeezed)
+from planner.catchup import (HAD_FLOOR_MM, STILL_DEG_S, CatchUpSettings, asked_mm,
+                             build_catch_up, catch_up, finish_times, next_tier, replaced,
+                             solve_catch_up, squeezed)
 from planner.errors import SettingsError
 from planner.export import CommandTable
 from planner.neighbours import neighbour_graph
 from planner.plan import PlanSettings, PlanStatus, plan, resolve_goals
+from planner.repath import repath
+from planner.timing import min_durations
 from planner.check import check
 from planner.scenario import scenario_from_json
 from planner.verify import Violation, verify
@@ -111,6 +114,24 @@ def test_built_problem_frees_the_latecomers_and_rests_the_others_where_they_ende
     pos = s.positioners
     assert (steps <= pos.vmax[problem.free] * h * (st.limit_margin + 0.01)).all()
     assert (seconds <= pos.amax[problem.free] * h * h * (st.limit_margin + 0.01)).all()
+
+
+def test_a_pair_that_had_less_than_the_floor_is_asked_the_floor():
+    """What a pair had is sampled at chords the table does not run, and can be
+    below 0 where the table keeps its clearance; such a pair is asked
+    HAD_FLOOR_MM, not 0 (the SCP's tolerance leaves it a hair short of 0), and
+    never more than the margin."""
+    s, graph, goal, table = _one_by_one()
+    st = CatchUpSettings()
+    late, end_s = next_tier(finish_times(table, s.positioners.amax), 0.03, st.max_rows)
+    problem = build_catch_up(s.positioners, graph, table, late,
+                             graph.with_neighbours(late), end_s, st)
+    had = np.linspace(-0.02, 1.0, len(problem.pairs))
+    asked = asked_mm(s.positioners, replace(problem, had_mm=had), st.margin_mm)
+    assert (asked >= HAD_FLOOR_MM - 1e-12).all() and (asked <= st.margin_mm + 1e-12).all()
+    low = had < HAD_FLOOR_MM
+    np.testing.assert_allclose(asked[low], HAD_FLOOR_MM)
+    np.testing.assert_allclose(asked[~low], np.minimum(had[~low], st.margin_mm))
 
 
 def _replaced_row_by_row(table, rows, times, q, amax):
@@ -273,3 +294,50 @@ def test_cli_catch_up_flags_reach_the_settings_and_a_bad_budget_exits_2(tmp_path
     assert main(["plan", str(SCENARIOS / "swap-2.json"), "--out", str(out),
                  "--catch-up-qps", "0"]) == 2
     assert "qp_budget" in capsys.readouterr().err and not out.exists()
+
+
+def test_a_latecomer_gets_a_lattice_path_that_arrives_in_time_and_verifies():
+    """The last of three positioners moving one after the other, re-pathed
+    through the lattice with the others fixed: it leaves its start, arrives on
+    its goal by the tier's end and rests there; its knots keep the limits, and
+    the table with it verifies. Asked to arrive sooner than its own fastest
+    move, it gets none."""
+    s, graph, goal, table = _one_by_one()
+    pos, st = s.positioners, CatchUpSettings()
+    finish = finish_times(table, pos.amax)
+    late, end_s = next_tier(finish, 0.1, st.max_rows)
+    assert late.tolist() == [2]
+    times, q = repath(s, graph, table, late, end_s, st.fine_dt_s, st.margin_mm, st.lattice,
+                      st.limit_margin)
+    assert times[-1] <= end_s + st.fine_dt_s and q.shape == (len(times), 1, 2)
+    np.testing.assert_allclose(q[0, 0], s.start[2], atol=1e-9)
+    np.testing.assert_allclose(q[-2:, 0], goal[[2, 2]], atol=1e-9)
+    h = times[1] - times[0]
+    steps, seconds = np.abs(np.diff(q, axis=0)), np.abs(np.diff(q, n=2, axis=0))
+    assert (steps <= pos.vmax[2] * h * (1 + 1e-9)).all()
+    assert (seconds <= pos.amax[2] * h * h * (1 + 1e-9)).all()
+    caught = replaced(table, late, times, q, pos.amax)
+    assert caught.makespan_s < table.makespan_s and verify(s, caught.as_written()).ok
+    fastest = min_durations(pos.subset(late), s.start[late], goal[late]).max()
+    assert repath(s, graph, table, late, 0.5 * fastest, st.fine_dt_s, st.margin_mm,
+                  st.lattice, st.limit_margin) is None
+
+
+def test_where_the_qps_fall_short_the_latecomer_gets_a_lattice_path(monkeypatch):
+    """Every QP try planted short of clearance (no fixed row to free): with
+    ``repath`` the tier is caught up on a lattice path and verifies; without,
+    nothing is kept."""
+    s, graph, goal, table = _one_by_one()
+    module = sys.modules["planner.catchup"]
+    real = module.solve_catch_up
+
+    def short(pos, graph, problem, settings):
+        out = real(pos, graph, problem, settings)
+        return replace(out, ok=False, worst_mm=-1.0, blocking=problem.free[:0])
+    monkeypatch.setattr(module, "solve_catch_up", short)
+    caught = catch_up(s, graph, table, CatchUpSettings(rounds=1))
+    assert caught.verification.ok and caught.table.makespan_s < 0.8 * table.makespan_s
+    assert caught.tries[0].endswith("min clearance -1.000 mm")
+    assert caught.tries[1].startswith("[12] by") and "lattice paths" in caught.tries[1]
+    kept = catch_up(s, graph, table, CatchUpSettings(rounds=1, repath=False))
+    assert kept.table is table and "lattice" not in kept.detail

@@ -1276,6 +1276,11 @@ def _phase(scenario: Scenario, graph: NeighbourGraph, st: PlanSettings, start: n
     see :func:`_schedule_grid`),
     positioners it leaves in collision resting on ``rest``; its detail; the
     schedule; the rows left resting (runs in a worker process too). Without
+    pair and cluster moves: on moons-batch2-1006 they took 7.5 s of the
+    extend's 35.5 s and cleared 4 of the 25 pairs the lattice moves left, which
+    the next deadline's lattice moves clear as well (the extend 27.6 s, its
+    schedule 20 pairs short at x2 where it was 21, 29.9 s long where it was
+    36.6 s). Without
     park-and-pass moves: on moons-batch2-1006 they left more pairs at the last
     deadline (retract 21 and extend 16, against 23 and 13), 6 + 11 positioners
     resting against 3 + 3, and a tail that failed (990 of 1,006 reached, where

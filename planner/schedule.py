@@ -732,10 +732,10 @@ def _lattice_moves(fld: _Field, state: _State, start: np.ndarray, goal: np.ndarr
                                     goal[i], _obstacles(fld, state, i, none, none, start),
                                     _obstacles(fld, state, i, none, none, goal),
                                     settings.dt_s, deadline, len(state.q), settings.lattice,
-                                    settings.limit_margin))
+                                    settings.limit_margin, profiles.get(i)))
                     for i in batch if keys[i][1] not in failed]
             for i, job in jobs:
-                path, tries = job.result()
+                path, tries, profiles[i] = job.result()
                 searches[0] += tries
                 failed.update(keys[i][:tries] if path is None else keys[i][:tries - 1])
                 if path is not None:
@@ -942,14 +942,20 @@ def _search_key(fld: _Field, state: _State, i: int, skip: np.ndarray, resting: n
 
 def _alone_job(pos: Positioners, start: np.ndarray, goal: np.ndarray, obs: Obstacles,
                obs_late: Obstacles, dt: float, deadline: int, horizon: int,
-               lattice: LatticeSettings, limit_margin: float):
-    """(path or None, searches run): the earliest arrival of the one positioner in
-    ``pos``, else its latest departure (runs in a worker process)."""
-    path = search_path(pos, 0, start, goal, obs, dt, deadline, horizon, lattice, limit_margin)
+               lattice: LatticeSettings, limit_margin: float,
+               profiles: RestToRest | None = None):
+    """(path or None, searches run, ``profiles``): the earliest arrival of the one
+    positioner in ``pos``, else its latest departure (runs in a worker process).
+    ``profiles``: its pieces and lattices (a new one if None), handed back filled
+    in for its next search: built afresh, a lattice took 10-20 ms of a search's
+    15-25 (moons-batch2-1006's fold to its goals), the search itself 4 ms."""
+    profiles = profiles or RestToRest(pos, 0, dt, limit_margin)
+    path = search_path(pos, 0, start, goal, obs, dt, deadline, horizon, lattice, limit_margin,
+                       profiles=profiles)
     if path is not None:
-        return path, 1
+        return path, 1, profiles
     return latest_path(pos, 0, start, goal, obs_late, dt, deadline, horizon, lattice,
-                       limit_margin), 2
+                       limit_margin, profiles=profiles), 2, profiles
 
 
 def _obstacles(fld: _Field, state: _State, i: int, skip: np.ndarray, resting: np.ndarray,

@@ -934,7 +934,7 @@ def _windowed(pos: Positioners, graph: NeighbourGraph, r: ScheduleResult, st: Pl
         if res.min_clearance_mm >= 0:
             break
         if rest is not None:
-            tried.append((crossed, attempt, factor, res.q))
+            tried.append((crossed, attempt, factor, res.q, res.clearance))
         elif attempt == 0 and restart is not None:
             grid, more = restart()
             detail += f"; restart: {more}"
@@ -947,8 +947,8 @@ def _windowed(pos: Positioners, graph: NeighbourGraph, r: ScheduleResult, st: Pl
             return fallback, detail + "; the quick try kept", none
         if rest is None:
             return None, detail, none
-        _, _, factor, final = min(tried, key=lambda t: t[:2])
-        final, resting = _resting(pos, graph, final, rest)
+        _, _, factor, final, clear = min(tried, key=lambda t: t[:2])
+        final, resting = _resting(pos, graph, final, rest, clear)
         detail += (f"; {len(resting)} positioners left resting (the {factor:g}x try's "
                    f"knots): {pos.ids[resting][:20].tolist()}")
     times, q, more = retime(final, factor)
@@ -986,19 +986,26 @@ def _crossed(graph: NeighbourGraph, clear: np.ndarray) -> np.ndarray:
     return np.unique(graph.pairs[(clear < 0).any(axis=0)])
 
 
-def _resting(pos: Positioners, graph: NeighbourGraph, q: np.ndarray, rest: np.ndarray
-             ) -> tuple[np.ndarray, np.ndarray]:
+def _resting(pos: Positioners, graph: NeighbourGraph, q: np.ndarray, rest: np.ndarray,
+             clear: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Grid q (K, N, 2) deg with the rows in collision resting on ``rest`` (N, 2)
     deg throughout, and any that then collide with them too, in turn; and those
-    rows. (Everyone resting on ``rest`` is clear: it is a phase's start or end.)"""
+    rows. (Everyone resting on ``rest`` is clear: it is a phase's start or end.)
+    ``clear``: q's clearances (:func:`clearances` of ``graph.pairs``), if known;
+    after each turn only the pairs of the rows that came to rest are measured
+    again (moons-batch2-1006's retract: 2.4 s of the whole field's, turn
+    after turn)."""
     q = q.copy()
+    clear = clearances(pos, q, graph.pairs) if clear is None else clear.copy()
     resting = np.zeros(pos.n, dtype=bool)
     for _ in range(pos.n):
-        rows = _crossed(graph, clearances(pos, q, graph.pairs))
+        rows = _crossed(graph, clear)
         if not len(rows):
             break
         resting[rows] = True
         q[:, rows] = rest[rows][None]
+        moved = np.isin(graph.pairs, rows).any(axis=1)
+        clear[:, moved] = clearances(pos, q, graph.pairs[moved])
     return q, np.flatnonzero(resting)
 
 

@@ -357,9 +357,17 @@ def _pose_slack(geo, qa: float, qb: float, k: int) -> float:
     than its limit to a neighbour (``geo``: see :func:`_geometry`) or a
     fiducial, at least; -1 where it does. (To a neighbour whose midpoint is past
     its screening distance, the excess of that distance.)"""
-    arm, obs_elbow, obs_tip, limit, reach2 = geo[0], geo[1], geo[2], geo[3], geo[4]
-    fid_xy, fid_limit, reach = geo[5], geo[6], geo[7]
+    arm = geo[0]
     ex, ey, tx, ty = arm_xy(arm[0], arm[1], arm[4], arm[2], arm[3], qa, qb)
+    return _arm_slack(geo, ex, ey, tx, ty, k)
+
+
+@numba.njit(cache=True)
+def _arm_slack(geo, ex: float, ey: float, tx: float, ty: float, k: int) -> float:
+    """:func:`_pose_slack` of the row's beta arm from elbow (ex, ey) to tip (tx,
+    ty) mm at grid step k."""
+    obs_elbow, obs_tip, limit, reach2 = geo[1], geo[2], geo[3], geo[4]
+    fid_xy, fid_limit, reach = geo[5], geo[6], geo[7]
     t = min(k, obs_elbow.shape[0] - 1)
     slack = np.inf
     for j in range(limit.shape[0]):
@@ -434,13 +442,17 @@ def _clear_from(geo, grid: np.ndarray, rest: np.ndarray, w: int, k0: int, k1: in
 
 @numba.njit(cache=True)
 def _piece_blocked(geo, grid: np.ndarray, bank: np.ndarray, start: int, length: int,
-                   w: int, t: int, k0: int) -> bool:
+                   w: int, t: int, k0: int, arms: np.ndarray, known: np.ndarray,
+                   at: int) -> bool:
     """The piece from waypoint w to t leaving at step k0, path parameter
     bank[start:start + length] at its steps, comes too close somewhere. After
     a clear step, the steps are skipped at which the arm (no point of it moves
     further than l_alpha |d alpha| + l_beta |d alpha + d beta| along the
     straight joint path) and the neighbours (their travel, ``geo``) cannot
-    have used up its slack yet: none of them could be blocked."""
+    have used up its slack yet: none of them could be blocked. The arm's
+    elbow and tip (x, y, x, y) mm at the piece's j-th step are arms[at + j],
+    once known[at + j]: computed the first time, kept for the same piece
+    leaving at other steps."""
     d_a, d_b = grid[t, 0] - grid[w, 0], grid[t, 1] - grid[w, 1]
     arm, travel = geo[0], geo[8]
     rate = (arm[2] * abs(d_a) + arm[3] * abs(d_a + d_b)) * (math.pi / 180.0) \
@@ -449,7 +461,13 @@ def _piece_blocked(geo, grid: np.ndarray, bank: np.ndarray, start: int, length: 
     j = 0
     while j < length:
         s = bank[start + j]
-        slack = _pose_slack(geo, grid[w, 0] + s * d_a, grid[w, 1] + s * d_b, k0 + j)
+        c = at + j
+        if not known[c]:
+            arms[c, 0], arms[c, 1], arms[c, 2], arms[c, 3] = arm_xy(
+                arm[0], arm[1], arm[4], arm[2], arm[3], grid[w, 0] + s * d_a,
+                grid[w, 1] + s * d_b)
+            known[c] = True
+        slack = _arm_slack(geo, arms[c, 0], arms[c, 1], arms[c, 2], arms[c, 3], k0 + j)
         if slack < 0.0:
             return True
         reach = travel[min(k0 + j, last)] + slack - SKIP_MARGIN_MM
@@ -551,6 +569,14 @@ def _astar(lat, geo, s0: int, max_expansions: int, batch: int, max_moves: int):
     e_move = np.empty(cap, dtype=np.int64)
     count = np.zeros(2, dtype=np.int64)     # heap size, entries
     front = (heap, e_f, e_state, e_prev, e_move, count)
+    # Each move's arm samples, computed once (a piece is tested at many start
+    # steps; 600 of moons-batch2-1006's extend searches 2.8 -> 1.55 s).
+    at = np.empty(len(mv_prof) + 1, dtype=np.int64)
+    at[0] = 0
+    for m in range(len(mv_prof)):
+        at[m + 1] = at[m] + bank_ptr[mv_prof[m] + 1] - bank_ptr[mv_prof[m]]
+    arms = np.empty((at[-1], 4))
+    known = np.zeros(at[-1], dtype=np.bool_)
     parent[s0 * n_units] = -2
     reached = 1
     _push(s0 * n_units, s0, 0, lat, geo, front, parent)
@@ -575,7 +601,8 @@ def _astar(lat, geo, s0: int, max_expansions: int, batch: int, max_moves: int):
                 k0 = (e_prev[e] % n_units) * w_steps
                 p = mv_prof[m]
                 length = bank_ptr[p + 1] - bank_ptr[p]
-                if _piece_blocked(geo, grid, bank, bank_ptr[p], length, w, t, k0):
+                if _piece_blocked(geo, grid, bank, bank_ptr[p], length, w, t, k0, arms,
+                                  known, at[m]):
                     continue
                 if state < n_way * n_units and not _clear_from(
                         geo, grid, rest, t, k0 + length - 1, (state % n_units) * w_steps):

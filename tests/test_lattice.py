@@ -133,7 +133,9 @@ def _resting_sweep(rng, steps: int) -> np.ndarray:
 def test_skipping_pieces_and_rests_sees_what_every_step_shows(pair, seed):
     """The piece test skips the steps at which neither arm can have used up the
     slack, and a rest's clear step marks those after it: both answer what the
-    pose test at every step answers, among a neighbour that rests and moves."""
+    pose test at every step answers, among a neighbour that rests and moves;
+    the piece test the same again from other start steps with the arm samples
+    it kept."""
     rng = np.random.default_rng(seed)
     steps = 80
     obs = _obstacles(pair, _resting_sweep(rng, steps), float(rng.uniform(0.5, 6.0)))
@@ -142,10 +144,12 @@ def test_skipping_pieces_and_rests_sees_what_every_step_shows(pair, seed):
     bank = np.concatenate([np.zeros(3), np.sort(rng.uniform(0, 1, 60)), np.ones(3)])
     for w in range(0, 8, 2):          # four pieces, waypoint w to w + 1
         t = w + 1
-        k0 = int(rng.integers(0, steps))
-        poses = grid[w] + bank[:, None] * (grid[t] - grid[w])
-        every = any(_pose_blocked(geo, qa, qb, k0 + j) for j, (qa, qb) in enumerate(poses))
-        assert _piece_blocked(geo, grid, bank, 0, len(bank), w, t, k0) == every
+        arms, known = np.empty((len(bank), 4)), np.zeros(len(bank), dtype=bool)
+        for k0 in rng.integers(0, steps, 3):
+            poses = grid[w] + bank[:, None] * (grid[t] - grid[w])
+            every = any(_pose_blocked(geo, qa, qb, k0 + j) for j, (qa, qb) in enumerate(poses))
+            assert _piece_blocked(geo, grid, bank, 0, len(bank), w, t, int(k0), arms, known,
+                                  0) == every
     for w in range(2):
         rest = np.zeros((8, steps + 5), dtype=np.int8)
         expect = [not _pose_blocked(geo, grid[w, 0], grid[w, 1], k) for k in range(steps + 5)]

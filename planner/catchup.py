@@ -72,7 +72,8 @@ from .refine import (EXACT_BELOW_MM, SECOND, SLACK_PENALTY, STALL_GAIN_MM, STEP,
                      _group_setup, _need, clearances, solve_with_duals)
 from .scenario import Scenario, Positioners
 from .lattice import LatticeSettings
-from .repath import REPATH_LATTICE, repath
+from .repath import repath
+from .schedule import TIGHTEN_LATTICE
 from .verify import VerifyResult, VerifySettings, verify
 from .workers import Workers
 
@@ -109,7 +110,9 @@ class CatchUpSettings:
     smooth, proximal: weights of the second differences and of the step from
     the last iterate in the objective; eps: OSQP's tolerance; repath: a
     group the QPs leave short of clearance is given new lattice paths
-    (:mod:`planner.repath`, on the ``fine_dt_s`` grid, with ``lattice``)."""
+    (:mod:`planner.repath`, on the ``fine_dt_s`` grid, with ``lattice``: by
+    default the schedule's tightening lattice, which moves late rows earlier
+    the same way, pieces of up to 12 steps of 30 deg)."""
 
     active: bool = True
     min_ratio: float = 1.2
@@ -132,7 +135,7 @@ class CatchUpSettings:
     proximal: float = 1.0
     eps: float = 1e-3
     repath: bool = True
-    lattice: LatticeSettings = REPATH_LATTICE
+    lattice: LatticeSettings = TIGHTEN_LATTICE
 
     def __post_init__(self) -> None:
         if not self.gaps or not all(0 < g < 1 for g in self.gaps):

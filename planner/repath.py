@@ -24,11 +24,6 @@ from .lattice import LatticeSettings, Obstacles, search_path
 from .neighbours import NeighbourGraph
 from .scenario import Scenario
 
-#: The lattice of the searches: long pieces (up to 12 steps of 30 deg per joint)
-#: and waits of 5 grid steps (as the schedule's tightening, which moves late rows
-#: earlier the same way).
-REPATH_LATTICE = LatticeSettings(step_deg=30.0, reach=12, wait_steps=5, max_expansions=2000)
-
 
 def repath(scenario: Scenario, graph: NeighbourGraph, table: CommandTable, rows: np.ndarray,
            end_s: float, dt_s: float, margin_mm: float, lattice: LatticeSettings,
@@ -45,9 +40,10 @@ def repath(scenario: Scenario, graph: NeighbourGraph, table: CommandTable, rows:
     moved: dict[int, np.ndarray] = {}       # row -> its new path, for the rows after it
     arrive = 0
     for a, i in enumerate(rows.tolist()):
-        obs = _obstacles(scenario, graph, table, i, times, margin_mm, moved)
-        start, goal = table.sample(times[:1], np.array([i]))[0, 0], table.end_pose(
-            table.ids[[i]])[0]
+        knots = table.knots(i)[1]
+        start, goal = knots[0], knots[-1]
+        obs = _obstacles(scenario, graph, table, i, times, np.stack([start, goal]), margin_mm,
+                         moved)
         path = search_path(pos, i, start, goal, obs, dt_s, deadline, horizon, lattice,
                            limit_margin)
         if path is None:
@@ -59,11 +55,12 @@ def repath(scenario: Scenario, graph: NeighbourGraph, table: CommandTable, rows:
 
 
 def _obstacles(scenario: Scenario, graph: NeighbourGraph, table: CommandTable, i: int,
-               times: np.ndarray, margin_mm: float, moved: dict[int, np.ndarray]
-               ) -> Obstacles:
+               times: np.ndarray, ends: np.ndarray, margin_mm: float,
+               moved: dict[int, np.ndarray]) -> Obstacles:
     """Row i's neighbours at ``table``'s motion on the grid ``times`` (K,) s (those
     in ``moved`` on their new paths (K, 2) deg instead) and its fiducials, each
-    kept ``margin_mm`` clear (less where row i's start or goal pose is closer)."""
+    kept ``margin_mm`` clear (less where row i's start or goal pose, ``ends``
+    (2, 2) deg, is closer)."""
     pos, fid = scenario.positioners, scenario.fiducials
     nb = graph.neighbours(i)
     q = table.sample(times, nb)
@@ -71,11 +68,10 @@ def _obstacles(scenario: Scenario, graph: NeighbourGraph, table: CommandTable, i
         if int(j) in moved:
             q[:, c] = moved[int(j)]
     elbow, tip = forward_kinematics(pos.subset(nb), q)
-    own = table.sample(times[[0, -1]], np.array([i]))
-    e_i, t_i = forward_kinematics(pos.subset(np.array([i])), own)        # (2, 1, 2)
+    e_i, t_i = forward_kinematics(pos.subset(np.array([i])), ends[:, None])   # (2, 1, 2)
     buffers = pos.buffer[i] + pos.buffer[nb]
-    ends = segment_distance(e_i, t_i, elbow[[0, -1]], tip[[0, -1]]) - buffers  # (2, m)
-    limit = np.minimum(margin_mm, ends.min(axis=0)) - 1e-9 + buffers
+    at_ends = segment_distance(e_i, t_i, elbow[[0, -1]], tip[[0, -1]]) - buffers  # (2, m)
+    limit = np.minimum(margin_mm, at_ends.min(axis=0)) - 1e-9 + buffers
     f = graph.fiducial_pairs[graph.fiducial_pairs[:, 0] == i, 1]
     xy = fid.xy[f].reshape(-1, 2)
     room = fid.radius[f] + pos.buffer[i]

@@ -949,7 +949,7 @@ def _alone_job(pos: Positioners, start: np.ndarray, goal: np.ndarray, obs: Obsta
     ``profiles``: its pieces and lattices (a new one if None), handed back filled
     in for its next search: built afresh, a lattice took 10-20 ms of a search's
     15-25 (moons-batch2-1006's fold to its goals), the search itself 4 ms."""
-    profiles = profiles or RestToRest(pos, 0, dt, limit_margin)
+    profiles = RestToRest(pos, 0, dt, limit_margin) if profiles is None else profiles
     path = search_path(pos, 0, start, goal, obs, dt, deadline, horizon, lattice, limit_margin,
                        profiles=profiles)
     if path is not None:

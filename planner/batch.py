@@ -36,7 +36,8 @@ from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 from . import __version__
-from .atomic import atomic_dir, atomic_write_json, atomic_write_text, remove_partials
+from .atomic import (atomic_dir, atomic_write_json, atomic_write_text, claim_output,
+                     remove_partials)
 from .errors import DependencyError, PlannerError, ScenarioError, SettingsError
 from .plan import PlanSettings, plan, write_plan
 from .scenario import load_scenario
@@ -59,13 +60,16 @@ class BatchSettings:
     """plan: settings every field is planned with; workers: processes of the local
     cluster (one thread each; ignored with ``scheduler``); scheduler: address of an
     existing Dask scheduler (``tcp://host:8786``); resume: skip fields whose verified
-    outputs exist; retries: re-runs of a field whose worker was lost;
-    connect_timeout_s: how long to wait for an existing scheduler."""
+    outputs exist (else an existing non-empty output folder is refused); force: replace
+    an existing output folder as a whole, once the new batch is done; retries: re-runs
+    of a field whose worker was lost; connect_timeout_s: how long to wait for an
+    existing scheduler, s."""
 
     plan: PlanSettings = field(default_factory=PlanSettings)
     workers: int = 2
     scheduler: str | None = None
     resume: bool = False
+    force: bool = False
     retries: int = 2
     connect_timeout_s: float = 10.0
 
@@ -193,8 +197,8 @@ def plan_field(path: str, out_dir: str, settings: PlanSettings,
                                 reached=0, lower_bound_s=round(result.lower_bound_s, 6),
                                 wall_time_s=round(time.perf_counter() - t0, 3),
                                 reason=f"no verified plan ({tried})")
-        with atomic_dir(Path(out_dir) / name) as tmp:
-            report = write_plan(result, scenario, tmp)
+        report = write_plan(result, scenario, Path(out_dir) / name, scenario_file=path,
+                            force=True)
         return _from_report(path, report, resumed=False)
     except ScenarioError as exc:
         return FieldOutcome(name, path, "malformed", reason=str(exc),
@@ -248,6 +252,16 @@ def run_batch(paths: Sequence[str | Path], out_dir: str | Path,
     settings = settings or BatchSettings()
     _check_paths(paths)
     out = Path(out_dir)
+    if not settings.resume:
+        claim_output(out, settings.force)
+        if settings.force and out.exists():
+            with atomic_dir(out) as tmp:     # the old folder goes only once this one is done
+                return _run_batch_in(paths, tmp, settings, on_progress)
+    return _run_batch_in(paths, out, settings, on_progress)
+
+
+def _run_batch_in(paths: Sequence[str | Path], out: Path, settings: BatchSettings,
+                  on_progress: Callable[[BatchProgress], None] | None) -> BatchResult:
     out.mkdir(parents=True, exist_ok=True)
     for p in remove_partials(out):
         log.info("removed an interrupted field's temporary folder %s", p)

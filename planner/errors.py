@@ -29,20 +29,29 @@ class ScenarioError(PlannerError):
         where = self.file or "<scenario>"
         field = f" {self.path}" if self.path else ""
         who = f" (positioner {self.positioner_id})" if self.positioner_id is not None else ""
-        return f"{where}:{field}{who}: {self.reason}"
+        return f"{where}:{field}{who}: {self.reason}" if field or who else f"{where}: {self.reason}"
 
 
 class SettingsError(PlannerError):
     """A setting or command-line value out of its allowed range.
 
-    Fields: ``name`` (the setting), ``value``, ``reason``.
+    Fields: ``name`` (the setting, or the flag as the user typed it), ``value``,
+    ``reason``.
     """
 
     def __init__(self, name: str, value: object, reason: str) -> None:
         self.name = name
         self.value = value
         self.reason = reason
-        super().__init__(f"{name}={value!r}: {reason}")
+        super().__init__(f"{name} {value!r}: {reason}")
+
+
+class InterruptedByUser(KeyboardInterrupt):
+    """SIGINT or SIGTERM arrived; ``signum`` says which (exit code 128 + signum)."""
+
+    def __init__(self, signum: int) -> None:
+        self.signum = signum
+        super().__init__(signum)
 
 
 class OutputError(PlannerError):

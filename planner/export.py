@@ -188,6 +188,37 @@ def read_parquet(path: str | Path) -> CommandTable:
                         t_s=data.column(1).to_numpy().astype(float), q_deg=q.astype(float))
 
 
+def _parse_rows(file: str, body: str) -> np.ndarray:
+    """The (K, 4) numbers of a table's rows after its header; a malformed row raises
+    :class:`CommandTableError` naming its line (the header is line 1)."""
+    import io
+    import warnings
+
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")      # an empty body is reported below
+            data = np.loadtxt(io.StringIO(body), delimiter=",", ndmin=2)
+        if data.size == 0:
+            return np.empty((0, 4))
+        if data.shape[1] == 4:
+            return data
+    except ValueError:
+        pass
+    for line, text in enumerate(body.splitlines(), start=2):
+        cells = text.split(",")
+        if not text.strip():
+            raise CommandTableError(file, line, "empty line")
+        if len(cells) != 4:
+            raise CommandTableError(file, line, f"expected 4 columns, got {len(cells)}")
+        for name, cell in zip(HEADER, cells):
+            try:
+                float(cell)
+            except ValueError:
+                raise CommandTableError(file, line, f"{name}: not a number: "
+                                        f"{cell.strip()[:40]!r}") from None
+    raise CommandTableError(file, None, "malformed rows")
+
+
 def read_commands(path: str | Path) -> CommandTable:
     """Read a ``commands.csv``; raises :class:`CommandTableError` naming the line."""
     file = str(path)
@@ -196,11 +227,12 @@ def read_commands(path: str | Path) -> CommandTable:
             header = next(csv.reader([fh.readline()]), [])
             if tuple(h.strip() for h in header) != HEADER:
                 raise CommandTableError(file, 1, f"expected header {','.join(HEADER)}")
-            data = np.loadtxt(fh, delimiter=",", ndmin=2)
+            body = fh.read()
     except OSError as exc:
         raise CommandTableError(file, None, f"cannot read file: {exc.strerror or exc}") from exc
-    except ValueError as exc:
-        raise CommandTableError(file, None, f"malformed row: {exc}") from exc
+    except UnicodeDecodeError as exc:
+        raise CommandTableError(file, None, "not a text file (UTF-8)") from exc
+    data = _parse_rows(file, body)
     if data.size == 0:
         raise CommandTableError(file, None, "no knots")
     if data.shape[1] != 4:

@@ -454,3 +454,16 @@ def format_rows(ids: np.ndarray, values: np.ndarray, decimals: int, out: np.ndar
         out[at] = 10
         at += 1
     return at
+
+
+def compiled_cache_present() -> bool:
+    """Whether numba's on-disk cache of the package's kernels exists (index files in a
+    ``__pycache__`` folder of the package, or in numba's own cache folder): without
+    it, the first plan of a new install compiles the kernels first."""
+    from pathlib import Path
+
+    package = Path(__file__).resolve().parent
+    if any(package.rglob("__pycache__/*.nbi")):
+        return True
+    cache_dir = numba.config.CACHE_DIR
+    return bool(cache_dir) and any(Path(cache_dir).rglob("*.nbi"))

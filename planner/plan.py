@@ -67,9 +67,11 @@ import numpy as np
 from . import __version__
 from .check import CheckResult, check
 from .errors import SettingsError
-from .atomic import atomic_write_json
+from .atomic import atomic_dir, atomic_write_json, claim_output
 from .catchup import CatchUpSettings, catch_up
-from .export import CommandTable, grid_from_table, table_from_grid, write_commands
+from .export import (FORMAT_FILES, CommandTable, export_table, grid_from_table, table_from_grid,
+                     write_commands)
+from .manifest import MANIFEST_FILE, Manifest, file_sha256
 from .fields import FieldSettings
 from .geometry import DEG, forward_kinematics, pair_clearance
 from .neighbours import NeighbourGraph, neighbour_graph
@@ -208,14 +210,35 @@ class PlanResult:
         }
 
 
-def write_plan(result: PlanResult, scenario: Scenario, folder: str | Path) -> dict[str, object]:
-    """Write ``folder/commands.csv`` and ``folder/report.json`` (each atomically) for
-    a plan that has a verified table; returns the report. Misuse (no table) raises."""
-    if result.table is None:
+def write_plan(result: PlanResult, scenario: Scenario, folder: str | Path, *,
+               scenario_file: str | Path | None = None, formats: tuple[str, ...] = (),
+               force: bool = False) -> dict[str, object]:
+    """Write the plan folder whole, or not at all: ``commands.csv``, ``report.json``,
+    ``manifest.json`` (the scenario file's and the table's sha256, the settings, the
+    verification) and the table in each of ``formats`` (see ``export.FORMAT_FILES``).
+
+    The folder is built as a temporary sibling and renamed into place, so no file of an
+    earlier plan ever sits beside the new table; an existing non-empty ``folder`` is
+    refused unless ``force``, which replaces it as a whole. Returns the report. Misuse
+    (no verified table) raises ``ValueError``."""
+    if result.table is None or result.verification is None or not result.verification.ok:
         raise ValueError("write_plan: the plan has no verified table")
+    claim_output(folder, force)
     report = result.report(scenario)
-    write_commands(result.table, Path(folder) / "commands.csv")
-    atomic_write_json(Path(folder) / "report.json", report)
+    with atomic_dir(folder) as tmp:
+        write_commands(result.table, tmp / "commands.csv")
+        atomic_write_json(tmp / "report.json", report)
+        for fmt in dict.fromkeys(formats):
+            if FORMAT_FILES[fmt] != "commands.csv":
+                export_table(result.table, fmt, tmp / FORMAT_FILES[fmt])
+        source = None if scenario_file is None else Path(scenario_file).resolve()
+        manifest = Manifest(
+            scenario_name=scenario.name, scenario_path=None if source is None else str(source),
+            scenario_sha256=None if source is None else file_sha256(source),
+            table_file="commands.csv", table_sha256=file_sha256(tmp / "commands.csv"),
+            planner_version=__version__, verified=True,
+            settings=asdict(result.settings), verification=result.verification.to_json(limit=0))
+        atomic_write_json(tmp / MANIFEST_FILE, manifest.to_json())
     return report
 
 

@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from .atomic import atomic_open
-from .errors import DependencyError, OutputError
+from .errors import DependencyError, OutputError, SettingsError
 from .export import CommandTable
 from .geometry import forward_kinematics, pair_clearance
 from .neighbours import NeighbourGraph, neighbour_graph
@@ -45,7 +45,31 @@ class PlotSettings:
     label_limit: int = 30
     warn_mm: float = 0.5
     fps: int = 10
-    max_frames: int = 100
+    max_frames: int = 60
+    #: Dots per inch of an animation's frames (a GIF grows with their area).
+    animate_dpi: int = 60
+    #: Label every positioner with its id (the plot).
+    label_ids: bool = False
+    #: Mark the closest approach of two end-pose capsules (the plot).
+    closest: bool = True
+
+    def __post_init__(self) -> None:
+        for name in ("dpi", "fps", "max_frames", "animate_dpi", "label_limit"):
+            if getattr(self, name) < 1:
+                raise SettingsError(name, getattr(self, name), "must be at least 1")
+
+
+#: Image formats :func:`plot_field` writes, by file suffix.
+IMAGE_FORMATS = {".png": "png", ".svg": "svg", ".pdf": "pdf"}
+
+
+def image_format(path: str | Path) -> str:
+    """The format a plot file's suffix asks for; an unknown suffix raises OutputError."""
+    suffix = Path(path).suffix.lower()
+    if suffix not in IMAGE_FORMATS:
+        raise OutputError(str(path), f"unknown image format {suffix or '(no suffix)'!r}: "
+                          f"use {', '.join(IMAGE_FORMATS)}")
+    return IMAGE_FORMATS[suffix]
 
 
 def _matplotlib():
@@ -105,12 +129,14 @@ def _draw_static(ax, scenario: Scenario) -> None:
     pos = scenario.positioners
     discs = [Circle(tuple(b), r) for b, r in zip(pos.base, pos.reach, strict=True)]
     ax.add_collection(PatchCollection(discs, facecolor="#1f77b4", alpha=0.05,
-                                      edgecolor="#1f77b4", linewidth=0.2))
+                                      edgecolor="#1f77b4", linewidth=0.2,
+                                      label="patrol disc (reach of the tip)"))
     if scenario.fiducials.f:
         fids = [Circle(tuple(c), r) for c, r in
                 zip(scenario.fiducials.xy, scenario.fiducials.radius, strict=True)]
-        ax.add_collection(PatchCollection(fids, facecolor="black", edgecolor="none"))
-    ax.plot(pos.base[:, 0], pos.base[:, 1], ".", color="0.3", markersize=2)
+        ax.add_collection(PatchCollection(fids, facecolor="black", edgecolor="none",
+                                          label="fiducial"))
+    ax.plot(pos.base[:, 0], pos.base[:, 1], ".", color="0.3", markersize=2, label="base")
     ax.set_aspect("equal")
     pad = float(pos.reach.max(initial=1.0))
     ax.set_xlim(pos.base[:, 0].min() - pad, pos.base[:, 0].max() + pad)
@@ -128,9 +154,11 @@ def _arms(scenario: Scenario, q: np.ndarray) -> np.ndarray:
 def plot_field(scenario: Scenario, path: str | Path, end_pose: np.ndarray,
                unreached: dict[int, str], title: str,
                settings: PlotSettings | None = None) -> None:
-    """Write a PNG of the field: start poses grey, ``end_pose`` (N, 2) deg as
-    capsules, targets as crosses, ``unreached`` (positioner id -> reason) in the
-    reason's colour with labels."""
+    """Write an image of the field (PNG, SVG or PDF by the suffix of ``path``): start
+    poses grey, ``end_pose`` (N, 2) deg as capsules, targets as crosses, ``unreached``
+    (positioner id -> reason) in the reason's colour with labels, and the closest
+    approach of two end-pose capsules."""
+    fmt = image_format(path)
     figure = _matplotlib()
     from matplotlib.collections import LineCollection, PolyCollection
 
@@ -149,7 +177,8 @@ def plot_field(scenario: Scenario, path: str | Path, end_pose: np.ndarray,
     ax.add_collection(LineCollection(_arms(scenario, scenario.start), colors="0.6",
                                      linewidths=0.5, label="start pose"))
     ax.add_collection(PolyCollection(capsule_outlines(scenario, end_pose), facecolors=colour,
-                                     edgecolors="none", alpha=0.6))
+                                     edgecolors="none", alpha=0.6,
+                                     label="end pose: beta-arm capsule (buffer to scale)"))
     ax.add_collection(LineCollection(_arms(scenario, end_pose)[:, :2], colors=colour,
                                      linewidths=0.8))
     tg = scenario.targets
@@ -163,9 +192,30 @@ def plot_field(scenario: Scenario, path: str | Path, end_pose: np.ndarray,
     for i in labelled:
         ax.annotate(f"{int(ids[i])}: {unreached[int(ids[i])]}", scenario.positioners.base[i],
                     fontsize=6, xytext=(4, 4), textcoords="offset points")
-    ax.legend(loc="upper right", fontsize=7)
+    if st.label_ids:
+        for i, pid in enumerate(ids):
+            ax.annotate(str(int(pid)), scenario.positioners.base[i], fontsize=4,
+                        ha="center", va="center", color="0.2")
+    if st.closest:
+        _mark_closest(ax, scenario, end_pose)
+    ax.legend(loc="upper right", fontsize=6)
     ax.set_title(title, fontsize=9)
-    _save(fig, path, "png")
+    _save(fig, path, fmt)
+
+
+def _mark_closest(ax, scenario: Scenario, q: np.ndarray) -> None:
+    """A line between the two end-pose capsules that come closest, labelled with their
+    clearance (mm; negative: overlap)."""
+    graph = neighbour_graph(scenario.positioners, scenario.fiducials)
+    if not len(graph.pairs):
+        return
+    elbow, tip = forward_kinematics(scenario.positioners, q)
+    clear = pair_clearance(scenario.positioners, elbow, tip, graph.pairs)
+    i, j = graph.pairs[int(np.argmin(clear))]
+    mid = np.array([(elbow[i] + tip[i]) / 2, (elbow[j] + tip[j]) / 2])
+    ax.plot(mid[:, 0], mid[:, 1], "-", color="#d62728", linewidth=1.2,
+            label=f"closest end poses: {int(scenario.positioners.ids[i])} / "
+                  f"{int(scenario.positioners.ids[j])}, clearance {clear.min():.3f} mm")
 
 
 def animate_plan(scenario: Scenario, table: CommandTable, path: str | Path,
@@ -192,7 +242,7 @@ def animate_plan(scenario: Scenario, table: CommandTable, path: str | Path,
     _, clear = clearance_over_time(scenario, table, times, graph)
     q = table.sample(times, table.rows_of(pos.ids))
 
-    fig = figure(figsize=(st.size_in[0], st.size_in[1] * 1.25), dpi=st.dpi)
+    fig = figure(figsize=(st.size_in[0], st.size_in[1] * 1.25), dpi=st.animate_dpi)
     ax = fig.add_axes((0.1, 0.3, 0.85, 0.65))
     strip = fig.add_axes((0.1, 0.07, 0.85, 0.15))
     _draw_static(ax, scenario)
@@ -237,7 +287,7 @@ def animate_plan(scenario: Scenario, table: CommandTable, path: str | Path,
     tmp = out.with_name(out.name + ".partial" + suffix)
     out.parent.mkdir(parents=True, exist_ok=True)
     try:
-        anim.save(str(tmp), writer=writer, dpi=st.dpi)
+        anim.save(str(tmp), writer=writer, dpi=st.animate_dpi)
         tmp.replace(out)
     finally:
         tmp.unlink(missing_ok=True)

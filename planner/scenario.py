@@ -518,7 +518,11 @@ def scenario_to_json(scenario: Scenario) -> dict[str, Any]:
     return doc
 
 
+def scenario_text(scenario: Scenario) -> str:
+    """``scenario`` as the compact JSON text of its file (with a final newline)."""
+    return json.dumps(scenario_to_json(scenario), separators=(",", ":"), allow_nan=False) + "\n"
+
+
 def write_scenario(scenario: Scenario, path: str | Path) -> None:
     """Write ``scenario`` to ``path`` atomically, as compact JSON."""
-    text = json.dumps(scenario_to_json(scenario), separators=(",", ":"), allow_nan=False)
-    atomic_write_text(path, text + "\n")
+    atomic_write_text(path, scenario_text(scenario))

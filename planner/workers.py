@@ -2,7 +2,15 @@
 from __future__ import annotations
 
 import multiprocessing
+import signal
 from concurrent.futures import Future, ProcessPoolExecutor
+
+
+def _worker_start() -> None:
+    """In each worker process: Ctrl-C is the parent's to handle (it stops the pool),
+    and SIGTERM ends the worker quietly, whatever handlers the parent had."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
 
 
 class Workers:
@@ -21,7 +29,8 @@ class Workers:
     def submit(self, fn, *args) -> Future:
         if self.executor is None:
             self.executor = ProcessPoolExecutor(self.count,
-                                                mp_context=multiprocessing.get_context("fork"))
+                                                mp_context=multiprocessing.get_context("fork"),
+                                                initializer=_worker_start)
         return self.executor.submit(fn, *args)
 
     def abandon(self) -> None:
@@ -48,8 +57,11 @@ class Workers:
     def __enter__(self) -> Workers:
         return self
 
-    def __exit__(self, *exc) -> None:
-        self.close()
+    def __exit__(self, kind, exc, tb) -> None:
+        if kind is not None and not issubclass(kind, Exception):
+            self.abandon()               # interrupted: stop the workers, do not wait
+        else:
+            self.close()
 
 
 def run_all(workers: Workers | None, fn, calls: list[tuple]) -> list:

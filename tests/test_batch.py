@@ -56,7 +56,8 @@ def _bad_fields(folder: Path) -> tuple[Path, Path]:
 
 def _assert_verified(out: Path, path: Path) -> None:
     folder = out / field_name(path)
-    assert sorted(p.name for p in folder.iterdir()) == ["commands.csv", "report.json"]
+    assert sorted(p.name for p in folder.iterdir()) == ["commands.csv", "manifest.json",
+                                                        "report.json"]
     result = verify(load_scenario(path), read_commands(folder / "commands.csv"))
     assert result.ok, result.violations[:3]
 
@@ -166,14 +167,12 @@ def test_batch_misuse_is_refused_before_any_work(tmp_path, capsys):
         run_batch([a, b], tmp_path / "out")
     with pytest.raises(SettingsError, match="workers"):
         BatchSettings(workers=0)
-    with pytest.raises(SystemExit) as exit_:
-        main(["batch", str(a), "--out", str(tmp_path / "o"), "--workers", "3",
-              "--scheduler", "tcp://x:1"])
-    assert exit_.value.code == 2
+    assert main(["batch", str(a), "--out", str(tmp_path / "o"), "--workers", "3",
+                 "--scheduler", "tcp://x:1"]) == 2
     assert "not allowed with argument" in capsys.readouterr().err
     a.parent.mkdir()
     a.write_text("{}")
-    with pytest.raises(SettingsError, match="scheduler='tcp://127.0.0.1:9': cannot connect"):
+    with pytest.raises(SettingsError, match="scheduler 'tcp://127.0.0.1:9': cannot connect"):
         run_batch([a], tmp_path / "o", BatchSettings(scheduler="tcp://127.0.0.1:9",
                                                      connect_timeout_s=0.5))
 

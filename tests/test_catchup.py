@@ -282,18 +282,18 @@ def test_bad_catch_up_settings_are_rejected(bad):
 
 
 def test_cli_catch_up_flags_reach_the_settings_and_a_bad_budget_exits_2(tmp_path, capsys):
-    from planner.cli import _plan_settings, build_parser, main
+    from planner.cli import build_parser, main, plan_settings
     from conftest import SCENARIOS
     args = build_parser().parse_args(["plan", str(SCENARIOS / "swap-2.json"), "--out",
                                       str(tmp_path / "p"), "--catch-up-qps", "7"])
-    assert _plan_settings(args).catch_up == CatchUpSettings(qp_budget=7)
+    assert plan_settings(args).catch_up == CatchUpSettings(qp_budget=7)
     args = build_parser().parse_args(["plan", str(SCENARIOS / "swap-2.json"), "--out",
                                       str(tmp_path / "p"), "--no-catch-up"])
-    assert _plan_settings(args).catch_up.active is False
+    assert plan_settings(args).catch_up.active is False
     out = tmp_path / "bad"
     assert main(["plan", str(SCENARIOS / "swap-2.json"), "--out", str(out),
                  "--catch-up-qps", "0"]) == 2
-    assert "qp_budget" in capsys.readouterr().err and not out.exists()
+    assert "--catch-up-qps" in capsys.readouterr().err and not out.exists()
 
 
 def test_a_latecomer_gets_a_lattice_path_that_arrives_in_time_and_verifies():

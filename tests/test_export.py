@@ -64,7 +64,7 @@ def test_malformed_jaeger_documents_are_rejected(tmp_path, doc, message):
 def test_export_of_a_missing_plan_exits_2(tmp_path, capsys):
     assert main(["export", str(tmp_path), "--format", "jaeger", "-o",
                  str(tmp_path / "x.json")]) == 2
-    assert "commands.csv: cannot read file" in capsys.readouterr().err
+    assert "commands.csv: no such file" in capsys.readouterr().err
     assert not (tmp_path / "x.json").exists()
 
 

@@ -1,0 +1,75 @@
+"""The ``planner`` command: a thin argparse layer over the Python API.
+
+A user mistake (a bad file, flag or path) is one line on stderr naming the file, the
+line or JSON path, the positioner and the flag as typed, exit 2, nothing written.
+Ctrl-C is exit 130 and SIGTERM 143, one line, no partial output. Each subcommand's
+``--help`` lists the exit codes it can return.
+"""
+from __future__ import annotations
+
+import logging
+import os
+import sys
+from collections.abc import Sequence
+
+from ..errors import InterruptedByUser, PlannerError, SettingsError
+import argparse
+
+from .commands import RUNNERS, plan_settings
+from .flags import flag_for
+from .interrupts import SignalGuard
+from .parser import EXIT_INPUT
+from .parser import build_parser as _build_parser
+
+__all__ = ["main", "build_parser", "plan_settings"]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The ``planner`` command's argument parser."""
+    return _build_parser(RUNNERS)
+
+
+def _error_line(exc: PlannerError) -> str:
+    if isinstance(exc, SettingsError):
+        return f"planner: error: {flag_for(exc.name)} {exc.value!r}: {exc.reason}"
+    return f"planner: error: {exc}"
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the command line ``argv`` (default ``sys.argv[1:]``); returns the exit code."""
+    with SignalGuard() as guard:
+        try:
+            try:
+                args = build_parser().parse_args(argv)
+            except SystemExit as exc:   # --help, --version, or a bad flag (already said)
+                return exc.code if isinstance(exc.code, int) else EXIT_INPUT
+            level = logging.WARNING - 10 * args.verbose if not args.quiet else logging.ERROR
+            logging.basicConfig(level=max(level, logging.DEBUG),
+                                format="%(levelname)s: %(message)s")
+            code: int = args.run(args)
+            return code
+        except PlannerError as exc:
+            print(_error_line(exc), file=sys.stderr)
+            return EXIT_INPUT
+        except InterruptedByUser as exc:
+            print(f"planner: interrupted ({_signal_name(exc.signum)}); nothing written",
+                  file=sys.stderr)
+            return 128 + exc.signum
+        except KeyboardInterrupt:
+            print("planner: interrupted (SIGINT); nothing written", file=sys.stderr)
+            return 130
+        except SystemError:
+            # A compiled kernel interrupted by the signal reports it as a SystemError.
+            if guard.received is None:
+                raise
+            print(f"planner: interrupted ({guard.name()}); nothing written", file=sys.stderr)
+            return guard.exit_code()
+        except BrokenPipeError:  # output piped into e.g. `head`: stop quietly
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+            return 0
+
+
+def _signal_name(signum: int) -> str:
+    import signal
+
+    return signal.Signals(signum).name

@@ -15,8 +15,8 @@ import time
 from pathlib import Path
 
 from planner import check, generate, load_scenario, write_scenario
-from planner.generate import GenerateSettings
-from planner.neighbours import neighbour_graph
+from planner.model.generate import GenerateSettings
+from planner.model.neighbours import neighbour_graph
 
 
 def best_of(repeat: int, fn, *args, **kwargs) -> float:

@@ -14,10 +14,10 @@ import time
 from pathlib import Path
 
 from planner import check, generate
-from planner.completeness import build_system, solve_system
-from planner.fields import FieldSettings, build_field
-from planner.generate import GenerateSettings
-from planner.neighbours import neighbour_graph
+from planner.feasibility.completeness import build_system, solve_system
+from planner.model.generate import GenerateSettings
+from planner.model.neighbours import neighbour_graph
+from planner.potential.apf import FieldSettings, build_field
 
 OUT = Path(__file__).resolve().parent / "results" / "bench_completeness.md"
 

@@ -18,8 +18,8 @@ from pathlib import Path
 import numpy as np
 
 from planner import load_scenario
-from planner.generate import GenerateSettings, generate
-from planner.plan import plan
+from planner.model.generate import GenerateSettings, generate
+from planner.pipeline.plan import plan
 
 ROOT = Path(__file__).resolve().parent.parent
 #: schedule_s: the ``scheduled`` strategy's time (tried or not); winner_s: the

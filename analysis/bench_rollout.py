@@ -17,9 +17,9 @@ from pathlib import Path
 import numpy as np
 
 from planner import generate
-from planner.fields import FieldSettings
-from planner.generate import GenerateSettings
-from planner.rollout import RolloutSettings, build_rollout, run_rollout
+from planner.model.generate import GenerateSettings
+from planner.potential.apf import FieldSettings
+from planner.potential.rollout import RolloutSettings, build_rollout, run_rollout
 
 OUT = Path(__file__).resolve().parent / "results" / "bench_rollout.md"
 

@@ -25,11 +25,11 @@ from pathlib import Path
 import numpy as np
 
 from planner import load_scenario
-from planner.check import check
-from planner.geometry import forward_kinematics, segment_distance
-from planner.neighbours import neighbour_graph
-from planner.plan import folded_pose, resolve_goals
-from planner.timing import min_durations
+from planner.feasibility.check import check
+from planner.model.geometry import forward_kinematics, segment_distance
+from planner.model.neighbours import neighbour_graph
+from planner.pipeline.plan import folded_pose, resolve_goals
+from planner.retime.timing import min_durations
 
 ROOT = Path(__file__).resolve().parent.parent
 

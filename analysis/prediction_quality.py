@@ -39,7 +39,7 @@ SIZES = (40, 80)
 
 def load_field(spec: tuple):
     from planner import generate, load_scenario
-    from planner.generate import GenerateSettings
+    from planner.model.generate import GenerateSettings
 
     kind, a, b, c = spec
     if kind == "bundled":
@@ -48,9 +48,9 @@ def load_field(spec: tuple):
 
 
 def evaluate_field(job: tuple) -> dict:
-    from planner.completeness import predict
-    from planner.fields import FieldSettings
-    from planner.rollout import RolloutSettings, rollout
+    from planner.feasibility.completeness import predict
+    from planner.potential.apf import FieldSettings
+    from planner.potential.rollout import RolloutSettings, rollout
 
     spec, t_max, isolation = job
     s = load_field(spec)

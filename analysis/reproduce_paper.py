@@ -45,8 +45,8 @@ FORMS = ("paper", "planner")
 
 def run_one(job: tuple[int, int, str, str, float]) -> dict[str, object]:
     from planner import load_scenario
-    from planner.fields import FieldSettings
-    from planner.rollout import RolloutSettings, rollout
+    from planner.potential.apf import FieldSettings
+    from planner.potential.rollout import RolloutSettings, rollout
 
     batch, n, field, form, t_max = job
     s = load_scenario(ROOT / "scenarios" / f"moons-batch{batch}-{n:04d}.json")

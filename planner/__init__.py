@@ -1,49 +1,121 @@
 """fiberpos-planner: trajectory planning for robotic fiber positioners.
 
-Units everywhere: mm, deg, s. The public API is listed in ``__all__``.
+Units everywhere: mm, deg, s. The public API is listed in ``__all__``; each name is
+imported from its stage's subpackage on first use, so ``import planner`` is quick and
+``help(planner.plan)`` shows the function's own docstring.
+
+Stages (subpackages): ``model`` (robot, scenario, geometry, errors), ``io`` (files),
+``feasibility`` (check, completeness equation, seeking), ``potential`` (APF/CAPF
+fields and rollouts), ``search`` (lattice and schedule), ``optimise`` (SCP refinement,
+catch-up), ``retime`` (Ruckig timing, retiming, simplification), ``verification``,
+``pipeline`` (``plan``, batches), ``viz``, ``cli``.
 """
 from __future__ import annotations
 
-__version__ = "0.1.0"
+import importlib
+from typing import TYPE_CHECKING, Any
 
-from .batch import BatchResult, BatchSettings, FieldOutcome, run_batch
-from .check import CheckResult, Problem, check
-from .completeness import CompletenessResult, predict
-from .fields import FieldSettings
-from .errors import OutputError, PlannerError, ScenarioError, SettingsError
-from .export import CommandTable, export_table, read_commands, write_commands
-from .generate import PRESETS, GenerateSettings, generate
-from .geometry import forward_kinematics, inverse_kinematics, tip_jacobian
-from .neighbours import NeighbourGraph, neighbour_graph
-from .plan import PlanResult, PlanSettings, PlanStatus, plan
-from .rollout import RolloutResult, RolloutSettings, rollout
-from .scenario import (FieldParameters, Fiducials, Positioners, RobotModel, Scenario, Targets,
-                       load_scenario, write_scenario)
-from .schedule import ScheduleResult, ScheduleSettings, schedule
-from .seek import SeekResult, SeekSettings, seek
-from .shorten import ShortenSettings
-from .catchup import CatchUpSettings
-from .simplify import SimplifyResult, SimplifySettings, simplify
-from .plot import PlotSettings, animate_plan, plot_field
-from .verify import VerifyResult, VerifySettings, verify
-from .warp import WarpSettings
+from .version import __version__
 
-#: ``planner.export(table, fmt, path)``: the CLI's ``export`` job. (Like ``schedule``,
-#: the name is the function; the module is ``sys.modules["planner.export"]``.)
-export = export_table
+#: Public name -> the module that defines it.
+_PUBLIC = {
+    "BatchResult": "pipeline.batch", "BatchSettings": "pipeline.batch",
+    "FieldOutcome": "pipeline.batch", "run_batch": "pipeline.batch",
+    "CheckResult": "feasibility.check", "Problem": "feasibility.check",
+    "check": "feasibility.check",
+    "CompletenessResult": "feasibility.completeness", "predict": "feasibility.completeness",
+    "SeekResult": "feasibility.seek", "SeekSettings": "feasibility.seek",
+    "seek": "feasibility.seek",
+    "FieldSettings": "potential.apf",
+    "RolloutResult": "potential.rollout", "RolloutSettings": "potential.rollout",
+    "rollout": "potential.rollout",
+    "OutputError": "model.errors", "PlannerError": "model.errors",
+    "ScenarioError": "model.errors", "SettingsError": "model.errors",
+    "CommandTable": "io.export", "export_table": "io.export", "read_commands": "io.export",
+    "write_commands": "io.export",
+    "PRESETS": "model.generate", "GenerateSettings": "model.generate",
+    "generate": "model.generate",
+    "forward_kinematics": "model.geometry", "inverse_kinematics": "model.geometry",
+    "tip_jacobian": "model.geometry",
+    "NeighbourGraph": "model.neighbours", "neighbour_graph": "model.neighbours",
+    "PlanResult": "pipeline.plan", "PlanSettings": "pipeline.plan",
+    "PlanStatus": "pipeline.plan", "plan": "pipeline.plan", "write_plan": "pipeline.plan",
+    "FieldParameters": "model.scenario", "Fiducials": "model.scenario",
+    "Positioners": "model.scenario", "RobotModel": "model.scenario",
+    "Scenario": "model.scenario", "Targets": "model.scenario",
+    "load_scenario": "io.scenario_file", "write_scenario": "io.scenario_file",
+    "ScheduleResult": "search.schedule", "ScheduleSettings": "search.schedule",
+    "schedule": "search.schedule",
+    "ShortenSettings": "retime.shorten", "WarpSettings": "retime.warp",
+    "CatchUpSettings": "optimise.catchup",
+    "SimplifyResult": "retime.simplify", "SimplifySettings": "retime.simplify",
+    "simplify": "retime.simplify",
+    "PlotSettings": "viz.plot", "animate_plan": "viz.plot", "plot_field": "viz.plot",
+    "VerifyResult": "verification", "VerifySettings": "verification",
+    "verify": "verification",
+}
+#: ``planner.export(table, fmt, path)``: the CLI's ``export`` job.
+_ALIASES = {"export": ("io.export", "export_table")}
 
 __all__ = [
-    "CheckResult", "CommandTable", "CompletenessResult", "PlanResult", "PlanSettings",
-    "PlanStatus", "VerifyResult", "VerifySettings", "plan", "read_commands", "verify",
-    "write_commands", "FieldParameters", "FieldSettings", "Fiducials",
-    "GenerateSettings", "NeighbourGraph", "OutputError", "PRESETS", "PlannerError",
-    "Positioners", "Problem", "RobotModel", "RolloutResult", "RolloutSettings", "Scenario",
-    "ScenarioError", "SeekResult", "SeekSettings", "SettingsError", "Targets", "__version__",
-    "check", "forward_kinematics", "generate", "inverse_kinematics", "load_scenario",
-    "neighbour_graph", "predict", "rollout", "seek", "tip_jacobian", "write_scenario",
-    "ScheduleResult", "ScheduleSettings", "schedule",
-    "BatchResult", "BatchSettings", "FieldOutcome", "run_batch",
-    "export", "export_table", "SimplifyResult", "SimplifySettings", "simplify",
-    "PlotSettings", "animate_plan", "plot_field", "ShortenSettings", "WarpSettings",
-    "CatchUpSettings",
+    "BatchResult", "BatchSettings", "CatchUpSettings", "CheckResult", "CommandTable",
+    "CompletenessResult", "Fiducials", "FieldOutcome", "FieldParameters", "FieldSettings",
+    "GenerateSettings", "NeighbourGraph", "OutputError", "PRESETS", "PlanResult",
+    "PlanSettings", "PlanStatus", "PlannerError", "PlotSettings", "Positioners", "Problem",
+    "RobotModel", "RolloutResult", "RolloutSettings", "Scenario", "ScenarioError",
+    "ScheduleResult", "ScheduleSettings", "SeekResult", "SeekSettings", "SettingsError",
+    "ShortenSettings", "SimplifyResult", "SimplifySettings", "Targets", "VerifyResult",
+    "VerifySettings", "WarpSettings", "__version__", "animate_plan", "check", "export",
+    "export_table", "forward_kinematics", "generate", "inverse_kinematics", "load_scenario",
+    "neighbour_graph", "plan", "plot_field", "predict", "read_commands", "rollout",
+    "run_batch", "schedule", "seek", "simplify", "tip_jacobian", "verify", "write_commands",
+    "write_plan", "write_scenario",
 ]
+
+
+def __getattr__(name: str) -> Any:
+    if name in _PUBLIC:
+        module, attr = _PUBLIC[name], name
+    elif name in _ALIASES:
+        module, attr = _ALIASES[name]
+    else:
+        raise AttributeError(f"module 'planner' has no attribute {name!r}")
+    value = getattr(importlib.import_module(f".{module}", __name__), attr)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted([*globals(), *_PUBLIC, *_ALIASES])
+
+
+if TYPE_CHECKING:  # the names as a type checker sees them
+    from .feasibility.check import CheckResult, Problem, check
+    from .feasibility.completeness import CompletenessResult, predict
+    from .feasibility.seek import SeekResult, SeekSettings, seek
+    from .io.export import CommandTable, export_table, read_commands, write_commands
+    from .io.scenario_file import load_scenario, write_scenario
+    from .model.errors import OutputError, PlannerError, ScenarioError, SettingsError
+    from .model.generate import PRESETS, GenerateSettings, generate
+    from .model.geometry import forward_kinematics, inverse_kinematics, tip_jacobian
+    from .model.neighbours import NeighbourGraph, neighbour_graph
+    from .model.scenario import (
+        Fiducials,
+        FieldParameters,
+        Positioners,
+        RobotModel,
+        Scenario,
+        Targets,
+    )
+    from .optimise.catchup import CatchUpSettings
+    from .pipeline.batch import BatchResult, BatchSettings, FieldOutcome, run_batch
+    from .pipeline.plan import PlanResult, PlanSettings, PlanStatus, plan, write_plan
+    from .potential.apf import FieldSettings
+    from .potential.rollout import RolloutResult, RolloutSettings, rollout
+    from .retime.shorten import ShortenSettings
+    from .retime.simplify import SimplifyResult, SimplifySettings, simplify
+    from .retime.warp import WarpSettings
+    from .search.schedule import ScheduleResult, ScheduleSettings, schedule
+    from .verification import VerifyResult, VerifySettings, verify
+    from .viz.plot import PlotSettings, animate_plan, plot_field
+    export = export_table

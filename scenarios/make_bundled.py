@@ -14,10 +14,11 @@ from pathlib import Path
 
 import numpy as np
 
-from planner.check import check
-from planner.generate import PRESETS, GenerateSettings, generate, positioners_for
-from planner.geometry import inverse_kinematics
-from planner.scenario import FieldParameters, Fiducials, Scenario, Targets, write_scenario
+from planner.feasibility.check import check
+from planner.io.scenario_file import write_scenario
+from planner.model.generate import PRESETS, GenerateSettings, generate, positioners_for
+from planner.model.geometry import inverse_kinematics
+from planner.model.scenario import Fiducials, FieldParameters, Scenario, Targets
 
 HERE = Path(__file__).resolve().parent
 BATCHES = {1: (52, 106, 234, 449, 730, 980), 2: (54, 114, 250, 481, 773, 1006)}

@@ -43,8 +43,8 @@ def one_at_a_time(scenario, goal, legs, knots_per_leg: int = 20):
     :func:`planner.refine.knot_times`."""
     import numpy as np
 
-    from planner.export import table_from_grid
-    from planner.refine import knot_times
+    from planner.io.export import table_from_grid
+    from planner.optimise.refine import knot_times
     ramp = np.linspace(0.0, 1.0, knots_per_leg + 1)[1:, None]
     knots = [scenario.start]
     for i in range(scenario.n):

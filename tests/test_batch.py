@@ -12,15 +12,15 @@ import time
 from pathlib import Path
 
 import pytest
-
 from conftest import SCENARIOS, three_doc
-from planner.batch import BatchSettings, existing_outcome, field_name, run_batch
+
 from planner.cli import main
-from planner.errors import SettingsError
-from planner.export import read_commands
-from planner.generate import GenerateSettings, generate
-from planner.scenario import load_scenario, write_scenario
-from planner.verify import verify
+from planner.io.export import read_commands
+from planner.io.scenario_file import load_scenario, write_scenario
+from planner.model.errors import SettingsError
+from planner.model.generate import GenerateSettings, generate
+from planner.pipeline.batch import BatchSettings, existing_outcome, field_name, run_batch
+from planner.verification import verify
 
 distributed = pytest.importorskip("distributed")
 

@@ -6,22 +6,31 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-
-from planner.catchup import (HAD_FLOOR_MM, STILL_DEG_S, CatchUpSettings, asked_mm,
-                             build_catch_up, catch_up, finish_times, next_tier, replaced,
-                             solve_catch_up, squeezed)
-from planner.errors import SettingsError
-from planner.export import CommandTable
-from planner.neighbours import neighbour_graph
-from planner.plan import PlanSettings, PlanStatus, plan, resolve_goals
-from planner.repath import repath
-from planner.timing import min_durations
-from planner.check import check
-from planner.scenario import scenario_from_json
-from planner.verify import Violation, verify
-from planner.warp import WarpSettings
-
 from conftest import one_at_a_time, three_doc
+
+from planner.feasibility.check import check
+from planner.io.export import CommandTable
+from planner.io.scenario_file import scenario_from_json
+from planner.model.errors import SettingsError
+from planner.model.neighbours import neighbour_graph
+from planner.optimise.catchup import (
+    HAD_FLOOR_MM,
+    STILL_DEG_S,
+    CatchUpSettings,
+    asked_mm,
+    build_catch_up,
+    catch_up,
+    finish_times,
+    next_tier,
+    replaced,
+    solve_catch_up,
+    squeezed,
+)
+from planner.optimise.repath import repath
+from planner.pipeline.plan import PlanSettings, PlanStatus, plan, resolve_goals
+from planner.retime.timing import min_durations
+from planner.retime.warp import WarpSettings
+from planner.verification import Violation, verify
 
 
 def _one_by_one():
@@ -201,7 +210,7 @@ def test_a_tier_that_fails_verification_is_tried_again_strict_and_not_kept(monke
     that collided so far asked their full margin (the others not); where the
     same pair collides again, no more tries; nothing is kept."""
     s, graph, goal, table = _one_by_one()
-    module = sys.modules["planner.catchup"]
+    module = sys.modules["planner.optimise.catchup"]
     ids = s.positioners.ids
     plain = verify(s, table)
     others = iter([1, 0, 0, 0])
@@ -244,7 +253,7 @@ def test_a_tier_that_fails_verification_without_a_collision_is_tried_again_once(
     """A planted velocity violation names no pair: the tier is tried again on the
     fine grid once (a second try would be the same), and nothing is kept."""
     s, graph, goal, table = _one_by_one()
-    module = sys.modules["planner.catchup"]
+    module = sys.modules["planner.optimise.catchup"]
     planted = Violation("velocity", int(s.positioners.ids[2]), 1.0, 99.0, 1.0, "too fast")
     failed = replace(verify(s, table), violations=(planted,))
     monkeypatch.setattr(module, "verify", lambda *a, **k: failed)
@@ -257,7 +266,7 @@ def test_plan_catches_up_a_slow_plan_and_not_with_catch_up_off(monkeypatch):
     """A plan that moves three positioners one after the other, with the
     retiming off (1.54x the bound), is caught up: verified, within 1.3x the
     bound, where it stops; with --no-catch-up not."""
-    module = sys.modules["planner.plan"]
+    module = sys.modules["planner.pipeline.plan"]
     s = scenario_from_json(three_doc())
 
     def one_by_one(scenario, graph, goal, st, cache):
@@ -282,8 +291,9 @@ def test_bad_catch_up_settings_are_rejected(bad):
 
 
 def test_cli_catch_up_flags_reach_the_settings_and_a_bad_budget_exits_2(tmp_path, capsys):
-    from planner.cli import build_parser, main, plan_settings
     from conftest import SCENARIOS
+
+    from planner.cli import build_parser, main, plan_settings
     args = build_parser().parse_args(["plan", str(SCENARIOS / "swap-2.json"), "--out",
                                       str(tmp_path / "p"), "--catch-up-qps", "7"])
     assert plan_settings(args).catch_up == CatchUpSettings(qp_budget=7)
@@ -328,7 +338,7 @@ def test_where_the_qps_fall_short_the_latecomer_gets_a_lattice_path(monkeypatch)
     ``repath`` the tier is caught up on a lattice path and verifies; without,
     nothing is kept."""
     s, graph, goal, table = _one_by_one()
-    module = sys.modules["planner.catchup"]
+    module = sys.modules["planner.optimise.catchup"]
     real = module.solve_catch_up
 
     def short(pos, graph, problem, settings):

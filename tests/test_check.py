@@ -6,12 +6,11 @@ import json
 
 import numpy as np
 import pytest
+from conftest import SCENARIOS
 
 from planner import check, forward_kinematics, inverse_kinematics, load_scenario
 from planner.cli import main
-from planner.scenario import scenario_from_json
-
-from conftest import SCENARIOS
+from planner.io.scenario_file import scenario_from_json
 
 BUNDLED = sorted(SCENARIOS.glob("*.json"))
 

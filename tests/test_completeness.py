@@ -7,16 +7,15 @@ import json
 
 import numpy as np
 import pytest
+from conftest import SCENARIOS
 
 from planner import load_scenario
 from planner.cli import main
-from planner.completeness import build_system, predict, solve_system
-from planner.fields import FieldSettings, build_field, evaluate, pair_geometry, repulsion
-from planner.generate import PRESETS, GenerateSettings, generate, positioners_for
-from planner.geometry import inverse_kinematics, tip_jacobian
-from planner.neighbours import neighbour_graph
-
-from conftest import SCENARIOS
+from planner.feasibility.completeness import build_system, predict, solve_system
+from planner.model.generate import PRESETS, GenerateSettings, generate, positioners_for
+from planner.model.geometry import inverse_kinematics, tip_jacobian
+from planner.model.neighbours import neighbour_graph
+from planner.potential.apf import FieldSettings, build_field, evaluate, pair_geometry, repulsion
 
 L1, L2, L3 = 1.0, 0.05, 0.03
 
@@ -145,7 +144,7 @@ def test_sparse_assembly_equals_dense_reference(kind):
     s = generate(GenerateSettings(preset="moons", n=40, seed=5, start="random"))
     # A wide zone so that many target pairs repel.
     fs = FieldSettings(field="capf", repulsion=kind, D=12.0 if kind == "tip" else 9.0, d=5.0)
-    from planner.check import check
+    from planner.feasibility.check import check
     fld = build_field(s.positioners, neighbour_graph(s.positioners), check(s).end_pose, fs)
     sysm = build_system(fld)
     assert len(sysm.active) >= 5

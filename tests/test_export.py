@@ -5,10 +5,10 @@ import json
 
 import numpy as np
 import pytest
-
 from conftest import SCENARIOS
+
 from planner.cli import main
-from planner.export import CommandTableError, read_commands, read_jaeger
+from planner.io.export import CommandTableError, read_commands, read_jaeger
 
 
 @pytest.fixture(scope="module")
@@ -70,7 +70,7 @@ def test_export_of_a_missing_plan_exits_2(tmp_path, capsys):
 
 def test_parquet_export_round_trips_the_table_exactly(plan_dir, tmp_path):
     pytest.importorskip("pyarrow")
-    from planner.export import read_parquet
+    from planner.io.export import read_parquet
     path = tmp_path / "commands.parquet"
     assert main(["export", str(plan_dir), "--format", "parquet", "-o", str(path), "-q"]) == 0
     table, back = read_commands(plan_dir / "commands.csv"), read_parquet(path)
@@ -88,7 +88,7 @@ def test_parquet_export_round_trips_the_table_exactly(plan_dir, tmp_path):
 def test_a_grid_round_trips_through_a_table_and_only_a_grid_comes_back():
     """grid_from_table inverts table_from_grid; a table whose positioners have
     knots at different times is no grid."""
-    from planner.export import CommandTable, grid_from_table, table_from_grid
+    from planner.io.export import CommandTable, grid_from_table, table_from_grid
     rng = np.random.default_rng(3)
     times, q = np.array([0.0, 0.5, 1.25]), rng.uniform(0, 180, (3, 4, 2))
     table = table_from_grid(np.arange(10, 14), times, q)

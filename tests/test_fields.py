@@ -5,11 +5,18 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from planner.fields import (FieldSettings, build_field, evaluate, pair_geometry, potential,
-                            repulsion, saturate)
-from planner.generate import PRESETS, positioners_for
-from planner.geometry import forward_kinematics, inverse_kinematics, tip_jacobian
-from planner.neighbours import neighbour_graph
+from planner.model.generate import PRESETS, positioners_for
+from planner.model.geometry import forward_kinematics, inverse_kinematics, tip_jacobian
+from planner.model.neighbours import neighbour_graph
+from planner.potential.apf import (
+    FieldSettings,
+    build_field,
+    evaluate,
+    pair_geometry,
+    potential,
+    repulsion,
+    saturate,
+)
 
 H = 1e-6  # deg
 

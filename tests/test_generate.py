@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 
 from planner import SettingsError, check, generate, load_scenario, write_scenario
-from planner.generate import PRESETS, GenerateSettings, hex_layout
-from planner.scenario import scenario_to_json
+from planner.io.scenario_file import scenario_to_json
+from planner.model.generate import PRESETS, GenerateSettings, hex_layout
 
 
 def test_hex_layout_is_a_round_hexagonal_patch():

@@ -7,12 +7,18 @@ import pytest
 from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
-from planner.generate import PRESETS, hex_layout, positioners_for
-from planner.geometry import (forward_kinematics, inverse_kinematics, pair_distance_bounded,
-                              point_segment_distance, segment_distance, tip_jacobian,
-                              wrap_into_range)
-from planner.neighbours import neighbour_graph, swept_radius
-from planner.scenario import Fiducials, Positioners
+from planner.model.generate import PRESETS, hex_layout, positioners_for
+from planner.model.geometry import (
+    forward_kinematics,
+    inverse_kinematics,
+    pair_distance_bounded,
+    point_segment_distance,
+    segment_distance,
+    tip_jacobian,
+    wrap_into_range,
+)
+from planner.model.neighbours import neighbour_graph, swept_radius
+from planner.model.scenario import Fiducials, Positioners
 
 
 def one_positioner(la=8.0, lb=17.0, offset=0.0, beta_range=(0.0, 180.0),
@@ -188,7 +194,7 @@ def test_interior_degree(preset, expected):
 
 
 def test_a_subgraph_is_the_graph_of_its_positioners_alone():
-    from planner.generate import GenerateSettings, generate
+    from planner.model.generate import GenerateSettings, generate
     s = generate(GenerateSettings("sdss5", 200, seed=1))
     g = neighbour_graph(s.positioners, s.fiducials)
     rows = g.with_neighbours(g.with_neighbours(np.array([10, 150])))

@@ -3,8 +3,8 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from planner.geometry import segment_closest
-from planner.kernels import arm_xy, closer_any, closer_rows, format_rows, motion_arms
+from planner.model.geometry import segment_closest
+from planner.model.kernels import arm_xy, closer_any, closer_rows, format_rows, motion_arms
 
 
 def _arms(rng, n, t, centre):

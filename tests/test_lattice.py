@@ -4,16 +4,23 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from conftest import SCENARIOS
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from planner import load_scenario
-from planner.geometry import forward_kinematics, point_segment_distance, segment_distance
-from planner.lattice import (LatticeSettings, Obstacles, _geometry, _piece_blocked,
-                             _pose_blocked, _rest_row, lattice_values, latest_path,
-                             search_path)
-
-from conftest import SCENARIOS
+from planner.model.geometry import forward_kinematics, point_segment_distance, segment_distance
+from planner.search.lattice import (
+    LatticeSettings,
+    Obstacles,
+    _geometry,
+    _piece_blocked,
+    _pose_blocked,
+    _rest_row,
+    latest_path,
+    lattice_values,
+    search_path,
+)
 
 DT = 0.1
 

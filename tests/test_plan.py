@@ -7,20 +7,26 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from conftest import SCENARIOS
 
 from planner import check, load_scenario
 from planner.cli import main
-from planner.export import read_commands, write_commands
-from planner.neighbours import neighbour_graph
-from planner.plan import OVERLAP_CHUNK, PlanSettings, PlanStatus, _overlap, plan, resolve_goals
-from planner.refine import clearances
-from planner.timing import TimingSettings, synchronous_segment
-from planner.scenario import scenario_from_json
-from planner.verify import verify
-from planner.catchup import CatchUpSettings
-from planner.warp import WarpSettings
-
-from conftest import SCENARIOS
+from planner.io.export import read_commands, write_commands
+from planner.io.scenario_file import scenario_from_json
+from planner.model.neighbours import neighbour_graph
+from planner.optimise.catchup import CatchUpSettings
+from planner.optimise.refine import clearances
+from planner.pipeline.plan import (
+    OVERLAP_CHUNK,
+    PlanSettings,
+    PlanStatus,
+    _overlap,
+    plan,
+    resolve_goals,
+)
+from planner.retime.timing import TimingSettings, synchronous_segment
+from planner.retime.warp import WarpSettings
+from planner.verification import verify
 
 REPORT_KEYS = {"format", "complete", "targets", "reached", "unreached", "makespan_s",
                "lower_bound_s", "min_clearance_mm", "timings_s", "settings", "planner_version"}
@@ -109,7 +115,7 @@ def test_staged_plans_retract_to_the_folded_pose_then_extend():
     catch-up (which re-times the last ones on grids of their own), somewhere
     in the middle of a ``staged`` plan every positioner is folded at once."""
     from planner import GenerateSettings, PlanSettings, generate
-    from planner.plan import folded_pose
+    from planner.pipeline.plan import folded_pose
     scenario = generate(GenerateSettings(preset="moons", n=20, seed=2, start="random"))
     result = plan(scenario, PlanSettings(strategies=("staged",),
                                          warp=WarpSettings(active=False),
@@ -127,7 +133,7 @@ def test_the_folded_pose_tucks_alpha_against_the_fold():
     fold by TUCK of it (so the tip heads for the centre), within alpha's range;
     a folded start stays where it is."""
     from planner import GenerateSettings, generate
-    from planner.plan import TUCK, folded_pose
+    from planner.pipeline.plan import TUCK, folded_pose
     scenario = generate(GenerateSettings(preset="moons", n=60, seed=4, start="random"))
     pos = scenario.positioners
     fold = folded_pose(scenario)
@@ -145,7 +151,7 @@ def test_the_folded_pose_tucks_alpha_against_the_fold():
 def _rest_one_row(scenario, graph, phase_out):
     """A retract phase's outcome with one row (the one whose fold is longest,
     that can) resting on its start throughout, as if its refinement had left it."""
-    from planner.plan import folded_pose
+    from planner.pipeline.plan import folded_pose
     (times, q), detail, r, _ = phase_out
     fold = folded_pose(scenario)
     for row in np.argsort(-np.abs(scenario.start[:, 1] - fold[:, 1])):
@@ -161,8 +167,9 @@ def test_the_retract_folds_what_its_phase_leaves_on_the_starts(monkeypatch):
     ``_retract`` adds a tail that folds them once everyone else is folded: its
     grid starts on the starts, ends with everyone folded, and stays clear."""
     import sys
+
     from planner import GenerateSettings, generate
-    module = sys.modules["planner.plan"]
+    module = sys.modules["planner.pipeline.plan"]
     scenario = generate(GenerateSettings(preset="moons", n=20, seed=2, start="random"))
     pos = scenario.positioners
     graph = neighbour_graph(pos, scenario.fiducials)
@@ -191,8 +198,9 @@ def test_staged_plans_the_extend_around_what_the_retract_cannot_fold(monkeypatch
     at the goals takes them home: the plan is complete and verifies."""
     import sys
     from dataclasses import replace
+
     from planner import GenerateSettings, generate
-    module = sys.modules["planner.plan"]
+    module = sys.modules["planner.pipeline.plan"]
     scenario = generate(GenerateSettings(preset="moons", n=20, seed=2, start="random"))
     real_phase, real_tail = module._phase, module._tail
 
@@ -222,8 +230,9 @@ def test_staged_phases_make_the_staged_window_tries(monkeypatch):
     with the retiming on, their knots are retimed without the smoothing."""
     import sys
     from dataclasses import replace
+
     from planner import GenerateSettings, PlanSettings, generate
-    module = sys.modules["planner.plan"]
+    module = sys.modules["planner.pipeline.plan"]
     seen = []
     real = module._schedule_grid
 
@@ -250,9 +259,10 @@ def test_retiming_without_the_smoothing_skips_smooth_but_not_slow_down(monkeypat
     neither slow_down nor smooth called; at 2x, slow_down runs (and its knots
     are kept where they retime shorter), smooth does not."""
     import sys
-    from planner.generate import GenerateSettings, generate
-    from planner.refine import RefineSettings, knot_times
-    module = sys.modules["planner.plan"]
+
+    from planner.model.generate import GenerateSettings, generate
+    from planner.optimise.refine import RefineSettings, knot_times
+    module = sys.modules["planner.pipeline.plan"]
     s = generate(GenerateSettings(preset="sdss5", n=10, seed=1))
     pos = s.positioners
     g = neighbour_graph(pos, s.fiducials)
@@ -275,8 +285,9 @@ def test_retiming_without_the_smoothing_skips_smooth_but_not_slow_down(monkeypat
 
 def test_a_plan_far_above_the_bound_lets_the_next_strategies_try(monkeypatch):
     import sys
-    from planner.export import table_from_grid
-    module = sys.modules["planner.plan"]
+
+    from planner.io.export import table_from_grid
+    module = sys.modules["planner.pipeline.plan"]
     s = load_scenario(SCENARIOS / "headon-2.json")
     calls = []
 
@@ -302,8 +313,9 @@ def test_a_plan_far_above_the_bound_lets_the_next_strategies_try(monkeypatch):
 
 def test_a_verified_plan_short_of_some_goals_is_kept_when_none_is_complete(monkeypatch):
     import sys
-    from planner.export import table_from_grid
-    module = sys.modules["planner.plan"]
+
+    from planner.io.export import table_from_grid
+    module = sys.modules["planner.pipeline.plan"]
     s = load_scenario(SCENARIOS / "contention-7.json")
 
     def leaves(row):
@@ -331,7 +343,7 @@ def test_a_verified_plan_short_of_some_goals_is_kept_when_none_is_complete(monke
 @pytest.mark.parametrize("name, crossed", [("swap-2", 2), ("contention-7", 0)])
 def test_positioners_left_in_collision_rest_on_the_phase_start(name, crossed):
     import sys
-    module = sys.modules["planner.plan"]
+    module = sys.modules["planner.pipeline.plan"]
     s = load_scenario(SCENARIOS / f"{name}.json")
     graph = neighbour_graph(s.positioners, s.fiducials)
     goal, _ = resolve_goals(s, check(s, graph), graph)
@@ -346,7 +358,7 @@ def test_positioners_left_in_collision_rest_on_the_phase_start(name, crossed):
 
 def test_a_tail_phase_brings_home_the_positioners_a_grid_left_short():
     import sys
-    module = sys.modules["planner.plan"]
+    module = sys.modules["planner.pipeline.plan"]
     s = load_scenario(SCENARIOS / "swap-2.json")
     graph = neighbour_graph(s.positioners, s.fiducials)
     goal, _ = resolve_goals(s, check(s, graph), graph)
@@ -375,10 +387,11 @@ def test_the_extend_window_tries_narrow_first_and_back_to_it(monkeypatch):
     patient 2x from its knots; where that leaves collisions, a 1x try with
     widened groups from the narrow try's knots (not the 2x try's), then 2x."""
     import sys
-    from planner.refine import RefineResult
-    from planner.schedule import ScheduleResult
+
+    from planner.optimise.refine import RefineResult
+    from planner.search.schedule import ScheduleResult
     from planner.workers import Workers
-    module = sys.modules["planner.plan"]
+    module = sys.modules["planner.pipeline.plan"]
     s = load_scenario(SCENARIOS / "swap-2.json")
     graph = neighbour_graph(s.positioners, s.fiducials)
     goal, _ = resolve_goals(s, check(s, graph), graph)
@@ -416,9 +429,10 @@ def test_on_large_fields_scheduled_rests_what_refinement_leaves_and_adds_a_tail(
     their starts and brings them home with a tail (instead of failing the
     strategy); so does ``scheduled-slack`` above whole_field_max."""
     import sys
-    from planner.refine import RefineResult
-    from planner.schedule import ScheduleResult
-    module = sys.modules["planner.plan"]
+
+    from planner.optimise.refine import RefineResult
+    from planner.search.schedule import ScheduleResult
+    module = sys.modules["planner.pipeline.plan"]
     s = load_scenario(SCENARIOS / "swap-2.json")
     graph = neighbour_graph(s.positioners, s.fiducials)
     goal, _ = resolve_goals(s, check(s, graph), graph)
@@ -462,7 +476,7 @@ def test_on_large_fields_scheduled_rests_what_refinement_leaves_and_adds_a_tail(
                                           ("moons-batch1-0052", "scheduled"),
                                           ("sdss5-0500", "scheduled")])
 def test_large_fields_that_start_unfolded_try_staged_second(name, second):
-    from planner.plan import STRATEGIES, strategy_order
+    from planner.pipeline.plan import STRATEGIES, strategy_order
     order = strategy_order(load_scenario(SCENARIOS / f"{name}.json"), PlanSettings())
     assert order[:2] == ("direct", second) and sorted(order) == sorted(STRATEGIES)
 
@@ -472,8 +486,9 @@ def test_a_large_unfolded_field_whose_straight_moves_seldom_cross_is_scheduled_f
     per positioner (under STAGED_CROSSINGS), so ``staged`` keeps its place and
     ``scheduled`` plans it near the bound; a MOONS batch crosses in most."""
     import sys
+
     from planner import GenerateSettings, generate
-    module = sys.modules["planner.plan"]
+    module = sys.modules["planner.pipeline.plan"]
     st = PlanSettings()
     sparse = generate(GenerateSettings(preset="desi", n=200, seed=3, start="random"))
     crowded = load_scenario(SCENARIOS / "moons-batch1-0234.json")
@@ -493,7 +508,7 @@ def test_a_large_unfolded_field_whose_straight_moves_seldom_cross_is_scheduled_f
 
 
 def test_joined_phases_keep_the_acceleration_limits_where_they_meet():
-    from planner.plan import joined
+    from planner.pipeline.plan import joined
     pos = load_scenario(SCENARIOS / "headon-2.json").positioners
     # Two grids at full alpha speed, the second going back: each has zero
     # acceleration at its own knots, but the shared knot reverses at once.
@@ -515,8 +530,8 @@ def test_joined_phases_keep_the_acceleration_limits_where_they_meet():
 
 def test_the_schedule_grid_is_fine_enough_for_fast_arms():
     from planner import GenerateSettings, generate
-    from planner.geometry import DEG
-    from planner.plan import schedule_dt
+    from planner.model.geometry import DEG
+    from planner.pipeline.plan import schedule_dt
     for preset, expect_default in (("sdss5", True), ("moons", True), ("desi", False)):
         pos = generate(GenerateSettings(preset=preset, n=7, seed=1)).positioners
         dt = schedule_dt(pos, 0.1)
@@ -548,7 +563,7 @@ def test_which_strategies_a_long_plan_lets_try_after_it():
     the slack schedule after ``scheduled``; beyond, none."""
     import sys
     from types import SimpleNamespace
-    module = sys.modules["planner.plan"]
+    module = sys.modules["planner.pipeline.plan"]
     st = PlanSettings()
     long, short = SimpleNamespace(makespan_s=1.6), SimpleNamespace(makespan_s=1.4)
     worth = lambda n, table, made_by, name: module._worth_more(  # noqa: E731
@@ -571,9 +586,10 @@ def test_the_reseeded_schedule_starts_afresh_with_the_next_seed(monkeypatch):
     """``scheduled-reseeded`` runs the schedule from scratch (no resume) with seed
     + 1, and leaves the search ``scheduled-slack`` goes on from in the cache."""
     import sys
-    from planner.generate import GenerateSettings, generate
-    from planner.timing import lower_bound_s
-    module = sys.modules["planner.plan"]
+
+    from planner.model.generate import GenerateSettings, generate
+    from planner.retime.timing import lower_bound_s
+    module = sys.modules["planner.pipeline.plan"]
     seen = []
     real = module.schedule_tiled
     monkeypatch.setattr(module, "schedule_tiled",
@@ -597,9 +613,10 @@ def test_ends_covered_by_rows_left_on_their_starts_wait_on_their_folds():
     the neighbour ends folded instead (and any whose goal that covers, in turn);
     the other goals are kept, and the ends are then clear of each other."""
     import sys
-    from planner.generate import GenerateSettings, generate
-    from planner.geometry import forward_kinematics, pair_clearance
-    mod = sys.modules["planner.plan"]
+
+    from planner.model.generate import GenerateSettings, generate
+    from planner.model.geometry import forward_kinematics, pair_clearance
+    mod = sys.modules["planner.pipeline.plan"]
     s = generate(GenerateSettings(preset="moons", n=200, seed=1, start="random"))
     pos = s.positioners
     g = neighbour_graph(pos, s.fiducials)
@@ -641,9 +658,10 @@ def test_the_quick_window_try_is_kept_when_it_retimes_short(monkeypatch, quick_s
     widened) where the quick try retimed within QUICK_FAIR. With more pairs,
     only the tries run."""
     import sys
-    from planner.refine import RefineResult
-    from planner.schedule import ScheduleResult, ScheduleSettings
-    module = sys.modules["planner.plan"]
+
+    from planner.optimise.refine import RefineResult
+    from planner.search.schedule import ScheduleResult, ScheduleSettings
+    module = sys.modules["planner.pipeline.plan"]
     s = load_scenario(SCENARIOS / "swap-2.json")
     graph = neighbour_graph(s.positioners, s.fiducials)
     k = 40
@@ -681,10 +699,11 @@ def test_a_failed_first_window_try_restarts_before_the_other_tries(monkeypatch, 
     answer; where it has none, the other tries follow (and the restart runs once)."""
     import sys
     from types import SimpleNamespace
-    from planner.generate import GenerateSettings, generate
-    from planner.refine import RefineResult
+
+    from planner.model.generate import GenerateSettings, generate
+    from planner.optimise.refine import RefineResult
     from planner.workers import Workers
-    module = sys.modules["planner.plan"]
+    module = sys.modules["planner.pipeline.plan"]
     s = generate(GenerateSettings(preset="sdss5", n=30, seed=2))
     g = neighbour_graph(s.positioners, s.fiducials)
     q = np.repeat(s.start[None], 5, axis=0)

@@ -3,12 +3,12 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
 from conftest import SCENARIOS
+
 from planner.cli import main
-from planner.export import read_commands
-from planner.plot import clearance_over_time, motion_times
-from planner.scenario import load_scenario
+from planner.io.export import read_commands
+from planner.io.scenario_file import load_scenario
+from planner.viz.plot import clearance_over_time, motion_times
 
 PIL = pytest.importorskip("PIL.Image")
 pytest.importorskip("matplotlib")

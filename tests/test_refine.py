@@ -4,20 +4,29 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from conftest import SCENARIOS
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from planner import check, load_scenario
-from planner.export import table_from_grid
-from planner.neighbours import neighbour_graph
-from planner.plan import PlanStatus, plan, resolve_goals
-from planner.refine import (SECOND, STEP, RefineSettings, _difference_rows, _exact_below, _groups,
-                            clearances, knot_times, refine, refine_windows)
-from planner.speedup import _excess, _floors, slow_down, smooth
-from planner.verify import verify
+from planner.io.export import table_from_grid
+from planner.model.neighbours import neighbour_graph
+from planner.optimise.refine import (
+    SECOND,
+    STEP,
+    RefineSettings,
+    _difference_rows,
+    _exact_below,
+    _groups,
+    clearances,
+    knot_times,
+    refine,
+    refine_windows,
+)
+from planner.pipeline.plan import PlanStatus, plan, resolve_goals
+from planner.retime.speedup import _excess, _floors, slow_down, smooth
+from planner.verification import verify
 from planner.workers import Workers
-
-from conftest import SCENARIOS
 
 
 def test_refinement_uncrosses_the_swap_case():
@@ -135,7 +144,7 @@ def test_only_a_patient_last_round_of_a_hasty_refinement_is_patient(monkeypatch,
     """A hasty window refinement whose windows stay in collision: its rounds give
     up where they stall (and do not widen deep groups after the first), but for
     the last round, unless it is hasty throughout."""
-    import planner.refine as module
+    import planner.optimise.refine as module
     s = load_scenario(SCENARIOS / "swap-2.json")
     g = neighbour_graph(s.positioners)
     goal, _ = resolve_goals(s, check(s, g), g)
@@ -231,8 +240,8 @@ def test_difference_rows_bound_the_steps_and_second_differences(stencil, order):
 
 @pytest.mark.parametrize("widen_deep", [True, False])
 def test_a_hasty_group_deep_in_collision_is_widened_only_where_allowed(widen_deep):
-    from planner.refine import STALL_DEPTH_MM, RefineSettings, _refine_one
-    from planner.timing import TimingSettings, synchronous_segment
+    from planner.optimise.refine import STALL_DEPTH_MM, RefineSettings, _refine_one
+    from planner.retime.timing import TimingSettings, synchronous_segment
     s = load_scenario(SCENARIOS / "swap-2.json")
     graph = neighbour_graph(s.positioners, s.fiducials)
     goal, _ = resolve_goals(s, check(s, graph), graph)
@@ -247,8 +256,9 @@ def test_a_hasty_group_deep_in_collision_is_widened_only_where_allowed(widen_dee
 
 def test_a_window_problem_holds_the_positioners_in_collision_and_three_hops():
     import sys
-    from planner.generate import GenerateSettings, generate
-    module = sys.modules["planner.refine"]
+
+    from planner.model.generate import GenerateSettings, generate
+    module = sys.modules["planner.optimise.refine"]
     s = generate(GenerateSettings("sdss5", 300, seed=2))
     g = neighbour_graph(s.positioners, s.fiducials)
     q = np.repeat(s.start[None], 5, axis=0)

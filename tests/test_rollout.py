@@ -7,16 +7,22 @@ import json
 
 import numpy as np
 import pytest
+from conftest import SCENARIOS
 
 from planner import SettingsError, load_scenario
 from planner.cli import main
-from planner.fields import FieldSettings
-from planner.geometry import forward_kinematics, pair_clearance
-from planner.neighbours import neighbour_graph
-from planner.rollout import (RolloutSettings, Status, build_rollout, init_rollout, rollout,
-                             run_rollout, step_rollout)
-
-from conftest import SCENARIOS
+from planner.model.geometry import forward_kinematics, pair_clearance
+from planner.model.neighbours import neighbour_graph
+from planner.potential.apf import FieldSettings
+from planner.potential.rollout import (
+    RolloutSettings,
+    Status,
+    build_rollout,
+    init_rollout,
+    rollout,
+    run_rollout,
+    step_rollout,
+)
 
 PAPER = dict(lambda1=1.0, lambda2=0.05, lambda3=0.03)
 

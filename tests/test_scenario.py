@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from planner import ScenarioError, load_scenario, write_scenario
-from planner.scenario import scenario_to_json
+from planner.io.scenario_file import scenario_to_json
 
 
 def _set(path, value):
@@ -148,7 +148,7 @@ def test_overrides_and_defaults(doc, write):
 def test_unknown_keys_warn_but_load(doc, write, caplog):
     doc["telescope"] = "apo"
     doc["positioners"][0]["serial"] = "P0042"
-    with caplog.at_level(logging.WARNING, logger="planner.scenario"):
+    with caplog.at_level(logging.WARNING, logger="planner.model.scenario"):
         s = load_scenario(write(doc))
     assert s.n == 3
     assert "telescope" in caplog.text and "serial" in caplog.text

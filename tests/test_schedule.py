@@ -8,23 +8,30 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from conftest import SCENARIOS
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from planner import check, load_scenario
-from planner.export import table_from_grid
-from planner.geometry import forward_kinematics, segment_distance
-from planner.generate import GenerateSettings, generate
-from planner.lattice import LatticeSettings, search_path
-from planner.neighbours import neighbour_graph
-from planner.plan import PlanStatus, plan, resolve_goals, schedule_dt
-from planner.refine import clearances
-from planner.schedule import (FAMILIES, LINE, ScheduleSettings, build_profiles, motions,
-                              schedule, trajectories, untangle)
-from planner.timing import lower_bound_s
-from planner.verify import verify
-
-from conftest import SCENARIOS
+from planner.io.export import table_from_grid
+from planner.model.generate import GenerateSettings, generate
+from planner.model.geometry import forward_kinematics, segment_distance
+from planner.model.neighbours import neighbour_graph
+from planner.optimise.refine import clearances
+from planner.pipeline.plan import PlanStatus, plan, resolve_goals, schedule_dt
+from planner.retime.timing import lower_bound_s
+from planner.search.lattice import LatticeSettings, search_path
+from planner.search.schedule import (
+    FAMILIES,
+    LINE,
+    ScheduleSettings,
+    build_profiles,
+    motions,
+    schedule,
+    trajectories,
+    untangle,
+)
+from planner.verification import verify
 
 DT = 0.1
 
@@ -139,7 +146,7 @@ def test_generated_fields_plan_complete_and_verified(preset, seed):
 def test_lattice_searches_in_worker_processes_are_deterministic(monkeypatch):
     """Searches of positioners that are not neighbours run in two processes; the
     picks do not depend on which finishes first."""
-    mod = sys.modules["planner.schedule"]   # (planner.schedule is also the function)
+    mod = sys.modules["planner.search.schedule"]   # (planner.schedule is also the function)
     calls = []
     submit = mod.Workers.submit
     monkeypatch.setattr(mod.Workers, "submit", lambda self, *a: calls.append(1) or submit(self, *a))
@@ -218,7 +225,7 @@ def test_a_park_and_pass_clears_a_pair_single_searches_leave():
 def test_park_poses_keep_clear_of_the_neighbours_ends():
     """Every park pose offered to a row keeps more than the clearance needed from
     each neighbour's start and goal poses (so parking there is never the conflict)."""
-    mod = sys.modules["planner.schedule"]
+    mod = sys.modules["planner.search.schedule"]
     s = generate(GenerateSettings(preset="nextgen", n=40, seed=31))
     pos = s.positioners
     g = neighbour_graph(pos, s.fiducials)
@@ -243,7 +250,7 @@ def test_a_schedule_goes_on_with_rows_left_resting():
     """rested(): rows of a converged schedule rest on their starts; the search goes
     on from it (as a part of the field where those rows start and end there) and
     removes the conflicts that resting made (those rows may move aside and back)."""
-    mod = sys.modules["planner.schedule"]
+    mod = sys.modules["planner.search.schedule"]
     sc = generate(GenerateSettings(preset="moons", n=50, seed=2))
     pos = sc.positioners
     g = neighbour_graph(pos, sc.fiducials)
@@ -280,7 +287,7 @@ def test_tightening_moves_a_late_row_earlier_and_keeps_everyone_clear():
     30 deg rest-to-rest pieces) ends well after its straight move would;
     tightening gives it the earliest path of its long-reach lattice, and the
     schedule stays conflict-free (the arms keep their clearances at every sample)."""
-    mod = sys.modules["planner.schedule"]
+    mod = sys.modules["planner.search.schedule"]
     sc = generate(GenerateSettings(preset="sdss5", n=50, seed=1))
     pos = sc.positioners
     g = neighbour_graph(pos, sc.fiducials)

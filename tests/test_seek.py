@@ -6,15 +6,15 @@ import json
 
 import numpy as np
 import pytest
+from conftest import SCENARIOS
 
 from planner import SettingsError, load_scenario
 from planner.cli import main
-from planner.completeness import predict
-from planner.generate import PRESETS, positioners_for
-from planner.scenario import Fiducials, Scenario, Targets, write_scenario
-from planner.seek import seek
-
-from conftest import SCENARIOS
+from planner.feasibility.completeness import predict
+from planner.feasibility.seek import seek
+from planner.io.scenario_file import write_scenario
+from planner.model.generate import PRESETS, positioners_for
+from planner.model.scenario import Fiducials, Scenario, Targets
 
 
 def crossed() -> Scenario:

@@ -7,17 +7,22 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
-
-from planner.errors import SettingsError
-from planner.geometry import (forward_kinematics, kernel_arms, kernel_fiducials,
-                               point_segment_distance, segment_distance)
-from planner.neighbours import neighbour_graph
-from planner.refine import clearances
-from planner.scenario import scenario_from_json
-from planner.shorten import ShortenSettings, _clear, path_travel_s, shorten, variants_for
-
 from conftest import one_at_a_time, three_doc
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from planner.io.scenario_file import scenario_from_json
+from planner.model.errors import SettingsError
+from planner.model.geometry import (
+    forward_kinematics,
+    kernel_arms,
+    kernel_fiducials,
+    point_segment_distance,
+    segment_distance,
+)
+from planner.model.neighbours import neighbour_graph
+from planner.optimise.refine import clearances
+from planner.retime.shorten import ShortenSettings, _clear, path_travel_s, shorten, variants_for
 
 
 def _three():
@@ -163,9 +168,9 @@ def test_plan_keeps_the_shortened_retiming(monkeypatch):
     import sys
     from dataclasses import replace
 
-    from planner.plan import PlanSettings, PlanStatus, plan
-    from planner.verify import verify
-    module = sys.modules["planner.plan"]
+    from planner.pipeline.plan import PlanSettings, PlanStatus, plan
+    from planner.verification import verify
+    module = sys.modules["planner.pipeline.plan"]
     s = scenario_from_json(three_doc())
 
     def swing_first(scenario, graph, goal, st, cache):

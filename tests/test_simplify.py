@@ -5,14 +5,15 @@ import json
 
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
-
 from conftest import SCENARIOS
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
 from planner.cli import main
-from planner.errors import SettingsError
-from planner.export import read_commands
-from planner.scenario import load_scenario
-from planner.simplify import SimplifySettings, simplify, simplify_knots
+from planner.io.export import read_commands
+from planner.io.scenario_file import load_scenario
+from planner.model.errors import SettingsError
+from planner.retime.simplify import SimplifySettings, simplify, simplify_knots
 
 
 @given(st.integers(3, 60), st.integers(0, 10_000), st.floats(0.01, 5.0),

@@ -8,13 +8,13 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from planner import check
-from planner.generate import GenerateSettings, generate
-from planner.geometry import forward_kinematics, pair_clearance
-from planner.neighbours import neighbour_graph
-from planner.plan import resolve_goals
-from planner.schedule import ScheduleSettings
-from planner.tiles import TILE_SIZE, schedule_tiled, tile_count, tile_rows
-from planner.timing import lower_bound_s
+from planner.model.generate import GenerateSettings, generate
+from planner.model.geometry import forward_kinematics, pair_clearance
+from planner.model.neighbours import neighbour_graph
+from planner.pipeline.plan import resolve_goals
+from planner.retime.timing import lower_bound_s
+from planner.search.schedule import ScheduleSettings
+from planner.search.tiles import TILE_SIZE, schedule_tiled, tile_count, tile_rows
 
 
 @settings(max_examples=30, deadline=None)
@@ -50,7 +50,7 @@ def test_a_cut_field_has_an_even_count_of_tiles_of_about_tile_size(n):
 def test_a_schedule_from_tiles_checks_the_seams(monkeypatch):
     """Four tiles scheduled on their own, then the whole field: no two arms of
     different tiles are left closer than the margin at the samples."""
-    mod = sys.modules["planner.tiles"]
+    mod = sys.modules["planner.search.tiles"]
     monkeypatch.setattr(mod, "TILE_SIZE", 40)
     s = generate(GenerateSettings("sdss5", 160, seed=3))
     g = neighbour_graph(s.positioners, s.fiducials)

@@ -9,11 +9,16 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from planner import check
-from planner.export import (CommandTable, CommandTableError, read_commands, table_from_grid,
-                            write_commands)
-from planner.scenario import scenario_from_json
-from planner.timing import TimingSettings, synchronous_segment
-from planner.verify import verify
+from planner.io.export import (
+    CommandTable,
+    CommandTableError,
+    read_commands,
+    table_from_grid,
+    write_commands,
+)
+from planner.io.scenario_file import scenario_from_json
+from planner.retime.timing import TimingSettings, synchronous_segment
+from planner.verification import verify
 
 
 @pytest.fixture
@@ -77,6 +82,7 @@ def test_collision_between_knots_is_found():
     arm; both knots are clear (3 mm and 20 mm), the sweep is not (-3.7 mm midway),
     so only the continuous check can see it."""
     import json
+
     from conftest import three_doc
     doc = three_doc()
     doc["positioners"] = doc["positioners"][:2]
@@ -91,7 +97,7 @@ def test_collision_between_knots_is_found():
     table = table_from_grid(s.positioners.ids, np.array([0.0, 1000.0]), np.stack([start, start]))
     table = CommandTable(table.ids, table.offsets, np.array([0.0, 1000.0, 0.0, 1000.0]),
                          np.array([start[0], end[0], start[1], start[1]]))
-    from planner.geometry import forward_kinematics, pair_clearance
+    from planner.model.geometry import forward_kinematics, pair_clearance
     e, t = forward_kinematics(s.positioners, np.stack([start, end]))
     assert np.all(pair_clearance(s.positioners, e, t, np.array([[0, 1]])) > 0)  # knots clear
     r = verify(s, table)
@@ -152,7 +158,7 @@ def test_malformed_tables_rejected(tmp_path, text, line):
 def test_clearances_in_threads_find_the_same(planted, threads):
     """Parts of the pairs checked side by side in threads report what one thread
     reports: the planted collision, the same minimum clearance and samples."""
-    from planner.verify import VerifySettings
+    from planner.verification import VerifySettings
     s, bad = planted
     one = verify(s, bad, VerifySettings(threads=1))
     many = verify(s, bad, VerifySettings(threads=threads))
@@ -163,8 +169,8 @@ def test_clearances_in_threads_find_the_same(planted, threads):
 
 
 def test_verify_threads_must_be_positive():
-    from planner.errors import SettingsError
-    from planner.verify import VerifySettings
+    from planner.model.errors import SettingsError
+    from planner.verification import VerifySettings
     with pytest.raises(SettingsError, match="threads"):
         VerifySettings(threads=0)
 
@@ -173,7 +179,7 @@ def _dense_clearance(s, table, step_deg=0.01):
     """The lowest clearance of the table's two positioners at samples of every
     interval between their knots where no joint moves more than ``step_deg``,
     and how much it can dip between those samples (verify's bound)."""
-    from planner.geometry import forward_kinematics, pair_clearance
+    from planner.model.geometry import forward_kinematics, pair_clearance
     pos = s.positioners
     union = np.unique(table.t_s)
     times = [union[:1]]
@@ -211,6 +217,7 @@ def test_sampled_check_matches_a_dense_one(a0, b0, a1, b1, c0, c1):
     is never below the least the dense one allows between its samples (it
     only reports clearances it sampled)."""
     import json
+
     from conftest import three_doc
     doc = three_doc()
     doc["positioners"] = doc["positioners"][:2]
@@ -233,6 +240,7 @@ def test_knots_at_different_times_match_a_dense_check(data):
     0.2 mm into each other, verify reports a collision; where it finds them
     clear, none; its minimum clearance is never below what the dense one allows."""
     import json
+
     from conftest import three_doc
     doc = three_doc()
     doc["positioners"] = doc["positioners"][:2]
@@ -260,6 +268,7 @@ def test_a_collision_between_one_positioners_knots_is_found():
     knots, while A (at rest) has knots of its own in between: B is interpolated
     at A's knot times, and the collision is found inside B's sweep."""
     import json
+
     from conftest import three_doc
     doc = three_doc()
     doc["positioners"] = doc["positioners"][:2]

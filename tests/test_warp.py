@@ -6,18 +6,17 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from conftest import SCENARIOS, one_at_a_time, three_doc
 
 from planner import load_scenario
-from planner.errors import SettingsError
-from planner.export import grid_from_table
-from planner.neighbours import neighbour_graph
-from planner.plan import PlanSettings, PlanStatus, plan
-from planner.scenario import scenario_from_json
-from planner.verify import verify
-from planner.catchup import CatchUpSettings
-from planner.warp import WarpSettings, build_warp, solve_warp, warp
-
-from conftest import SCENARIOS, one_at_a_time, three_doc
+from planner.io.export import grid_from_table
+from planner.io.scenario_file import scenario_from_json
+from planner.model.errors import SettingsError
+from planner.model.neighbours import neighbour_graph
+from planner.optimise.catchup import CatchUpSettings
+from planner.pipeline.plan import PlanSettings, PlanStatus, plan
+from planner.retime.warp import WarpSettings, build_warp, solve_warp, warp
+from planner.verification import verify
 
 OFF = replace(PlanSettings(), warp=WarpSettings(active=False),
               catch_up=CatchUpSettings(active=False))
@@ -45,7 +44,7 @@ def test_retimed_plans_verify_and_end_where_they_did(name, tmp_path):
     the file's decimals, so that the file read back verifies too (a segment of
     a few 1 ms ticks turns the file's rounding into accelerations of about 1
     deg/s^2)."""
-    from planner.export import DECIMALS, read_commands, write_commands
+    from planner.io.export import DECIMALS, read_commands, write_commands
     s = load_scenario(SCENARIOS / f"{name}.json")
     r = plan(s, OFF)
     q = grid_from_table(r.table)[1]
@@ -112,7 +111,7 @@ def test_the_acceleration_repair_slows_the_faster_segment(speeds, grown):
     """A knot between a slow and a fast segment (no wait) that breaks the limit by
     9x: only the faster segment is to grow, by that ratio (the slower one
     growing too would only lengthen the motion)."""
-    from planner.warp import _accel_excess
+    from planner.retime.warp import _accel_excess
     moving = np.ones((2, 1), dtype=bool)
     begin = np.array([[0], [10]])
     end = np.array([[0], [10], [20]])
@@ -128,7 +127,7 @@ def test_motions_start_and_end_at_rest():
     differences see no knot next to it, but it is checked as if it rested as
     long before and after (1 deg/tick over 10 ticks: 0.1 deg/tick^2, 10x a
     limit of 0.01); at 0.01 deg/tick it is within the limit."""
-    from planner.warp import _accel_excess
+    from planner.retime.warp import _accel_excess
     moving = np.ones((1, 1), dtype=bool)
     begin, end = np.array([[0]]), np.array([[0], [10]])
     amax = np.array([[0.01, 0.01]])
@@ -143,7 +142,7 @@ def test_plan_keeps_a_retiming_that_verifies_and_ends_sooner(monkeypatch):
     """A plan that moves three positioners one after the other (3x the bound)
     is retimed: verified, shorter, the same end poses; with --no-warp it is not."""
     import sys
-    module = sys.modules["planner.plan"]
+    module = sys.modules["planner.pipeline.plan"]
     s = scenario_from_json(three_doc())
 
     def one_by_one(scenario, graph, goal, st, cache):
@@ -169,8 +168,8 @@ def test_plans_over_the_threshold_are_retimed_and_only_those():
     times the bound (1.01 by default: a plan at 1.3x or 1.05x is retimed, one at
     1.005x is not), and never with the retiming off."""
     import sys
-    module = sys.modules["planner.plan"]
-    from planner.export import table_from_grid
+    module = sys.modules["planner.pipeline.plan"]
+    from planner.io.export import table_from_grid
     s = scenario_from_json(three_doc())
     q = np.stack([s.start, s.start + 1.0, s.start])      # out by 1 deg and back
     table = table_from_grid(s.positioners.ids, np.array([0.0, 5.0, 13.0]), q)

@@ -7,26 +7,39 @@ Ctrl-C is exit 130 and SIGTERM 143, one line, no partial output. Each subcommand
 """
 from __future__ import annotations
 
+import argparse
 import logging
 import os
 import sys
 from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
-from ..errors import InterruptedByUser, PlannerError, SettingsError
-import argparse
-
-from .commands import RUNNERS, plan_settings
+from ..model.errors import InterruptedByUser, PlannerError, SettingsError
 from .flags import flag_for
 from .interrupts import SignalGuard
-from .parser import EXIT_INPUT
-from .parser import build_parser as _build_parser
+
+if TYPE_CHECKING:
+    from ..pipeline.plan import PlanSettings
 
 __all__ = ["main", "build_parser", "plan_settings"]
 
+#: Exit code of a user mistake (see ``parser.EXIT_CODES`` for the others).
+EXIT_INPUT = 2
+
 
 def build_parser() -> argparse.ArgumentParser:
-    """The ``planner`` command's argument parser."""
-    return _build_parser(RUNNERS)
+    """The ``planner`` command's argument parser (imports the commands it runs)."""
+    from .commands import RUNNERS
+    from .parser import build_parser as parser_for
+
+    return parser_for(RUNNERS)
+
+
+def plan_settings(args: argparse.Namespace) -> PlanSettings:
+    """The :class:`PlanSettings` that parsed ``plan`` or ``batch`` flags ask for."""
+    from .commands import plan_settings as settings_from
+
+    return settings_from(args)
 
 
 def _error_line(exc: PlannerError) -> str:
@@ -37,7 +50,7 @@ def _error_line(exc: PlannerError) -> str:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line ``argv`` (default ``sys.argv[1:]``); returns the exit code."""
-    with SignalGuard() as guard:
+    with SignalGuard() as guard:   # first: an early Ctrl-C is an interrupt like any other
         try:
             try:
                 args = build_parser().parse_args(argv)

@@ -9,28 +9,35 @@ from pathlib import Path
 
 import numpy as np
 
-from ..atomic import (atomic_dir, atomic_open, atomic_write_json, claim_output, json_text,
-                      write_files_whole)
-from ..batch import BatchSettings, run_batch
-from ..catchup import CatchUpSettings
-from ..check import CheckResult, check
-from ..completeness import CompletenessResult, predict
-from ..errors import OutputError
-from ..export import CommandTable, CommandTableError, export_table, read_commands
-from ..fields import FieldSettings
-from ..generate import GenerateSettings, generate
-from ..manifest import file_sha256, read_manifest
-from ..plan import PlanSettings, PlanStatus, plan, write_plan
-from ..rollout import RolloutSettings, build_rollout, rollout_report, run_rollout
-from ..scenario import Scenario, load_scenario, scenario_text, write_scenario
-from ..schedule import ScheduleSettings
-from ..seek import SeekSettings, seek
-from ..shorten import ShortenSettings
-from ..simplify import SimplifySettings
-from ..timing import TimingSettings
-from ..verify import VerifyResult, verify
-from ..warp import WarpSettings
-from .parser import EXIT_INFEASIBLE, EXIT_INPUT, EXIT_NO_PLAN, EXIT_OK
+from ..feasibility.check import CheckResult, check
+from ..feasibility.completeness import CompletenessResult, predict
+from ..feasibility.seek import SeekSettings, seek
+from ..io.atomic import (
+    atomic_dir,
+    atomic_open,
+    atomic_write_json,
+    claim_output,
+    json_text,
+    write_files_whole,
+)
+from ..io.export import CommandTable, CommandTableError, export_table, read_commands
+from ..io.manifest import file_sha256, read_manifest
+from ..io.scenario_file import load_scenario, scenario_text, write_scenario
+from ..model.errors import OutputError
+from ..model.generate import GenerateSettings, generate
+from ..model.scenario import Scenario
+from ..optimise.catchup import CatchUpSettings
+from ..pipeline.batch import BatchSettings, run_batch
+from ..pipeline.plan import PlanSettings, PlanStatus, plan, write_plan
+from ..potential.apf import FieldSettings
+from ..potential.rollout import RolloutSettings, build_rollout, rollout_report, run_rollout
+from ..retime.shorten import ShortenSettings
+from ..retime.simplify import SimplifySettings
+from ..retime.timing import TimingSettings
+from ..retime.warp import WarpSettings
+from ..search.schedule import ScheduleSettings
+from ..verification import VerifyResult, verify
+from .parser import EXIT_INFEASIBLE, EXIT_NO_PLAN, EXIT_OK
 from .progress import batch_progress, busy, compile_notice, stage_progress
 
 #: Problems or neighbourhoods listed in a human-readable summary (--json lists all).
@@ -324,7 +331,7 @@ def _plan_report(folder: str | Path) -> dict[str, object]:
 
 
 def cmd_plot(args: argparse.Namespace) -> int:
-    from ..plot import PlotSettings, image_format, plot_field
+    from ..viz.plot import PlotSettings, image_format, plot_field
 
     scenario = load_scenario(args.scenario)
     image_format(args.out)
@@ -353,7 +360,7 @@ def cmd_plot(args: argparse.Namespace) -> int:
 
 
 def cmd_animate(args: argparse.Namespace) -> int:
-    from ..plot import PlotSettings, animate_plan
+    from ..viz.plot import PlotSettings, animate_plan
 
     scenario = load_scenario(args.scenario)
     out = claim_output(args.out, args.force)

@@ -11,7 +11,7 @@ from __future__ import annotations
 import signal
 from types import FrameType, TracebackType
 
-from ..errors import InterruptedByUser
+from ..model.errors import InterruptedByUser
 
 #: Signals turned into :class:`InterruptedByUser`.
 HANDLED = (signal.SIGINT, signal.SIGTERM)

@@ -5,19 +5,19 @@ from __future__ import annotations
 import argparse
 from collections.abc import Callable
 
-from .. import __version__
-from ..batch import BatchSettings
-from ..catchup import CatchUpSettings
-from ..completeness import DEFAULT_TOLERANCE_MM
-from ..export import FORMATS
-from ..fields import ATTRACTIONS, FIELDS, REPULSIONS
-from ..generate import PRESETS
-from ..plot import PlotSettings
-from ..rollout import CONTROLS, RolloutSettings
-from ..schedule import ScheduleSettings
-from ..seek import SeekSettings
-from ..timing import TimingSettings
-from ..warp import WarpSettings
+from ..feasibility.completeness import DEFAULT_TOLERANCE_MM
+from ..feasibility.seek import SeekSettings
+from ..io.export import FORMATS
+from ..model.generate import PRESETS
+from ..optimise.catchup import CatchUpSettings
+from ..pipeline.batch import BatchSettings
+from ..potential.apf import ATTRACTIONS, FIELDS, REPULSIONS
+from ..potential.rollout import CONTROLS, RolloutSettings
+from ..retime.timing import TimingSettings
+from ..retime.warp import WarpSettings
+from ..search.schedule import ScheduleSettings
+from ..version import __version__
+from ..viz.plot import PlotSettings
 from . import flags
 
 EXIT_OK, EXIT_INFEASIBLE, EXIT_INPUT, EXIT_NO_PLAN = 0, 1, 2, 3
@@ -80,7 +80,7 @@ def build_parser(runners: dict[str, Runner]) -> argparse.ArgumentParser:
     p.add_argument("--version", action="version", version=f"fiberpos-planner {__version__}")
     p.add_argument("-v", "--verbose", action="count", default=0, help="log more (-vv: debug)")
     p.add_argument("-q", "--quiet", action="store_true", help="print nothing but errors")
-    common = argparse.ArgumentParser(add_help=False)
+    common = _Parser(add_help=False)
     common.add_argument("-v", "--verbose", action="count", default=argparse.SUPPRESS,
                         help="log more (-vv: debug)")
     common.add_argument("-q", "--quiet", action="store_true", default=argparse.SUPPRESS,

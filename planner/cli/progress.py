@@ -8,7 +8,7 @@ import sys
 from collections.abc import Callable, Iterator
 from types import ModuleType
 
-from ..batch import BatchProgress
+from ..pipeline.batch import BatchProgress
 
 
 def _rich_progress(enabled: bool) -> ModuleType | None:
@@ -65,7 +65,7 @@ def batch_progress(enabled: bool) -> Iterator[Callable[[BatchProgress], None] | 
 def compile_notice(args: argparse.Namespace) -> None:
     """One line on stderr, piped or not (unless -q), before the first plan of a new
     install compiles the numerical kernels; later processes load them from the cache."""
-    from ..kernels import compiled_cache_present
+    from ..model.kernels import compiled_cache_present
 
     if not args.quiet and not compiled_cache_present():
         print("planner: compiling the numerical kernels once (about 30 s on 2 cores; "

@@ -13,12 +13,12 @@ from planner.model.geometry import forward_kinematics, point_segment_distance, s
 from planner.search.lattice import (
     LatticeSettings,
     Obstacles,
-    _geometry,
-    _piece_blocked,
-    _pose_blocked,
-    _rest_row,
     latest_path,
+    lattice_geometry,
     lattice_values,
+    piece_blocked,
+    pose_blocked,
+    rest_row,
     search_path,
 )
 
@@ -118,14 +118,14 @@ def test_a_pose_is_blocked_where_the_distances_say(pair, seed):
     obs = _obstacles(pair, q_other, float(rng.uniform(0.5, 8.0)))
     fid = pair.base[0] + rng.uniform(-25.0, 25.0, (3, 2))
     obs = Obstacles(obs.elbow, obs.tip, obs.limit, obs.l_beta, fid, rng.uniform(1.0, 4.0, 3))
-    geo = _geometry(pair, 0, obs)
+    geo = lattice_geometry(pair, 0, obs)
     for _ in range(10):
         q = np.array([rng.uniform(0, 360), rng.uniform(0, 180)])
         k = int(rng.integers(0, steps + 3))
         e, t = forward_kinematics(pair, np.stack([q, q_other[min(k, steps - 1)]]))
         near = segment_distance(e[0], t[0], e[1], t[1]) < obs.limit[0]
         near |= bool((point_segment_distance(fid, e[0], t[0]) < obs.fid_limit).any())
-        assert _pose_blocked(geo, q[0], q[1], k) == near
+        assert pose_blocked(geo, q[0], q[1], k) == near
 
 
 def _resting_sweep(rng, steps: int) -> np.ndarray:
@@ -146,7 +146,7 @@ def test_skipping_pieces_and_rests_sees_what_every_step_shows(pair, seed):
     rng = np.random.default_rng(seed)
     steps = 80
     obs = _obstacles(pair, _resting_sweep(rng, steps), float(rng.uniform(0.5, 6.0)))
-    geo = _geometry(pair, 0, obs)
+    geo = lattice_geometry(pair, 0, obs)
     grid = np.column_stack([rng.uniform(0, 360, 8), rng.uniform(0, 180, 8)])
     bank = np.concatenate([np.zeros(3), np.sort(rng.uniform(0, 1, 60)), np.ones(3)])
     for w in range(0, 8, 2):          # four pieces, waypoint w to w + 1
@@ -154,10 +154,10 @@ def test_skipping_pieces_and_rests_sees_what_every_step_shows(pair, seed):
         arms, known = np.empty((len(bank), 4)), np.zeros(len(bank), dtype=bool)
         for k0 in rng.integers(0, steps, 3):
             poses = grid[w] + bank[:, None] * (grid[t] - grid[w])
-            every = any(_pose_blocked(geo, qa, qb, k0 + j) for j, (qa, qb) in enumerate(poses))
-            assert _piece_blocked(geo, grid, bank, 0, len(bank), w, t, int(k0), arms, known,
+            every = any(pose_blocked(geo, qa, qb, k0 + j) for j, (qa, qb) in enumerate(poses))
+            assert piece_blocked(geo, grid, bank, 0, len(bank), w, t, int(k0), arms, known,
                                   0) == every
     for w in range(2):
         rest = np.zeros((8, steps + 5), dtype=np.int8)
-        expect = [not _pose_blocked(geo, grid[w, 0], grid[w, 1], k) for k in range(steps + 5)]
-        assert _rest_row(geo, grid, rest, w).tolist() == expect
+        expect = [not pose_blocked(geo, grid[w, 0], grid[w, 1], k) for k in range(steps + 5)]
+        assert rest_row(geo, grid, rest, w).tolist() == expect

@@ -20,9 +20,9 @@ from planner.pipeline.plan import (
     OVERLAP_CHUNK,
     PlanSettings,
     PlanStatus,
-    _overlap,
     plan,
     resolve_goals,
+    straight_overlap,
 )
 from planner.retime.timing import TimingSettings, synchronous_segment
 from planner.retime.warp import WarpSettings
@@ -549,7 +549,7 @@ def test_the_overlap_search_agrees_with_every_clearance(name, crossed):
     g = neighbour_graph(s.positioners, s.fiducials)
     goal, _ = resolve_goals(s, check(s, g), g)
     _, q = synchronous_segment(s.positioners, s.start, goal, TimingSettings())
-    found = _overlap(s.positioners, q, g.pairs)
+    found = straight_overlap(s.positioners, q, g.pairs)
     assert bool(clearances(s.positioners, q, g.pairs).min() < 0) is crossed is (found is not None)
     if crossed:      # the knot it names is in a chunk where the arms do overlap
         k0 = found[0]

@@ -15,16 +15,16 @@ from planner.optimise.refine import (
     SECOND,
     STEP,
     RefineSettings,
-    _difference_rows,
-    _exact_below,
-    _groups,
     clearances,
+    difference_rows,
+    exact_rows_below,
     knot_times,
     refine,
     refine_windows,
+    window_groups,
 )
 from planner.pipeline.plan import PlanStatus, plan, resolve_goals
-from planner.retime.speedup import _excess, _floors, slow_down, smooth
+from planner.retime.speedup import excess_rows, knot_floors, slow_down, smooth
 from planner.verification import verify
 from planner.workers import Workers
 
@@ -92,7 +92,7 @@ def test_knot_times_keep_a_feasible_grid_and_only_lengthen_where_needed():
 
 
 def test_groups_join_only_positioners_in_trouble_together():
-    groups = _groups(np.array([[0, 1], [1, 2], [5, 6]]), 8)
+    groups = window_groups(np.array([[0, 1], [1, 2], [5, 6]]), 8)
     assert sorted(map(sorted, (g.tolist() for g in groups))) == [[0, 1, 2], [5, 6]]
 
 
@@ -132,7 +132,7 @@ def test_refine_windows_keeps_the_clearances_of_what_it_returns():
     st = RefineSettings()
     first = refine_windows(s.positioners, g, q, st, pad=10, rounds=1)
     assert not np.array_equal(first.q, q)
-    cut = _exact_below(st)
+    cut = exact_rows_below(st)
     np.testing.assert_array_equal(first.clearance, clearances(s.positioners, first.q, g.pairs,
                                                               cut))
     again = refine_windows(s.positioners, g, first.q, st, pad=10, clear=first.clearance)
@@ -214,7 +214,7 @@ def test_smooth_lowers_second_differences_over_the_limit_and_keeps_clearance():
     step = np.abs(np.diff(q, axis=0)).max(axis=0) + 1e-6
     smoothed, rows, qps = smooth(pos, g, q, accel, step)
     assert rows == 2 and qps >= 1
-    assert _excess(smoothed, accel).sum() < 0.5 * _excess(q, accel).sum()
+    assert excess_rows(smoothed, accel).sum() < 0.5 * excess_rows(q, accel).sum()
     np.testing.assert_array_equal(smoothed[[0, -1]], q[[0, -1]])
     assert np.abs(np.diff(smoothed, axis=0)).max(axis=0).max() <= step.max() * (1 + 1e-2)
     assert clearances(pos, smoothed, g.pairs).min() >= min(0.0, clearances(pos, q, g.pairs).min())
@@ -230,7 +230,7 @@ def test_difference_rows_bound_the_steps_and_second_differences(stencil, order):
     rng = np.random.default_rng(3)
     qg = rng.random((9, 3, 2)) * 300.0
     bound = rng.random((3, 2))
-    a_mat, lo, hi = _difference_rows(qg, stencil, bound)
+    a_mat, lo, hi = difference_rows(qg, stencil, bound)
     x = qg[1:-1].reshape(-1)
     diff = np.diff(qg, n=order, axis=0).reshape(-1)
     lim = np.tile(bound.reshape(-1), len(qg) - order)
@@ -240,7 +240,7 @@ def test_difference_rows_bound_the_steps_and_second_differences(stencil, order):
 
 @pytest.mark.parametrize("widen_deep", [True, False])
 def test_a_hasty_group_deep_in_collision_is_widened_only_where_allowed(widen_deep):
-    from planner.optimise.refine import STALL_DEPTH_MM, RefineSettings, _refine_one
+    from planner.optimise.refine import STALL_DEPTH_MM, RefineSettings, refine_group
     from planner.retime.timing import TimingSettings, synchronous_segment
     s = load_scenario(SCENARIOS / "swap-2.json")
     graph = neighbour_graph(s.positioners, s.fiducials)
@@ -248,7 +248,7 @@ def test_a_hasty_group_deep_in_collision_is_widened_only_where_allowed(widen_dee
     _, q = synchronous_segment(s.positioners, s.start, goal, TimingSettings())
     assert clearances(s.positioners, q, graph.pairs).min() < -STALL_DEPTH_MM
     # one QP cannot pull the crossing arms apart: the narrow group ends deep
-    out = _refine_one(s.positioners, graph, q, np.array([0, 1]), RefineSettings(iterations=1),
+    out = refine_group(s.positioners, graph, q, np.array([0, 1]), RefineSettings(iterations=1),
                       None, 1, can_widen=True, patient=False, widen_deep=widen_deep)
     assert not out.ok and out.widened is widen_deep
     assert out.iterations == (2 if widen_deep else 1)
@@ -316,7 +316,7 @@ def test_each_groups_floor_is_the_largest_ratio_outside_it(seed):
     ratio = rng.choice([0.5, 1.0, 2.0, 3.0], size=(k, n)) if seed % 2 else rng.uniform(0, 3, (k, n))
     rows = rng.permutation(n)[:int(rng.integers(1, n + 1))]
     groups = [np.sort(g) for g in np.array_split(rows, int(rng.integers(1, len(rows) + 1)))]
-    for group, floor in zip(groups, _floors(ratio, groups), strict=True):
+    for group, floor in zip(groups, knot_floors(ratio, groups), strict=True):
         others = np.setdiff1d(np.arange(n), group)
         np.testing.assert_array_equal(
             floor, np.maximum(ratio[:, others].max(axis=1, initial=0.0), 1.0))

@@ -22,7 +22,7 @@ from planner.model.geometry import (
 )
 from planner.model.neighbours import neighbour_graph
 from planner.optimise.refine import clearances
-from planner.retime.shorten import ShortenSettings, _clear, path_travel_s, shorten, variants_for
+from planner.retime.shorten import ShortenSettings, clear_line, path_travel_s, shorten, variants_for
 
 
 def _three():
@@ -81,7 +81,7 @@ def test_a_detour_around_a_neighbour_is_not_cut_through_it():
 
 
 def _reference_clear(s, g, q, i, a, b, line, margin, step):
-    """The sample-by-sample check that ``_clear`` skips through: the same
+    """The sample-by-sample check that ``clear_line`` skips through: the same
     samples, every neighbour and fiducial at each."""
     pos = s.positioners
     nb = g.neighbours(i)
@@ -117,7 +117,7 @@ def _reference_clear(s, g, q, i, a, b, line, margin, step):
        st.lists(st.tuples(st.floats(0, 360), st.floats(0, 180)), min_size=2, max_size=2),
        st.floats(0.0, 3.0))
 def test_the_skipping_check_agrees_with_every_sample(path, line_ends, margin):
-    """``_clear`` (neighbours and fiducials looked at again only once the slack
+    """``clear_line`` (neighbours and fiducials looked at again only once the slack
     they had may be used up) against the check of every sample, on random
     motions of the middle positioner and its neighbours."""
     s, g = _three()
@@ -130,7 +130,7 @@ def test_the_skipping_check_agrees_with_every_sample(path, line_ends, margin):
     geo = kernel_arms(pos)
     fid = kernel_fiducials(s.fiducials.xy, s.fiducials.radius)
     fids = g.fiducial_pairs[g.fiducial_pairs[:, 0] == 1, 1].astype(np.int64)
-    got = _clear(q, 1, a, b, g.neighbours(1).astype(np.int64), geo, fids, fid, margin, 2.0,
+    got = clear_line(q, 1, a, b, g.neighbours(1).astype(np.int64), geo, fids, fid, margin, 2.0,
                  line)
     assert got == _reference_clear(s, g, q, 1, a, b, line, margin, 2.0)
 

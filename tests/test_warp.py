@@ -37,7 +37,8 @@ def test_positioners_that_never_meet_move_at_once():
     assert verify(s, result.table).ok
 
 
-@pytest.mark.parametrize("name", ["swap-2", "moons-0100", "moons-batch2-0054"])
+@pytest.mark.parametrize("name", ["swap-2", "moons-0100",
+                                  pytest.param("moons-batch2-0054", marks=pytest.mark.slow)])
 def test_retimed_plans_verify_and_end_where_they_did(name, tmp_path):
     """The retimed table verifies, ends on the grid's last knots and starts on
     the start, and is the table as written: its knots and times are already at
@@ -111,13 +112,13 @@ def test_the_acceleration_repair_slows_the_faster_segment(speeds, grown):
     """A knot between a slow and a fast segment (no wait) that breaks the limit by
     9x: only the faster segment is to grow, by that ratio (the slower one
     growing too would only lengthen the motion)."""
-    from planner.retime.warp import _accel_excess
+    from planner.retime.warp import accel_excess
     moving = np.ones((2, 1), dtype=bool)
     begin = np.array([[0], [10]])
     end = np.array([[0], [10], [20]])
     dq = np.array([[[speeds[0], 0.0]], [[speeds[1], 0.0]]])       # deg per 10 ticks
     grow = np.zeros((2, 1))
-    assert _accel_excess(moving, begin, end, dq, np.array([[0.01, 0.01]]), grow,
+    assert accel_excess(moving, begin, end, dq, np.array([[0.01, 0.01]]), grow,
                          rest_ends=False)
     assert grow[grown, 0] == pytest.approx(9.0) and grow[1 - grown, 0] == 0.0
 
@@ -127,14 +128,14 @@ def test_motions_start_and_end_at_rest():
     differences see no knot next to it, but it is checked as if it rested as
     long before and after (1 deg/tick over 10 ticks: 0.1 deg/tick^2, 10x a
     limit of 0.01); at 0.01 deg/tick it is within the limit."""
-    from planner.retime.warp import _accel_excess
+    from planner.retime.warp import accel_excess
     moving = np.ones((1, 1), dtype=bool)
     begin, end = np.array([[0]]), np.array([[0], [10]])
     amax = np.array([[0.01, 0.01]])
     for fast, rest_ends, hit in ((10.0, True, True), (10.0, False, False), (0.1, True, False)):
         grow = np.zeros((1, 1))
         dq = np.array([[[fast, 0.0]]])
-        assert _accel_excess(moving, begin, end, dq, amax, grow, rest_ends) is hit
+        assert accel_excess(moving, begin, end, dq, amax, grow, rest_ends) is hit
         assert grow[0, 0] == (pytest.approx(10.0) if hit else 0.0)
 
 

@@ -79,12 +79,12 @@ from .refine import (
     STALL_GAIN_MM,
     STEP,
     RefineSettings,
-    _clearance_rows,
-    _difference_rows,
-    _exact_below,
-    _group_setup,
-    _need,
+    clearance_rows,
     clearances,
+    difference_rows,
+    exact_rows_below,
+    group_setup,
+    needed_clearance,
     solve_with_duals,
 )
 from .repath import repath
@@ -342,19 +342,19 @@ def solve_catch_up(pos: Positioners, graph: NeighbourGraph, problem: CatchUpProb
     q, group = problem.q.copy(), problem.free
     st = RefineSettings(margin_mm=settings.margin_mm, trust_deg=settings.trust_deg,
                         eps=settings.eps)
-    su = _group_setup(pos, graph, q, group, st)
+    su = group_setup(pos, graph, q, group, st)
     assert np.array_equal(su.pairs, problem.pairs)
     su = su._replace(need=asked_mm(pos, problem, settings.margin_mm))
     h = problem.times[1] - problem.times[0]
     alim = pos.amax[group] * settings.limit_margin * h * h
-    limits = [_difference_rows(q[:, group], STEP, pos.vmax[group] * settings.limit_margin * h),
-              _difference_rows(q[:, group], SECOND, alim)]
+    limits = [difference_rows(q[:, group], STEP, pos.vmax[group] * settings.limit_margin * h),
+              difference_rows(q[:, group], SECOND, alim)]
     lo_rng, hi_rng = _rest_bounds(q, group, problem.until, su.lo_rng, su.hi_rng, alim)
     # The warm start is clear or not, but it need not keep the limits: the
     # first QP makes it (and every iterate after it) keep them.
     best, best_worst, gained, qps, y_fixed, failed = q, -np.inf, 0, 0, None, False
     while qps < settings.iterations:
-        c_rows, c_lo, worst = _clearance_rows(pos, q, su.pairs, su.need, su.local, st,
+        c_rows, c_lo, worst = clearance_rows(pos, q, su.pairs, su.need, su.local, st,
                                               su.n_var, always=qps == 0)
         if qps and worst > best_worst + STALL_GAIN_MM:
             gained = qps
@@ -378,7 +378,7 @@ def solve_catch_up(pos: Positioners, graph: NeighbourGraph, problem: CatchUpProb
         for a, r in enumerate(group):   # OSQP keeps the rest to its tolerance only
             q[problem.until[a]:, r] = q[-1, r]
     else:
-        _, _, worst = _clearance_rows(pos, q, su.pairs, su.need, su.local, st, su.n_var)
+        _, _, worst = clearance_rows(pos, q, su.pairs, su.need, su.local, st, su.n_var)
         if worst > best_worst:
             best, best_worst = q, worst
     if not np.isfinite(best_worst):     # no QP: (the first failed)
@@ -400,7 +400,7 @@ def asked_mm(pos: Positioners, problem: CatchUpProblem, margin_mm: float) -> np.
     """(P,) mm: the clearance each of the problem's pairs is asked for, the
     margin (less where the grid's ends are closer: :func:`planner.refine._need`),
     or what the pair had in the table if that is less, HAD_FLOOR_MM at least."""
-    return np.minimum(_need(pos, problem.q, problem.pairs, margin_mm),
+    return np.minimum(needed_clearance(pos, problem.q, problem.pairs, margin_mm),
                       np.maximum(problem.had_mm, HAD_FLOOR_MM))
 
 
@@ -408,7 +408,7 @@ def _blocking(pos: Positioners, q: np.ndarray, pairs: np.ndarray, need: np.ndarr
               group: np.ndarray, st: RefineSettings) -> np.ndarray:
     """The rows not in ``group`` of ``pairs`` (P, 2) whose clearance in grid q
     (K, N, 2) deg is short of half their ``need`` (P,) mm somewhere."""
-    short = (clearances(pos, q, pairs, _exact_below(st)) < 0.5 * need).any(axis=0)
+    short = (clearances(pos, q, pairs, exact_rows_below(st)) < 0.5 * need).any(axis=0)
     involved = np.unique(pairs[short])
     return involved[~np.isin(involved, group)]
 

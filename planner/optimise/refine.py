@@ -144,11 +144,11 @@ def _sample_poses(q: np.ndarray, h: np.ndarray, rows: np.ndarray) -> np.ndarray:
     return 0.5 * (q[(h // 2)[:, None], cols] + q[((h + 1) // 2)[:, None], cols])
 
 
-def _exact_below(st: RefineSettings) -> float:
+def exact_rows_below(st: RefineSettings) -> float:
     return max(EXACT_BELOW_MM, st.near_mm, 2.0 * st.margin_mm)
 
 
-def _groups(bad_pairs: np.ndarray, n: int) -> list[np.ndarray]:
+def window_groups(bad_pairs: np.ndarray, n: int) -> list[np.ndarray]:
     """Connected components of the positioners in trouble, through the pairs
     (B, 2) that are in trouble together."""
     parent = np.arange(n)
@@ -167,7 +167,8 @@ def _groups(bad_pairs: np.ndarray, n: int) -> list[np.ndarray]:
     return [np.array(v) for v in roots.values()]
 
 
-def _need(pos: Positioners, q: np.ndarray, pairs: np.ndarray, margin: float) -> np.ndarray:
+def needed_clearance(pos: Positioners, q: np.ndarray, pairs: np.ndarray,
+                     margin: float) -> np.ndarray:
     """(P,) mm: the clearance demanded of each pair, the margin or less where a
     fixed end (first or last knot) is closer than that."""
     ends = clearances(pos, q[[0, -1]], pairs, max(EXACT_BELOW_MM, 2.0 * margin))[[0, 2]]
@@ -197,12 +198,12 @@ def refine(pos: Positioners, graph: NeighbourGraph, q_warm: np.ndarray,
     st = settings or RefineSettings()
     q = q_warm.copy()
     pairs = graph.pairs
-    cut = _exact_below(st)
+    cut = exact_rows_below(st)
     clear = clearances(pos, q, pairs, cut) if clear is None else clear.copy()
-    bad = pairs[(clear < 0.5 * _need(pos, q, pairs, st.margin_mm)).any(axis=0)]
-    groups = _groups(bad, pos.n)
+    bad = pairs[(clear < 0.5 * needed_clearance(pos, q, pairs, st.margin_mm)).any(axis=0)]
+    groups = window_groups(bad, pos.n)
     if workers is not None and workers.parallel(len(groups)):
-        futures = [workers.submit(_refine_one, pos, graph, q, group, st, step_max, hold,
+        futures = [workers.submit(refine_group, pos, graph, q, group, st, step_max, hold,
                                   k < widen, patient, widen_deep)
                    for k, group in enumerate(groups)]
         outcomes = [f.result() for f in futures]
@@ -212,7 +213,7 @@ def refine(pos: Positioners, graph: NeighbourGraph, q_warm: np.ndarray,
         outcomes = []
         for group in groups:    # one after another, each against those refined before
             used = sum(out.widened for out in outcomes)
-            outcomes.append(_refine_one(pos, graph, q, group, st, step_max, hold, used < widen,
+            outcomes.append(refine_group(pos, graph, q, group, st, step_max, hold, used < widen,
                                         patient, widen_deep))
             q[:, outcomes[-1].group] = outcomes[-1].q
     moved = np.zeros(pos.n, dtype=bool)
@@ -241,7 +242,7 @@ class _GroupOutcome:
     widened: bool
 
 
-def _refine_one(pos: Positioners, graph: NeighbourGraph, q: np.ndarray, group: np.ndarray,
+def refine_group(pos: Positioners, graph: NeighbourGraph, q: np.ndarray, group: np.ndarray,
                 st: RefineSettings, step_max: np.ndarray | None, hold: int,
                 can_widen: bool, patient: bool, widen_deep: bool = True) -> _GroupOutcome:
     """SCP on ``group``; if it stays in collision and ``can_widen``, again on the
@@ -265,7 +266,7 @@ def _refine_one(pos: Positioners, graph: NeighbourGraph, q: np.ndarray, group: n
     return _GroupOutcome(group, q_new[:, group], good, its, size, widened)
 
 
-class _Group(NamedTuple):
+class Group(NamedTuple):
     """What the SCP of one group works with: its rows' local index, membership
     mask (N,), the pairs (P, 2) that involve it and their need (P,) mm, the
     variable count (interior knots x rows x 2: knot k in 1..K-2, member a, joint j
@@ -285,16 +286,16 @@ class _Group(NamedTuple):
     hi_rng: np.ndarray
 
 
-def _group_setup(pos: Positioners, graph: NeighbourGraph, q: np.ndarray, group: np.ndarray,
-                 st: RefineSettings) -> _Group:
+def group_setup(pos: Positioners, graph: NeighbourGraph, q: np.ndarray, group: np.ndarray,
+                 st: RefineSettings) -> Group:
     g, interior = len(group), q.shape[0] - 2
     in_group = np.zeros(pos.n, dtype=bool)
     in_group[group] = True
     pairs = graph.pairs[in_group[graph.pairs[:, 0]] | in_group[graph.pairs[:, 1]]]
     p_mat, c_base = _smoothness(q.shape[0], g, q[:, group], st.warm_weight)
     rng = pos.joint_range[group]                                      # (g, 2, 2)
-    return _Group({int(r): a for a, r in enumerate(group)}, in_group, pairs,
-                  _need(pos, q, pairs, st.margin_mm), interior * g * 2, p_mat, c_base,
+    return Group({int(r): a for a, r in enumerate(group)}, in_group, pairs,
+                  needed_clearance(pos, q, pairs, st.margin_mm), interior * g * 2, p_mat, c_base,
                   q[1:-1, group].reshape(-1), rng, np.tile(rng[:, :, 0].reshape(-1), interior),
                   np.tile(rng[:, :, 1].reshape(-1), interior))
 
@@ -312,7 +313,7 @@ def _refine_group(pos: Positioners, graph: NeighbourGraph, q: np.ndarray, group:
     k_count = q.shape[0]
     g = len(group)
     interior = k_count - 2
-    su = _group_setup(pos, graph, q, group, st)
+    su = group_setup(pos, graph, q, group, st)
     local, pairs, need, n_var = su.local, su.pairs, su.need, su.n_var
     p_mat, c_base, x_warm, rng = su.p_mat, su.c_base, su.x_warm, su.rng
     lo_rng, hi_rng = su.lo_rng, su.hi_rng
@@ -324,12 +325,12 @@ def _refine_group(pos: Positioners, graph: NeighbourGraph, q: np.ndarray, group:
         hi_rng = np.where(held, x_warm, hi_rng)
     step = (np.full((g, 2), st.step_max_deg) if step_max is None
             else np.asarray(step_max, float)[group])
-    step_rows, step_lo, step_hi = _difference_rows(q[:, group], STEP, step)
+    step_rows, step_lo, step_hi = difference_rows(q[:, group], STEP, step)
     best_q, best_worst = q, -np.inf  # SCP with inexact QPs is not monotone: keep the best
     gained = 0          # the last QP after which the worst clearance rose enough
     for it in range(1, st.iterations + 1):
         x_cur = q[1:-1, group].reshape(-1)
-        c_rows, c_lo, worst = _clearance_rows(pos, q, pairs, need, local, st, n_var)
+        c_rows, c_lo, worst = clearance_rows(pos, q, pairs, need, local, st, n_var)
         if worst > best_worst + STALL_GAIN_MM or best_worst < -STALL_DEPTH_MM:
             gained = it - 1
         if worst > best_worst:
@@ -357,7 +358,7 @@ def _refine_group(pos: Positioners, graph: NeighbourGraph, q: np.ndarray, group:
         p_all = sp.block_diag([p_mat, sp.csc_matrix((n_c, n_c))]).tocsc()
         lin = np.concatenate([c_base - 2 * st.warm_weight * x_warm,
                               np.full(n_c, SLACK_PENALTY)])
-        x, status = _solve(p_all, lin, a_mat, lo, hi, np.concatenate([x_cur, np.zeros(n_c)]),
+        x, status = solve_group(p_all, lin, a_mat, lo, hi, np.concatenate([x_cur, np.zeros(n_c)]),
                            st.eps)
         if x is None:
             log.debug("group of %d: QP %d ended with status %r", g, it, status)
@@ -366,7 +367,7 @@ def _refine_group(pos: Positioners, graph: NeighbourGraph, q: np.ndarray, group:
         # OSQP meets bounds only to its tolerance: clip into the joint ranges.
         q[1:-1, group] = np.clip(x[:n_var].reshape(interior, g, 2),
                                  rng[None, :, :, 0], rng[None, :, :, 1])
-    rows, _, worst = _clearance_rows(pos, q, pairs, need, local, st, n_var)
+    rows, _, worst = clearance_rows(pos, q, pairs, need, local, st, n_var)
     if rows is None:
         return q, st.iterations, True, worst
     if worst > best_worst:
@@ -393,11 +394,11 @@ def _smoothness(k_count: int, g: int, qg: np.ndarray, w: float) -> tuple[sp.csc_
 STEP, SECOND = ((0, -1.0), (1, 1.0)), ((-1, 1.0), (0, -2.0), (1, 1.0))
 
 
-def _difference_rows(qg: np.ndarray, stencil: tuple, bound: np.ndarray
+def difference_rows(qg: np.ndarray, stencil: tuple, bound: np.ndarray
                      ) -> tuple[sp.csc_matrix, np.ndarray, np.ndarray]:
     """|sum_o c_o x_(k+o)| <= bound (g, 2) for every knot k of qg (K, g, 2) deg
     where the ``stencil`` ((o, c), ...) fits, rows ordered (k, member, joint) as
-    :class:`_Group` orders the variables; the first and last knots are fixed,
+    :class:`Group` orders the variables; the first and last knots are fixed,
     folded into the bounds. Returns the rows and their lower and upper bounds."""
     k_count, g = qg.shape[:2]
     width = 2 * g
@@ -421,7 +422,7 @@ def _difference_rows(qg: np.ndarray, stencil: tuple, bound: np.ndarray
     return a_mat, -lim - const, lim - const
 
 
-def _clearance_rows(pos: Positioners, q: np.ndarray, pairs: np.ndarray, need: np.ndarray,
+def clearance_rows(pos: Positioners, q: np.ndarray, pairs: np.ndarray, need: np.ndarray,
                     local: dict, st: RefineSettings, n_var: int, always: bool = False):
     """Linearised clearance rows (>= need (P,) mm) for near pairs at knots and
     midpoints, their lower bounds, and the worst true clearance (mm); rows None
@@ -468,7 +469,7 @@ def _clearance_rows(pos: Positioners, q: np.ndarray, pairs: np.ndarray, need: np
                           shape=(len(kept), n_var)), lo, worst)
 
 
-def _solve(p_all: sp.csc_matrix, lin: np.ndarray, a_mat: sp.csc_matrix, lo: np.ndarray,
+def solve_group(p_all: sp.csc_matrix, lin: np.ndarray, a_mat: sp.csc_matrix, lo: np.ndarray,
            hi: np.ndarray, x0: np.ndarray, eps: float, max_iter: int = 20000
            ) -> tuple[np.ndarray | None, str]:
     """OSQP on one QP, warm-started at x0: the solution (None unless solved and
@@ -481,7 +482,7 @@ def solve_with_duals(p_all: sp.csc_matrix, lin: np.ndarray, a_mat: sp.csc_matrix
                      lo: np.ndarray, hi: np.ndarray, x0: np.ndarray, y0: np.ndarray | None,
                      eps: float, max_iter: int = 20000
                      ) -> tuple[np.ndarray | None, np.ndarray | None, str]:
-    """:func:`_solve`, warm-started at duals ``y0`` too (one per row of
+    """:func:`solve_group`, warm-started at duals ``y0`` too (one per row of
     ``a_mat``) if given, also returning the duals (None where it failed)."""
     solver = osqp.OSQP()
     solver.setup(P=p_all, q=lin, A=a_mat, l=lo, u=hi, eps_abs=eps, eps_rel=eps,
@@ -566,7 +567,7 @@ def refine_windows(pos: Positioners, graph: NeighbourGraph, q: np.ndarray,
     q = q.copy()
     sizes: list[int] = []
     iterations = 0
-    clear = (clearances(pos, q, graph.pairs, _exact_below(st)) if clear is None
+    clear = (clearances(pos, q, graph.pairs, exact_rows_below(st)) if clear is None
              else clear.copy())                                    # kept up to date
     for round_ in range(rounds):
         windows = _windows(clear, len(q), pad)

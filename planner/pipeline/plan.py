@@ -573,7 +573,7 @@ def straight_crossings(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarr
         return 0.0
     _, q = synchronous_segment(scenario.positioners, scenario.start, goal, st.timing)
     crossed = np.zeros(len(graph.pairs), dtype=bool)
-    for k0 in _chunk_starts(q):     # (as :func:`_overlap`, over every chunk)
+    for k0 in _chunk_starts(q):     # (as :func:`straight_overlap`, over every chunk)
         crossed |= _chunk_crossed(scenario.positioners, q, graph.pairs, int(k0))
     return float(crossed.sum()) / scenario.n
 
@@ -615,18 +615,18 @@ def _direct(scenario: Scenario, graph: NeighbourGraph, goal: np.ndarray,
     times, q = synchronous_segment(pos, scenario.start, goal, st.timing)
     # Arms that overlap at a knot or halfway between (the motors interpolate
     # linearly) fail verification for sure: no need to run it.
-    found = _overlap(pos, q, graph.pairs)
+    found = straight_overlap(pos, q, graph.pairs)
     if found is not None:
         return None, (f"straight joint-space moves: {found[1]} pairs overlap near "
                       f"t = {times[found[0]]:.2f} s")
     return table_from_grid(pos.ids, times, q), "straight joint-space moves"
 
 
-#: Knots per chunk of :func:`_overlap`.
+#: Knots per chunk of :func:`straight_overlap`.
 OVERLAP_CHUNK = 8
 
 
-def _overlap(pos: Positioners, q: np.ndarray, pairs: np.ndarray) -> tuple[int, int] | None:
+def straight_overlap(pos: Positioners, q: np.ndarray, pairs: np.ndarray) -> tuple[int, int] | None:
     """Where arms of ``pairs`` overlap at a knot of q (K, N, 2) deg or halfway
     between: (a knot near there, the pairs overlapping in its chunk of knots), or
     None. Chunks are searched from the middle of the motion out (straight moves

@@ -222,13 +222,13 @@ def _try(q: np.ndarray, vmax: np.ndarray, dt: float, i: int, a: int, b: int, nb:
                 f = max(0.0, 1.0 - (span - t) / need)
             for c in range(2):
                 line[k - a, c] = q[a, i, c] + f * (q[b, i, c] - q[a, i, c])
-        if _clear(q, i, a, b, nb, geo, fids, fid, margin, step, line):
+        if clear_line(q, i, a, b, nb, geo, fids, fid, margin, step, line):
             return True
     return False
 
 
 @numba.njit(cache=True)
-def _clear(q: np.ndarray, i: int, a: int, b: int, nb: np.ndarray, geo: np.ndarray,
+def clear_line(q: np.ndarray, i: int, a: int, b: int, nb: np.ndarray, geo: np.ndarray,
            fids: np.ndarray, fid: np.ndarray, margin: float, step: float,
            line: np.ndarray) -> bool:
     """Whether row i on ``line`` (knots a..b) keeps its clearances (see the module

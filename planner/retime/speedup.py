@@ -25,14 +25,14 @@ from ..optimise.refine import (
     SECOND,
     SLACK_PENALTY,
     STEP,
+    Group,
     RefineSettings,
-    _clearance_rows,
-    _difference_rows,
-    _exact_below,
-    _Group,
-    _group_setup,
-    _solve,
+    clearance_rows,
     clearances,
+    difference_rows,
+    exact_rows_below,
+    group_setup,
+    solve_group,
 )
 from ..workers import Workers, run_all
 
@@ -73,14 +73,14 @@ def slow_down(pos: Positioners, graph: NeighbourGraph, q: np.ndarray, step_max: 
     for _ in range(SLOW_PASSES):
         ratio = (np.abs(np.diff(q, axis=0)) / step_max[None]).max(axis=2)    # (K-1, N)
         q, outs = _run_groups(_slow_group, pos, graph, q, groups, workers, (step_max,),
-                              [(floor, st, iterations) for floor in _floors(ratio, groups)])
+                              [(floor, st, iterations) for floor in knot_floors(ratio, groups)])
         qps += sum(its for its, _ in outs)
         if not any(better for _, better in outs):
             break
     return q, int(fast.sum()), qps
 
 
-def _floors(ratio: np.ndarray, groups: list[np.ndarray]) -> list[np.ndarray]:
+def knot_floors(ratio: np.ndarray, groups: list[np.ndarray]) -> list[np.ndarray]:
     """Each group's floor (K-1,): per interval the largest ``ratio`` (K-1, N) of
     the rows outside it, at least 1. From each interval's largest few ratios (one
     more than the largest group has rows), found once for every group."""
@@ -130,7 +130,7 @@ def _linked(graph: NeighbourGraph, flagged: np.ndarray) -> list[np.ndarray]:
     return [rows[label[rows] == lab] for lab in np.unique(label[rows])]
 
 
-def _attempt(pos: Positioners, q: np.ndarray, group: np.ndarray, x: np.ndarray, su: _Group,
+def _attempt(pos: Positioners, q: np.ndarray, group: np.ndarray, x: np.ndarray, su: Group,
              st: RefineSettings, floor: np.ndarray | None = None
              ) -> tuple[np.ndarray, np.ndarray | None, float]:
     """q with the group's knots from the QP solution x (clipped into the joint
@@ -139,7 +139,7 @@ def _attempt(pos: Positioners, q: np.ndarray, group: np.ndarray, x: np.ndarray, 
     q_try = q.copy()
     q_try[1:-1, group] = np.clip(x[:su.n_var].reshape(q.shape[0] - 2, len(group), 2),
                                  su.rng[None, :, :, 0], su.rng[None, :, :, 1])
-    worst = clearances(pos, q_try, su.pairs, _exact_below(st)).min(axis=0, initial=np.inf)
+    worst = clearances(pos, q_try, su.pairs, exact_rows_below(st)).min(axis=0, initial=np.inf)
     floor = 0.5 * su.need if floor is None else floor
     return q_try, (worst if (worst >= floor).all() else None), float(worst.min(initial=np.inf))
 
@@ -158,9 +158,9 @@ def _slow_group(pos: Positioners, graph: NeighbourGraph, q: np.ndarray, group: n
     whether it shortened the motion."""
     k_count, g = q.shape[0], len(group)
     n_t = k_count - 1
-    su = _group_setup(pos, graph, q, group, st)
+    su = group_setup(pos, graph, q, group, st)
     step = step_max[group]
-    s_rows, s_lo, s_hi = _difference_rows(q[:, group], STEP, step)
+    s_rows, s_lo, s_hi = difference_rows(q[:, group], STEP, step)
     # Step row r is interval r // 2g, joint step[a, j]: |step| <= step[a, j] tau_k.
     r_step = np.tile(step.reshape(-1), n_t)
     tau = sp.csc_matrix((r_step, (np.arange(len(r_step)), np.arange(len(r_step)) // (2 * g))),
@@ -191,7 +191,7 @@ def _slow_group(pos: Positioners, graph: NeighbourGraph, q: np.ndarray, group: n
     return q, qps, cost < cost0 - 0.5
 
 
-def _slow_qp(pos: Positioners, q: np.ndarray, group: np.ndarray, su: _Group,
+def _slow_qp(pos: Positioners, q: np.ndarray, group: np.ndarray, su: Group,
              st: RefineSettings, steps: tuple, floor: np.ndarray, tau0: np.ndarray,
              trust: float) -> np.ndarray | None:
     """One QP of :func:`_slow_group` around q: the new variables (x, then tau (K-1,)
@@ -205,7 +205,7 @@ def _slow_qp(pos: Positioners, q: np.ndarray, group: np.ndarray, su: _Group,
                          floor, TIME_PENALTY, tau0)
 
 
-def _penalised_qp(pos: Positioners, q: np.ndarray, group: np.ndarray, su: _Group,
+def _penalised_qp(pos: Positioners, q: np.ndarray, group: np.ndarray, su: Group,
                   st: RefineSettings, trust: float, blocks: list, e_lo: np.ndarray,
                   e_penalty: float, e0: np.ndarray) -> np.ndarray | None:
     """The QP that :func:`slow_down` and :func:`smooth` solve around q: variables x
@@ -216,7 +216,7 @@ def _penalised_qp(pos: Positioners, q: np.ndarray, group: np.ndarray, su: _Group
     objective of :func:`refine`. Returns the solution, or None where OSQP fails."""
     n_var, n_e = su.n_var, len(e_lo)
     x_cur = q[1:-1, group].reshape(-1)
-    c_rows, c_lo, _ = _clearance_rows(pos, q, su.pairs, su.need, su.local, st, n_var,
+    c_rows, c_lo, _ = clearance_rows(pos, q, su.pairs, su.need, su.local, st, n_var,
                                       always=True)
     n_c = c_rows.shape[0]
     eye_c = sp.identity(n_c, format="csc")
@@ -234,7 +234,7 @@ def _penalised_qp(pos: Positioners, q: np.ndarray, group: np.ndarray, su: _Group
                         + [np.full(n_c + n_e + n_c, np.inf)])
     lin = np.concatenate([su.c_base - 2 * st.warm_weight * su.x_warm,
                           np.full(n_e, e_penalty), np.full(n_c, SLACK_PENALTY)])
-    x, _ = _solve(sp.block_diag([su.p_mat, z((n_e + n_c, n_e + n_c))]).tocsc(), lin, a_mat,
+    x, _ = solve_group(sp.block_diag([su.p_mat, z((n_e + n_c, n_e + n_c))]).tocsc(), lin, a_mat,
                   lo, hi, np.concatenate([x_cur, e0, np.zeros(n_c)]), st.eps, MAX_ITER)
     return x
 
@@ -263,7 +263,7 @@ def smooth(pos: Positioners, graph: NeighbourGraph, q: np.ndarray, accel_max: np
     see :func:`_run_groups`. Returns q, the positioners smoothed, QPs solved."""
     st = settings or RefineSettings()
     within = (np.abs(np.diff(q, axis=0)) <= SMOOTH_STEP_SLACK * step_max[None]).all(axis=(0, 2))
-    rough = (_excess(q, accel_max) > 1e-3) & within
+    rough = (excess_rows(q, accel_max) > 1e-3) & within
     if not rough.any():
         return q, 0, 0
     groups = _linked(graph, rough)
@@ -272,7 +272,7 @@ def smooth(pos: Positioners, graph: NeighbourGraph, q: np.ndarray, accel_max: np
     return q, int(rough.sum()), sum(its for its, in outs)
 
 
-def _excess(q: np.ndarray, accel_max: np.ndarray) -> np.ndarray:
+def excess_rows(q: np.ndarray, accel_max: np.ndarray) -> np.ndarray:
     """(N,) the sum over interior knots and joints of second difference over its
     limit, less 1, where positive."""
     ratio = np.abs(np.diff(q, n=2, axis=0)) / accel_max[None]
@@ -283,12 +283,12 @@ def _smooth_group(pos: Positioners, graph: NeighbourGraph, q: np.ndarray, group:
                   accel_max: np.ndarray, step_max: np.ndarray, st: RefineSettings,
                   iterations: int) -> tuple[np.ndarray, int]:
     """:func:`smooth` of one group: q with its rows smoothed, and the QPs solved."""
-    su = _group_setup(pos, graph, q, group, st)
-    limits = (_difference_rows(q[:, group], STEP, step_max[group]),
-              _difference_rows(q[:, group], SECOND, accel_max[group]))
-    cost = float(_excess(q[:, group], accel_max[group]).sum())
+    su = group_setup(pos, graph, q, group, st)
+    limits = (difference_rows(q[:, group], STEP, step_max[group]),
+              difference_rows(q[:, group], SECOND, accel_max[group]))
+    cost = float(excess_rows(q[:, group], accel_max[group]).sum())
     # Each pair keeps half its need, or what it has if that is less.
-    clear = clearances(pos, q, su.pairs, _exact_below(st)).min(axis=0, initial=np.inf)
+    clear = clearances(pos, q, su.pairs, exact_rows_below(st)).min(axis=0, initial=np.inf)
     trust, qps = st.trust_deg, 0
     while qps < iterations and cost > 1e-3 and trust >= 0.5:
         x = _smooth_qp(pos, q, group, su, st, limits, trust)
@@ -297,7 +297,7 @@ def _smooth_group(pos: Positioners, graph: NeighbourGraph, q: np.ndarray, group:
             break
         q_try, kept, worst = _attempt(pos, q, group, x, su, st,
                                       np.minimum(0.5 * su.need, np.maximum(clear, 0.0)))
-        cost_try = float(_excess(q_try[:, group], accel_max[group]).sum())
+        cost_try = float(excess_rows(q_try[:, group], accel_max[group]).sum())
         log.debug("smooth group %d: QP %d excess %.2f -> %.2f, min clearance %.3f mm",
                   len(group), qps, cost, cost_try, worst)
         if kept is not None and cost_try < cost - 1e-3:
@@ -307,7 +307,7 @@ def _smooth_group(pos: Positioners, graph: NeighbourGraph, q: np.ndarray, group:
     return q, qps
 
 
-def _smooth_qp(pos: Positioners, q: np.ndarray, group: np.ndarray, su: _Group,
+def _smooth_qp(pos: Positioners, q: np.ndarray, group: np.ndarray, su: Group,
                st: RefineSettings, limits: tuple, trust: float) -> np.ndarray | None:
     """One QP of :func:`_smooth_group` around q: the new variables (x, then the
     excess of each second difference, then the clearance slacks), or None where

@@ -48,7 +48,7 @@ class TimingError(PlannerError):
         super().__init__(f"time parameterisation failed ({result}): {reason}")
 
 
-def _rest_to_rest(q0: np.ndarray, q1: np.ndarray, vmax: np.ndarray, amax: np.ndarray,
+def rest_to_rest(q0: np.ndarray, q1: np.ndarray, vmax: np.ndarray, amax: np.ndarray,
                   jmax: np.ndarray, sync: Synchronization) -> Trajectory:
     """Ruckig rest-to-rest trajectory over len(q0) DOFs (flat arrays, limits per DOF)."""
     dofs = len(q0)
@@ -73,7 +73,7 @@ def _rest_to_rest(q0: np.ndarray, q1: np.ndarray, vmax: np.ndarray, amax: np.nda
 def min_durations(pos: Positioners, q0: np.ndarray, q1: np.ndarray) -> np.ndarray:
     """(N,) s: each positioner's time-optimal rest-to-rest move from q0 to q1
     (N, 2) deg at its full limits."""
-    tr = _rest_to_rest(np.ravel(q0), np.ravel(q1), pos.vmax.ravel(), pos.amax.ravel(),
+    tr = rest_to_rest(np.ravel(q0), np.ravel(q1), pos.vmax.ravel(), pos.amax.ravel(),
                        pos.jmax.ravel(), Synchronization.No)
     return np.asarray(tr.independent_min_durations).reshape(pos.n, 2).max(axis=1)
 
@@ -104,7 +104,7 @@ def synchronous_segment(pos: Positioners, q0: np.ndarray, q1: np.ndarray,
     def tightest(limit: np.ndarray) -> np.ndarray:
         return np.array([np.min(limit[moving] * m / dq[moving])])
 
-    trajectory = _rest_to_rest(np.zeros(1), np.ones(1), tightest(pos.vmax), tightest(pos.amax),
+    trajectory = rest_to_rest(np.zeros(1), np.ones(1), tightest(pos.vmax), tightest(pos.amax),
                                tightest(pos.jmax), Synchronization.Phase)
     duration = float(trajectory.duration)
     times = np.arange(0.0, duration, settings.dt_s)

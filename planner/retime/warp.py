@@ -217,7 +217,7 @@ def solve_warp(pos: Positioners, problem: WarpProblem, settings: WarpSettings | 
         rounds += 1
         begin, end = _asap(pb.moving, ticks, after, a_ptr, together, s_ptr, pb.ordered,
                            pb.window)
-        if not _accel_excess(pb.moving, begin, end, dq, amax, grow, st.rest_ends):
+        if not accel_excess(pb.moving, begin, end, dq, amax, grow, st.rest_ends):
             converged = True
             break
         if end[-1].max(initial=0) * pb.tick_s >= limit_s:
@@ -426,7 +426,7 @@ def _asap(moving: np.ndarray, ticks: np.ndarray, after: np.ndarray, a_ptr: np.nd
 
 
 @numba.njit(cache=True)
-def _accel_excess(moving: np.ndarray, begin: np.ndarray, end: np.ndarray, dq: np.ndarray,
+def accel_excess(moving: np.ndarray, begin: np.ndarray, end: np.ndarray, dq: np.ndarray,
                   amax: np.ndarray, grow: np.ndarray, rest_ends: bool = True) -> bool:
     """``grow`` (K-1, N), zeros on entry: for each moving segment next to a knot
     of its positioner that breaks an acceleration limit (amax (N, 2)

@@ -32,7 +32,7 @@ from ruckig import Synchronization
 from ..model.errors import SettingsError
 from ..model.kernels import SKIP_MARGIN_MM, arm_xy, point_segment_xy, segment_distance_xy
 from ..model.scenario import Positioners
-from ..retime.timing import _rest_to_rest
+from ..retime.timing import rest_to_rest
 
 log = logging.getLogger(__name__)
 
@@ -116,7 +116,7 @@ class RestToRest:
         if new:
             dq = np.maximum(np.array(new), 1e-12)
             scale = lambda lim: (lim[None] / dq).min(axis=1)  # noqa: E731
-            tr = _rest_to_rest(np.zeros(len(new)), np.ones(len(new)), scale(self.v),
+            tr = rest_to_rest(np.zeros(len(new)), np.ones(len(new)), scale(self.v),
                                scale(self.a), scale(self.j), Synchronization.No)
             durations = np.asarray(tr.independent_min_durations)
             steps = np.ceil(durations / self.dt - 1e-9).astype(int)
@@ -156,10 +156,10 @@ def search_path(pos: Positioners, i: int, start: np.ndarray, goal: np.ndarray,
     lat = _lattice(pos, i, start, goal, st, pieces)
     grid = lat.grid
     s0 = _nearest(lat.axes, start)
-    geo = _geometry(pos, i, obs)
+    geo = lattice_geometry(pos, i, obs)
     rest = np.zeros((len(grid), horizon), dtype=np.int8)
     # clear_after[t]: the goal pose stays clear from step t to the end.
-    clear_after = np.flip(np.logical_and.accumulate(np.flip(_rest_row(geo, grid, rest,
+    clear_after = np.flip(np.logical_and.accumulate(np.flip(rest_row(geo, grid, rest,
                                                                       lat.g0))))
     if not _rest_clear(geo, grid, rest, s0, 0) or not clear_after[:deadline + 1].any():
         return None     # blocked at the start, or the goal is not clear from any time
@@ -275,7 +275,7 @@ def _moves(grid: np.ndarray, n_a: int, n_b: int, g0: int, reach: int,
                   np.array([dur for _, dur in found]))
 
 
-def _geometry(pos: Positioners, i: int, obs: Obstacles) -> tuple:
+def lattice_geometry(pos: Positioners, i: int, obs: Obstacles) -> tuple:
     """What :func:`_pose_slack` needs of row i and its obstacles: (base x, y,
     l_alpha, l_beta, alpha_offset), the neighbours' arms, limits and squared
     screening distances (:func:`_screen`), the fiducials and their limits; the
@@ -354,7 +354,7 @@ _UNKNOWN, _CLEAR, _BLOCKED = 0, 1, 2
 @numba.njit(cache=True)
 def _pose_slack(geo, qa: float, qb: float, k: int) -> float:
     """How far (mm) row pose (qa, qb) deg at grid step k is from coming closer
-    than its limit to a neighbour (``geo``: see :func:`_geometry`) or a
+    than its limit to a neighbour (``geo``: see :func:`lattice_geometry`) or a
     fiducial, at least; -1 where it does. (To a neighbour whose midpoint is past
     its screening distance, the excess of that distance.)"""
     arm = geo[0]
@@ -393,9 +393,9 @@ def _arm_slack(geo, ex: float, ey: float, tx: float, ty: float, k: int) -> float
 
 
 @numba.njit(cache=True)
-def _pose_blocked(geo, qa: float, qb: float, k: int) -> bool:
+def pose_blocked(geo, qa: float, qb: float, k: int) -> bool:
     """Row pose (qa, qb) deg at grid step k comes closer than its limit to a
-    neighbour (``geo``: see :func:`_geometry`) or a fiducial."""
+    neighbour (``geo``: see :func:`lattice_geometry`) or a fiducial."""
     return _pose_slack(geo, qa, qb, k) < 0.0
 
 
@@ -421,7 +421,7 @@ def _rest_clear(geo, grid: np.ndarray, rest: np.ndarray, w: int, k: int) -> bool
 
 
 @numba.njit(cache=True)
-def _rest_row(geo, grid: np.ndarray, rest: np.ndarray, w: int) -> np.ndarray:
+def rest_row(geo, grid: np.ndarray, rest: np.ndarray, w: int) -> np.ndarray:
     """(T,) bool: resting on waypoint w is clear at each grid step."""
     out = np.empty(rest.shape[1], dtype=np.bool_)
     for k in range(rest.shape[1]):
@@ -441,7 +441,7 @@ def _clear_from(geo, grid: np.ndarray, rest: np.ndarray, w: int, k0: int, k1: in
 
 
 @numba.njit(cache=True)
-def _piece_blocked(geo, grid: np.ndarray, bank: np.ndarray, start: int, length: int,
+def piece_blocked(geo, grid: np.ndarray, bank: np.ndarray, start: int, length: int,
                    w: int, t: int, k0: int, arms: np.ndarray, known: np.ndarray,
                    at: int) -> bool:
     """The piece from waypoint w to t leaving at step k0, path parameter
@@ -601,7 +601,7 @@ def _astar(lat, geo, s0: int, max_expansions: int, batch: int, max_moves: int):
                 k0 = (e_prev[e] % n_units) * w_steps
                 p = mv_prof[m]
                 length = bank_ptr[p + 1] - bank_ptr[p]
-                if _piece_blocked(geo, grid, bank, bank_ptr[p], length, w, t, k0, arms,
+                if piece_blocked(geo, grid, bank, bank_ptr[p], length, w, t, k0, arms,
                                   known, at[m]):
                     continue
                 if state < n_way * n_units and not _clear_from(

@@ -60,7 +60,7 @@ from ..model.geometry import (
 from ..model.kernels import closer_any, closer_rows, motion_arms
 from ..model.neighbours import NeighbourGraph
 from ..model.scenario import Fiducials, Positioners
-from ..retime.timing import _rest_to_rest, min_durations
+from ..retime.timing import min_durations, rest_to_rest
 from ..workers import Workers
 from .lattice import (
     LatticePath,
@@ -203,7 +203,7 @@ class Profiles:
         if i not in self.sampled:
             dofs = np.arange(len(self.steps)) * self.steps.shape[1] + i
             moving = self.duration[:, i] > 0
-            tr = _rest_to_rest(np.zeros(len(dofs)), moving.astype(float),
+            tr = rest_to_rest(np.zeros(len(dofs)), moving.astype(float),
                                *(lim[dofs] for lim in self.limits), Synchronization.No)
             self.sampled[i] = _sampled(tr, self.steps[:, i], moving, self.dt_s)
         return self.sampled[i]
@@ -256,7 +256,7 @@ def build_profiles(pos: Positioners, start: np.ndarray, goal: np.ndarray,
         return np.where(any_moving, per_joint.min(axis=1), 1.0)
 
     limits = (limit(pos.vmax), limit(pos.amax), limit(pos.jmax))
-    tr = _rest_to_rest(np.zeros(len(dq)), any_moving.astype(float), *limits,
+    tr = rest_to_rest(np.zeros(len(dq)), any_moving.astype(float), *limits,
                        Synchronization.No)
     duration = np.where(any_moving, np.asarray(tr.independent_min_durations), 0.0)
     steps = np.ceil(duration / dt_s - 1e-9).astype(np.int64)

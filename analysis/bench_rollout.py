@@ -18,8 +18,9 @@ import numpy as np
 
 from planner import generate
 from planner.model.generate import GenerateSettings
+from planner.pipeline.rollout import rollout_problem
 from planner.potential.apf import FieldSettings
-from planner.potential.rollout import RolloutSettings, build_rollout, run_rollout
+from planner.potential.rollout import RolloutSettings, run_rollout
 
 OUT = Path(__file__).resolve().parent / "results" / "bench_rollout.md"
 
@@ -43,7 +44,7 @@ def main() -> int:
                            lambda3=0.03)
         st = RolloutSettings(dt_s=args.dt, t_max_s=args.seconds, stop_when_converged=False,
                              give_up_s=1e9)
-        problem = build_rollout(s, fs, st)
+        problem = rollout_problem(s, fs, st)
         r = run_rollout(problem, st)
         steps = len(r.times) - 1
         row = (args.preset, n, len(problem.field.pairs), steps, r.wall_time_s,

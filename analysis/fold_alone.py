@@ -2,7 +2,7 @@
 ideal where each positioner folds and then extends without waiting, and the
 positioners that cannot fold alone (their fold meets a neighbour whatever it
 does), for two folded poses: alpha held at its start, and the planner's
-(``planner.plan.folded_pose``: alpha turned against beta's fold by TUCK of it).
+(``planner.pipeline.strategies.staged.folded_pose``: alpha turned against beta's fold by TUCK of it).
 
     python analysis/fold_alone.py [SCENARIO ...] [--samples 46]
 
@@ -27,9 +27,11 @@ import numpy as np
 from planner import load_scenario
 from planner.feasibility.check import check
 from planner.model.geometry import forward_kinematics, segment_distance
+from planner.model.motion import min_durations
 from planner.model.neighbours import neighbour_graph
-from planner.pipeline.plan import folded_pose, resolve_goals
-from planner.retime.timing import min_durations
+from planner.pipeline.goals import resolve_goals
+from planner.pipeline.settings import PortfolioSettings
+from planner.pipeline.strategies.staged import folded_pose
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -49,12 +51,12 @@ def fold_alone(path: Path, samples: int) -> dict[str, dict[str, float]]:
     graph = neighbour_graph(pos, scenario.fiducials)
     goal, _ = resolve_goals(scenario, check(scenario), graph)
     single = min_durations(pos, scenario.start, goal)
-    held = folded_pose(scenario)
+    held = folded_pose(scenario, PortfolioSettings().tuck)
     held[:, 0] = scenario.start[:, 0]
     s = np.linspace(0.0, 1.0, samples)[:, None, None]
     at_start = forward_kinematics(pos, scenario.start[None])
     out = {}
-    for name, fold in (("alpha held", held), ("tucked", folded_pose(scenario))):
+    for name, fold in (("alpha held", held), ("tucked", folded_pose(scenario, PortfolioSettings().tuck))):
         staged = min_durations(pos, scenario.start, fold) + min_durations(pos, fold, goal)
         sweep = forward_kinematics(pos, scenario.start[None] + s * (fold - scenario.start)[None])
         folded = forward_kinematics(pos, fold[None])

@@ -22,8 +22,9 @@ from planner.feasibility.check import check
 from planner.model.generate import PRESETS, positioners_for
 from planner.model.geometry import forward_kinematics, inverse_kinematics, pair_clearance
 from planner.model.scenario import Fiducials, Scenario, Targets
+from planner.pipeline.rollout import rollout
 from planner.potential.apf import FieldSettings
-from planner.potential.rollout import RolloutSettings, rollout
+from planner.potential.rollout import RolloutSettings
 
 OUT = Path(__file__).resolve().parent / "results" / "headon_study.md"
 GRID = ([6.0, 6.5, 7.0], [0.0, 0.5, 1.0], [4.0, 5.0, 6.0, 7.0], [-3.0, -2.0, -1.0, 0.0])

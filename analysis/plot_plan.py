@@ -16,7 +16,7 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from planner import load_scenario, read_commands
-from planner.retime.timing import lower_bound_s, min_durations
+from planner.model.motion import lower_bound_s, min_durations
 from planner.viz.plot import clearance_over_time, motion_times
 
 ROOT = Path(__file__).resolve().parent.parent

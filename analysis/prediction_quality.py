@@ -49,8 +49,9 @@ def load_field(spec: tuple):
 
 def evaluate_field(job: tuple) -> dict:
     from planner.feasibility.completeness import predict
+    from planner.pipeline.rollout import rollout
     from planner.potential.apf import FieldSettings
-    from planner.potential.rollout import RolloutSettings, rollout
+    from planner.potential.rollout import RolloutSettings
 
     spec, t_max, isolation = job
     s = load_field(spec)

@@ -45,8 +45,9 @@ FORMS = ("paper", "planner")
 
 def run_one(job: tuple[int, int, str, str, float]) -> dict[str, object]:
     from planner import load_scenario
+    from planner.pipeline.rollout import rollout
     from planner.potential.apf import FieldSettings
-    from planner.potential.rollout import RolloutSettings, rollout
+    from planner.potential.rollout import RolloutSettings
 
     batch, n, field, form, t_max = job
     s = load_scenario(ROOT / "scenarios" / f"moons-batch{batch}-{n:04d}.json")

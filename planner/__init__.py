@@ -28,7 +28,7 @@ _PUBLIC = {
     "seek": "feasibility.seek",
     "FieldSettings": "potential.apf",
     "RolloutResult": "potential.rollout", "RolloutSettings": "potential.rollout",
-    "rollout": "potential.rollout",
+    "rollout": "pipeline.rollout",
     "OutputError": "model.errors", "PlannerError": "model.errors",
     "ScenarioError": "model.errors", "SettingsError": "model.errors",
     "CommandTable": "io.export", "export_table": "io.export", "read_commands": "io.export",
@@ -38,13 +38,17 @@ _PUBLIC = {
     "forward_kinematics": "model.geometry", "inverse_kinematics": "model.geometry",
     "tip_jacobian": "model.geometry",
     "NeighbourGraph": "model.neighbours", "neighbour_graph": "model.neighbours",
-    "PlanResult": "pipeline.plan", "PlanSettings": "pipeline.plan",
-    "PlanStatus": "pipeline.plan", "plan": "pipeline.plan", "write_plan": "pipeline.plan",
+    "PlanResult": "pipeline.result", "PlanSettings": "pipeline.settings",
+    "PlanStatus": "pipeline.result", "plan": "pipeline.plan", "write_plan": "pipeline.result",
+    "PortfolioSettings": "pipeline.settings", "WindowSettings": "pipeline.settings",
+    "Strategy": "pipeline.strategy", "Outcome": "pipeline.strategy",
+    "OutcomeStatus": "pipeline.strategy", "PlanProblem": "pipeline.strategy",
+    "Unreached": "pipeline.result", "UnreachedReason": "pipeline.result",
     "FieldParameters": "model.scenario", "Fiducials": "model.scenario",
     "Positioners": "model.scenario", "RobotModel": "model.scenario",
     "Scenario": "model.scenario", "Targets": "model.scenario",
     "load_scenario": "io.scenario_file", "write_scenario": "io.scenario_file",
-    "ScheduleResult": "search.schedule", "ScheduleSettings": "search.schedule",
+    "ScheduleResult": "search.settings", "ScheduleSettings": "search.settings",
     "schedule": "search.schedule",
     "ShortenSettings": "retime.shorten", "WarpSettings": "retime.warp",
     "CatchUpSettings": "optimise.catchup",
@@ -60,12 +64,14 @@ _ALIASES = {"export": ("io.export", "export_table")}
 __all__ = [
     "BatchResult", "BatchSettings", "CatchUpSettings", "CheckResult", "CommandTable",
     "CompletenessResult", "Fiducials", "FieldOutcome", "FieldParameters", "FieldSettings",
-    "GenerateSettings", "NeighbourGraph", "OutputError", "PRESETS", "PlanResult",
-    "PlanSettings", "PlanStatus", "PlannerError", "PlotSettings", "Positioners", "Problem",
+    "GenerateSettings", "NeighbourGraph", "Outcome", "OutcomeStatus", "OutputError",
+    "PRESETS", "PlanProblem", "PlanResult", "PlanSettings", "PlanStatus", "PlannerError",
+    "PlotSettings", "PortfolioSettings", "Positioners", "Problem",
     "RobotModel", "RolloutResult", "RolloutSettings", "Scenario", "ScenarioError",
     "ScheduleResult", "ScheduleSettings", "SeekResult", "SeekSettings", "SettingsError",
-    "ShortenSettings", "SimplifyResult", "SimplifySettings", "Targets", "VerifyResult",
-    "VerifySettings", "WarpSettings", "__version__", "animate_plan", "check", "export",
+    "ShortenSettings", "SimplifyResult", "SimplifySettings", "Strategy", "Targets",
+    "Unreached", "UnreachedReason", "VerifyResult", "VerifySettings", "WarpSettings",
+    "WindowSettings", "__version__", "animate_plan", "check", "export",
     "export_table", "forward_kinematics", "generate", "inverse_kinematics", "load_scenario",
     "neighbour_graph", "plan", "plot_field", "predict", "read_commands", "rollout",
     "run_batch", "schedule", "seek", "simplify", "tip_jacobian", "verify", "write_commands",
@@ -107,15 +113,20 @@ if TYPE_CHECKING:  # the names as a type checker sees them
         Scenario,
         Targets,
     )
-    from .optimise.catchup import CatchUpSettings
+    from .optimise.catchup_qp import CatchUpSettings
     from .pipeline.batch import BatchResult, BatchSettings, FieldOutcome, run_batch
-    from .pipeline.plan import PlanResult, PlanSettings, PlanStatus, plan, write_plan
+    from .pipeline.plan import plan
+    from .pipeline.result import PlanResult, PlanStatus, Unreached, UnreachedReason, write_plan
+    from .pipeline.rollout import rollout
+    from .pipeline.settings import PlanSettings, PortfolioSettings, WindowSettings
+    from .pipeline.strategy import Outcome, OutcomeStatus, PlanProblem, Strategy
     from .potential.apf import FieldSettings
-    from .potential.rollout import RolloutResult, RolloutSettings, rollout
+    from .potential.rollout import RolloutResult, RolloutSettings
     from .retime.shorten import ShortenSettings
     from .retime.simplify import SimplifyResult, SimplifySettings, simplify
     from .retime.warp import WarpSettings
-    from .search.schedule import ScheduleResult, ScheduleSettings, schedule
+    from .search.schedule import schedule
+    from .search.settings import ScheduleResult, ScheduleSettings
     from .verification import VerifyResult, VerifySettings, verify
     from .viz.plot import PlotSettings, animate_plan, plot_field
     export = export_table

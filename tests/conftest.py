@@ -69,3 +69,18 @@ def write(tmp_path):
         path.write_text(content if isinstance(content, str) else json.dumps(content))
         return path
     return _write
+
+
+def strategy_from(name: str, fn):
+    """A strategy object named ``name`` whose candidate table is ``fn(scenario, graph,
+    goal, settings) -> (table or None, detail)``: a stand-in for the planner's own
+    strategies, passed to ``plan(..., strategies=[...])``."""
+    from planner.pipeline.strategy import Strategy
+
+    class FromFunction(Strategy):
+        def plan_table(self, problem):
+            return fn(problem.scenario, problem.graph, problem.goal, problem.settings)
+
+    strategy = FromFunction()
+    strategy.name = name
+    return strategy

@@ -6,29 +6,31 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from conftest import one_at_a_time, three_doc
+from conftest import one_at_a_time, strategy_from, three_doc
 
 from planner.feasibility.check import check
 from planner.io.export import CommandTable
 from planner.io.scenario_file import scenario_from_json
 from planner.model.errors import SettingsError
+from planner.model.motion import min_durations
 from planner.model.neighbours import neighbour_graph
-from planner.optimise.catchup import (
+from planner.optimise.catchup import catch_up, replaced
+from planner.optimise.catchup_qp import (
     HAD_FLOOR_MM,
     STILL_DEG_S,
     CatchUpSettings,
     asked_mm,
     build_catch_up,
-    catch_up,
     finish_times,
     next_tier,
-    replaced,
     solve_catch_up,
     squeezed,
 )
 from planner.optimise.repath import repath
-from planner.pipeline.plan import PlanSettings, PlanStatus, plan, resolve_goals
-from planner.retime.timing import min_durations
+from planner.pipeline.goals import resolve_goals
+from planner.pipeline.plan import plan
+from planner.pipeline.result import PlanStatus
+from planner.pipeline.settings import PlanSettings
 from planner.retime.warp import WarpSettings
 from planner.verification import Violation, verify
 
@@ -262,19 +264,18 @@ def test_a_tier_that_fails_verification_without_a_collision_is_tried_again_once(
     assert "on a 0.1 s grid, 0 pairs asked" in result.detail
 
 
-def test_plan_catches_up_a_slow_plan_and_not_with_catch_up_off(monkeypatch):
+def test_plan_catches_up_a_slow_plan_and_not_with_catch_up_off():
     """A plan that moves three positioners one after the other, with the
     retiming off (1.54x the bound), is caught up: verified, within 1.3x the
     bound, where it stops; with --no-catch-up not."""
-    module = sys.modules["planner.pipeline.plan"]
     s = scenario_from_json(three_doc())
 
-    def one_by_one(scenario, graph, goal, st, cache):
+    def one_by_one(scenario, graph, goal, st):
         return one_at_a_time(scenario, goal, lambda i, here, to: [to]), "one by one"
-    monkeypatch.setitem(module._STRATEGY, "direct", one_by_one)
+    by_one = [strategy_from("direct", one_by_one)]
     st = PlanSettings(strategies=("direct",), warp=WarpSettings(active=False))
-    off = plan(s, replace(st, catch_up=CatchUpSettings(active=False)))
-    on = plan(s, st)
+    off = plan(s, replace(st, catch_up=CatchUpSettings(active=False)), strategies=by_one)
+    on = plan(s, st, strategies=by_one)
     assert on.status is PlanStatus.COMPLETE and verify(s, on.table).ok
     record = next(a for a in on.attempts if a.strategy == "catch-up")
     # It stops once within CatchUpSettings.enough times the bound.

@@ -16,11 +16,9 @@ from planner.search.lattice import (
     latest_path,
     lattice_geometry,
     lattice_values,
-    piece_blocked,
-    pose_blocked,
-    rest_row,
     search_path,
 )
+from planner.search.lattice_kernels import piece_blocked, pose_blocked, rest_row
 
 DT = 0.1
 

@@ -11,19 +11,13 @@ from hypothesis import strategies as st
 from planner import check, load_scenario
 from planner.io.export import table_from_grid
 from planner.model.neighbours import neighbour_graph
-from planner.optimise.refine import (
-    SECOND,
-    STEP,
-    RefineSettings,
-    clearances,
-    difference_rows,
-    exact_rows_below,
-    knot_times,
-    refine,
-    refine_windows,
-    window_groups,
-)
-from planner.pipeline.plan import PlanStatus, plan, resolve_goals
+from planner.optimise.clearance import clearances, exact_rows_below
+from planner.optimise.refine import knot_times, refine, refine_windows, window_groups
+from planner.optimise.scp import SECOND, STEP, difference_rows
+from planner.optimise.settings import RefineSettings
+from planner.pipeline.goals import resolve_goals
+from planner.pipeline.plan import plan
+from planner.pipeline.result import PlanStatus
 from planner.retime.speedup import excess_rows, knot_floors, slow_down, smooth
 from planner.verification import verify
 from planner.workers import Workers
@@ -240,8 +234,9 @@ def test_difference_rows_bound_the_steps_and_second_differences(stencil, order):
 
 @pytest.mark.parametrize("widen_deep", [True, False])
 def test_a_hasty_group_deep_in_collision_is_widened_only_where_allowed(widen_deep):
-    from planner.optimise.refine import STALL_DEPTH_MM, RefineSettings, refine_group
-    from planner.retime.timing import TimingSettings, synchronous_segment
+    from planner.model.motion import TimingSettings, synchronous_segment
+    from planner.optimise.scp import STALL_DEPTH_MM, refine_group
+    from planner.optimise.settings import RefineSettings
     s = load_scenario(SCENARIOS / "swap-2.json")
     graph = neighbour_graph(s.positioners, s.fiducials)
     goal, _ = resolve_goals(s, check(s, graph), graph)
@@ -264,7 +259,7 @@ def test_a_window_problem_holds_the_positioners_in_collision_and_three_hops():
     q = np.repeat(s.start[None], 5, axis=0)
     clear = np.full((9, len(g.pairs)), 3.0)
     clear[4, 7] = -1.0                      # one pair in collision at knot 2
-    cut = module._window_cut(s.positioners, g, q, clear, 1, 3, None)
+    cut = module.window_cut(s.positioners, g, q, clear, 1, 3, None)
     crossed = g.pairs[7]
     rows = crossed
     for _ in range(3):

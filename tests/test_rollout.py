@@ -13,13 +13,12 @@ from planner import SettingsError, load_scenario
 from planner.cli import main
 from planner.model.geometry import forward_kinematics, pair_clearance
 from planner.model.neighbours import neighbour_graph
+from planner.pipeline.rollout import rollout, rollout_problem
 from planner.potential.apf import FieldSettings
 from planner.potential.rollout import (
     RolloutSettings,
     Status,
-    build_rollout,
     init_rollout,
-    rollout,
     run_rollout,
     step_rollout,
 )
@@ -87,7 +86,7 @@ def test_motion_respects_ranges_and_speeds():
 def test_step_api_is_deterministic_and_matches_run():
     s = load("contention-7")
     fs, st = FieldSettings(), RolloutSettings(t_max_s=5, stop_when_converged=False)
-    problem = build_rollout(s, fs, st)
+    problem = rollout_problem(s, fs, st)
     state = init_rollout(problem, st)
     for _ in range(100):
         step_rollout(problem, st, state)

@@ -3,7 +3,6 @@ the deadline; the search removes the conflicts of small fields; plans verify."""
 from __future__ import annotations
 
 import copy
-import sys
 from dataclasses import replace
 
 import numpy as np
@@ -16,21 +15,18 @@ from planner import check, load_scenario
 from planner.io.export import table_from_grid
 from planner.model.generate import GenerateSettings, generate
 from planner.model.geometry import forward_kinematics, segment_distance
+from planner.model.motion import lower_bound_s
 from planner.model.neighbours import neighbour_graph
-from planner.optimise.refine import clearances
-from planner.pipeline.plan import PlanStatus, plan, resolve_goals, schedule_dt
-from planner.retime.timing import lower_bound_s
+from planner.optimise.clearance import clearances
+from planner.pipeline.goals import resolve_goals
+from planner.pipeline.plan import plan
+from planner.pipeline.result import PlanStatus
+from planner.pipeline.settings import PortfolioSettings
+from planner.pipeline.strategies.windows import schedule_dt
+from planner.search.families import FAMILIES, LINE, build_profiles, motions, trajectories
 from planner.search.lattice import LatticeSettings, search_path
-from planner.search.schedule import (
-    FAMILIES,
-    LINE,
-    ScheduleSettings,
-    build_profiles,
-    motions,
-    schedule,
-    trajectories,
-    untangle,
-)
+from planner.search.schedule import schedule, untangle
+from planner.search.settings import ScheduleSettings
 from planner.verification import verify
 
 DT = 0.1
@@ -146,10 +142,10 @@ def test_generated_fields_plan_complete_and_verified(preset, seed):
 def test_lattice_searches_in_worker_processes_are_deterministic(monkeypatch):
     """Searches of positioners that are not neighbours run in two processes; the
     picks do not depend on which finishes first."""
-    mod = sys.modules["planner.search.schedule"]   # (planner.schedule is also the function)
+    from planner.workers import Workers
     calls = []
-    submit = mod.Workers.submit
-    monkeypatch.setattr(mod.Workers, "submit", lambda self, *a: calls.append(1) or submit(self, *a))
+    submit = Workers.submit
+    monkeypatch.setattr(Workers, "submit", lambda self, *a: calls.append(1) or submit(self, *a))
     s = generate(GenerateSettings("sdss5", 120, seed=1))
     g = neighbour_graph(s.positioners, s.fiducials)
     goal, _ = resolve_goals(s, check(s, g), g)
@@ -190,7 +186,7 @@ def test_untangle_clears_a_pair_whose_partner_needs_a_third_row_out_of_the_way()
     g = neighbour_graph(sub.positioners, sub.fiducials)
     goal, _ = resolve_goals(sub, check(sub, g), g)
     bound = lower_bound_s(sub.positioners, sub.start, goal)
-    st_ = ScheduleSettings(dt_s=schedule_dt(sub.positioners, 0.1))
+    st_ = ScheduleSettings(dt_s=schedule_dt(sub.positioners, 0.1, PortfolioSettings()))
     r = schedule(sub.positioners, g, sub.fiducials, sub.start, goal, bound, st_)
     assert not r.converged and len(r.conflicts) == 1
     q_before = r.continuation[0].q.copy()
@@ -213,7 +209,7 @@ def test_a_park_and_pass_clears_a_pair_single_searches_leave():
     goal, _ = resolve_goals(s, check(s, g), g)
     bound = lower_bound_s(s.positioners, s.start, goal)
     parked, unparked = (schedule(s.positioners, g, s.fiducials, s.start, goal, bound,
-                                 ScheduleSettings(dt_s=schedule_dt(s.positioners, DT),
+                                 ScheduleSettings(dt_s=schedule_dt(s.positioners, DT, PortfolioSettings()),
                                                   workers=1, park_poses=k))
                         for k in (3, 0))
     assert not unparked.converged and len(unparked.conflicts)
@@ -225,15 +221,15 @@ def test_a_park_and_pass_clears_a_pair_single_searches_leave():
 def test_park_poses_keep_clear_of_the_neighbours_ends():
     """Every park pose offered to a row keeps more than the clearance needed from
     each neighbour's start and goal poses (so parking there is never the conflict)."""
-    mod = sys.modules["planner.search.schedule"]
+    from planner.search import lattice_moves, moves
     s = generate(GenerateSettings(preset="nextgen", n=40, seed=31))
     pos = s.positioners
     g = neighbour_graph(pos, s.fiducials)
     goal, _ = resolve_goals(s, check(s, g), g)
-    fld = mod._field(pos, g, s.fiducials, s.start, goal, 0.1)
+    fld = moves.search_field(pos, g, s.fiducials, s.start, goal, 0.1)
     offered = 0
     for b in np.unique(g.pairs[:20, 1]):
-        poses = mod._park_poses(fld, int(b), s.start, goal, 3)
+        poses = lattice_moves.park_poses_of(fld, int(b), s.start, goal, 3)
         assert len(poses) <= 3
         offered += len(poses)
         nb, pid = fld.neighbours(int(b))
@@ -250,7 +246,7 @@ def test_a_schedule_goes_on_with_rows_left_resting():
     """rested(): rows of a converged schedule rest on their starts; the search goes
     on from it (as a part of the field where those rows start and end there) and
     removes the conflicts that resting made (those rows may move aside and back)."""
-    mod = sys.modules["planner.search.schedule"]
+    from planner.search import schedule as mod
     sc = generate(GenerateSettings(preset="moons", n=50, seed=2))
     pos = sc.positioners
     g = neighbour_graph(pos, sc.fiducials)
@@ -287,7 +283,8 @@ def test_tightening_moves_a_late_row_earlier_and_keeps_everyone_clear():
     30 deg rest-to-rest pieces) ends well after its straight move would;
     tightening gives it the earliest path of its long-reach lattice, and the
     schedule stays conflict-free (the arms keep their clearances at every sample)."""
-    mod = sys.modules["planner.search.schedule"]
+    from planner.search import lattice_moves, moves
+    from planner.search import schedule as mod
     sc = generate(GenerateSettings(preset="sdss5", n=50, seed=1))
     pos = sc.positioners
     g = neighbour_graph(pos, sc.fiducials)
@@ -298,18 +295,18 @@ def test_tightening_moves_a_late_row_earlier_and_keeps_everyone_clear():
     assert first.converged
     state = copy.deepcopy(first.continuation[0])
     state.grow(len(state.q) + 100)
-    fld = mod._field(pos, g, sc.fiducials, sc.start, goal, st_.margin_mm)
+    fld = moves.search_field(pos, g, sc.fiducials, sc.start, goal, st_.margin_mm)
     none = np.zeros(0, dtype=np.int64)
     i = int(np.argmax(np.abs(goal - sc.start)[:, 0]))       # the longest alpha move
     slow = search_path(pos, i, sc.start[i], goal[i],
-                       mod._obstacles(fld, state, i, none, none, sc.start), st_.dt_s,
+                       lattice_moves.obstacles_of(fld, state, i, none, none, sc.start), st_.dt_s,
                        len(state.q) - 1, len(state.q), LatticeSettings(reach=1),
                        earliest_move=50)
-    mod._take_path(fld, state, i, slow)
+    lattice_moves.take_path(fld, state, i, slow)
     line_s = build_profiles(pos, sc.start, goal, st_.dt_s, st_.limit_margin).duration[LINE]
     assert state.count[i] == 0 and slow.end_s > line_s[i] + 2.0
     late_q = state.q.copy()
-    moved = mod._tighten(fld, state, sc.start, goal, 0.0, line_s,
+    moved = lattice_moves.tighten_state(fld, state, sc.start, goal, 0.0, line_s,
                          replace(st_, tighten_rows=20))
     assert moved >= 1 and state.end_s[i] < slow.end_s - 2.0
     assert not state.count.any()

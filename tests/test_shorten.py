@@ -7,7 +7,7 @@ import math
 
 import numpy as np
 import pytest
-from conftest import one_at_a_time, three_doc
+from conftest import one_at_a_time, strategy_from, three_doc
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -21,7 +21,7 @@ from planner.model.geometry import (
     segment_distance,
 )
 from planner.model.neighbours import neighbour_graph
-from planner.optimise.refine import clearances
+from planner.optimise.clearance import clearances
 from planner.retime.shorten import ShortenSettings, clear_line, path_travel_s, shorten, variants_for
 
 
@@ -160,26 +160,24 @@ def test_the_variants_tried_fit_the_budget():
         ShortenSettings(variants=(("sideways",),))
 
 
-def test_plan_keeps_the_shortened_retiming(monkeypatch):
+def test_plan_keeps_the_shortened_retiming():
     """A plan in which each positioner, one after the other, first swings its
     folded arm 90 deg out and back and then goes straight to its goal: the
     retimed plan with its paths shortened (the swings cut) is verified and
     shorter than the retiming of its own paths (--no-shorten)."""
-    import sys
     from dataclasses import replace
 
-    from planner.pipeline.plan import PlanSettings, PlanStatus, plan
+    from planner import PlanSettings, PlanStatus, plan
     from planner.verification import verify
-    module = sys.modules["planner.pipeline.plan"]
     s = scenario_from_json(three_doc())
 
-    def swing_first(scenario, graph, goal, st, cache):
+    def swing_first(scenario, graph, goal, st):
         return one_at_a_time(scenario, goal, lambda i, here, to: [
             here + [90.0, 0.0], here, to]), "swing first"
-    monkeypatch.setitem(module._STRATEGY, "direct", swing_first)
+    swing = [strategy_from("direct", swing_first)]
     st = replace(PlanSettings(), strategies=("direct",))
-    own = plan(s, replace(st, shorten=ShortenSettings(active=False)))
-    short = plan(s, st)
+    own = plan(s, replace(st, shorten=ShortenSettings(active=False)), strategies=swing)
+    short = plan(s, st, strategies=swing)
     record = next(a for a in short.attempts if a.strategy == "warp")
     assert short.status is PlanStatus.COMPLETE and verify(s, short.table).ok
     assert "kept: shortened" in record.detail

@@ -10,10 +10,10 @@ from hypothesis import strategies as st
 from planner import check
 from planner.model.generate import GenerateSettings, generate
 from planner.model.geometry import forward_kinematics, pair_clearance
+from planner.model.motion import lower_bound_s
 from planner.model.neighbours import neighbour_graph
-from planner.pipeline.plan import resolve_goals
-from planner.retime.timing import lower_bound_s
-from planner.search.schedule import ScheduleSettings
+from planner.pipeline.goals import resolve_goals
+from planner.search.settings import ScheduleSettings
 from planner.search.tiles import TILE_SIZE, schedule_tiled, tile_count, tile_rows
 
 

@@ -8,7 +8,7 @@ from hypothesis import strategies as st
 
 from planner.io.export import table_from_grid
 from planner.model.generate import PRESETS, hex_layout, positioners_for
-from planner.retime.timing import TimingSettings, lower_bound_s, min_durations, synchronous_segment
+from planner.model.motion import TimingSettings, lower_bound_s, min_durations, synchronous_segment
 
 
 def limits_hold(pos, times, q, margin=1.0):

@@ -17,7 +17,7 @@ from planner.io.export import (
     write_commands,
 )
 from planner.io.scenario_file import scenario_from_json
-from planner.retime.timing import TimingSettings, synchronous_segment
+from planner.model.motion import TimingSettings, synchronous_segment
 from planner.verification import verify
 
 

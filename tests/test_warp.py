@@ -6,15 +6,17 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from conftest import SCENARIOS, one_at_a_time, three_doc
+from conftest import SCENARIOS, one_at_a_time, strategy_from, three_doc
 
 from planner import load_scenario
 from planner.io.export import grid_from_table
 from planner.io.scenario_file import scenario_from_json
 from planner.model.errors import SettingsError
 from planner.model.neighbours import neighbour_graph
-from planner.optimise.catchup import CatchUpSettings
-from planner.pipeline.plan import PlanSettings, PlanStatus, plan
+from planner.optimise.catchup_qp import CatchUpSettings
+from planner.pipeline.plan import plan
+from planner.pipeline.result import PlanStatus
+from planner.pipeline.settings import PlanSettings
 from planner.retime.warp import WarpSettings, build_warp, solve_warp, warp
 from planner.verification import verify
 
@@ -139,22 +141,20 @@ def test_motions_start_and_end_at_rest():
         assert grow[0, 0] == (pytest.approx(10.0) if hit else 0.0)
 
 
-def test_plan_keeps_a_retiming_that_verifies_and_ends_sooner(monkeypatch):
+def test_plan_keeps_a_retiming_that_verifies_and_ends_sooner():
     """A plan that moves three positioners one after the other (3x the bound)
     is retimed: verified, shorter, the same end poses; with --no-warp it is not."""
-    import sys
-    module = sys.modules["planner.pipeline.plan"]
     s = scenario_from_json(three_doc())
 
-    def one_by_one(scenario, graph, goal, st, cache):
+    def one_by_one(scenario, graph, goal, st):
         """Straight joint-space lines, 20 knots each, one positioner at a time."""
         return one_at_a_time(scenario, goal, lambda i, here, to: [to]), "one by one"
-    monkeypatch.setitem(module._STRATEGY, "direct", one_by_one)
+    by_one = [strategy_from("direct", one_by_one)]
     st = replace(PlanSettings(), strategies=("direct",), catch_up=CatchUpSettings(active=False))
     plain = plan(s, replace(st, warp=WarpSettings(active=False),
-                            catch_up=CatchUpSettings(active=False)))
+                            catch_up=CatchUpSettings(active=False)), strategies=by_one)
     assert plain.status is PlanStatus.COMPLETE and plain.makespan_s > 1.5 * plain.lower_bound_s
-    r = plan(s, st)
+    r = plan(s, st, strategies=by_one)
     record = next(a for a in r.attempts if a.strategy == "warp")
     assert record.ok and r.status is PlanStatus.COMPLETE and verify(s, r.table).ok
     assert r.makespan_s == pytest.approx(record.makespan_s)
@@ -168,19 +168,18 @@ def test_plans_over_the_threshold_are_retimed_and_only_those():
     """A grid is handed to the retiming when its makespan is over min_ratio
     times the bound (1.01 by default: a plan at 1.3x or 1.05x is retimed, one at
     1.005x is not), and never with the retiming off."""
-    import sys
-    module = sys.modules["planner.pipeline.plan"]
     from planner.io.export import table_from_grid
+    from planner.pipeline.polish import warp_grid
     s = scenario_from_json(three_doc())
     q = np.stack([s.start, s.start + 1.0, s.start])      # out by 1 deg and back
     table = table_from_grid(s.positioners.ids, np.array([0.0, 5.0, 13.0]), q)
     st = PlanSettings()
     assert st.warp.min_ratio == pytest.approx(1.01)
-    assert module._warp_grid(st, table, 13.0 / 1.3, s.positioners.ids) is not None
-    assert module._warp_grid(st, table, 13.0 / 1.05, s.positioners.ids) is not None
-    assert module._warp_grid(st, table, 13.0 / 1.005, s.positioners.ids) is None
+    assert warp_grid(st, table, 13.0 / 1.3, s.positioners.ids) is not None
+    assert warp_grid(st, table, 13.0 / 1.05, s.positioners.ids) is not None
+    assert warp_grid(st, table, 13.0 / 1.005, s.positioners.ids) is None
     off = replace(st, warp=WarpSettings(active=False))
-    assert module._warp_grid(off, table, 13.0 / 1.3, s.positioners.ids) is None
+    assert warp_grid(off, table, 13.0 / 1.3, s.positioners.ids) is None
 
 
 @pytest.mark.parametrize("bad", [{"window_knots": 0}, {"tick_s": 0.0}, {"margin_mm": -1.0},

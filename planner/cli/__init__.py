@@ -19,7 +19,7 @@ from .flags import flag_for
 from .interrupts import SignalGuard
 
 if TYPE_CHECKING:
-    from ..pipeline.plan import PlanSettings
+    from ..pipeline.settings import PlanSettings
 
 __all__ = ["main", "build_parser", "plan_settings"]
 

@@ -25,17 +25,20 @@ from ..io.manifest import file_sha256, read_manifest
 from ..io.scenario_file import load_scenario, scenario_text, write_scenario
 from ..model.errors import OutputError
 from ..model.generate import GenerateSettings, generate
+from ..model.motion import TimingSettings
 from ..model.scenario import Scenario
-from ..optimise.catchup import CatchUpSettings
+from ..optimise.catchup_qp import CatchUpSettings
 from ..pipeline.batch import BatchSettings, run_batch
-from ..pipeline.plan import PlanSettings, PlanStatus, plan, write_plan
+from ..pipeline.plan import plan
+from ..pipeline.result import PlanStatus, write_plan
+from ..pipeline.rollout import rollout_problem
+from ..pipeline.settings import PlanSettings
 from ..potential.apf import FieldSettings
-from ..potential.rollout import RolloutSettings, build_rollout, rollout_report, run_rollout
+from ..potential.rollout import RolloutSettings, rollout_report, run_rollout
 from ..retime.shorten import ShortenSettings
 from ..retime.simplify import SimplifySettings
-from ..retime.timing import TimingSettings
 from ..retime.warp import WarpSettings
-from ..search.schedule import ScheduleSettings
+from ..search.settings import ScheduleSettings
 from ..verification import VerifyResult, verify
 from .parser import EXIT_INFEASIBLE, EXIT_NO_PLAN, EXIT_OK
 from .progress import batch_progress, busy, compile_notice, stage_progress
@@ -135,7 +138,7 @@ def cmd_rollout(args: argparse.Namespace) -> int:
     st = RolloutSettings(dt_s=args.dt, t_max_s=args.t_max, converge_tol_mm=args.tol,
                          priority_layer=not args.no_priority, control=args.control)
     with busy(args, f"{args.field.upper()} rollout"):
-        result = run_rollout(build_rollout(scenario, fs, st), st)
+        result = run_rollout(rollout_problem(scenario, fs, st), st)
     report = rollout_report(scenario, result)
     with atomic_dir(out) as tmp:
         with atomic_open(tmp / "trajectories.npz", "wb") as fh:
@@ -220,7 +223,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
                   f"{s.max_knots_after} per positioner), deviation {s.max_deviation_deg:.4f} "
                   f"deg, makespan {s.makespan_after_s - s.makespan_before_s:+.3f} s")
         for u in result.unreached[:REPORT_LIMIT]:
-            print(f"  unreached {u.positioner}: {u.reason}: {u.detail}")
+            print(f"  unreached {u.positioner}: {u.reason.value}: {u.detail}")
     return EXIT_OK if result.status is PlanStatus.COMPLETE else EXIT_INFEASIBLE
 
 

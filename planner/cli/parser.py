@@ -9,11 +9,11 @@ from ..feasibility.completeness import DEFAULT_TOLERANCE_MM
 from ..feasibility.seek import SeekSettings
 from ..io.export import FORMATS
 from ..model.generate import PRESETS
-from ..optimise.catchup import CatchUpSettings
+from ..model.motion import TimingSettings
+from ..optimise.catchup_qp import CatchUpSettings
 from ..pipeline.batch import BatchSettings
 from ..potential.apf import ATTRACTIONS, FIELDS, REPULSIONS
 from ..potential.rollout import CONTROLS, RolloutSettings
-from ..retime.timing import TimingSettings
 from ..retime.warp import WarpSettings
 from ..search.schedule import ScheduleSettings
 from ..version import __version__

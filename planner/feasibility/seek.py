@@ -18,6 +18,7 @@ large fields; the final scenario is predicted again as a whole.
 """
 from __future__ import annotations
 
+from collections.abc import Iterator
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -27,7 +28,7 @@ from ..model.geometry import inverse_kinematics
 from ..model.neighbours import NeighbourGraph, neighbour_graph
 from ..model.scenario import FieldParameters, Scenario, Targets
 from ..potential.apf import FieldSettings
-from .check import check
+from .check import CheckResult, check
 from .completeness import DEFAULT_TOLERANCE_MM, CompletenessResult, predict
 
 
@@ -115,8 +116,8 @@ def seek(scenario: Scenario, field_settings: FieldSettings | None = None,
 
 
 def _seek_lambda3(scenario: Scenario, fs: FieldSettings, settings: SeekSettings,
-                  before: CompletenessResult, changes: list[Change], checked, graph
-                  ) -> FieldSettings:
+                  before: CompletenessResult, changes: list[Change], checked: CheckResult,
+                  graph: NeighbourGraph) -> FieldSettings:
     if fs.field != "capf" or before.complete:
         return fs
     grid = np.linspace(0.0, settings.lambda3_max_fraction * fs.lambda1, settings.lambda3_steps)
@@ -184,9 +185,9 @@ def _assignment_pass(scenario: Scenario, explicit: np.ndarray, fs: FieldSettings
         if not culprits.size:
             continue
         baseline: dict[tuple[int, ...], int | None] = {}
-        for cand, new_explicit, (kind, rows, text) in _candidates(scenario, explicit, culprits,
-                                                                   graph):
-            rows = np.array(rows)
+        for cand, new_explicit, (kind, listed, text) in _candidates(scenario, explicit,
+                                                                     culprits, graph):
+            rows = np.array(listed)
             after = _local_score(cand, fs, settings, graph, rows)
             if after is None:
                 continue
@@ -204,7 +205,8 @@ def _assignment_pass(scenario: Scenario, explicit: np.ndarray, fs: FieldSettings
 
 
 def _candidates(scenario: Scenario, explicit: np.ndarray, rows: np.ndarray,
-                graph: NeighbourGraph):
+                graph: NeighbourGraph
+                ) -> Iterator[tuple[Scenario, np.ndarray, tuple[str, list[int], str]]]:
     """Branch flips of ``rows`` (targeted rows repelling at their targets), then
     swaps of their targets with those of the positioners their arms can touch."""
     pos, t = scenario.positioners, scenario.targets

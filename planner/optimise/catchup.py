@@ -1,10 +1,9 @@
 """Catching up the latecomers: the positioners that end a verified plan last,
 planned again in time with everybody else fixed.
 
-A retimed plan (:mod:`planner.warp`) often ends with a tail of positioners that
-waited on each other for long (moons-batch1-0234: two of 234 end at 37.6 and
-40.0 s, the next at 30.9 s; the bound is 21.2 s). Their paths are fine; their
-timing is not. :func:`catch_up` takes a *tier* of them, those that end in the
+A retimed plan (:mod:`planner.retime.warp`) often ends with a tail of a few
+positioners that waited on each other for long, well after everybody else. Their
+paths are fine; their timing is not. :func:`catch_up` takes a *tier* of them, those that end in the
 last ``gaps[0]`` of the makespan (at most ``max_rows``: then the latest and
 when the next ends), and gives them new trajectories on a uniform grid of
 knots (``dt_s`` apart at most) from t = 0 to that time, every other positioner
@@ -29,10 +28,8 @@ that are neighbours together):
    where it still does (or a latecomer's moves alone take longer), with
    ``repath``, each latecomer of the group in turn (the latest first) gets
    the earliest lattice path home by then through the others' motion
-   (:mod:`planner.repath`). Where the latecomer's own path is the limit,
-   that is what gets it home sooner: random-start moons-batch2-0250, seed 2,
-   1.662x -> 1.299x, where the QPs alone found no solution past the first
-   tiers;
+   (:mod:`planner.optimise.repath`). Where the latecomer's own path is the
+   limit, that is what gets it home sooner;
 4. the table with the tier's rows replaced is verified
    (:func:`planner.verify.verify`), and kept if it ends sooner; where it
    fails, the tier is tried again on the ``fine_dt_s`` grid with the pairs
@@ -44,16 +41,9 @@ A tier's groups are solved side by side in the plan's workers (the result
 does not depend on their number: a group's problem depends only on the rows
 near it, one next to rows an earlier group moved is solved again, and only
 the QPs of the solutions used count; once a group fails, the later ones are
-dropped). Measured on the bundled random-start batches, after the retiming
-(this machine's 2 cores): moons-batch1-0234 1.885x -> 1.299x (96 QPs, 18 s),
-moons-batch2-1006 1.725x -> 1.467x (about 16 s; 1.477x in 9-11 s since the
-dropped groups, the vectorised table updates and the strict retries, from
-another retimed plan), 0773 1.510x -> 1.371x, 0481 1.507x -> 1.307x, 0250
-1.628x -> 1.419x.
-Each QP takes 0.05-0.5 s, most of OSQP's iterations spent where the steps
-sit at the velocity limit; with knots 0.1 s apart the plans were about the
-same for 2-4x the time (random-start SDSS-V 300: 1.371x in 83 s of catch-up,
-1.401x in 25 s at 0.2 s).
+dropped). Each QP takes 0.05-0.5 s, most of OSQP's iterations spent where the
+steps sit at the velocity limit; knots 0.2 s apart give about the plans of a
+0.1 s grid in a fraction of the time.
 """
 from __future__ import annotations
 
@@ -65,128 +55,34 @@ import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
 from ..io.export import CommandTable
-from ..model.errors import SettingsError
 from ..model.neighbours import NeighbourGraph
-from ..model.scenario import Positioners, Scenario
-from ..search.lattice import LatticeSettings
-from ..search.schedule import TIGHTEN_LATTICE
+from ..model.scenario import Scenario
 from ..verification import VerifyResult, VerifySettings, verify
 from ..workers import Workers
-from .refine import (
-    EXACT_BELOW_MM,
-    SECOND,
-    SLACK_PENALTY,
-    STALL_GAIN_MM,
-    STEP,
-    RefineSettings,
-    clearance_rows,
-    clearances,
-    difference_rows,
-    exact_rows_below,
-    group_setup,
-    needed_clearance,
-    solve_with_duals,
+from .catchup_qp import (
+    STILL_DEG_S,
+    CatchUpSettings,
+    asked_mm,
+    blocking_rows,
+    build_catch_up,
+    finish_times,
+    next_tier,
+    solve_catch_up,
 )
 from .repath import repath
+from .settings import RefineSettings
 
 #: How a tier's line starts where its table failed verification.
 FAILED = "verification failed"
+
+
 #: Tries of a tier again after its table failed verification (on the finer grid,
 #: the pairs that collided asked their full margin).
 VERIFY_RETRIES = 2
+
+
 #: No pairs (rows, i < j).
 _NO_PAIRS = np.zeros((0, 2), dtype=np.int64)
-#: Joint speed (deg/s) under which an interval of a table counts as a wait.
-STILL_DEG_S = 1e-3
-#: Fraction of the acceleration limits that a stop into the rest may use
-#: (:func:`finish_times`).
-SETTLE_MARGIN = 0.99
-
-
-@dataclass(frozen=True)
-class CatchUpSettings:
-    """active; min_ratio: plans over this times the lower bound get it; enough:
-    it stops once within this times the bound; dt_s: the grid's spacing (s, at
-    most), fine_dt_s: a tier's again where its table fails verification (a
-    pair closer between the knots than at them); margin_mm: clearance asked
-    beyond the buffers at the
-    grid's knots and midpoints; gaps: a tier is what ends in the last gaps[0] of the
-    makespan, the next step of them used once a tier fails; max_rows:
-    latecomers in a tier, at most; rounds: tiers, at most; qp_budget: QPs, at
-    most (a tier under way is finished); iterations: QPs per try, and
-    patience: QPs in a row without gain before it gives up; widen: tries with
-    the fixed rows it stays short of clearance to freed, while at most
-    max_free rows are free; free_blocking: free those of the warm start from
-    the first try; trust_deg: each QP's trust region; limit_margin: fraction
-    of the motor limits the knots use (OSQP's tolerance comes out of it);
-    smooth, proximal: weights of the second differences and of the step from
-    the last iterate in the objective; eps: OSQP's tolerance; repath: a
-    group the QPs leave short of clearance is given new lattice paths
-    (:mod:`planner.repath`, on the ``fine_dt_s`` grid, with ``lattice``: by
-    default the schedule's tightening lattice, which moves late rows earlier
-    the same way, pieces of up to 12 steps of 30 deg)."""
-
-    active: bool = True
-    min_ratio: float = 1.2
-    dt_s: float = 0.2
-    fine_dt_s: float = 0.1
-    margin_mm: float = 0.3
-    gaps: tuple[float, ...] = (0.1, 0.03, 0.01)
-    max_rows: int = 64
-    rounds: int = 40
-    iterations: int = 30
-    patience: int = 5
-    widen: int = 3
-    trust_deg: float = 10.0
-    free_blocking: bool = True
-    qp_budget: int = 100
-    enough: float = 1.3
-    max_free: int = 24
-    limit_margin: float = 0.97
-    smooth: float = 0.001
-    proximal: float = 1.0
-    eps: float = 1e-3
-    repath: bool = True
-    lattice: LatticeSettings = TIGHTEN_LATTICE
-
-    def __post_init__(self) -> None:
-        if not self.gaps or not all(0 < g < 1 for g in self.gaps):
-            raise SettingsError("catch_up gaps", self.gaps, "must be in (0, 1)")
-        for name in ("dt_s", "fine_dt_s", "margin_mm"):
-            if not getattr(self, name) > 0:
-                raise SettingsError(f"catch_up {name}", getattr(self, name), "must be > 0")
-        for name in ("max_rows", "rounds", "iterations", "qp_budget"):
-            if getattr(self, name) < 1:
-                raise SettingsError(f"catch_up {name}", getattr(self, name), "must be >= 1")
-        if not 0 < self.limit_margin <= 1:
-            raise SettingsError("catch_up limit_margin", self.limit_margin, "must be in (0, 1]")
-
-
-@dataclass(frozen=True)
-class CatchUpProblem:
-    """What one try works with: the latecomers ``late`` (rows), the rows free to
-    move ``free`` (the latecomers, maybe with neighbours), the grid's knot
-    times (K,) s from 0 to ``end_s``, and its knots q (K, N, 2) deg: everybody
-    at the table's motion (only the free rows' neighbours: the others are 0), the
-    free rows at their warm starts; ``until`` (F,):
-    the knot from which each free row rests on its goal (the latecomers from the
-    last, the others from where they ended before); ``pairs`` (P, 2): the
-    neighbour pairs of the free rows, and ``had_mm`` (P,): their least
-    clearance in the table (at knots and midpoints of a grid as fine over its
-    whole motion), which is all that a pair is asked to keep where its margin
-    is more."""
-
-    late: np.ndarray
-    free: np.ndarray
-    times: np.ndarray
-    q: np.ndarray
-    until: np.ndarray
-    pairs: np.ndarray
-    had_mm: np.ndarray
-
-    @property
-    def end_s(self) -> float:
-        return float(self.times[-1])
 
 
 @dataclass(frozen=True)
@@ -206,270 +102,6 @@ class CatchUpResult:
         return "; ".join(self.tries) if self.tries else "no tier to catch up"
 
 
-def finish_times(table: CommandTable, amax: np.ndarray) -> np.ndarray:
-    """(N,) s: when each positioner of ``table`` (rows in positioner order, with
-    accelerations ``amax`` (N, 2) deg/s^2) has made its last move and may rest:
-    the end of that move, or later where it ends at speed. (A table may stop a
-    move at once before a long rest: the spec's finite differences spread the
-    stop over half the rest. The rest after it is then kept long enough.)"""
-    owner = np.repeat(np.arange(table.n), table.knot_counts)
-    h = np.diff(table.t_s)
-    step = np.abs(np.diff(table.q_deg, axis=0))
-    moving = (owner[1:] == owner[:-1]) & (np.maximum(step[:, 0], step[:, 1]) > STILL_DEG_S * h)
-    # The last moving interval of each row: the largest index flagged in its range.
-    index = np.where(moving, np.arange(len(h)), -1)
-    last = np.full(table.n, -1)
-    np.maximum.at(last, owner[:-1], index)
-    out = np.zeros(table.n)
-    rows = np.flatnonzero(last >= 0)
-    k = last[rows]
-    speed = step[k] / h[k][:, None]
-    stop = (2.0 * speed / (SETTLE_MARGIN * amax[rows])).max(axis=1) - h[k]
-    out[rows] = table.t_s[k + 1] + np.maximum(stop, 0.0)
-    return out
-
-
-def next_tier(finish: np.ndarray, gap: float, max_rows: int) -> tuple[np.ndarray, float] | None:
-    """The latest tier of ``finish`` (N,) s: the rows that end after ``gap`` of
-    the makespan before it, and that time (s); or, where there are more than
-    ``max_rows`` of those, the ``max_rows`` latest and when the next ends. None
-    where the next ends at the makespan."""
-    order = np.argsort(-finish, kind="stable")
-    end_s = finish[order[0]] * (1.0 - gap)
-    m = int((finish > end_s).sum())
-    if m > max_rows:
-        m, end_s = max_rows, finish[order[max_rows]]
-    if m >= len(order) or end_s >= finish[order[0]]:
-        return None
-    return np.sort(order[:m]), float(end_s)
-
-
-def squeezed(t: np.ndarray, q: np.ndarray, vmax: np.ndarray, end_s: float,
-             times: np.ndarray) -> np.ndarray | None:
-    """The motion of knots (t (m,) s, q (m, 2) deg) sped up to end at ``end_s``,
-    sampled at ``times`` (K,) s: (K, 2) deg. Each interval keeps the time it
-    needs at ``vmax`` (2,) deg/s and loses the same fraction of the rest (a
-    wait all of it can go). None where the path at full speed takes longer."""
-    h = np.diff(t)
-    need = (np.abs(np.diff(q, axis=0)) / vmax).max(axis=1, initial=0.0)
-    moving = np.flatnonzero(need > STILL_DEG_S / vmax.max() * h)
-    if not len(moving):
-        return np.repeat(q[:1], len(times), axis=0)
-    h, need = h[:moving[-1] + 1], need[:moving[-1] + 1]   # trailing rest is not a wait
-    spare = h - np.minimum(need, h)
-    if need.sum() > end_s:
-        return None
-    scale = 0.0 if spare.sum() == 0 else min(1.0, (end_s - need.sum()) / spare.sum())
-    t_new = np.concatenate([[0.0], np.cumsum(h - (1.0 - scale) * spare)])
-    q_kept = q[:len(t_new)].copy()
-    q_kept[-1] = q[-1]       # (where the last moves were too slow to count, their end)
-    return np.stack([np.interp(times, t_new, q_kept[:, j]) for j in range(2)], axis=1)
-
-
-def build_catch_up(pos: Positioners, graph: NeighbourGraph, table: CommandTable,
-                   late: np.ndarray, free: np.ndarray, end_s: float,
-                   settings: CatchUpSettings, strict: np.ndarray | None = None
-                   ) -> CatchUpProblem | None:
-    """The try of re-timing rows ``free`` (which hold the latecomers ``late``) of
-    ``table`` (rows in positioner order) to end by ``end_s`` (s); None where a
-    free row's moves alone take longer than that. Pairs (rows, i < j) of
-    ``strict`` (M, 2), if given, are asked their full margin, however close
-    they were in the table (they collided between the knots of a try that
-    asked less: see :func:`catch_up`)."""
-    k_count = max(3, int(np.ceil(end_s / settings.dt_s)) + 1)
-    times = np.linspace(0.0, end_s, k_count)
-    # Only the free rows and their neighbours are looked at (the others stay 0).
-    near = graph.with_neighbours(free)
-    q = np.zeros((k_count, pos.n, 2))
-    q[:, near] = table.sample(times, near)
-    finish = finish_times(table, pos.amax)
-    until = np.empty(len(free), dtype=np.int64)
-    ramp = float((pos.vmax[free] / pos.amax[free]).max())
-    for a, r in enumerate(free):
-        own = min(end_s, float(finish[r]) + ramp)
-        # At the speeds the QP allows, resting for the last interval; where that
-        # is too fast, at full speed (the QP then finds what it can).
-        warm = squeezed(*table.knots(int(r)), pos.vmax[r] * settings.limit_margin,
-                        own - (times[1] - times[0]), times)
-        if warm is None:
-            warm = squeezed(*table.knots(int(r)), pos.vmax[r], own, times)
-        if warm is None:
-            return None
-        q[:, r] = warm
-        # (The last interval is a rest: the spec's finite differences see the stop
-        # into it spread over it, so the makespan can be the grid's end.)
-        until[a] = min(k_count - 2, int(np.ceil(own / (times[1] - times[0]) - 1e-9)))
-    pairs = graph.pairs[np.isin(graph.pairs, free).any(axis=1)]
-    # Sampled dt_s apart from 0 to the makespan or just past it (where all rest):
-    # the same samples of these rows whatever the other rows do to the makespan,
-    # so a group's problem does not depend on the groups solved before it.
-    before = np.zeros((max(3, int(np.ceil(table.makespan_s / settings.dt_s - 1e-9)) + 1),
-                       pos.n, 2))
-    before[:, near] = table.sample(settings.dt_s * np.arange(len(before)), near)
-    had = clearances(pos, before, pairs, EXACT_BELOW_MM).min(axis=0, initial=np.inf)
-    if strict is not None and len(strict):
-        had[_pair_rows_in(pairs, strict, pos.n)] = np.inf
-    return CatchUpProblem(np.asarray(late), np.asarray(free), times, q, until, pairs, had)
-
-
-def _pair_rows_in(pairs: np.ndarray, some: np.ndarray, n: int) -> np.ndarray:
-    """(P,) bool: which ``pairs`` (P, 2) rows, i < j, are among ``some`` (M, 2)."""
-    return np.isin(pairs[:, 0] * n + pairs[:, 1], some[:, 0] * n + some[:, 1])
-
-
-@dataclass(frozen=True)
-class CatchUpSolve:
-    """One try's outcome: the grid's knots q (K, N, 2) deg (the best iterate),
-    whether every clearance of the free rows holds half its need at knots and
-    midpoints, the QPs solved, their worst clearance (mm), the fixed rows of
-    the pairs that stayed short of their need (those to free next), and
-    whether a QP failed (OSQP found no solution: the rows cannot keep the
-    limits and end in time, or it ran out of iterations)."""
-
-    q: np.ndarray
-    ok: bool
-    qps: int
-    worst_mm: float
-    blocking: np.ndarray
-    qp_failed: bool = False
-
-
-def solve_catch_up(pos: Positioners, graph: NeighbourGraph, problem: CatchUpProblem,
-                   settings: CatchUpSettings) -> CatchUpSolve:
-    """SCP on the problem's free rows, the others fixed (see the module
-    docstring); it gives up after ``settings.patience`` QPs in a row that do
-    not raise the worst clearance by STALL_GAIN_MM."""
-    q, group = problem.q.copy(), problem.free
-    st = RefineSettings(margin_mm=settings.margin_mm, trust_deg=settings.trust_deg,
-                        eps=settings.eps)
-    su = group_setup(pos, graph, q, group, st)
-    assert np.array_equal(su.pairs, problem.pairs)
-    su = su._replace(need=asked_mm(pos, problem, settings.margin_mm))
-    h = problem.times[1] - problem.times[0]
-    alim = pos.amax[group] * settings.limit_margin * h * h
-    limits = [difference_rows(q[:, group], STEP, pos.vmax[group] * settings.limit_margin * h),
-              difference_rows(q[:, group], SECOND, alim)]
-    lo_rng, hi_rng = _rest_bounds(q, group, problem.until, su.lo_rng, su.hi_rng, alim)
-    # The warm start is clear or not, but it need not keep the limits: the
-    # first QP makes it (and every iterate after it) keep them.
-    best, best_worst, gained, qps, y_fixed, failed = q, -np.inf, 0, 0, None, False
-    while qps < settings.iterations:
-        c_rows, c_lo, worst = clearance_rows(pos, q, su.pairs, su.need, su.local, st,
-                                              su.n_var, always=qps == 0)
-        if qps and worst > best_worst + STALL_GAIN_MM:
-            gained = qps
-        if qps and worst > best_worst:
-            best, best_worst = q, worst
-        if c_rows is None:
-            return CatchUpSolve(q, True, qps, worst, group[:0])
-        if qps - gained >= settings.patience:
-            break
-        x_cur = q[1:-1, group].reshape(-1)
-        x, y_fixed = _qp(su, limits, c_rows, c_lo, np.maximum(lo_rng, x_cur - st.trust_deg),
-                         np.minimum(hi_rng, x_cur + st.trust_deg), x_cur, st, settings.smooth,
-                         settings.proximal, y_fixed)
-        qps += 1
-        if x is None:
-            failed = True
-            break
-        q = q.copy()
-        q[1:-1, group] = np.clip(x.reshape(-1, len(group), 2), su.rng[None, :, :, 0],
-                                 su.rng[None, :, :, 1])
-        for a, r in enumerate(group):   # OSQP keeps the rest to its tolerance only
-            q[problem.until[a]:, r] = q[-1, r]
-    else:
-        _, _, worst = clearance_rows(pos, q, su.pairs, su.need, su.local, st, su.n_var)
-        if worst > best_worst:
-            best, best_worst = q, worst
-    if not np.isfinite(best_worst):     # no QP: (the first failed)
-        best_worst = worst
-    return CatchUpSolve(best, False, qps, best_worst,
-                        _blocking(pos, best, su.pairs, su.need, group, st), failed)
-
-
-#: Clearance (mm) a pair is asked for at least where it had less in the table
-#: (unless the grid's ends are closer). What a pair "had" is sampled at the
-#: grid's midpoints, chords that the table does not run: below its true least
-#: clearance, even below 0 (moons-batch1-0234: -0.018 mm for a pair 0.027 mm
-#: apart in the table). Asked 0, OSQP's tolerance left such a pair at -8e-8 mm,
-#: short of 0, and the tier failed; the catch-up stopped there at 1.511x.
-HAD_FLOOR_MM = 0.01
-
-
-def asked_mm(pos: Positioners, problem: CatchUpProblem, margin_mm: float) -> np.ndarray:
-    """(P,) mm: the clearance each of the problem's pairs is asked for, the
-    margin (less where the grid's ends are closer: :func:`planner.refine._need`),
-    or what the pair had in the table if that is less, HAD_FLOOR_MM at least."""
-    return np.minimum(needed_clearance(pos, problem.q, problem.pairs, margin_mm),
-                      np.maximum(problem.had_mm, HAD_FLOOR_MM))
-
-
-def _blocking(pos: Positioners, q: np.ndarray, pairs: np.ndarray, need: np.ndarray,
-              group: np.ndarray, st: RefineSettings) -> np.ndarray:
-    """The rows not in ``group`` of ``pairs`` (P, 2) whose clearance in grid q
-    (K, N, 2) deg is short of half their ``need`` (P,) mm somewhere."""
-    short = (clearances(pos, q, pairs, exact_rows_below(st)) < 0.5 * need).any(axis=0)
-    involved = np.unique(pairs[short])
-    return involved[~np.isin(involved, group)]
-
-
-def _rest_bounds(q: np.ndarray, group: np.ndarray, until: np.ndarray, lo: np.ndarray,
-                 hi: np.ndarray, alim: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The variables' bounds (interior knots x group x 2, knot-major) with each
-    member resting on its goal from knot ``until`` (G,) on, and its first step
-    and its last (into that rest) within ``alim`` (G, 2) deg, as if it rested
-    before the start and after the end."""
-    k_count, g = q.shape[0], len(group)
-    lo, hi = lo.reshape(k_count - 2, g, 2).copy(), hi.reshape(k_count - 2, g, 2).copy()
-    for a, r in enumerate(group):
-        end = int(min(until[a], k_count - 1))
-        goal = q[-1, r]
-        lo[end - 1:, a], hi[end - 1:, a] = goal, goal      # variable k is knot k + 1
-        for k, ref in ((0, q[0, r]), (end - 2, goal)):
-            if 0 <= k < k_count - 2:
-                lo[k, a] = np.maximum(lo[k, a], ref - alim[a])
-                hi[k, a] = np.minimum(hi[k, a], ref + alim[a])
-    return lo.reshape(-1), hi.reshape(-1)
-
-
-def _qp(su, limits: list, c_rows: sp.csc_matrix, c_lo: np.ndarray, lo: np.ndarray,
-        hi: np.ndarray, x_cur: np.ndarray, st: RefineSettings, smooth: float,
-        proximal: float, y_fixed: np.ndarray | None
-        ) -> tuple[np.ndarray | None, np.ndarray | None]:
-    """One QP around x_cur: the smoothness objective (times ``smooth``) and
-    ``proximal`` |x - x_cur|^2, variables within [lo, hi], the difference
-    ``limits`` hard, the clearance rows with slacks. Its variables are the
-    steps from x_cur, so that OSQP's tolerance, relative to the largest row,
-    is small beside the limits at the grid's spacing (absolute angles reach
-    360 deg). Warm-started at the duals ``y_fixed`` of the rows before the
-    clearance rows (the same in every QP of a group), where given: 20% fewer
-    OSQP iterations on moons-batch1-0234's QPs. Returns x and those duals, or
-    None twice."""
-    n_var, n_c = su.n_var, c_rows.shape[0]
-    eye_c = sp.identity(n_c, format="csc")
-    blocks = [sp.hstack([sp.identity(n_var, format="csc"), sp.csc_matrix((n_var, n_c))])]
-    l_all, u_all = [lo - x_cur], [hi - x_cur]
-    for rows, r_lo, r_hi in limits:
-        at = rows @ x_cur
-        blocks.append(sp.hstack([rows, sp.csc_matrix((rows.shape[0], n_c))]))
-        l_all.append(r_lo - at)
-        u_all.append(r_hi - at)
-    blocks += [sp.hstack([c_rows, eye_c]), sp.hstack([sp.csc_matrix((n_c, n_var)), eye_c])]
-    l_all += [c_lo - c_rows @ x_cur, np.zeros(n_c)]
-    u_all += [np.full(2 * n_c, np.inf)]
-    p_full = su.p_mat + sp.triu(su.p_mat, k=1).T        # (p_mat holds the upper triangle)
-    p_x = smooth * su.p_mat + sp.identity(n_var, format="csc") * (2.0 * proximal)
-    p_all = sp.block_diag([p_x, sp.csc_matrix((n_c, n_c))]).tocsc()
-    lin_x = smooth * (p_full @ x_cur + su.c_base - 2 * st.warm_weight * su.x_warm)
-    lin = np.concatenate([lin_x, np.full(n_c, SLACK_PENALTY)])
-    a_mat = sp.vstack(blocks).tocsc()
-    fixed = a_mat.shape[0] - 2 * n_c        # the rows that every QP of the group shares
-    y0 = None if y_fixed is None else np.concatenate([y_fixed, np.zeros(2 * n_c)])
-    x, y, _ = solve_with_duals(p_all, lin, a_mat, np.concatenate(l_all),
-                               np.concatenate(u_all), np.zeros(n_var + n_c), y0, st.eps)
-    return (None, None) if x is None else (x_cur + x[:n_var], y[:fixed])
-
-
 def replaced(table: CommandTable, rows: np.ndarray, times: np.ndarray, q: np.ndarray,
              amax: np.ndarray) -> CommandTable:
     """``table`` with rows ``rows`` (R,) moving on the knots (times (K,) s, q (K, R,
@@ -477,8 +109,7 @@ def replaced(table: CommandTable, rows: np.ndarray, times: np.ndarray, q: np.nda
     end and when the other rows may rest (:func:`finish_times`, with
     accelerations ``amax`` (N, 2) deg/s^2). The other rows keep their knots up
     to the end of their last move, then rest until the makespan (a knot there
-    where they ended before it). Vectorised over the table's knots (a loop
-    over its rows took 3.3 s of moons-batch2-1006's catch-up)."""
+    where they ended before it). Vectorised over the table's knots."""
     n, counts = table.n, table.knot_counts
     finish = finish_times(table, amax)
     free = np.zeros(n, dtype=bool)
@@ -543,8 +174,7 @@ def catch_up(scenario: Scenario, graph: NeighbourGraph, table: CommandTable,
                 break
             # Between knots as far apart as these, a pair can come closer than at
             # them: the tier again on a finer grid, the pairs that collided asked
-            # their full margin (moons-batch2-1006: two neighbours 0.01 mm apart
-            # in the table collided between the knots on both grids).
+            # their full margin.
             fine = replace(st, dt_s=min(st.dt_s, st.fine_dt_s))
             asked = np.unique(np.concatenate([strict, collided]), axis=0)
             if retry and len(asked) == len(strict):
@@ -582,9 +212,7 @@ def _catch_tier(scenario: Scenario, graph: NeighbourGraph, table: CommandTable,
     is by then (one whose do not sees the same obstacles either way). Only the
     QPs of the solutions used count, and once a group fails, the groups after
     it not yet started are dropped: the lines, the QPs and the result are those
-    of the groups solved one after another, whatever the workers (on
-    moons-batch2-1006, the two tiers that failed took 7 s each, where the
-    groups before the first to fail took 1-2 s)."""
+    of the groups solved one after another, whatever the workers."""
     pos = scenario.positioners
     groups = _linked_groups(graph, late)
     calls = [(scenario, graph, table, g, end_s, st, strict) for g in groups]
@@ -601,7 +229,7 @@ def _catch_tier(scenario: Scenario, graph: NeighbourGraph, table: CommandTable,
                 out = _catch_group(scenario, graph, table, group, end_s, st, strict)
             qps += out.qps
             lines += out.lines
-            if out.q is None:
+            if out.q is None or out.times is None or out.free is None:
                 return None, lines, qps, _NO_PAIRS
             table = replaced(table, out.free, out.times, out.q, pos.amax)
             moved[out.free] = True
@@ -610,7 +238,7 @@ def _catch_tier(scenario: Scenario, graph: NeighbourGraph, table: CommandTable,
         # cancelled, and those under way stopped (1006: they held up the next
         # tier's groups by 1-2 s).
         running = [job for job in ahead if not job.cancel() and not job.done()]
-        if running:
+        if running and workers is not None:
             workers.abandon()
     checked = verify(scenario, table, verify_settings)
     if not checked.ok:
@@ -668,7 +296,7 @@ def _catch_group(scenario: Scenario, graph: NeighbourGraph, table: CommandTable,
     free, lines, qps = late, [], 0
     problem = build_catch_up(pos, graph, table, late, free, end_s, st, strict)
     if st.free_blocking and problem is not None:
-        more = _blocking(pos, problem.q, problem.pairs, asked_mm(pos, problem, st.margin_mm),
+        more = blocking_rows(pos, problem.q, problem.pairs, asked_mm(pos, problem, st.margin_mm),
                          late, RefineSettings(margin_mm=st.margin_mm))
         if len(more):
             free = np.union1d(free, more)
@@ -700,8 +328,7 @@ def _repathed(scenario: Scenario, graph: NeighbourGraph, table: CommandTable,
     latest first (:func:`planner.repath.repath`), where each finds one (else
     no knots); after the tries ``lines`` that solved ``qps`` QPs. A fallback:
     a lattice search is no cheaper than a QP, and the QPs keep each path's
-    shape (moons-batch2-1006: the same plan either way, 12 s of catch-up with
-    the lattice paths as the fallback, 19 s with them tried first)."""
+    shape."""
     pos = scenario.positioners
     order = late[np.argsort(-finish_times(table, pos.amax)[late], kind="stable")]
     paths = repath(scenario, graph, table, order, end_s, st.fine_dt_s, st.margin_mm,

@@ -4,12 +4,11 @@ positioner of a catch-up group, everybody else fixed at a verified table's motio
 The catch-up's SCP (:mod:`planner.catchup`) re-times a latecomer along its own
 path, bent by at most its trust region per QP. Where that path is itself the
 limit (a staged plan's goes through the folded pose, and the shortening cannot
-always straighten it: random-start moons-batch2-0250, seed 2, the latecomer's
-path took 32.8 s at full speed where the bound is 20.5 s), no re-timing gets it
-home sooner. Here it gets a path of any shape instead: the earliest lattice
-path from its start to its goal through the table's motion of its neighbours,
-by the tier's end. The rows of a group go one after another, the latest first,
-each against the new paths of those before it. A path is a chain of Ruckig
+always straighten it), no re-timing gets it home sooner. Here it gets a path
+of any shape instead: the earliest lattice path from its start to its goal
+through the table's motion of its neighbours, by the tier's end. The rows of a
+group go one after another, the latest first, each against the new paths of
+those before it. A path is a chain of Ruckig
 rest-to-rest pieces sampled on the grid, so its knots keep the motor limits;
 its clearances hold ``margin_mm`` at the grid's samples (less where the pair
 starts or ends closer), and the tier's table is verified as it is written.

@@ -34,6 +34,7 @@ from collections import Counter
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
+from typing import Any
 
 from ..io.atomic import (
     atomic_dir,
@@ -45,7 +46,9 @@ from ..io.atomic import (
 from ..io.scenario_file import load_scenario
 from ..model.errors import DependencyError, PlannerError, ScenarioError, SettingsError
 from ..version import __version__
-from .plan import PlanSettings, plan, write_plan
+from .plan import plan
+from .result import write_plan
+from .settings import PlanSettings
 
 log = logging.getLogger(__name__)
 
@@ -231,7 +234,7 @@ def write_summary(out_dir: str | Path, result: BatchResult) -> None:
     atomic_write_text(out / "summary.csv", buf.getvalue())
 
 
-def _distributed():
+def _distributed() -> Any:
     try:
         import distributed
     except ImportError as exc:
@@ -268,8 +271,8 @@ def run_batch(paths: Sequence[str | Path], out_dir: str | Path,
 def _run_batch_in(paths: Sequence[str | Path], out: Path, settings: BatchSettings,
                   on_progress: Callable[[BatchProgress], None] | None) -> BatchResult:
     out.mkdir(parents=True, exist_ok=True)
-    for p in remove_partials(out):
-        log.info("removed an interrupted field's temporary folder %s", p)
+    for partial in remove_partials(out):
+        log.info("removed an interrupted field's temporary folder %s", partial)
     t0 = time.perf_counter()
     outcomes = {field_name(p): FieldOutcome(field_name(p), str(p)) for p in paths}
     if settings.resume:
@@ -304,7 +307,9 @@ def _progress(outcomes: dict[str, FieldOutcome], running: int) -> BatchProgress:
     return BatchProgress(len(outcomes), done, running, failed)
 
 
-def _run_on_cluster(todo, out, settings, since, outcomes, result, on_progress) -> None:
+def _run_on_cluster(todo: list[str | Path], out: Path, settings: BatchSettings, since: float,
+                    outcomes: dict[str, FieldOutcome], result: Callable[[], BatchResult],
+                    on_progress: Callable[[BatchProgress], None] | None) -> None:
     dd = _distributed()
     # Dask logs its cluster's life at INFO; show it only when the planner logs debug.
     quiet = max(logging.getLogger().getEffectiveLevel(), logging.WARNING)

@@ -329,7 +329,8 @@ def _scatter(n: int, index: np.ndarray, values: np.ndarray) -> np.ndarray:
     return np.stack([np.bincount(index, values[:, k], minlength=n) for k in range(2)], axis=1)
 
 
-def joint_gain(pos: Positioners, settings: FieldSettings, time_constant_s: float) -> np.ndarray:
+def joint_gain(pos: Positioners, settings: FieldSettings,
+               time_constant_s: float | np.ndarray) -> np.ndarray:
     """(N,) deg^2/s: gain of the plain gradient law making the attractive term
     alone decay with time constant ``time_constant_s`` near the goal, taking
     |J|^2 / L^2 ~ (pi/180)^2 (J ~ l_beta mm/rad, L = l_beta)."""

@@ -31,7 +31,6 @@ from enum import Enum
 
 import numpy as np
 
-from ..feasibility.check import CheckResult, check
 from ..model.errors import SettingsError
 from ..model.geometry import (
     DEG,
@@ -114,23 +113,17 @@ class RolloutProblem:
 
 
 def build_rollout(scenario: Scenario, field_settings: FieldSettings,
-                  settings: RolloutSettings, checked: CheckResult | None = None,
-                  graph: NeighbourGraph | None = None,
-                  goal: np.ndarray | None = None) -> RolloutProblem:
-    """Goals are the checked end poses (start poses where there is no reachable
-    target), or ``goal`` (N, 2) deg when given: then every positioner whose goal
-    differs from its start counts as targeted."""
+                  settings: RolloutSettings, goal: np.ndarray,
+                  targeted: np.ndarray | None = None,
+                  graph: NeighbourGraph | None = None) -> RolloutProblem:
+    """The rollout towards ``goal`` (N, 2) deg. ``targeted`` (N,) bool: the
+    positioners attracted to a target (default: those whose goal is not their
+    start); the others hold their goal at the lowest priority."""
     pos = scenario.positioners
     graph = graph or neighbour_graph(pos, scenario.fiducials)
     priority = np.full(scenario.n, NO_TARGET_PRIORITY)
     priority[scenario.targets.index] = scenario.targets.priority
-    if goal is None:
-        checked = checked or check(scenario, graph)
-        goal = checked.end_pose
-        targeted = np.zeros(scenario.n, dtype=bool)
-        targeted[scenario.targets.index] = True
-        targeted &= checked.reachable
-    else:
+    if targeted is None:
         targeted = np.any(np.abs(goal - scenario.start) > 1e-9, axis=1)
     priority[~targeted] = NO_TARGET_PRIORITY
     fld = build_field(pos, graph, goal, field_settings)
@@ -455,15 +448,6 @@ def run_rollout(problem: RolloutProblem, settings: RolloutSettings,
         converged_time=np.where(converged, state.converged_since, np.nan),
         final_error=state.error.copy(), min_clearance=np.asarray(state.min_clearance),
         yields=state.yields.copy(), held=state.held, wall_time_s=time.perf_counter() - t0)
-
-
-def rollout(scenario: Scenario, field_settings: FieldSettings | None = None,
-            settings: RolloutSettings | None = None) -> RolloutResult:
-    """Build and run a rollout of ``scenario`` (defaults: CAPF, capsule repulsion,
-    the scenario's parameters)."""
-    field_settings = field_settings or FieldSettings.from_parameters(scenario.parameters)
-    settings = settings or RolloutSettings()
-    return run_rollout(build_rollout(scenario, field_settings, settings), settings)
 
 
 def rollout_report(scenario: Scenario, result: RolloutResult) -> dict[str, object]:

@@ -22,10 +22,6 @@ Positioners go longest path first, in ``passes`` passes (each pass sees the
 shortened paths of the one before). The grid stays a grid: same knots and
 times, only some rows' knots moved, so what it hands the retiming is clear
 wherever the sampling looked; the retimed table is verified anyway.
-
-moons-batch2-1006's staged grid: 1.890x -> 1.725x the bound once retimed
-(the shortest of its own paths and two variants); MOONS 2,500 seed 1 1.567x ->
-1.241x.
 """
 from __future__ import annotations
 
@@ -60,15 +56,13 @@ class ShortenSettings:
     where less); sample_deg: the largest joint step between samples."""
 
     active: bool = True
-    #: Tried on six random-start MOONS fields (300-700 positioners) and
-    #: moons-batch2-0773 and -1006, each variant was the shortest on one or
-    #: more, none on most; each within a few % of the others.
+    #: Orders of the shortcuts (by where along the path they are taken): which one
+    #: retimes shortest varies from field to field, so several are tried.
     variants: tuple[tuple[str, ...], ...] = (
         ("early",), ("even", "early", "late"), ("late", "early"), ("even",),
         ("late", "even", "early"))
     budget: int = 1_500_000
-    #: Plans nearer the bound gain little and pay for every variant: SDSS-V 500
-    #: seeds 1-12 (1.00-1.15x) 0.1-0.5 s of motion each, for 4-5 s of planning.
+    #: Plans nearer the bound gain little and pay for every variant.
     min_ratio: float = 1.2
     passes: int = 2
     margin_mm: float = 0.1
@@ -101,8 +95,7 @@ class ShortenResult:
 def variants_for(settings: ShortenSettings, k_count: int, n: int) -> tuple[tuple[str, ...], ...]:
     """The variants of ``settings`` tried on a grid of ``k_count`` knots and ``n``
     positioners: the first ones within its budget, and the first one whatever
-    the grid (MOONS 2,500 seed 1, over the budget: 1.567x -> 1.241x the bound
-    with it); none where inactive."""
+    the grid; none where inactive."""
     if not settings.active:
         return ()
     fit = settings.budget // max(1, k_count * n)

@@ -156,12 +156,13 @@ def simplify(scenario: Scenario, table: CommandTable, settings: SimplifySettings
         result = verify(scenario, out, verify_settings)
         if result.ok:
             break
-        involved = np.unique(table.rows_of(
+        involved = np.unique(table.rows_of(np.array(
             [v.positioner for v in result.violations]
-            + [v.other for v in result.violations if v.kind == "collision"]))
+            + [v.other for v in result.violations if v.kind == "collision"], dtype=np.int64)))
         tol[involved] = np.where(tol[involved] > 0, tol[involved], dev[involved]) / TIGHTEN
-        limited = table.rows_of([v.positioner for v in result.violations
-                                 if v.kind in ("velocity", "acceleration")])
+        limited = table.rows_of(np.array([v.positioner for v in result.violations
+                                          if v.kind in ("velocity", "acceleration")],
+                                         dtype=np.int64))
         if settings.max_knots is not None and (out.knot_counts[limited]
                                                >= settings.max_knots).any():
             stretch *= STRETCH

@@ -21,33 +21,31 @@ from scipy.sparse.csgraph import connected_components
 
 from ..model.neighbours import NeighbourGraph
 from ..model.scenario import Positioners
-from ..optimise.refine import (
+from ..optimise.clearance import clearances, exact_rows_below
+from ..optimise.scp import (
     SECOND,
     SLACK_PENALTY,
     STEP,
     Group,
-    RefineSettings,
     clearance_rows,
-    clearances,
     difference_rows,
-    exact_rows_below,
     group_setup,
     solve_group,
 )
+from ..optimise.settings import RefineSettings
 from ..workers import Workers, run_all
 
 log = logging.getLogger(__name__)
 
 
 #: OSQP iterations of one QP here, at most: a QP that fails only leaves its group as
-#: it was. (Window QPs took up to 9,000 on sdss5-500-s1; here, on sdss5-5000-s1, one
-#: smoothing QP of 8 positioners ran out of 20,000 in 11 s, the others took 0.1 s.)
+#: it was, and a QP that needs many more rarely succeeds.
 MAX_ITER = 4000
 #: Linear penalty of one grid interval's duration (in multiples of the interval at
 #: the step limit) in :func:`slow_down` (clearance, at SLACK_PENALTY per mm, comes first).
 TIME_PENALTY = 10.0
-#: Passes of :func:`slow_down` over its groups, at most (sdss5-2500-s1: 1.82x the
-#: bound -> 1.69x after one pass, 1.66x after three; most of it from each group's first QP).
+#: Passes of :func:`slow_down` over its groups, at most (most of the gain comes from
+#: each group's first QP).
 SLOW_PASSES = 2
 
 

@@ -3,9 +3,8 @@ moves as early as its own limits and the neighbours it could touch allow.
 
 A grid (K knots shared by every positioner) times everybody with one clock: each
 interval lasts as long as its slowest mover needs, so positioners that wait on
-each other somewhere make everyone wait everywhere (``staged`` on
-moons-batch2-1006: the grid's velocity limits alone give 100.8 s, the longest
-single path 50.6 s). Here each positioner's grid intervals are its *segments*,
+each other somewhere make everyone wait everywhere (a staged plan's grid can
+last twice its longest single path). Here each positioner's grid intervals are its *segments*,
 scheduled as soon as possible in the grid's order, subject to:
 
 - its own order: segment k after segment k - 1;
@@ -60,35 +59,20 @@ class WarpSettings:
     rest_ends: whether motions start and end at rest (see below)."""
 
     active: bool = True
-    #: 1.5 before: the plans between 1.2x and 1.5x gained where the retiming
-    #: was shorter (moons-batch1-0106 1.387x -> 1.240x, moons-batch2-0054 1.389x
-    #: -> 1.354x, moons-batch2-0114 1.489x -> 1.363x) and lost 1-2 s where it
-    #: was not (nextgen 500 and 1,000 at 1.20-1.30x); nearer the bound the
-    #: schedule's own timing was the shorter at 20 ms ticks (sdss5-0500: 33.96
-    #: -> 35.82 s). 1.2 before: at 1 ms ticks, with the verification of a retimed
-    #: table no slower than the plan's, it is shorter there too (sdss5-0500
-    #: 1.105x -> 1.100x, SDSS-V 500 seed 1 1.120x -> 1.096x, seed 3 1.098x ->
-    #: 1.061x, about 1 s each). Plans within 1% of the bound (``direct`` is
-    #: within the limit margin of it) are left as they are.
+    #: Plans within 1% of the bound (``direct`` is within the limit margin of it)
+    #: are left as they are; above, the retiming is tried and kept where shorter.
     min_ratio: float = 1.01
     window_knots: int = 160
     margin_mm: float = 0.2
-    #: 0.02 before: every segment's duration is rounded up to whole ticks, and a
-    #: positioner that moves in 500 of the grid's 0.1 s segments lost up to 7 s
-    #: that way (moons-batch2-1006: its longest path 37.9 s in ticks, 30.9 s
-    #: exact). At 0.005: 1006 2.070x -> 1.914x, 0114 1.363x -> 1.285x, 0106
-    #: 1.240x -> 1.190x; at 0.002 another 1-2% (0114 1.267x, 0052 1.293x). Finer
-    #: ticks were kept to a budget of 2e7 positioner knot times while the
-    #: verification sampled every knot time of the table (1006 at 5 ms: 5.7 s);
-    #: it samples each pair at its own now (0.5 s), and at 1 ms everywhere: 1006
-    #: 1.925x -> 1.890x (warp 10 -> 4 s), MOONS 10,000 1.600x -> 1.516x (at 2 ms).
+    #: Every segment's duration is rounded up to whole ticks, so a positioner
+    #: that moves in hundreds of segments loses up to a tick on each: the tick
+    #: is fine (1 ms), and the verifier samples each pair at its own knot times.
     tick_s: float = 0.001
     rounds: int = 1000
     limit_margin: float = 0.995
     #: The spec's finite-difference accelerations have no knot before t = 0 or
     #: after the makespan, so a retimed positioner could start (or stop) at full
-    #: speed: SDSS-V 500 seed 4, shortened, ended its longest move 0.2% under
-    #: Ruckig's time from rest to rest. Its first and last segments are checked
+    #: speed, faster than Ruckig's time from rest to rest. Its first and last segments are checked
     #: as if it rested that long before and after.
     rest_ends: bool = True
 
@@ -137,20 +121,16 @@ def build_warp(pos: Positioners, graph: NeighbourGraph, q: np.ndarray,
                settings: WarpSettings | None = None, threads: int = 1) -> WarpProblem:
     """The retiming problem of grid q (K, N, 2) deg (see the module docstring).
     Each segment starts at the velocity limits, whatever the grid's interval
-    there (on moons-batch2-1006, segments no shorter than the grid's made its
-    104.4 s 111.8 s, where this gives 63.2 s: each is rounded up to a tick on
-    its own). The pairs' constraints are found in ``threads`` threads (the
-    same problem with any number). The knots are taken at the command table's
-    decimals (DECIMALS), so that the retimed table is the one written: a
-    segment of a few 1 ms ticks turns the file's rounding of its knots (5e-7
-    deg) into finite-difference accelerations of about 1 deg/s^2
-    (moons-batch2-1006's table, verified unrounded, read back at 46 deg/s^2
-    against 45)."""
+    there (each is rounded up to a tick on its own). The pairs' constraints are
+    found in ``threads`` threads (the same problem with any number). The knots
+    are taken at the command table's decimals (DECIMALS), so that the retimed
+    table is the one written: a segment of a few 1 ms ticks turns the file's
+    rounding of its knots (5e-7 deg) into finite-difference accelerations of about 1 deg/s^2."""
     st = settings or WarpSettings()
     q = np.round(q, DECIMALS)
     k_count, n = q.shape[:2]
     dq = np.abs(np.diff(q, axis=0))                                  # (K-1, N, 2)
-    moving = (dq > 1e-9).any(axis=2)
+    moving = np.asarray((dq > 1e-9).any(axis=2))
     need = (dq / (pos.vmax * st.limit_margin)[None]).max(axis=2)
     ticks = np.where(moving, np.maximum(np.ceil(need / st.tick_s - 1e-9), 1), 0).astype(np.int64)
     samples = np.empty((2 * k_count - 1, n, 2))
@@ -181,8 +161,7 @@ def build_warp(pos: Positioners, graph: NeighbourGraph, q: np.ndarray,
 
 #: Chunks of the pairs per thread in :func:`build_warp` (neighbouring pairs cost
 #: alike, so a few chunks even the threads out; they are joined in pair order,
-#: so the constraints are those of one chunk). moons-batch2-1006's grid: 2.75 s
-#: in one thread, 1.6 s in two.
+#: so the constraints are those of one chunk).
 PAIR_CHUNKS = 4
 #: Segments per box of an arm's motion in :func:`_constraints`' search.
 BOX_BLOCK = 8
@@ -190,8 +169,7 @@ BOX_BLOCK = 8
 #: A segment next to a knot that breaks an acceleration limit by the ratio r is
 #: lengthened by r ** GROWTH_POWER per round. Less than the square root (which
 #: would clear that knot if both segments grew) takes more rounds, each
-#: stretching no more than the knots need: moons-batch2-1006's grid 49.66 s (0.5)
-#: -> 49.16 s (0.25), MOONS 5,000 seed 1's 63.22 -> 62.34 s (23 -> 66 rounds).
+#: stretching no more than the knots need.
 GROWTH_POWER = 0.25
 
 
@@ -494,8 +472,7 @@ def _check(grow: np.ndarray, before: int, after: int, h0: float, h1: float, v0: 
     (v0, v0b), (v1, v1b) deg/tick; amax (N, 2) deg/tick^2) breaks a limit (returns
     whether), its excess ratio goes to the
     faster of the two (in the joint that breaks it most), which is the one to
-    slow: slowing the slower one too only lengthens the motion (on
-    moons-batch2-1006, 52.44 -> 49.66 s with the growth of GROWTH_POWER 0.5)."""
+    slow: slowing the slower one too only lengthens the motion."""
     if h0 <= 0 or h1 <= 0:
         return False
     mid = 0.5 * (h0 + h1)

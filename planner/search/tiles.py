@@ -6,10 +6,7 @@ union, where only the seams between tiles are left to repair.
 The search inside a tile is the one of :func:`planner.schedule.schedule`, whose
 cost per positioner does not depend on the field's size; the tiles are
 independent, so they use every worker. The cut depends only on the bases, not
-on the number of workers. (The search itself does: with a pool, its lattice
-moves search positioners that are not neighbours side by side first, see
-:func:`planner.schedule._lattice_moves`; moons-batch2-1006's extend made 4,681
-moves with two workers and 4,057 with one.)
+on the number of workers.
 """
 from __future__ import annotations
 
@@ -20,7 +17,8 @@ import numpy as np
 from ..model.neighbours import NeighbourGraph
 from ..model.scenario import Fiducials, Positioners
 from ..workers import Workers, run_all
-from .schedule import ScheduleResult, ScheduleSettings, schedule
+from .schedule import schedule
+from .settings import ScheduleResult, ScheduleSettings
 
 #: Positioners per tile, about; fields of fewer than twice as many are not cut.
 TILE_SIZE = 1000

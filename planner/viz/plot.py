@@ -168,18 +168,18 @@ def plot_field(scenario: Scenario, path: str | Path, end_pose: np.ndarray,
     _draw_static(ax, scenario)
     ids = scenario.positioners.ids
     colour = np.array(["#1f77b4"] * scenario.n, dtype=object)
-    reasons = {}
+    reasons: dict[str, list[int]] = {}
     for i, pid in enumerate(ids):
         if int(pid) in unreached:
             reason = unreached[int(pid)]
             colour[i] = REASON_COLOURS.get(reason, "#d62728")
             reasons.setdefault(reason, []).append(i)
-    ax.add_collection(LineCollection(_arms(scenario, scenario.start), colors="0.6",
+    ax.add_collection(LineCollection(list(_arms(scenario, scenario.start)), colors="0.6",
                                      linewidths=0.5, label="start pose"))
-    ax.add_collection(PolyCollection(capsule_outlines(scenario, end_pose), facecolors=colour,
+    ax.add_collection(PolyCollection(list(capsule_outlines(scenario, end_pose)), facecolors=colour,
                                      edgecolors="none", alpha=0.6,
                                      label="end pose: beta-arm capsule (buffer to scale)"))
-    ax.add_collection(LineCollection(_arms(scenario, end_pose)[:, :2], colors=colour,
+    ax.add_collection(LineCollection(list(_arms(scenario, end_pose)[:, :2]), colors=colour,
                                      linewidths=0.8))
     tg = scenario.targets
     ax.plot(tg.xy[:, 0], tg.xy[:, 1], "x", color="k", markersize=3, markeredgewidth=0.6,
@@ -246,8 +246,8 @@ def animate_plan(scenario: Scenario, table: CommandTable, path: str | Path,
     ax = fig.add_axes((0.1, 0.3, 0.85, 0.65))
     strip = fig.add_axes((0.1, 0.07, 0.85, 0.15))
     _draw_static(ax, scenario)
-    caps = PolyCollection(capsule_outlines(scenario, q[0]), edgecolors="none", alpha=0.6)
-    arms = LineCollection(_arms(scenario, q[0])[:, :2], colors="0.3", linewidths=0.6)
+    caps = PolyCollection(list(capsule_outlines(scenario, q[0])), edgecolors="none", alpha=0.6)
+    arms = LineCollection(list(_arms(scenario, q[0])[:, :2]), colors="0.3", linewidths=0.6)
     ax.add_collection(caps)
     ax.add_collection(arms)
     tg = scenario.targets
@@ -272,9 +272,9 @@ def animate_plan(scenario: Scenario, table: CommandTable, path: str | Path,
         hit = pairs[clear[f] < 0].ravel()
         colour[near] = "#ff7f0e"
         colour[hit] = "#d62728"
-        caps.set_verts(capsule_outlines(scenario, q[f]))
-        caps.set_facecolors(list(colour))
-        arms.set_segments(_arms(scenario, q[f])[:, :2])
+        caps.set_verts(list(capsule_outlines(scenario, q[f])))
+        caps.set_facecolor(list(colour))
+        arms.set_segments(list(_arms(scenario, q[f])[:, :2]))
         cursor.set_xdata([times[f], times[f]])
         label.set_text(f"{scenario.name}  t = {times[f]:.2f} / {makespan:.2f} s  "
                        f"min clearance {clear[f].min(initial=np.inf):.3f} mm  "

@@ -22,8 +22,8 @@ from dataclasses import dataclass
 import numpy as np
 from ruckig import InputParameter, Result, Ruckig, Synchronization, Trajectory
 
-from ..model.errors import PlannerError, SettingsError
-from ..model.scenario import Positioners
+from .errors import PlannerError, SettingsError
+from .scenario import Positioners
 
 
 @dataclass(frozen=True)

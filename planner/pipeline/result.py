@@ -1,0 +1,158 @@
+"""What ``plan`` returns (``PlanResult``: status, the verified table, each strategy's
+attempt, the stages' wall times) and ``write_plan``, which writes it as a folder."""
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from enum import Enum
+from pathlib import Path
+
+import numpy as np
+
+from ..io.atomic import atomic_dir, atomic_write_json, claim_output
+from ..io.export import FORMAT_FILES, CommandTable, export_table, write_commands
+from ..io.manifest import MANIFEST_FILE, Manifest, file_sha256
+from ..model.scenario import Scenario
+from ..retime.simplify import SimplifyResult
+from ..verification import VerifyResult
+from ..version import __version__
+from .settings import PlanSettings
+
+
+class PlanStatus(str, Enum):
+    """COMPLETE: verified, every feasible target reached; INCOMPLETE: verified, some
+    targets unreached, each with a reason; NO_PLAN: no candidate verified."""
+
+    COMPLETE = "complete"
+    INCOMPLETE = "incomplete"
+    NO_PLAN = "no_plan"
+
+
+class UnreachedReason(str, Enum):
+    """Why a target is not reached: UNREACHABLE, outside the arm's reach or joint
+    ranges; END_COLLISION, its end pose collides with a higher-priority target's
+    or a fiducial; NO_PATH, no strategy found a verified plan that reaches it."""
+
+    UNREACHABLE = "unreachable"
+    END_COLLISION = "end_collision"
+    NO_PATH = "no_path"
+
+
+@dataclass(frozen=True)
+class Unreached:
+    """A positioner whose target the plan does not reach, why, and a sentence of detail."""
+
+    positioner: int
+    reason: UnreachedReason
+    detail: str
+
+    def to_json(self) -> dict[str, object]:
+        return {"positioner": self.positioner, "reason": self.reason.value,
+                "detail": self.detail}
+
+
+@dataclass(frozen=True)
+class Attempt:
+    """One stage's record in the report: the strategy (or polishing step) that ran,
+    ok (its table verified), makespan_s (NaN without a table), detail (what it did,
+    in words), wall_time_s."""
+
+    strategy: str
+    ok: bool
+    makespan_s: float
+    detail: str
+    wall_time_s: float
+
+    def to_json(self) -> dict[str, object]:
+        return {"strategy": self.strategy, "verified": self.ok,
+                "makespan_s": None if np.isnan(self.makespan_s) else round(self.makespan_s, 6),
+                "detail": self.detail, "wall_time_s": round(self.wall_time_s, 6)}
+
+
+@dataclass(frozen=True)
+class PlanResult:
+    """What ``plan`` returns: the status, the verified table (None with NO_PLAN) and
+    its verification, the strategy that made it, the unreached targets, the lower
+    bound (s), every attempt, the stages' wall times (s) and the settings used."""
+
+    status: PlanStatus
+    table: CommandTable | None
+    verification: VerifyResult | None
+    strategy: str | None
+    unreached: tuple[Unreached, ...]
+    targets: int
+    lower_bound_s: float
+    attempts: tuple[Attempt, ...]
+    timings_s: dict[str, float]
+    settings: PlanSettings
+    simplified: SimplifyResult | None = None
+
+    @property
+    def makespan_s(self) -> float:
+        return self.table.makespan_s if self.table is not None else float("nan")
+
+    def report(self, scenario: Scenario, unreached_limit: int = 1000) -> dict[str, object]:
+        """The ``report.json`` document (``fiberpos-report/1``)."""
+        ver = self.verification
+        mk = self.makespan_s
+        return {
+            "format": "fiberpos-report/1", "planner_version": __version__,
+            "scenario": scenario.name, "positioners": scenario.n,
+            "status": self.status.value,
+            "complete": self.status is PlanStatus.COMPLETE,
+            "targets": self.targets, "reached": self.targets - len(self.unreached),
+            "unreached": [u.to_json() for u in self.unreached[:unreached_limit]],
+            "unreached_count": len(self.unreached), "strategy": self.strategy,
+            "makespan_s": None if np.isnan(mk) else round(mk, 6),
+            "lower_bound_s": round(self.lower_bound_s, 6),
+            "makespan_over_bound": (None if np.isnan(mk) or self.lower_bound_s <= 0
+                                    else round(mk / self.lower_bound_s, 4)),
+            "min_clearance_mm": None if ver is None else round(ver.min_clearance_mm, 6),
+            "knots": None if self.table is None else int(self.table.knot_counts.sum()),
+            "verification": None if ver is None else ver.to_json(limit=20),
+            "attempts": [a.to_json() for a in self.attempts],
+            "simplification": (None if self.simplified is None
+                               else self.simplified.to_json(self.settings.simplify)),
+            "timings_s": {k: round(v, 6) for k, v in self.timings_s.items()},
+            "settings": {"dt_s": self.settings.timing.dt_s,
+                         "limit_margin": self.settings.timing.limit_margin,
+                         "strategies": list(self.settings.strategies),
+                         "whole_field_max": self.settings.whole_field_max,
+                         "simplify": asdict(self.settings.simplify),
+                         "warp": asdict(self.settings.warp),
+                         "schedule": asdict(self.settings.schedule),
+                         "verify": {k: getattr(self.settings.verify, k)
+                                    for k in self.settings.verify.__dataclass_fields__}},
+        }
+
+
+def write_plan(result: PlanResult, scenario: Scenario, folder: str | Path, *,
+               scenario_file: str | Path | None = None, formats: tuple[str, ...] = (),
+               force: bool = False) -> dict[str, object]:
+    """Write the plan folder whole, or not at all: ``commands.csv``, ``report.json``,
+    ``manifest.json`` (the scenario file's and the table's sha256, the settings, the
+    verification) and the table in each of ``formats`` (see ``export.FORMAT_FILES``).
+
+    The folder is built as a temporary sibling and renamed into place, so no file of an
+    earlier plan ever sits beside the new table; an existing non-empty ``folder`` is
+    refused unless ``force``, which replaces it as a whole. Returns the report. Misuse
+    (no verified table) raises ``ValueError``."""
+    if result.table is None or result.verification is None or not result.verification.ok:
+        raise ValueError("write_plan: the plan has no verified table")
+    claim_output(folder, force)
+    report = result.report(scenario)
+    with atomic_dir(folder) as tmp:
+        write_commands(result.table, tmp / "commands.csv")
+        atomic_write_json(tmp / "report.json", report)
+        for fmt in dict.fromkeys(formats):
+            if FORMAT_FILES[fmt] != "commands.csv":
+                export_table(result.table, fmt, tmp / FORMAT_FILES[fmt])
+        source = None if scenario_file is None else Path(scenario_file).resolve()
+        manifest = Manifest(
+            scenario_name=scenario.name, scenario_path=None if source is None else str(source),
+            scenario_sha256=None if source is None else file_sha256(source),
+            table_file="commands.csv", table_sha256=file_sha256(tmp / "commands.csv"),
+            planner_version=__version__, verified=True,
+            settings=asdict(result.settings), verification=result.verification.to_json(limit=0))
+        atomic_write_json(tmp / MANIFEST_FILE, manifest.to_json())
+    return report
+

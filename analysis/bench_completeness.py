@@ -13,6 +13,8 @@ import sys
 import time
 from pathlib import Path
 
+from provenance import provenance
+
 from planner import check, generate
 from planner.feasibility.completeness import build_system, solve_system
 from planner.model.generate import GenerateSettings
@@ -53,8 +55,8 @@ def main() -> int:
                 lines.append(row)
                 print(row, flush=True)
     OUT.parent.mkdir(exist_ok=True)
-    OUT.write_text("# Completeness pre-check benchmark\n\nRegenerate: "
-                   "`python analysis/bench_completeness.py`\n\n" + "\n".join(lines) + "\n")
+    OUT.write_text(provenance("bench_completeness.py", sys.argv[1:])
+                   + "\n# Completeness pre-check benchmark\n\n" + "\n".join(lines) + "\n")
     return 0
 
 

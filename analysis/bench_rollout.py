@@ -15,6 +15,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+from provenance import provenance
 
 from planner import generate
 from planner.model.generate import GenerateSettings
@@ -58,9 +59,9 @@ def main() -> int:
     slope = np.polyfit(np.log(n), np.log(wall), 1)[0] if len(rows) > 1 else float("nan")
     print(f"\nfitted exponent of wall time vs N: {slope:.2f}")
     OUT.parent.mkdir(exist_ok=True)
-    lines = [f"# CAPF rollout benchmark ({args.seconds:g} s simulated, dt {args.dt} s)", "",
-             f"Regenerate: `python analysis/bench_rollout.py --sizes "
-             f"{' '.join(map(str, args.sizes))} --preset {args.preset}`", "", header,
+    lines = [provenance("bench_rollout.py", sys.argv[1:]),
+             f"# CAPF rollout benchmark ({args.seconds:g} s simulated, dt {args.dt} s)", "",
+             header,
              "|---|---|---|---|---|---|---|---|---|"]
     lines += ["| {} | {} | {} | {} | {:.2f} | {:.2f} | {:.2f} | {} | {:.3f} |".format(*r)
               for r in rows]

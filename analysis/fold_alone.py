@@ -23,6 +23,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+from provenance import provenance
 
 from planner import load_scenario
 from planner.feasibility.check import check
@@ -78,11 +79,23 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("scenarios", nargs="*", type=Path,
                         default=[ROOT / "scenarios" / "moons-batch2-1006.json"])
     parser.add_argument("--samples", type=int, default=46)
+    parser.add_argument("--out", type=Path, default=ROOT / "analysis/results/fold_alone.md")
     args = parser.parse_args(argv)
+    lines = [provenance("fold_alone.py", sys.argv[1:] if argv is None else argv),
+             "# Retract then extend: what folding alone allows", "",
+             "ideal: the longest (retract + extend) of single moves, over the lower bound; "
+             "cannot fold alone: positioners whose fold meets a neighbour's arm whatever "
+             "the neighbour does (at its start, folded or folding).", "",
+             "| field | folded pose | n | bound s | ideal | cannot fold alone |",
+             "|---|---|---|---|---|---|"]
     for path in args.scenarios:
         for name, r in fold_alone(path, args.samples).items():
-            print(f"{path.stem} ({name}): n {r['n']}, bound {r['bound_s']:.2f} s, ideal "
-                  f"{r['ideal']:.3f}x, cannot fold alone {r['cannot_fold_alone']}")
+            row = (f"| {path.stem} | {name} | {r['n']} | {r['bound_s']:.2f} | "
+                   f"{r['ideal']:.3f} | {r['cannot_fold_alone']} |")
+            print(row, flush=True)
+            lines.append(row)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text("\n".join(lines) + "\n")
     return 0
 
 

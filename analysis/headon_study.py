@@ -17,6 +17,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+from provenance import provenance
 
 from planner.feasibility.check import check
 from planner.model.generate import PRESETS, positioners_for
@@ -64,8 +65,8 @@ def main() -> int:
         classes[key].append(clear)
         if layered.n_converged == 2:
             resolved.append((g, y0, d, ty, layered.motion_time_s))
-    lines = ["# Head-on deadlocks and the priority layer", "",
-             "Regenerate: `python analysis/headon_study.py`", "",
+    lines = [provenance("headon_study.py", sys.argv[1:]),
+             "# Head-on deadlocks and the priority layer", "",
              "| outcome | cases | end clearance min mm | median mm | inside the zone |",
              "|---|---|---|---|---|"]
     for k, v in classes.items():

@@ -28,6 +28,7 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
+from provenance import provenance
 
 ROOT = Path(__file__).resolve().parent.parent
 OUT = ROOT / "analysis" / "results"
@@ -130,9 +131,8 @@ def main() -> int:
                 print(f"{k + 1}/{len(jobs)} fields", flush=True)
     groups = {"bundled batches": [r for r in results if r["spec"][0] == "bundled"],
               "generated fields": [r for r in results if r["spec"][0] == "generated"]}
-    lines = ["# Completeness equation vs CAPF rollouts", "",
-             f"Regenerate: `python analysis/prediction_quality.py --seeds {args.seeds} "
-             f"--isolation-fields {args.isolation_fields}` (raw: `prediction_runs.csv`).", "",
+    lines = [provenance("prediction_quality.py", sys.argv[1:]),
+             "# Completeness equation vs CAPF rollouts", "", "Raw: `prediction_runs.csv`.", "",
              "Prediction: CAPF field, capsule repulsion, the scenario's lambdas, tolerance "
              "0.1 mm. Truth: a CAPF rollout with the same field and the priority layer.", ""]
     for name, rs in groups.items():

@@ -27,6 +27,7 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
+from provenance import provenance
 
 ROOT = Path(__file__).resolve().parent.parent
 OUT = ROOT / "analysis" / "results"
@@ -161,9 +162,9 @@ def main() -> int:
         w = csv.DictWriter(fh, fieldnames=list(rows[0]))
         w.writeheader()
         w.writerows(rows)
-    lines = ["# Reproduction of the paper's Table 1", "",
-             f"Regenerate: `python analysis/reproduce_paper.py --t-max {args.t_max:g}` "
-             "(raw runs in `paper_runs.csv`; discussion in `analysis/paper_reproduction.md`).",
+    lines = [provenance("reproduce_paper.py", sys.argv[1:]),
+             "# Reproduction of the paper's Table 1", "",
+             "Raw runs in `paper_runs.csv`; discussion in `analysis/paper_reproduction.md`.",
              "", "Each cell: ours / the paper's. B1, B2: test batch 1, 2.", ""]
     for form, title in (("paper", "Paper form (tip repulsion, tip attraction, gradient law)"),
                         ("planner", "Planner form (capsule repulsion, joint Huber attraction, "

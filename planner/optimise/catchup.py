@@ -33,7 +33,7 @@ that are neighbours together):
 4. the table with the tier's rows replaced is verified
    (:func:`planner.verify.verify`), and kept if it ends sooner; where it
    fails, the tier is tried again on the ``fine_dt_s`` grid with the pairs
-   that collided asked their full margin (up to VERIFY_RETRIES times). Then
+   that collided asked their full margin (up to ``verify_retries`` times). Then
    the next tier; where one fails, the next smaller step of ``gaps``; until
    ``rounds`` tiers or ``qp_budget`` QPs.
 
@@ -49,6 +49,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, replace
+from enum import Enum
 
 import numpy as np
 import scipy.sparse as sp
@@ -72,13 +73,28 @@ from .catchup_qp import (
 from .repath import repath
 from .settings import RefineSettings
 
-#: How a tier's line starts where its table failed verification.
-FAILED = "verification failed"
+
+class TierStatus(Enum):
+    """How a tier ended: CAUGHT (its table verified), NO_SOLUTION (a group found no
+    trajectory by the tier's end), VERIFICATION_FAILED (its table failed
+    verification: tried again on the finer grid)."""
+
+    CAUGHT = "caught"
+    NO_SOLUTION = "no_solution"
+    VERIFICATION_FAILED = "verification_failed"
 
 
-#: Tries of a tier again after its table failed verification (on the finer grid,
-#: the pairs that collided asked their full margin).
-VERIFY_RETRIES = 2
+@dataclass(frozen=True)
+class Tier:
+    """One tier's outcome: its status, the table and its verification (CAUGHT
+    only), a line per try, the QPs solved, and the pairs (rows, i < j) that collided
+    where verification failed."""
+
+    status: TierStatus
+    caught: tuple[CommandTable, VerifyResult] | None
+    lines: list[str]
+    qps: int
+    collided: np.ndarray
 
 
 #: No pairs (rows, i < j).
@@ -166,11 +182,11 @@ def catch_up(scenario: Scenario, graph: NeighbourGraph, table: CommandTable,
         if tier is None or qps >= st.qp_budget or (
                 bound_s is not None and table.makespan_s <= st.enough * bound_s):
             break
-        caught, lines, used, collided = _catch_tier(scenario, graph, table, *tier, st,
-                                                    verify_settings, workers)
+        out = _catch_tier(scenario, graph, table, *tier, st, verify_settings, workers)
+        caught, lines, used, collided = out.caught, out.lines, out.qps, out.collided
         strict = _NO_PAIRS
-        for retry in range(VERIFY_RETRIES):
-            if caught is not None or not lines[-1].startswith(FAILED):
+        for retry in range(st.verify_retries):
+            if out.status is not TierStatus.VERIFICATION_FAILED:
                 break
             # Between knots as far apart as these, a pair can come closer than at
             # them: the tier again on a finer grid, the pairs that collided asked
@@ -180,11 +196,12 @@ def catch_up(scenario: Scenario, graph: NeighbourGraph, table: CommandTable,
             if retry and len(asked) == len(strict):
                 break       # (the same try again would fail the same way)
             strict = asked
-            caught, more, extra, collided = _catch_tier(scenario, graph, table, *tier, fine,
-                                                        verify_settings, workers, strict)
+            out = _catch_tier(scenario, graph, table, *tier, fine, verify_settings, workers,
+                              strict)
+            caught, collided = out.caught, out.collided
             lines += [f"on a {fine.dt_s:g} s grid, {len(strict)} pairs asked the "
-                      f"{st.margin_mm:g} mm margin:"] + more
-            used += extra
+                      f"{st.margin_mm:g} mm margin:"] + out.lines
+            used += out.qps
         tries += lines
         qps += used
         if caught is not None and caught[0].makespan_s < table.makespan_s - 1e-3:
@@ -199,13 +216,10 @@ def catch_up(scenario: Scenario, graph: NeighbourGraph, table: CommandTable,
 def _catch_tier(scenario: Scenario, graph: NeighbourGraph, table: CommandTable,
                 late: np.ndarray, end_s: float, st: CatchUpSettings,
                 verify_settings: VerifySettings | None, workers: Workers | None = None,
-                strict: np.ndarray | None = None
-                ) -> tuple[tuple[CommandTable, VerifyResult] | None, list[str], int, np.ndarray]:
+                strict: np.ndarray | None = None) -> Tier:
     """One tier: the latecomers ``late`` re-timed to end by ``end_s`` (s), a
     group of neighbours after another, each against the others as they are by
-    then (:func:`_catch_group`); the table and its verification, where it
-    verifies, or None; a line per try; the QPs solved; the pairs (rows, i < j)
-    that collided where its table failed verification (else none). ``strict``:
+    then (:func:`_catch_group`). ``strict``:
     see :func:`build_catch_up`. With ``workers``, the groups are first solved side
     by side against the table as it was; a group whose free rows then neighbour
     rows that a group before it moved is solved again, against the table as it
@@ -230,23 +244,24 @@ def _catch_tier(scenario: Scenario, graph: NeighbourGraph, table: CommandTable,
             qps += out.qps
             lines += out.lines
             if out.q is None or out.times is None or out.free is None:
-                return None, lines, qps, _NO_PAIRS
+                return Tier(TierStatus.NO_SOLUTION, None, lines, qps, _NO_PAIRS)
             table = replaced(table, out.free, out.times, out.q, pos.amax)
             moved[out.free] = True
     finally:
         # The groups not yet solved are not wanted: those not started are
-        # cancelled, and those under way stopped (1006: they held up the next
-        # tier's groups by 1-2 s).
+        # cancelled, and those under way stopped (they would hold up the next
+        # tier's groups).
         running = [job for job in ahead if not job.cancel() and not job.done()]
         if running and workers is not None:
             workers.abandon()
     checked = verify(scenario, table, verify_settings)
     if not checked.ok:
-        return None, lines + [f"{FAILED} ({len(checked.violations)} violations, "
-                              f"the first {_first(checked)})"], qps, _collided(table, checked)
+        return Tier(TierStatus.VERIFICATION_FAILED, None,
+                    lines + [f"verification failed ({len(checked.violations)} violations, "
+                             f"the first {_first(checked)})"], qps, _collided(table, checked))
     lines[-1] += f"; {len(late)} latecomers by {end_s:.2f} s: {before:.2f} -> " \
                  f"{table.makespan_s:.2f} s"
-    return (table, checked), lines, qps, _NO_PAIRS
+    return Tier(TierStatus.CAUGHT, (table, checked), lines, qps, _NO_PAIRS)
 
 
 def _collided(table: CommandTable, checked: VerifyResult) -> np.ndarray:

@@ -17,8 +17,6 @@ from ..search.settings import TIGHTEN_LATTICE
 from .clearance import EXACT_BELOW_MM, clearances, exact_rows_below, needed_clearance
 from .scp import (
     SECOND,
-    SLACK_PENALTY,
-    STALL_GAIN_MM,
     STEP,
     clearance_rows,
     difference_rows,
@@ -57,7 +55,9 @@ class CatchUpSettings:
     group the QPs leave short of clearance is given new lattice paths
     (:mod:`planner.repath`, on the ``fine_dt_s`` grid, with ``lattice``: by
     default the schedule's tightening lattice, which moves late rows earlier
-    the same way, pieces of up to 12 steps of 30 deg)."""
+    the same way, pieces of up to 12 steps of 30 deg); verify_retries: tries of a
+    tier again after its table failed verification (on the finer grid, the pairs
+    that collided asked their full margin)."""
 
     active: bool = True
     min_ratio: float = 1.2
@@ -81,6 +81,7 @@ class CatchUpSettings:
     eps: float = 1e-3
     repath: bool = True
     lattice: LatticeSettings = TIGHTEN_LATTICE
+    verify_retries: int = 2
 
     def __post_init__(self) -> None:
         if not self.gaps or not all(0 < g < 1 for g in self.gaps):
@@ -254,7 +255,7 @@ def solve_catch_up(pos: Positioners, graph: NeighbourGraph, problem: CatchUpProb
                    settings: CatchUpSettings) -> CatchUpSolve:
     """SCP on the problem's free rows, the others fixed (see the module
     docstring); it gives up after ``settings.patience`` QPs in a row that do
-    not raise the worst clearance by STALL_GAIN_MM."""
+    not raise the worst clearance by ``RefineSettings.stall_gain_mm``."""
     q, group = problem.q.copy(), problem.free
     st = RefineSettings(margin_mm=settings.margin_mm, trust_deg=settings.trust_deg,
                         eps=settings.eps)
@@ -272,7 +273,7 @@ def solve_catch_up(pos: Positioners, graph: NeighbourGraph, problem: CatchUpProb
     while qps < settings.iterations:
         c_rows, c_lo, worst = clearance_rows(pos, q, su.pairs, su.need, su.local, st,
                                               su.n_var, always=qps == 0)
-        if qps and worst > best_worst + STALL_GAIN_MM:
+        if qps and worst > best_worst + st.stall_gain_mm:
             gained = qps
         if qps and worst > best_worst:
             best, best_worst = q, worst
@@ -376,7 +377,7 @@ def catch_up_qp(su, limits: list, c_rows: sp.csc_matrix, c_lo: np.ndarray, lo: n
     p_x = smooth * su.p_mat + sp.identity(n_var, format="csc") * (2.0 * proximal)
     p_all = sp.block_diag([p_x, sp.csc_matrix((n_c, n_c))]).tocsc()
     lin_x = smooth * (p_full @ x_cur + su.c_base - 2 * st.warm_weight * su.x_warm)
-    lin = np.concatenate([lin_x, np.full(n_c, SLACK_PENALTY)])
+    lin = np.concatenate([lin_x, np.full(n_c, st.slack_penalty)])
     a_mat = sp.vstack(blocks).tocsc()
     fixed = a_mat.shape[0] - 2 * n_c        # the rows that every QP of the group shares
     y0 = None if y_fixed is None else np.concatenate([y_fixed, np.zeros(2 * n_c)])

@@ -70,10 +70,10 @@ def refine(pos: Positioners, graph: NeighbourGraph, q_warm: np.ndarray,
     known; afterwards only the pairs of the groups refined are measured again.
     Up to ``widen`` groups that stay in collision are refined again together
     with their neighbours (all free to move), but unless ``widen_deep`` not those
-    still deeper than STALL_DEPTH_MM in collision; unless ``patient``, groups
-    give up early where they stall (see STALL_PATIENCE). With ``workers``, the groups are
-    refined side by side, each against the others as they were (the clearances
-    measured afterwards judge the whole)."""
+    still deeper than ``stall_depth_mm`` in collision; unless ``patient``, groups
+    give up early where they stall (see ``RefineSettings.stall_patience``). With
+    ``workers``, the groups are refined side by side, each against the others as
+    they were (the clearances measured afterwards judge the whole)."""
     t0 = time.perf_counter()
     st = settings or RefineSettings()
     q = q_warm.copy()
@@ -140,15 +140,10 @@ def knot_times(pos: Positioners, q: np.ndarray, margin: float = 0.995,
     return np.concatenate([[0.0], np.cumsum(h)])
 
 
-#: Groups widened to their neighbours per window refinement, at most (a field that
-#: the schedule left in many knots does not get clear this way, and wide QPs are slow).
-WIDEN_BUDGET = 8
-
-
 def refine_windows(pos: Positioners, graph: NeighbourGraph, q: np.ndarray,
                    settings: RefineSettings | None = None, pad: int = 20,
                    step_max: np.ndarray | None = None, rounds: int = 3,
-                   widen: int = WIDEN_BUDGET, workers: Workers | None = None,
+                   widen: int | None = None, workers: Workers | None = None,
                    hasty: bool = False, clear: np.ndarray | None = None,
                    patient_last: bool = True) -> RefineResult:
     """Refine a field trajectory q (K, N, 2) deg only around its collisions: each
@@ -159,10 +154,10 @@ def refine_windows(pos: Positioners, graph: NeighbourGraph, q: np.ndarray,
     collision are refined again with their neighbours free (see :func:`refine`).
     ``workers`` refine the windows side by side (their budgets of widened groups
     split evenly), or the groups of a lone window. Each window's problem holds
-    only the positioners in collision in it and WINDOW_HOPS of neighbours (see
+    only the positioners in collision in it and ``window_hops`` of neighbours (see
     :func:`window_cut`), so its size does not grow with the field's.
     ``hasty``: in all rounds but the last, groups give up where they stall (see
-    STALL_PATIENCE), for a first
+    ``RefineSettings.stall_patience``), for a first
     try that a more patient one backs up; and in the rounds between the first
     and the last, groups still deep in collision are not widened (their wider
     window comes next; widening in the first round is what clears some deep
@@ -172,6 +167,7 @@ def refine_windows(pos: Positioners, graph: NeighbourGraph, q: np.ndarray,
     ``RefineResult.clearance``, which saves measuring a large field again)."""
     t0 = time.perf_counter()
     st = settings or RefineSettings()
+    widen = st.widen_budget if widen is None else widen
     q = q.copy()
     sizes: list[int] = []
     iterations = 0
@@ -183,7 +179,8 @@ def refine_windows(pos: Positioners, graph: NeighbourGraph, q: np.ndarray,
             break
         # Windows share no knot but their held ends: each is its own problem, on
         # the positioners around its collisions only.
-        cuts = [window_cut(pos, graph, q, clear, lo, hi, step_max) for lo, hi in windows]
+        cuts = [window_cut(pos, graph, q, clear, lo, hi, step_max, st.window_hops)
+                for lo, hi in windows]
         args = [cut.args(st) for cut in cuts]
         patient = not hasty or (patient_last and round_ == rounds - 1)   # no wider window
         widen_deep = patient or round_ == 0
@@ -207,13 +204,6 @@ def refine_windows(pos: Positioners, graph: NeighbourGraph, q: np.ndarray,
     final = float(clear.min(initial=np.inf))
     return RefineResult(q, final >= 0, tuple(sizes), iterations, final,
                         time.perf_counter() - t0, clear)
-
-
-#: Neighbour hops around the positioners in collision in a window that its
-#: problem holds: groups form from pairs that involve those positioners (one hop),
-#: a widened group takes its neighbours (two), whose neighbours it is checked
-#: against (three).
-WINDOW_HOPS = 3
 
 
 @dataclass(frozen=True)
@@ -246,15 +236,17 @@ class WindowCut:
 
 
 def window_cut(pos: Positioners, graph: NeighbourGraph, q: np.ndarray, clear: np.ndarray,
-                lo: int, hi: int, step_max: np.ndarray | None) -> WindowCut:
+               lo: int, hi: int, step_max: np.ndarray | None, hops: int) -> WindowCut:
     """The problem of the window of knots lo..hi (see :class:`WindowCut`): the
-    positioners in collision there and WINDOW_HOPS of neighbours, so that its
-    size does not grow with the field's."""
+    positioners in collision there and ``hops`` of neighbours, so that its size
+    does not grow with the field's (groups form from pairs that involve those
+    positioners, one hop; a widened group takes its neighbours, two, whose
+    neighbours it is checked against, three)."""
     seen = clear[2 * lo:2 * hi + 1]
     crossed = np.zeros(pos.n, dtype=bool)
     crossed[graph.pairs[(seen < 0).any(axis=0)]] = True
     rows = np.flatnonzero(crossed)
-    for _ in range(WINDOW_HOPS):
+    for _ in range(hops):
         rows = graph.with_neighbours(rows)
     sub, pair_index = graph.subgraph(rows)
     seen = seen[:, pair_index]

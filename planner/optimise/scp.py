@@ -20,33 +20,6 @@ from .settings import RefineSettings
 log = logging.getLogger(__name__)
 
 
-#: Linear penalty (per mm of violated linearised clearance) of the slack variables.
-#: (No proximal term: it would keep the displacement local where crossed arms need
-#: a broad one. For crossed arms the linearisation uses the direction between the
-#: bases at r = 0.)
-SLACK_PENALTY = 1e3
-
-
-#: In a hasty window refinement (:func:`refine_windows`), a group that may still be
-#: widened gives up after STALL_PATIENCE QPs in a row that raise its worst
-#: clearance by less than STALL_GAIN_MM (mm), once that is within STALL_DEPTH_MM
-#: (mm) of contact: its widened group clears such a pair in a few QPs. Deeper,
-#: crossed arms often sit at full overlap for many QPs before they come apart, so
-#: they keep going.
-STALL_PATIENCE, STALL_GAIN_MM, STALL_DEPTH_MM = 6, 0.01, 1.0
-
-
-#: A widened group gives up as a narrow one does, and also when it is still deeper
-#: than STALL_DEPTH_MM after WIDE_DEEP_PATIENCE QPs, unless no wider window comes
-#: after (the last round): widened groups that come apart do so within about 15
-#: QPs, and a QP on a wide group is expensive.
-WIDE_DEEP_PATIENCE = 16
-
-
-#: In a hasty window refinement, a narrow group that may still be widened gives up
-#: when it is still deeper than STALL_DEPTH_MM after NARROW_DEEP_PATIENCE QPs (its
-#: widened group then gets clear at the grid's speed).
-NARROW_DEEP_PATIENCE = 25
 
 
 @dataclass(frozen=True)
@@ -70,16 +43,16 @@ def refine_group(pos: Positioners, graph: NeighbourGraph, q: np.ndarray, group: 
     they stall (runs in a worker process, too)."""
     q_new, its, good, worst = refine_group_once(pos, graph, q, group, st, step_max, hold,
                                             *((None, None) if patient or not can_widen
-                                              else (STALL_PATIENCE, NARROW_DEEP_PATIENCE)))
-    # A narrow group still deeper than STALL_DEPTH_MM wants a longer window more
+                                              else (st.stall_patience, st.narrow_deep_patience)))
+    # A narrow group still deeper than stall_depth_mm wants a longer window more
     # than more positioners; unless ``widen_deep`` it is not widened.
-    deep = not widen_deep and worst < -STALL_DEPTH_MM
+    deep = not widen_deep and worst < -st.stall_depth_mm
     size, widened = len(group), not good and can_widen and not deep
     if widened:
         wider = graph.with_neighbours(group)
         q_wide, its_wide, good, _ = refine_group_once(
             pos, graph, q, wider, st, step_max, hold,
-            *((None, None) if patient else (STALL_PATIENCE, WIDE_DEEP_PATIENCE)))
+            *((None, None) if patient else (st.stall_patience, st.wide_deep_patience)))
         its, size = its + its_wide, len(wider)
         if good:
             q_new, group = q_wide, wider
@@ -127,8 +100,8 @@ def refine_group_once(pos: Positioners, graph: NeighbourGraph, q: np.ndarray, gr
     """SCP on ``group`` (the others fixed): the refined q, the QPs solved,
     whether every clearance holds, and the worst clearance (mm) of the group's
     pairs in the q returned. ``patience``: give up after that many QPs in a
-    row that do not raise the worst clearance by STALL_GAIN_MM (once within
-    STALL_DEPTH_MM of contact); ``deep_patience``: give up after that many QPs
+    row that do not raise the worst clearance by ``st.stall_gain_mm`` (once
+    within ``st.stall_depth_mm`` of contact); ``deep_patience``: give up after that many QPs
     if it is still deeper than that."""
     k_count = q.shape[0]
     g = len(group)
@@ -151,13 +124,13 @@ def refine_group_once(pos: Positioners, graph: NeighbourGraph, q: np.ndarray, gr
     for it in range(1, st.iterations + 1):
         x_cur = q[1:-1, group].reshape(-1)
         c_rows, c_lo, worst = clearance_rows(pos, q, pairs, need, local, st, n_var)
-        if worst > best_worst + STALL_GAIN_MM or best_worst < -STALL_DEPTH_MM:
+        if worst > best_worst + st.stall_gain_mm or best_worst < -st.stall_depth_mm:
             gained = it - 1
         if worst > best_worst:
             best_q, best_worst = q, worst
         if c_rows is None:
             return q, it - 1, True, worst
-        if deep_patience is not None and best_worst < -STALL_DEPTH_MM \
+        if deep_patience is not None and best_worst < -st.stall_depth_mm \
                 and it - 1 >= deep_patience:
             return best_q, it - 1, False, best_worst
         if patience is not None and it - 1 - gained >= patience:
@@ -177,7 +150,7 @@ def refine_group_once(pos: Positioners, graph: NeighbourGraph, q: np.ndarray, gr
                              np.full(2 * n_c, np.inf)])
         p_all = sp.block_diag([p_mat, sp.csc_matrix((n_c, n_c))]).tocsc()
         lin = np.concatenate([c_base - 2 * st.warm_weight * x_warm,
-                              np.full(n_c, SLACK_PENALTY)])
+                              np.full(n_c, st.slack_penalty)])
         x, status = solve_group(p_all, lin, a_mat, lo, hi, np.concatenate([x_cur, np.zeros(n_c)]),
                            st.eps)
         if x is None:

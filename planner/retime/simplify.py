@@ -10,10 +10,10 @@ most, until every knot is within ``tolerance_deg`` or the positioner holds
 difference is at an original knot: the deviation reported is exact.
 
 The simplified table is verified again (:mod:`planner.verify`). Where a
-positioner is in a violation, its tolerance is divided by ``TIGHTEN`` and it is
+positioner is in a violation, its tolerance is divided by ``tighten`` and it is
 simplified again from the original; a velocity or acceleration violation of a
 positioner already at its knot budget stretches the whole table in time by
-``STRETCH`` (every positioner alike, so the coordination is kept), which is
+``stretch`` (every positioner alike, so the coordination is kept), which is
 what changes the makespan. A table that still fails after ``rounds`` rounds is
 returned with ``ok`` False and must not be written.
 """
@@ -31,10 +31,6 @@ from ..verification import VerifyResult, VerifySettings, verify
 
 #: Deviation (deg) below which a knot is never kept: the table's 6 decimals.
 EXACT_DEG = 1e-6
-#: Tolerance divisor for a positioner in a violation, per repair round.
-TIGHTEN = 4.0
-#: Time stretch per repair round when a positioner at its budget breaks a limit.
-STRETCH = 1.05
 
 
 @dataclass(frozen=True)
@@ -42,11 +38,15 @@ class SimplifySettings:
     """max_knots: the most knots a positioner may hold (>= 2), or None; tolerance_deg:
     the largest joint deviation from the original motion, deg, or None (then only
     knots within EXACT_DEG are dropped, down to max_knots); rounds: verify/repair
-    rounds at most."""
+    rounds at most; tighten: the tolerance divisor of a positioner in a violation,
+    per repair round; stretch: the time stretch per repair round when a positioner
+    at its budget breaks a limit."""
 
     max_knots: int | None = None
     tolerance_deg: float | None = None
     rounds: int = 8
+    tighten: float = 4.0
+    stretch: float = 1.05
 
     def __post_init__(self) -> None:
         if self.max_knots is not None and self.max_knots < 2:
@@ -159,13 +159,13 @@ def simplify(scenario: Scenario, table: CommandTable, settings: SimplifySettings
         involved = np.unique(table.rows_of(np.array(
             [v.positioner for v in result.violations]
             + [v.other for v in result.violations if v.kind == "collision"], dtype=np.int64)))
-        tol[involved] = np.where(tol[involved] > 0, tol[involved], dev[involved]) / TIGHTEN
+        tol[involved] = np.where(tol[involved] > 0, tol[involved], dev[involved]) / settings.tighten
         limited = table.rows_of(np.array([v.positioner for v in result.violations
                                           if v.kind in ("velocity", "acceleration")],
                                          dtype=np.int64))
         if settings.max_knots is not None and (out.knot_counts[limited]
                                                >= settings.max_knots).any():
-            stretch *= STRETCH
+            stretch *= settings.stretch
     counts = out.knot_counts
     detail = ("verified" if result.ok else
               f"{len(result.violations)} violations left after {rounds} rounds "

@@ -24,7 +24,6 @@ from ..model.scenario import Positioners
 from ..optimise.clearance import clearances, exact_rows_below
 from ..optimise.scp import (
     SECOND,
-    SLACK_PENALTY,
     STEP,
     Group,
     clearance_rows,
@@ -38,15 +37,6 @@ from ..workers import Workers, run_all
 log = logging.getLogger(__name__)
 
 
-#: OSQP iterations of one QP here, at most: a QP that fails only leaves its group as
-#: it was, and a QP that needs many more rarely succeeds.
-MAX_ITER = 4000
-#: Linear penalty of one grid interval's duration (in multiples of the interval at
-#: the step limit) in :func:`slow_down` (clearance, at SLACK_PENALTY per mm, comes first).
-TIME_PENALTY = 10.0
-#: Passes of :func:`slow_down` over its groups, at most (most of the gain comes from
-#: each group's first QP).
-SLOW_PASSES = 2
 
 
 def slow_down(pos: Positioners, graph: NeighbourGraph, q: np.ndarray, step_max: np.ndarray,
@@ -68,7 +58,7 @@ def slow_down(pos: Positioners, graph: NeighbourGraph, q: np.ndarray, step_max: 
     if not groups:
         return q, 0, 0
     qps = 0
-    for _ in range(SLOW_PASSES):
+    for _ in range(st.slow_passes):
         ratio = (np.abs(np.diff(q, axis=0)) / step_max[None]).max(axis=2)    # (K-1, N)
         q, outs = _run_groups(_slow_group, pos, graph, q, groups, workers, (step_max,),
                               [(floor, st, iterations) for floor in knot_floors(ratio, groups)])
@@ -200,7 +190,7 @@ def _slow_qp(pos: Positioners, q: np.ndarray, group: np.ndarray, su: Group,
     inf = np.full(s_rows.shape[0], np.inf)
     return _penalised_qp(pos, q, group, su, st, trust,
                          [(s_rows, -tau, -inf, hi_s), (s_rows, tau, lo_s, inf)],
-                         floor, TIME_PENALTY, tau0)
+                         floor, st.time_penalty, tau0)
 
 
 def _penalised_qp(pos: Positioners, q: np.ndarray, group: np.ndarray, su: Group,
@@ -209,7 +199,7 @@ def _penalised_qp(pos: Positioners, q: np.ndarray, group: np.ndarray, su: Group,
     """The QP that :func:`slow_down` and :func:`smooth` solve around q: variables x
     (the group's knots, within the joint ranges and ``trust`` of q), E extra
     variables e (at least ``e_lo`` (E,), paid ``e_penalty`` each, warm start ``e0``)
-    and one slack per linearised clearance row (paid SLACK_PENALTY); ``blocks``:
+    and one slack per linearised clearance row (paid ``st.slack_penalty``); ``blocks``:
     rows (a_x, a_e or None, lo, hi), lo <= a_x x + a_e e <= hi. The smoothness
     objective of :func:`refine`. Returns the solution, or None where OSQP fails."""
     n_var, n_e = su.n_var, len(e_lo)
@@ -231,19 +221,12 @@ def _penalised_qp(pos: Positioners, q: np.ndarray, group: np.ndarray, su: Group,
     hi = np.concatenate([np.minimum(su.hi_rng, x_cur + trust)] + [b[3] for b in blocks]
                         + [np.full(n_c + n_e + n_c, np.inf)])
     lin = np.concatenate([su.c_base - 2 * st.warm_weight * su.x_warm,
-                          np.full(n_e, e_penalty), np.full(n_c, SLACK_PENALTY)])
+                          np.full(n_e, e_penalty), np.full(n_c, st.slack_penalty)])
     x, _ = solve_group(sp.block_diag([su.p_mat, z((n_e + n_c, n_e + n_c))]).tocsc(), lin, a_mat,
-                  lo, hi, np.concatenate([x_cur, e0, np.zeros(n_c)]), st.eps, MAX_ITER)
+                  lo, hi, np.concatenate([x_cur, e0, np.zeros(n_c)]), st.eps, st.speedup_max_iter)
     return x
 
 
-#: Linear penalty (per deg of second difference beyond its limit) in :func:`smooth`
-#: (clearance, at SLACK_PENALTY per mm, comes first).
-ACCEL_PENALTY = 10.0
-#: :func:`smooth` leaves alone the positioners with steps beyond this many times
-#: step_max (they cannot keep it: :func:`slow_down` is for them); OSQP leaves
-#: steps a few per cent over their bound.
-SMOOTH_STEP_SLACK = 1.25
 
 
 def smooth(pos: Positioners, graph: NeighbourGraph, q: np.ndarray, accel_max: np.ndarray,
@@ -254,13 +237,14 @@ def smooth(pos: Positioners, graph: NeighbourGraph, q: np.ndarray, accel_max: np
     retiming pays for by stretching the intervals around them for the whole
     field: SCP on the positioners that exceed it (neighbours together, the
     others fixed; not those with steps well beyond step_max (N, 2) deg, see
-    SMOOTH_STEP_SLACK), steps within step_max, the excess paid for
+    ``smooth_step_slack``), steps within step_max, the excess paid for
     linearly, clearances linearised as in :func:`refine`. An iterate is kept
     only if it lowers the group's excess and each pair's true clearance still
     meets half its need (or stays where it was, if that is less). ``workers``:
     see :func:`_run_groups`. Returns q, the positioners smoothed, QPs solved."""
     st = settings or RefineSettings()
-    within = (np.abs(np.diff(q, axis=0)) <= SMOOTH_STEP_SLACK * step_max[None]).all(axis=(0, 2))
+    within = (np.abs(np.diff(q, axis=0)) <= st.smooth_step_slack * step_max[None]).all(
+        axis=(0, 2))
     rough = (excess_rows(q, accel_max) > 1e-3) & within
     if not rough.any():
         return q, 0, 0
@@ -316,7 +300,7 @@ def _smooth_qp(pos: Positioners, q: np.ndarray, group: np.ndarray, su: Group,
     eye_a, inf = sp.identity(n_a, format="csc"), np.full(n_a, np.inf)
     return _penalised_qp(pos, q, group, su, st, trust,
                          [(s_rows, None, s_lo, s_hi), (a_rows, -eye_a, -inf, a_hi),
-                          (a_rows, eye_a, a_lo, inf)], np.zeros(n_a), ACCEL_PENALTY,
+                          (a_rows, eye_a, a_lo, inf)], np.zeros(n_a), st.accel_penalty,
                          np.zeros(n_a))
 
 

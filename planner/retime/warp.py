@@ -27,7 +27,7 @@ Segment durations are whole ``tick_s`` ticks (so that the table's knot times,
 united, are few), at least what the velocity limits need; where a
 positioner's finite-difference acceleration (its own knots, with its waits)
 breaks a limit, the faster of the two segments at that knot is lengthened
-(by a fraction of the excess, GROWTH_POWER) and the schedule is made again,
+(by a fraction of the excess, ``growth_power``) and the schedule is made again,
 until none does (``rounds``).
 """
 from __future__ import annotations
@@ -56,7 +56,11 @@ class WarpSettings:
     pairs that may overlap in time; tick_s: the time quantum of the segments;
     rounds: acceleration repair rounds at most;
     limit_margin: fraction of the velocity and acceleration limits used;
-    rest_ends: whether motions start and end at rest (see below)."""
+    rest_ends: whether motions start and end at rest (see below); growth_power: a
+    segment next to a knot that breaks an acceleration limit by the ratio r is
+    lengthened by r ** growth_power per round (less than the square root, which
+    would clear that knot if both segments grew, takes more rounds, each
+    stretching no more than the knots need)."""
 
     active: bool = True
     #: Plans within 1% of the bound (``direct`` is within the limit margin of it)
@@ -75,6 +79,7 @@ class WarpSettings:
     #: speed, faster than Ruckig's time from rest to rest. Its first and last segments are checked
     #: as if it rested that long before and after.
     rest_ends: bool = True
+    growth_power: float = 0.25
 
     def __post_init__(self) -> None:
         if self.window_knots < 1 or self.rounds < 1:
@@ -166,11 +171,6 @@ PAIR_CHUNKS = 4
 #: Segments per box of an arm's motion in :func:`_constraints`' search.
 BOX_BLOCK = 8
 
-#: A segment next to a knot that breaks an acceleration limit by the ratio r is
-#: lengthened by r ** GROWTH_POWER per round. Less than the square root (which
-#: would clear that knot if both segments grew) takes more rounds, each
-#: stretching no more than the knots need.
-GROWTH_POWER = 0.25
 
 
 def solve_warp(pos: Positioners, problem: WarpProblem, settings: WarpSettings | None = None,
@@ -200,7 +200,7 @@ def solve_warp(pos: Positioners, problem: WarpProblem, settings: WarpSettings | 
             break
         if end[-1].max(initial=0) * pb.tick_s >= limit_s:
             break
-        _grown(ticks, grow, begin, end, GROWTH_POWER)
+        _grown(ticks, grow, begin, end, st.growth_power)
     table = _table(pos.ids, pb.q, pb.moving, begin, end, pb.tick_s)
     return WarpResult(converged, table, table.makespan_s, rounds)
 

@@ -46,20 +46,6 @@ PARALLEL_MIN = 8
 log = logging.getLogger(__name__)
 
 
-#: Rounds of lattice searches over the positioners still in conflict, at most.
-LATTICE_ROUNDS = 3
-
-
-#: Rows this many neighbour hops from a row in conflict are not moved earlier
-#: (the window refinement works there).
-TIGHTEN_HOPS = 1
-
-
-#: Lattice spacing (deg) of the park poses of park-and-pass moves, and the room
-#: (mm) they keep beyond the clearance needed.
-PARK_STEP_DEG, PARK_ROOM_MM = 30.0, 0.5
-
-
 def lattice_moves(fld: SearchField, state: SearchState, start: np.ndarray, goal: np.ndarray,
                   deadline: int, settings: ScheduleSettings, min_steps: np.ndarray, pool: Workers,
                   profiles: dict[int, RestToRest], aside: bool = False) -> int:
@@ -68,7 +54,7 @@ def lattice_moves(fld: SearchField, state: SearchState, start: np.ndarray, goal:
     where that fails, one that ignores its conflict partners, after which each
     partner (longest move first) gets one clear of everybody; then, for pairs
     still in conflict, the pair and the neighbours whose motions cross its start
-    or goal poses (up to CLUSTER_SIZE) re-planned one after another (those not
+    or goal poses (up to ``cluster_size``) re-planned one after another (those not
     yet re-planned count as resting on their starts), in two orders (longest
     move first, and the reverse), and in time's mirror image
     (latest departures; those not yet re-planned rest on their goals); then,
@@ -242,7 +228,7 @@ def lattice_moves(fld: SearchField, state: SearchState, start: np.ndarray, goal:
                                lambda f=first, s=second: [move(f, s)]):
                         break
 
-    for _ in range(LATTICE_ROUNDS):
+    for _ in range(fld.settings.lattice_rounds):
         before = int(state.count.sum())
         if aside:
             each_pair(pass_and_step_aside,
@@ -293,7 +279,7 @@ def take_path(fld: SearchField, state: SearchState, i: int, path: LatticePath) -
 def tighten_state(fld: SearchField, state: SearchState, start: np.ndarray, goal: np.ndarray,
                   due_s: float, line_s: np.ndarray, settings: ScheduleSettings,
                   profiles: dict[int, RestToRest] | None = None) -> int:
-    """The rows out of conflict (and TIGHTEN_HOPS from it) that end after ``due_s``
+    """The rows out of conflict (and ``tighten_hops`` from it) that end after ``due_s``
     and more than a grid step after their straight move would (line_s (N,) s),
     the latest first
     (``settings.tighten_rows`` of them), each moved to the lattice path
@@ -303,8 +289,8 @@ def tighten_state(fld: SearchField, state: SearchState, start: np.ndarray, goal:
     profiles = {} if profiles is None else profiles
     none = np.zeros(0, dtype=np.int64)
     dt = settings.dt_s
-    near = state.count > 0      # rows in conflict, and those TIGHTEN_HOPS from them
-    for _ in range(TIGHTEN_HOPS):
+    near = state.count > 0      # rows in conflict, and those near them
+    for _ in range(settings.tighten_hops):
         near[fld.pairs[near[fld.pairs].any(axis=1)].ravel()] = True
     late = np.flatnonzero((state.end_s > due_s) & (state.end_s > line_s + dt) & ~near)
     moved = 0
@@ -340,15 +326,15 @@ def from_step(obs: Obstacles, k: int) -> Obstacles:
 def park_poses_of(fld: SearchField, i: int, start: np.ndarray, goal: np.ndarray, count: int
                 ) -> list[np.ndarray]:
     """Up to ``count`` lattice poses (2,) deg of row i where its arm keeps
-    PARK_ROOM_MM more than the clearance needed from every neighbour's arm at
+    ``park_room_mm`` more than the clearance needed from every neighbour's arm at
     its start and at its goal, the quickest to reach from row i's start first."""
     pos = fld.pos
     lo, hi = pos.joint_range[i, :, 0], pos.joint_range[i, :, 1]
-    axes = [lattice_values(lo[j], hi[j], PARK_STEP_DEG, ()) for j in range(2)]
+    axes = [lattice_values(lo[j], hi[j], fld.settings.park_step_deg, ()) for j in range(2)]
     poses = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 2)
     elbow, tip = forward_kinematics(pos.subset(np.full(len(poses), i)), poses)
     nb, pid = fld.neighbours(i)
-    limit = fld.need[pid] + pos.buffer[i] + pos.buffer[nb] + PARK_ROOM_MM
+    limit = fld.need[pid] + pos.buffer[i] + pos.buffer[nb] + fld.settings.park_room_mm
     clear = np.ones(len(poses), dtype=bool)
     for q in (start, goal):
         e, t = forward_kinematics(pos.subset(nb), q[nb])

@@ -21,24 +21,8 @@ from ..model.scenario import Fiducials, Positioners
 from .families import LINE, Motions, Profiles, motions, trajectories
 from .settings import ScheduleResult, ScheduleSettings, SearchState
 
-#: Candidate combinations a pair move examines, at most.
-PAIR_LIMIT = 1600
-
-
-#: Positioners re-planned together by a cluster move, at most, and the orders tried.
-CLUSTER_SIZE, CLUSTER_ORDERS = 6, 8
-
-
-#: Motions a pick looks at first (the earliest finishing).
-FIRST_LOOK = 12
-
-
 #: Where a search's obstacles stand while they do not count (mm).
 FAR_MM = 1e6
-
-
-#: Cost of a fiducial conflict, in conflicting neighbours (a fiducial cannot move).
-FIDUCIAL_WEIGHT = 100.0
 
 
 @dataclass(frozen=True)
@@ -56,6 +40,7 @@ class SearchField:
     fiducials: Fiducials
     fid_pairs: np.ndarray
     fid_need: np.ndarray
+    settings: ScheduleSettings
 
     def neighbours(self, i: int) -> tuple[np.ndarray, np.ndarray]:
         sl = slice(self.indptr[i], self.indptr[i + 1])
@@ -68,7 +53,10 @@ class SearchField:
 
 
 def search_field(pos: Positioners, graph: NeighbourGraph, fiducials: Fiducials, start: np.ndarray,
-                 goal: np.ndarray, margin: float) -> SearchField:
+                 goal: np.ndarray, settings: ScheduleSettings) -> SearchField:
+    """The field as the search sees it, its clearances asked of ``settings.margin_mm``
+    (or less, where a pair starts or ends closer)."""
+    margin = settings.margin_mm
     pairs = graph.pairs
     ends = [forward_kinematics(pos, q) for q in (start, goal)]
     need = np.minimum.reduce([np.full(len(pairs), margin)]
@@ -85,7 +73,7 @@ def search_field(pos: Positioners, graph: NeighbourGraph, fiducials: Fiducials, 
     lo, hi = np.minimum(rows, graph.indices), np.maximum(rows, graph.indices)
     pid = np.searchsorted(pairs[:, 0] * pos.n + pairs[:, 1], lo * pos.n + hi)
     return SearchField(pos, pairs, need, graph.indptr, graph.indices, pid, fiducials, fid,
-                  fid_need)
+                       fid_need, settings)
 
 
 def pair_conflicts(fld: SearchField, elbow: np.ndarray, tip: np.ndarray) -> np.ndarray:
@@ -196,18 +184,18 @@ def pick_motion(fld: SearchField, prof: Profiles, state: SearchState, i: int, st
                 rng: np.random.Generator, noise: float) -> Pick | None:
     """Row i's least-conflicting motion against neighbours ``nb`` as they are now
     (ties: earliest finish, then at random; with chance ``noise`` a random one
-    no worse than its current conflicts). The FIRST_LOOK earliest-finishing
+    no worse than its current conflicts). The ``first_look`` earliest-finishing
     motions are looked at first: if one is free of conflicts, so is the answer."""
     every = motions(prof, i, deadline, settings)
     if not len(every.kind):
         return None
     noisy = rng.random() < noise
     order = np.argsort(every.finish, kind="stable")
-    for idx in ([order] if noisy or len(order) <= FIRST_LOOK
-                else [order[:FIRST_LOOK], order]):
+    for idx in ([order] if noisy or len(order) <= fld.settings.first_look
+                else [order[:fld.settings.first_look], order]):
         m = take_motions(every, idx)
         q, elbow, tip, hit, fid = evaluate_motions(fld, prof, state, i, start, m, nb, pid)
-        conflicts = hit.sum(axis=1) + FIDUCIAL_WEIGHT * fid
+        conflicts = hit.sum(axis=1) + fld.settings.fiducial_weight * fid
         if conflicts.min() == 0 or len(idx) == len(order):
             break
     cost = conflicts + 1e-3 * m.finish / max(deadline, 1)
@@ -257,7 +245,7 @@ def candidate_motions(fld: SearchField, prof: Profiles, state: SearchState, i: i
     nb, pid = fld.neighbours(i)
     keep = nb != skip
     q, elbow, tip, hit, fid = evaluate_motions(fld, prof, state, i, start, m, nb[keep], pid[keep])
-    return m, q, elbow, tip, hit.sum(axis=1) + FIDUCIAL_WEIGHT * fid
+    return m, q, elbow, tip, hit.sum(axis=1) + fld.settings.fiducial_weight * fid
 
 
 def pair_move(fld: SearchField, prof: Profiles, state: SearchState, a: int, b: int,
@@ -271,8 +259,8 @@ def pair_move(fld: SearchField, prof: Profiles, state: SearchState, a: int, b: i
              for i, j in ((a, b), (b, a))]
     (ma, _, ea, ta, ca), (mb, _, eb, tb, cb) = sides
     ka, kb = (np.flatnonzero(c <= c.min() + 1) for c in (ca, cb))
-    side = int(np.sqrt(PAIR_LIMIT))
-    if len(ka) * len(kb) > PAIR_LIMIT:  # the least conflicting, earliest finishing
+    side = int(np.sqrt(fld.settings.pair_limit))
+    if len(ka) * len(kb) > fld.settings.pair_limit:  # the least conflicting, earliest first
         ka = ka[np.lexsort((ma.finish[ka], ca[ka]))[:side]]
         kb = kb[np.lexsort((mb.finish[kb], cb[kb]))[:side]]
     p = pair_index(fld, a, b)
@@ -294,14 +282,14 @@ def cluster_move(fld: SearchField, prof: Profiles, state: SearchState, a: int, b
                  start: np.ndarray, deadline: int, settings: ScheduleSettings,
                  rng: np.random.Generator) -> bool:
     """Re-plan a conflicting pair and the positioners around it (up to
-    CLUSTER_SIZE, nearest first) one after another, in a few orders, with
+    ``cluster_size``, nearest first) one after another, in a few orders, with
     everyone else fixed; keep the first order that leaves the cluster free of
     conflicts, else the least conflicting one if better than before."""
     pos = fld.pos
     members = cluster_of(fld, a, b)
     before = snapshot_rows(state, members)
     best = (int(state.count[members].sum()), before)
-    for attempt in range(CLUSTER_ORDERS):
+    for attempt in range(fld.settings.cluster_orders):
         order = members if attempt == 0 else (
             members[[1, 0, *range(2, len(members))]] if attempt == 1
             else rng.permutation(members))
@@ -323,7 +311,7 @@ def cluster_move(fld: SearchField, prof: Profiles, state: SearchState, a: int, b
 def blockers_of(fld: SearchField, state: SearchState, rows: np.ndarray, start: np.ndarray,
                 goal: np.ndarray) -> np.ndarray:
     """``rows`` and the neighbours whose current motions cross their start or goal
-    poses (nearest first), CLUSTER_SIZE in all: who is in the way of what."""
+    poses (nearest first), ``cluster_size`` in all: who is in the way of what."""
     pos = fld.pos
     found = []
     for i in rows:
@@ -336,19 +324,20 @@ def blockers_of(fld: SearchField, state: SearchState, rows: np.ndarray, start: n
 
 
 def cluster_of(fld: SearchField, a: int, b: int) -> np.ndarray:
-    """Rows a, b and their neighbours nearest the pair's centre, CLUSTER_SIZE in all."""
+    """Rows a, b and their neighbours nearest the pair's centre, ``cluster_size`` in all."""
     return with_nearest(fld, np.array([a, b]),
                          np.union1d(fld.neighbours(a)[0], fld.neighbours(b)[0]))
 
 
 def with_nearest(fld: SearchField, rows: np.ndarray, candidates: np.ndarray) -> np.ndarray:
     """``rows`` and the ``candidates`` (not in rows) nearest their centre,
-    CLUSTER_SIZE in all."""
+    ``cluster_size`` in all."""
     pos = fld.pos
     others = np.setdiff1d(candidates, rows)
     centre = pos.base[rows].mean(axis=0)
     others = others[np.argsort(np.linalg.norm(pos.base[others] - centre, axis=1),
-                               kind="stable")][:max(CLUSTER_SIZE - len(rows), 0)]
+                               kind="stable")][:max(fld.settings.cluster_size - len(rows),
+                                                    0)]
     return np.concatenate([rows, others]).astype(np.int64)
 
 

@@ -94,7 +94,7 @@ def schedule(pos: Positioners, graph: NeighbourGraph, fiducials: Fiducials,
     # Only a search from scratch needs every row sampled (for the first picks).
     prof = build_profiles(pos, start, goal, dt, st_.limit_margin,
                           sample=resume is None and not parts)
-    fld = search_field(pos, graph, fiducials, start, goal, st_.margin_mm)
+    fld = search_field(pos, graph, fiducials, start, goal, st_)
     first = int(prof.steps[LINE].max(initial=0))
     stretches = st_.stretch
     if resume is not None:
@@ -170,7 +170,7 @@ def untangle(pos: Positioners, graph: NeighbourGraph, fiducials: Fiducials,
     goes on from ``result`` (``resume``) is the same as one run from the start."""
     st_ = settings or ScheduleSettings()
     state, rng = copy.deepcopy(result.resumable())
-    fld = search_field(pos, graph, fiducials, start, goal, st_.margin_mm)
+    fld = search_field(pos, graph, fiducials, start, goal, st_)
     deadline = len(state.q) - 1         # the search's grid ends on its last deadline
     profiles: dict[int, RestToRest] = {}
     searches = lattice_moves(fld, state, start, goal, deadline, st_,
@@ -189,7 +189,7 @@ def tighten(pos: Positioners, graph: NeighbourGraph, fiducials: Fiducials, start
     earlier as :func:`tighten_state` does (none is in conflict now: that is where the
     rows next to the refined windows get their turn) and, where some moved, the
     knots after everybody has arrived dropped; and the rows moved."""
-    fld = search_field(pos, graph, fiducials, start, goal, settings.margin_mm)
+    fld = search_field(pos, graph, fiducials, start, goal, settings)
     elbow, tip = forward_kinematics(pos, q)
     moving = (np.abs(q - q[-1:]) > 1e-9).any(axis=2)                     # (T, N)
     last = len(q) - np.argmax(moving[::-1], axis=0)                      # after the last move

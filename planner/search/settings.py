@@ -28,7 +28,19 @@ class ScheduleSettings:
     tries per pair and order (0: no such moves); tighten: the lattice of the
     searches that move late rows earlier at the end (see :func:`tighten_state`),
     tighten_rows of them at most (0: none); pair_moves: the pair and cluster
-    moves after the lattice moves (see :func:`pair_and_cluster_moves`)."""
+    moves after the lattice moves (see :func:`pair_and_cluster_moves`).
+
+    The search's own numbers: first_look, the earliest-finishing motions a pick
+    looks at first; fiducial_weight, the cost of a fiducial conflict in
+    conflicting neighbours (a fiducial cannot move); pair_limit, the candidate
+    combinations a pair move examines at most; cluster_size and cluster_orders,
+    the positioners a cluster move re-plans together at most and the orders it
+    tries; lattice_rounds, the rounds of lattice searches over the positioners
+    still in conflict; tighten_hops, the neighbour hops around a conflict within
+    which no row is moved earlier; park_step_deg and park_room_mm, the lattice
+    spacing of park poses and the room they keep beyond the clearance needed;
+    tile_size, the positioners per tile of a large field (tiles are scheduled on
+    their own first)."""
 
     dt_s: float = 0.1
     margin_mm: float = 0.1
@@ -45,6 +57,16 @@ class ScheduleSettings:
     tighten: LatticeSettings = TIGHTEN_LATTICE
     tighten_rows: int = 20
     pair_moves: bool = True
+    first_look: int = 12
+    fiducial_weight: float = 100.0
+    pair_limit: int = 1600
+    cluster_size: int = 6
+    cluster_orders: int = 8
+    lattice_rounds: int = 3
+    tighten_hops: int = 1
+    park_step_deg: float = 30.0
+    park_room_mm: float = 0.5
+    tile_size: int = 1000
 
     def __post_init__(self) -> None:
         for name in ("dt_s", "delay_step_s", "limit_margin"):
@@ -60,6 +82,10 @@ class ScheduleSettings:
                                 "must be >= 0")
         if self.workers < 1:
             raise SettingsError("workers", self.workers, "must be >= 1")
+        if min(self.first_look, self.pair_limit, self.cluster_size, self.cluster_orders,
+               self.lattice_rounds, self.tile_size) < 1 or self.tighten_hops < 0 \
+                or not self.park_step_deg > 0 or self.park_room_mm < 0:
+            raise SettingsError("schedule", self, "a search setting is out of its range")
         if self.max_delays < 1 or self.sweeps < 1:
             raise SettingsError("max_delays/sweeps", (self.max_delays, self.sweeps),
                                 "must be >= 1")

@@ -1,5 +1,5 @@
 """Tiled scheduling of large fields: the field is cut into compact tiles of
-about TILE_SIZE positioners, each tile is scheduled on its own (side by side in
+about ``ScheduleSettings.tile_size`` positioners, each tile is scheduled on its own (side by side in
 worker processes), and the schedule of the whole field then goes on from their
 union, where only the seams between tiles are left to repair.
 
@@ -20,9 +20,6 @@ from ..workers import Workers, run_all
 from .schedule import schedule
 from .settings import ScheduleResult, ScheduleSettings
 
-#: Positioners per tile, about; fields of fewer than twice as many are not cut.
-TILE_SIZE = 1000
-
 
 def tile_rows(base: np.ndarray, count: int) -> list[np.ndarray]:
     """Rows of ``base`` (N, 2) mm cut into ``count`` (at most N) compact tiles of sizes that
@@ -40,11 +37,11 @@ def tile_rows(base: np.ndarray, count: int) -> list[np.ndarray]:
     return cut(np.arange(len(base)), max(1, min(count, len(base))))
 
 
-def tile_count(n: int) -> int:
-    """Tiles of a field of ``n`` positioners (1: not cut), an even number: tiles
-    take about the same time, so an odd count leaves one of two workers idle for
-    the last (sdss5 5,000 in five tiles: three rounds of about 12 s each)."""
-    return 1 if n < 2 * TILE_SIZE else 2 * int(round(n / (2 * TILE_SIZE)))
+def tile_count(n: int, tile_size: int) -> int:
+    """Tiles of a field of ``n`` positioners (1: not cut: fewer than twice
+    ``tile_size``), an even number: tiles take about the same time, so an odd
+    count leaves one of two workers idle for the last."""
+    return 1 if n < 2 * tile_size else 2 * int(round(n / (2 * tile_size)))
 
 
 def schedule_tiled(pos: Positioners, graph: NeighbourGraph, fiducials: Fiducials,
@@ -54,7 +51,7 @@ def schedule_tiled(pos: Positioners, graph: NeighbourGraph, fiducials: Fiducials
     of its tiles (:func:`tile_count` of them; one: the plain search). The tiles
     use the field's deadlines (``lower_bound_s``) and run in ``settings.workers``
     processes."""
-    count = tile_count(pos.n)
+    count = tile_count(pos.n, settings.tile_size)
     if count == 1:
         return schedule(pos, graph, fiducials, start, goal, lower_bound_s, settings)
     tiles = tile_rows(pos.base, count)

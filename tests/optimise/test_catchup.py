@@ -233,7 +233,7 @@ def test_a_tier_that_fails_verification_is_tried_again_strict_and_not_kept(monke
     st = CatchUpSettings(rounds=1)
     result = catch_up(s, graph, table, st)
     assert result.table is table and result.verification is None
-    assert result.detail.count("verification failed") == 1 + module.VERIFY_RETRIES
+    assert result.detail.count("verification failed") == 1 + st.verify_retries
     assert [0 if strict is None else len(strict) for _, strict, _ in built] == [0, 1, 2]
     assert [dt for dt, _, _ in built] == [st.dt_s, st.fine_dt_s, st.fine_dt_s]
     np.testing.assert_array_equal(built[1][1], [[1, 2]])

@@ -235,13 +235,12 @@ def test_difference_rows_bound_the_steps_and_second_differences(stencil, order):
 @pytest.mark.parametrize("widen_deep", [True, False])
 def test_a_hasty_group_deep_in_collision_is_widened_only_where_allowed(widen_deep):
     from planner.model.motion import TimingSettings, synchronous_segment
-    from planner.optimise.scp import STALL_DEPTH_MM, refine_group
-    from planner.optimise.settings import RefineSettings
+    from planner.optimise.scp import refine_group
     s = load_scenario(SCENARIOS / "swap-2.json")
     graph = neighbour_graph(s.positioners, s.fiducials)
     goal, _ = resolve_goals(s, check(s, graph), graph)
     _, q = synchronous_segment(s.positioners, s.start, goal, TimingSettings())
-    assert clearances(s.positioners, q, graph.pairs).min() < -STALL_DEPTH_MM
+    assert clearances(s.positioners, q, graph.pairs).min() < -RefineSettings().stall_depth_mm
     # one QP cannot pull the crossing arms apart: the narrow group ends deep
     out = refine_group(s.positioners, graph, q, np.array([0, 1]), RefineSettings(iterations=1),
                       None, 1, can_widen=True, patient=False, widen_deep=widen_deep)
@@ -259,7 +258,7 @@ def test_a_window_problem_holds_the_positioners_in_collision_and_three_hops():
     q = np.repeat(s.start[None], 5, axis=0)
     clear = np.full((9, len(g.pairs)), 3.0)
     clear[4, 7] = -1.0                      # one pair in collision at knot 2
-    cut = module.window_cut(s.positioners, g, q, clear, 1, 3, None)
+    cut = module.window_cut(s.positioners, g, q, clear, 1, 3, None, RefineSettings().window_hops)
     crossed = g.pairs[7]
     rows = crossed
     for _ in range(3):

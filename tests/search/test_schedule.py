@@ -226,7 +226,7 @@ def test_park_poses_keep_clear_of_the_neighbours_ends():
     pos = s.positioners
     g = neighbour_graph(pos, s.fiducials)
     goal, _ = resolve_goals(s, check(s, g), g)
-    fld = moves.search_field(pos, g, s.fiducials, s.start, goal, 0.1)
+    fld = moves.search_field(pos, g, s.fiducials, s.start, goal, ScheduleSettings(margin_mm=0.1))
     offered = 0
     for b in np.unique(g.pairs[:20, 1]):
         poses = lattice_moves.park_poses_of(fld, int(b), s.start, goal, 3)
@@ -295,7 +295,7 @@ def test_tightening_moves_a_late_row_earlier_and_keeps_everyone_clear():
     assert first.converged
     state = copy.deepcopy(first.continuation[0])
     state.grow(len(state.q) + 100)
-    fld = moves.search_field(pos, g, sc.fiducials, sc.start, goal, st_.margin_mm)
+    fld = moves.search_field(pos, g, sc.fiducials, sc.start, goal, st_)
     none = np.zeros(0, dtype=np.int64)
     i = int(np.argmax(np.abs(goal - sc.start)[:, 0]))       # the longest alpha move
     slow = search_path(pos, i, sc.start[i], goal[i],

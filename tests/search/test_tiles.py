@@ -1,8 +1,6 @@
 """Tiled scheduling: the cut, and a schedule from tiles that checks every pair."""
 from __future__ import annotations
 
-import sys
-
 import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -14,7 +12,7 @@ from planner.model.motion import lower_bound_s
 from planner.model.neighbours import neighbour_graph
 from planner.pipeline.goals import resolve_goals
 from planner.search.settings import ScheduleSettings
-from planner.search.tiles import TILE_SIZE, schedule_tiled, tile_count, tile_rows
+from planner.search.tiles import schedule_tiled, tile_count, tile_rows
 
 
 @settings(max_examples=30, deadline=None)
@@ -36,28 +34,28 @@ def test_tiles_are_cut_across_the_longer_side():
 
 
 def test_small_fields_are_not_cut_and_large_ones_are():
-    assert tile_count(500) == 1 and tile_count(1_999) == 1
-    assert tile_count(10_000) == 10
+    size = ScheduleSettings().tile_size
+    assert tile_count(500, size) == 1 and tile_count(1_999, size) == 1
+    assert tile_count(10_000, size) == 10
 
 
 @given(st.integers(2_000, 40_000))
 def test_a_cut_field_has_an_even_count_of_tiles_of_about_tile_size(n):
-    count = tile_count(n)
+    size = ScheduleSettings().tile_size
+    count = tile_count(n, size)
     assert count % 2 == 0 and count >= 2
-    assert abs(n / count - TILE_SIZE) <= TILE_SIZE / 2
+    assert abs(n / count - size) <= size / 2
 
 
-def test_a_schedule_from_tiles_checks_the_seams(monkeypatch):
+def test_a_schedule_from_tiles_checks_the_seams():
     """Four tiles scheduled on their own, then the whole field: no two arms of
     different tiles are left closer than the margin at the samples."""
-    mod = sys.modules["planner.search.tiles"]
-    monkeypatch.setattr(mod, "TILE_SIZE", 40)
     s = generate(GenerateSettings("sdss5", 160, seed=3))
     g = neighbour_graph(s.positioners, s.fiducials)
     goal, _ = resolve_goals(s, check(s, g), g)
     bound = lower_bound_s(s.positioners, s.start, goal)
     runs = [schedule_tiled(s.positioners, g, s.fiducials, s.start, goal, bound,
-                           ScheduleSettings(workers=w)) for w in (1, 2)]
+                           ScheduleSettings(workers=w, tile_size=40)) for w in (1, 2)]
     np.testing.assert_array_equal(runs[0].q, runs[1].q)   # workers change nothing
     r = runs[0]
     assert r.converged

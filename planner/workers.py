@@ -1,9 +1,28 @@
 """Worker processes for the searches and refinements that run side by side."""
 from __future__ import annotations
 
+import math
 import multiprocessing
+import os
 import signal
 from concurrent.futures import Future, ProcessPoolExecutor
+from pathlib import Path
+
+
+def available_cores() -> int:
+    """The cores this process may use: its CPU affinity, capped by a cgroup CPU quota
+    (``cpu.max``, as in containers and batch schedulers), at least 1."""
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        cores = os.cpu_count() or 1
+    try:
+        quota, period = Path("/sys/fs/cgroup/cpu.max").read_text().split()[:2]
+        if quota != "max":
+            cores = min(cores, math.ceil(int(quota) / int(period)))
+    except (OSError, ValueError):
+        pass
+    return max(1, cores)
 
 
 def _worker_start() -> None:

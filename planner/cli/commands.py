@@ -60,8 +60,11 @@ def _summary(args: argparse.Namespace, doc: dict[str, object], line: str) -> Non
 
 
 def plan_settings(args: argparse.Namespace) -> PlanSettings:
+    workers = getattr(args, "plan_workers", None)
+    schedule = (ScheduleSettings(seed=args.seed) if workers is None
+                else ScheduleSettings(seed=args.seed, workers=workers))
     return PlanSettings(timing=TimingSettings(dt_s=args.dt),
-                        schedule=ScheduleSettings(seed=args.seed),
+                        schedule=schedule,
                         simplify=SimplifySettings(max_knots=args.max_knots,
                                                   tolerance_deg=args.tolerance),
                         warp=WarpSettings(active=not args.no_warp),

@@ -147,6 +147,9 @@ def build_parser(runners: dict[str, Runner]) -> argparse.ArgumentParser:
                  "table's sha256, the settings, the verification).", json_what="the report")
     _out(pl, "output folder (refused if it exists and is not empty, unless --force)")
     _plan_flags(pl)
+    pl.add_argument("--workers", dest="plan_workers", type=flags.positive_int, metavar="N",
+                    help="processes to plan in (default: the cores available to this "
+                    "process); the plan is the same with any number, only its speed changes")
     pl.add_argument("--format", choices=FORMATS, action="append", default=[],
                     help="also write the table in this format (repeatable): jaeger -> "
                     "DIR/trajectory.json, parquet -> DIR/commands.parquet")

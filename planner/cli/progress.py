@@ -46,13 +46,15 @@ def busy(args: argparse.Namespace, what: str) -> Iterator[None]:
 
 @contextlib.contextmanager
 def batch_progress(enabled: bool) -> Iterator[Callable[[BatchProgress], None] | None]:
-    """A rich progress bar on a terminal (stderr), else ``None``."""
+    """A rich progress bar on a terminal (stderr), else ``None``: fields done of N,
+    the running and failed ones, the elapsed time and an estimate of what is left."""
     rp = _rich_progress(enabled)
     if rp is None:
         yield None
         return
     with rp.Progress(rp.TextColumn("fields"), rp.BarColumn(), rp.MofNCompleteColumn(),
                      rp.TextColumn("{task.description}"), rp.TimeElapsedColumn(),
+                     rp.TextColumn("left about"), rp.TimeRemainingColumn(),
                      transient=True) as bar:
         task = bar.add_task("", total=None)
 

@@ -19,6 +19,7 @@ from ..model.scenario import (
     FORMAT,
     RANGE_LIMIT_DEG,
     RANGE_TOL_DEG,
+    ROBOT_FOLD_KEYS,
     ROBOT_KEYS,
     ROBOT_POSITIVE_KEYS,
     ROBOT_RANGE_KEYS,
@@ -29,6 +30,7 @@ from ..model.scenario import (
     RobotModel,
     Scenario,
     Targets,
+    default_fold_beta,
 )
 from .atomic import atomic_write_text
 
@@ -112,6 +114,8 @@ class _Reader:
                     pid: int | None = None) -> Any:
         if key in ROBOT_RANGE_KEYS:
             return self.joint_range(obj, key, path, pid)
+        if key in ROBOT_FOLD_KEYS:
+            return self.number(obj, key, path, pid)
         return self.number(obj, key, path, pid, positive=True)
 
 
@@ -140,6 +144,12 @@ def load_scenario(path: str | Path) -> Scenario:
         text = Path(path).read_text(encoding="utf-8")
     except OSError as exc:
         raise ScenarioError(f"cannot read file: {exc.strerror or exc}", file=file) from exc
+    return scenario_from_text(text, file=file)
+
+
+def scenario_from_text(text: str, *, file: str | None = None) -> Scenario:
+    """Parse and validate a scenario document's text (``file`` names it in messages).
+    Raises :class:`ScenarioError`."""
     try:
         data = json.loads(text, parse_constant=_reject_constant)
     except (json.JSONDecodeError, ValueError) as exc:
@@ -177,6 +187,8 @@ def _read_robot(r: _Reader, top: dict[str, Any]) -> RobotModel:
                               for k in ROBOT_POSITIVE_KEYS}
     for k in ROBOT_RANGE_KEYS:
         values[k] = r.joint_range(obj, k, "robot") if k in obj else getattr(RobotModel, k)
+    for k in ROBOT_FOLD_KEYS:
+        values[k] = r.number(obj, k, "robot") if k in obj else None
     return RobotModel(**values)
 
 
@@ -209,7 +221,10 @@ def _read_positioners(r: _Reader, top: dict[str, Any],
         for k in ROBOT_KEYS:
             if k in obj:
                 per_key[k][i] = r.robot_value(obj, k, path, pid)
-    arr = {k: np.asarray(v, dtype=float) for k, v in per_key.items()}
+    arr = {k: np.asarray([np.nan if x is None else x for x in v] if k in ROBOT_FOLD_KEYS
+                         else v, dtype=float) for k, v in per_key.items()}
+    fold_beta = np.where(np.isnan(arr["fold_beta"]), default_fold_beta(arr["beta_range"]),
+                         arr["fold_beta"])
     pos = Positioners(
         ids=ids, base=xy, alpha_offset=offset, l_alpha=arr["l_alpha"], l_beta=arr["l_beta"],
         buffer=arr["collision_buffer"], alpha_range=arr["alpha_range"],
@@ -217,9 +232,23 @@ def _read_positioners(r: _Reader, top: dict[str, Any],
         vmax=np.stack([arr["alpha_vmax"], arr["beta_vmax"]], axis=1),
         amax=np.stack([arr["alpha_amax"], arr["beta_amax"]], axis=1),
         jmax=np.stack([arr["alpha_jmax"], arr["beta_jmax"]], axis=1),
+        fold_beta=fold_beta, fold_alpha=arr["fold_alpha"],
     )
     _check_start_in_range(r, pos, start)
+    _check_fold_in_range(r, pos)
     return pos, start
+
+
+def _check_fold_in_range(r: _Reader, pos: Positioners) -> None:
+    for j, (key, value, rng) in enumerate((("fold_alpha", pos.fold_alpha, pos.alpha_range),
+                                           ("fold_beta", pos.fold_beta, pos.beta_range))):
+        bad = np.flatnonzero(~np.isnan(value) & ((value < rng[:, 0] - RANGE_TOL_DEG)
+                                                 | (value > rng[:, 1] + RANGE_TOL_DEG)))
+        if bad.size:
+            i = int(bad[0])
+            joint = ("alpha_range", "beta_range")[j]
+            raise r.fail(f"positioners[{i}].{key}", f"{value[i]:g} lies outside its {joint} "
+                         f"[{rng[i, 0]:g}, {rng[i, 1]:g}]", int(pos.ids[i]))
 
 
 def _check_start_in_range(r: _Reader, pos: Positioners, start: np.ndarray) -> None:
@@ -331,6 +360,10 @@ def scenario_to_json(scenario: Scenario) -> dict[str, Any]:
         "alpha_jmax": pos.jmax[:, 0], "beta_jmax": pos.jmax[:, 1],
         "alpha_range": pos.alpha_range, "beta_range": pos.beta_range,
     }
+    # Folds are written where they differ from what the reader would take without them.
+    robot_fold_beta = default_fold_beta(pos.beta_range) if robot.fold_beta is None \
+        else np.full(pos.n, robot.fold_beta)
+    robot_fold_alpha = np.full(pos.n, np.nan if robot.fold_alpha is None else robot.fold_alpha)
     positioners = []
     for i in range(pos.n):
         item: dict[str, Any] = {"id": int(pos.ids[i]), "x": float(pos.base[i, 0]),
@@ -342,6 +375,10 @@ def scenario_to_json(scenario: Scenario) -> dict[str, Any]:
             default = np.asarray(getattr(robot, key), dtype=float)
             if not np.array_equal(col[i], default):
                 item[key] = col[i].tolist()
+        if not np.isclose(pos.fold_beta[i], robot_fold_beta[i]):
+            item["fold_beta"] = float(pos.fold_beta[i])
+        if not np.array_equal(pos.fold_alpha[i], robot_fold_alpha[i], equal_nan=True):
+            item["fold_alpha"] = float(pos.fold_alpha[i])
         positioners.append(item)
     targets = []
     for k in range(scenario.targets.m):

@@ -125,7 +125,7 @@ def generate(settings: GenerateSettings) -> Scenario:
     rng = np.random.default_rng(settings.seed)
     pos = positioners_for(preset, hex_layout(settings.n, preset.pitch))
     graph = neighbour_graph(pos, margin=GEN_CLEARANCE_MM)
-    folded = np.column_stack([pos.alpha_range[:, 0], pos.beta_range[:, 1]])
+    folded = pos.folded_start
     if settings.start == "folded":
         start = folded
     else:

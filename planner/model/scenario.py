@@ -23,7 +23,15 @@ ROBOT_POSITIVE_KEYS = (
     "alpha_vmax", "beta_vmax", "alpha_amax", "beta_amax", "alpha_jmax", "beta_jmax",
 )
 ROBOT_RANGE_KEYS = ("alpha_range", "beta_range")
-ROBOT_KEYS = ROBOT_POSITIVE_KEYS + ROBOT_RANGE_KEYS
+#: Optional robot keys: the stowed pose's beta and the alpha the instrument parks at.
+ROBOT_FOLD_KEYS = ("fold_beta", "fold_alpha")
+ROBOT_KEYS = ROBOT_POSITIVE_KEYS + ROBOT_RANGE_KEYS + ROBOT_FOLD_KEYS
+
+
+def default_fold_beta(beta_range: np.ndarray) -> np.ndarray:
+    """(N,) deg: the beta within each ``beta_range`` (N, 2) nearest 180 (the arm folded
+    back over its alpha arm), the fold of a robot that names none."""
+    return np.clip(180.0, beta_range[:, 0], beta_range[:, 1])
 
 
 @dataclass(frozen=True)
@@ -42,10 +50,14 @@ class RobotModel:
     beta_jmax: float
     alpha_range: tuple[float, float] = (0.0, 360.0)
     beta_range: tuple[float, float] = (0.0, 180.0)
+    fold_beta: float | None = None
+    fold_alpha: float | None = None
 
     def to_json(self) -> dict[str, Any]:
         out: dict[str, Any] = {k: getattr(self, k) for k in ROBOT_POSITIVE_KEYS}
         out.update({k: list(getattr(self, k)) for k in ROBOT_RANGE_KEYS})
+        out.update({k: getattr(self, k) for k in ROBOT_FOLD_KEYS
+                    if getattr(self, k) is not None})
         return out
 
 
@@ -56,7 +68,9 @@ class Positioners:
     ids (N,) int; base (N, 2) mm; alpha_offset (N,) deg; l_alpha, l_beta,
     buffer (N,) mm; alpha_range, beta_range (N, 2) deg as [min, max];
     vmax (N, 2) deg/s, amax (N, 2) deg/s^2, jmax (N, 2) deg/s^3, columns
-    [alpha, beta].
+    [alpha, beta]; fold_beta (N,) deg, the beta of each robot's stowed pose (default:
+    within its range, nearest 180); fold_alpha (N,) deg, the alpha it parks at (NaN:
+    any alpha in range is a fold).
     """
 
     ids: np.ndarray
@@ -70,10 +84,16 @@ class Positioners:
     vmax: np.ndarray
     amax: np.ndarray
     jmax: np.ndarray
+    fold_beta: np.ndarray = None  # type: ignore[assignment]  # (filled in below)
+    fold_alpha: np.ndarray = None  # type: ignore[assignment]
 
     def __post_init__(self) -> None:
         n = len(self.ids)
-        for name in ("alpha_offset", "l_alpha", "l_beta", "buffer"):
+        if self.fold_beta is None:
+            object.__setattr__(self, "fold_beta", default_fold_beta(self.beta_range))
+        if self.fold_alpha is None:
+            object.__setattr__(self, "fold_alpha", np.full(n, np.nan))
+        for name in ("alpha_offset", "l_alpha", "l_beta", "buffer", "fold_beta", "fold_alpha"):
             if getattr(self, name).shape != (n,):
                 raise ValueError(f"Positioners.{name} must have shape ({n},)")
         for name in ("base", "alpha_range", "beta_range", "vmax", "amax", "jmax"):
@@ -93,6 +113,13 @@ class Positioners:
     def joint_range(self) -> np.ndarray:
         """(N, 2, 2) deg: ``[i, joint, (min, max)]`` with joints (alpha, beta)."""
         return np.stack([self.alpha_range, self.beta_range], axis=1)
+
+    @property
+    def folded_start(self) -> np.ndarray:
+        """(N, 2) deg: each robot stowed, alpha at its park angle (else its range's
+        minimum)."""
+        alpha = np.where(np.isnan(self.fold_alpha), self.alpha_range[:, 0], self.fold_alpha)
+        return np.column_stack([alpha, self.fold_beta])
 
     def subset(self, index: np.ndarray) -> Positioners:
         """The rows ``index`` (an int array or a boolean mask)."""

@@ -220,13 +220,12 @@ def _catch_tier(scenario: Scenario, graph: NeighbourGraph, table: CommandTable,
     """One tier: the latecomers ``late`` re-timed to end by ``end_s`` (s), a
     group of neighbours after another, each against the others as they are by
     then (:func:`_catch_group`). ``strict``:
-    see :func:`build_catch_up`. With ``workers``, the groups are first solved side
-    by side against the table as it was; a group whose free rows then neighbour
-    rows that a group before it moved is solved again, against the table as it
-    is by then (one whose do not sees the same obstacles either way). Only the
-    QPs of the solutions used count, and once a group fails, the groups after
-    it not yet started are dropped: the lines, the QPs and the result are those
-    of the groups solved one after another, whatever the workers."""
+    see :func:`build_catch_up`. Each group is first solved against the table as it
+    was (side by side, ahead, where there are ``workers``); a group whose free rows
+    then neighbour rows that a group before it moved is solved again, against the
+    table as it is by then. Only the QPs of the solutions used count, and once a
+    group fails, the groups after it are dropped: the lines, the QPs and the result
+    are the same whatever the workers."""
     pos = scenario.positioners
     groups = _linked_groups(graph, late)
     calls = [(scenario, graph, table, g, end_s, st, strict) for g in groups]
@@ -237,9 +236,8 @@ def _catch_tier(scenario: Scenario, graph: NeighbourGraph, table: CommandTable,
     moved = np.zeros(pos.n, dtype=bool)
     try:
         for k, group in enumerate(groups):
-            out = ahead[k].result() if ahead else None
-            if out is None or (out.free is not None
-                               and moved[graph.with_neighbours(out.free)].any()):
+            out = ahead[k].result() if ahead else _catch_group(*calls[k])
+            if out.free is not None and moved[graph.with_neighbours(out.free)].any():
                 out = _catch_group(scenario, graph, table, group, end_s, st, strict)
             qps += out.qps
             lines += out.lines

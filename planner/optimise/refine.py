@@ -28,7 +28,7 @@ import numpy as np
 
 from ..model.neighbours import NeighbourGraph
 from ..model.scenario import Positioners
-from ..workers import Workers
+from ..workers import Workers, run_all
 from .clearance import clearances, exact_rows_below, needed_clearance
 from .scp import refine_group
 from .settings import RefineResult, RefineSettings
@@ -72,8 +72,11 @@ def refine(pos: Positioners, graph: NeighbourGraph, q_warm: np.ndarray,
     with their neighbours (all free to move), but unless ``widen_deep`` not those
     still deeper than ``stall_depth_mm`` in collision; unless ``patient``, groups
     give up early where they stall (see ``RefineSettings.stall_patience``). With
-    ``workers``, the groups are refined side by side, each against the others as
-    they were (the clearances measured afterwards judge the whole)."""
+    ``workers`` (a pool of any size), the groups are refined side by side, each
+    against the others as they were (the clearances measured afterwards judge the
+    whole), the first ``widen`` of them allowed to widen; without, one after
+    another, each against those refined before. The pool's size changes how fast
+    the result comes, never what it is."""
     t0 = time.perf_counter()
     st = settings or RefineSettings()
     q = q_warm.copy()
@@ -82,11 +85,10 @@ def refine(pos: Positioners, graph: NeighbourGraph, q_warm: np.ndarray,
     clear = clearances(pos, q, pairs, cut) if clear is None else clear.copy()
     bad = pairs[(clear < 0.5 * needed_clearance(pos, q, pairs, st.margin_mm)).any(axis=0)]
     groups = window_groups(bad, pos.n)
-    if workers is not None and workers.parallel(len(groups)):
-        futures = [workers.submit(refine_group, pos, graph, q, group, st, step_max, hold,
-                                  k < widen, patient, widen_deep)
-                   for k, group in enumerate(groups)]
-        outcomes = [f.result() for f in futures]
+    if workers is not None:
+        outcomes = run_all(workers, refine_group,
+                           [(pos, graph, q, group, st, step_max, hold, k < widen, patient,
+                             widen_deep) for k, group in enumerate(groups)])
         for out in outcomes:
             q[:, out.group] = out.q
     else:
@@ -152,10 +154,12 @@ def refine_windows(pos: Positioners, graph: NeighbourGraph, q: np.ndarray,
     each end held. Collisions left are tried again, up to ``rounds`` times, in
     windows twice as wide each time. Up to ``widen`` groups in all that stay in
     collision are refined again with their neighbours free (see :func:`refine`).
-    ``workers`` refine the windows side by side (their budgets of widened groups
-    split evenly), or the groups of a lone window. Each window's problem holds
-    only the positioners in collision in it and ``window_hops`` of neighbours (see
-    :func:`window_cut`), so its size does not grow with the field's.
+    Several windows are refined each on its own (their budgets of widened groups
+    split evenly; side by side in ``workers``), a lone window's groups side by
+    side (see :func:`refine`); the result does not depend on the workers. Each
+    window's problem holds only the positioners in collision in it and
+    ``window_hops`` of neighbours (see :func:`window_cut`), so its size does not
+    grow with the field's.
     ``hasty``: in all rounds but the last, groups give up where they stall (see
     ``RefineSettings.stall_patience``), for a first
     try that a more patient one backs up; and in the rounds between the first
@@ -184,16 +188,12 @@ def refine_windows(pos: Positioners, graph: NeighbourGraph, q: np.ndarray,
         args = [cut.args(st) for cut in cuts]
         patient = not hasty or (patient_last and round_ == rounds - 1)   # no wider window
         widen_deep = patient or round_ == 0
-        if workers is not None and workers.parallel(len(windows)):
+        if len(windows) > 1:    # each window on its own, its share of the widened groups
             shares = np.diff(np.linspace(0, widen, len(windows) + 1).round()).astype(int)
-            parts = [f.result() for f in [workers.submit(refine, *a, int(share), None, patient,
-                                                         widen_deep)
-                                           for a, share in zip(args, shares, strict=True)]]
-        else:
-            parts = []
-            for a in args:
-                parts.append(refine(*a, widen - sum(p.widened for p in parts), workers, patient,
-                                    widen_deep))
+            parts = run_all(workers, refine, [(*a, int(share), None, patient, widen_deep)
+                                              for a, share in zip(args, shares, strict=True)])
+        else:                   # one window: its groups side by side
+            parts = [refine(*args[0], widen, workers, patient, widen_deep)]
         for (lo, hi), cut, part in zip(windows, cuts, parts, strict=True):
             widen -= part.widened
             q[lo:hi + 1, cut.rows] = part.q

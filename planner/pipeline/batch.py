@@ -1,25 +1,29 @@
 """Batches of fields on a Dask cluster: plan a night's fields, or a survey's, in parallel.
 
-``run_batch(paths, out_dir, settings)`` submits one task per scenario file
-(:func:`plan_field`) to a ``dask.distributed`` cluster: a ``LocalCluster`` of
+``run_batch(paths, out_dir, settings)`` reads every scenario file on the client and
+submits one task per field (:func:`plan_text`: the document's text in, the verified
+``PlanResult`` out) to a ``dask.distributed`` cluster: a ``LocalCluster`` of
 ``settings.workers`` processes, or an existing scheduler at ``settings.scheduler``.
-Each field's verified outputs go to ``out_dir/<name>/`` (``name`` = the file's
-stem) exactly as ``planner plan`` writes them, the folder renamed into place
-only once complete; ``out_dir/summary.csv`` and ``summary.json`` are rewritten
-(atomically) every time a field finishes.
+Workers read and write no file, so a cluster needs no shared disk: the client
+writes each field's outputs to ``out_dir/<name>/`` (``name`` = the file's stem)
+exactly as ``planner plan`` writes them, the folder renamed into place only once
+complete, and rewrites ``out_dir/summary.csv`` and ``summary.json`` (atomically)
+every time a field finishes.
+
+Worker model: each Dask worker process plans one field at a time in one thread,
+without worker processes of its own; a plan is the same on any number of processes,
+so a field planned in a batch is byte-identical to the same field planned alone.
+Start workers with ``dask worker ADDRESS --nthreads 1`` (one per core).
 
 Failure isolation: a malformed scenario, a field without a verified plan, or an
 exception while planning becomes that field's status and reason, and the batch
 goes on. A worker lost mid-field: Dask re-runs the task (up to
-``settings.retries`` times, then the field is ``crashed``); a re-run of a field
-whose outputs this batch already wrote returns them instead of planning again.
-``resume`` skips fields whose verified outputs already exist. Interrupted
-batches leave only finished field folders (temporary folders are removed at
-the next start).
+``settings.retries`` times, then the field is ``crashed``). ``resume`` skips fields
+whose verified outputs already exist. Interrupted batches leave only finished
+field folders (temporary folders are removed at the next start).
 
 Dask is an optional dependency (``pip install 'fiberpos-planner[batch]'``);
-nothing else in the planner imports it. Fields run in parallel, one process
-each; a field's own schedule then uses no worker processes of its own.
+nothing else in the planner imports it.
 """
 from __future__ import annotations
 
@@ -43,11 +47,11 @@ from ..io.atomic import (
     claim_output,
     remove_partials,
 )
-from ..io.scenario_file import load_scenario
+from ..io.scenario_file import scenario_from_text
 from ..model.errors import DependencyError, PlannerError, ScenarioError, SettingsError
 from ..version import __version__
 from .plan import plan
-from .result import write_plan
+from .result import PlanResult, write_plan
 from .settings import PlanSettings
 
 log = logging.getLogger(__name__)
@@ -186,36 +190,63 @@ def existing_outcome(path: str | Path, out_dir: str | Path,
         return None
 
 
-def plan_field(path: str, out_dir: str, settings: PlanSettings,
-               since: float | None = None) -> FieldOutcome:
-    """Plan one field and write its verified outputs to ``out_dir/<name>/`` (runs on
-    a worker). A field's own problems become the outcome's status, never an
-    exception. ``since``: outputs written after this time (epoch s) are this batch's
-    own (a re-run after a lost worker) and are returned, not planned again."""
-    if since is not None and (done := existing_outcome(path, out_dir, since)) is not None:
-        return done
+@dataclass(frozen=True)
+class FieldPlan:
+    """What a worker hands back for one field: the verified plan (None where the field
+    has none), or the outcome that says why not."""
+
+    result: PlanResult | None
+    outcome: FieldOutcome | None = None
+
+
+def plan_text(path: str, text: str, settings: PlanSettings) -> FieldPlan:
+    """Plan one field from its scenario document's ``text`` (``path`` names it); runs
+    on a worker, which reads and writes no file: the client writes the outputs. A
+    field's own problems become the outcome's status, never an exception."""
     t0 = time.perf_counter()
     name = field_name(path)
     try:
-        scenario = load_scenario(path)
+        scenario = scenario_from_text(text, file=path)
         result = plan(scenario, settings)
         if result.table is None:
             tried = "; ".join(f"{a.strategy}: {a.detail}" for a in result.attempts)
-            return FieldOutcome(name, path, "no_plan", n=scenario.n, targets=result.targets,
-                                reached=0, lower_bound_s=round(result.lower_bound_s, 6),
-                                wall_time_s=round(time.perf_counter() - t0, 3),
-                                reason=f"no verified plan ({tried})")
-        report = write_plan(result, scenario, Path(out_dir) / name, scenario_file=path,
-                            force=True)
-        return _from_report(path, report, resumed=False)
+            return FieldPlan(None, FieldOutcome(
+                name, path, "no_plan", n=scenario.n, targets=result.targets, reached=0,
+                lower_bound_s=round(result.lower_bound_s, 6),
+                wall_time_s=round(time.perf_counter() - t0, 3),
+                reason=f"no verified plan ({tried})"))
+        return FieldPlan(result)
     except ScenarioError as exc:
-        return FieldOutcome(name, path, "malformed", reason=str(exc),
-                            wall_time_s=round(time.perf_counter() - t0, 3))
+        return FieldPlan(None, FieldOutcome(name, path, "malformed", reason=str(exc),
+                                            wall_time_s=round(time.perf_counter() - t0, 3)))
     except Exception as exc:  # noqa: BLE001 - one field's failure must not stop the batch
         log.error("%s: %s", path, traceback.format_exc())
         kind = "" if isinstance(exc, PlannerError) else f"{type(exc).__name__}: "
-        return FieldOutcome(name, path, "error", reason=f"{kind}{exc}",
-                            wall_time_s=round(time.perf_counter() - t0, 3))
+        return FieldPlan(None, FieldOutcome(name, path, "error", reason=f"{kind}{exc}",
+                                            wall_time_s=round(time.perf_counter() - t0, 3)))
+
+
+def plan_field(path: str | Path, out_dir: str | Path, settings: PlanSettings) -> FieldOutcome:
+    """Plan one field here and write its verified outputs to ``out_dir/<name>/``."""
+    try:
+        text = Path(path).read_text(encoding="utf-8")
+    except OSError as exc:
+        return FieldOutcome(field_name(path), str(path), "malformed",
+                            reason=f"{path}: cannot read file: {exc.strerror or exc}")
+    return write_field(plan_text(str(path), text, settings), str(path), text, out_dir)
+
+
+def write_field(planned: FieldPlan, path: str, text: str, out_dir: str | Path) -> FieldOutcome:
+    """The client's side of a field: its verified outputs written to
+    ``out_dir/<name>/`` (whole, as ``planner plan`` writes them), and its outcome."""
+    if planned.result is None:
+        if planned.outcome is None:
+            raise ValueError("write_field: a field plan with neither a plan nor an outcome")
+        return planned.outcome
+    scenario = scenario_from_text(text, file=path)
+    report = write_plan(planned.result, scenario, Path(out_dir) / field_name(path),
+                        scenario_file=path, force=True)
+    return _from_report(path, report, resumed=False)
 
 
 def write_summary(out_dir: str | Path, result: BatchResult) -> None:
@@ -288,7 +319,7 @@ def _run_batch_in(paths: Sequence[str | Path], out: Path, settings: BatchSetting
     if todo:
         since = time.time()
         try:
-            _run_on_cluster(todo, out, settings, since, outcomes, result, on_progress)
+            _run_on_cluster(todo, out, settings, outcomes, result, on_progress)
         finally:  # fields written but not yet collected (interrupted) count as done
             for p in todo:
                 if (outcomes[field_name(p)].status == "pending"
@@ -307,7 +338,7 @@ def _progress(outcomes: dict[str, FieldOutcome], running: int) -> BatchProgress:
     return BatchProgress(len(outcomes), done, running, failed)
 
 
-def _run_on_cluster(todo: list[str | Path], out: Path, settings: BatchSettings, since: float,
+def _run_on_cluster(todo: list[str | Path], out: Path, settings: BatchSettings,
                     outcomes: dict[str, FieldOutcome], result: Callable[[], BatchResult],
                     on_progress: Callable[[BatchProgress], None] | None) -> None:
     dd = _distributed()
@@ -328,21 +359,30 @@ def _run_on_cluster(todo: list[str | Path], out: Path, settings: BatchSettings, 
         raise SettingsError("scheduler", settings.scheduler, f"cannot connect: {exc}") from exc
     token = uuid.uuid4().hex[:8]
     futures: dict = {}
+    texts: dict[str, tuple[str, str]] = {}      # name -> (file, its text)
+    for p in todo:
+        try:
+            texts[field_name(p)] = (str(p), Path(p).read_text(encoding="utf-8"))
+        except OSError as exc:
+            outcomes[field_name(p)] = FieldOutcome(
+                field_name(p), str(p), "malformed",
+                reason=f"{p}: cannot read file: {exc.strerror or exc}")
     try:
         one = replace(settings.plan, schedule=replace(settings.plan.schedule, workers=1))
-        futures = {client.submit(plan_field, str(p), str(out), one, since,
-                                 key=f"plan-{field_name(p)}-{token}",
-                                 retries=settings.retries, pure=False): field_name(p)
-                   for p in todo}
+        futures = {client.submit(plan_text, file, text, one, key=f"plan-{name}-{token}",
+                                 retries=settings.retries, pure=False): name
+                   for name, (file, text) in texts.items()}
         ready = dd.as_completed(list(futures), loop=client.loop)
         while not ready.is_empty():
             for fut in ready.next_batch(block=False):
                 name = futures[fut]
                 try:
-                    outcomes[name] = fut.result()
+                    planned = fut.result()
                 except Exception as exc:  # noqa: BLE001 - a lost worker, beyond retries
                     outcomes[name] = replace(outcomes[name], status="crashed",
                                              reason=f"{type(exc).__name__}: {exc}")
+                else:
+                    outcomes[name] = write_field(planned, *texts[name], out)
                 fut.release()
                 write_summary(out, result())
             if on_progress is not None:

@@ -30,9 +30,9 @@ def large_and_unfolded(problem: PlanProblem) -> bool:
     """Whether the field has more than ``whole_field_max`` positioners, more than
     ``unfolded_share`` of them unfolded at the start."""
     scenario, st = problem.scenario, problem.settings
-    beta_max = scenario.positioners.beta_range[:, 1]
-    unfolded = (float(np.mean(scenario.start[:, 1] < beta_max - st.portfolio.unfolded_deg))
-                if scenario.n else 0.0)
+    fold = scenario.positioners.fold_beta
+    away = np.abs(scenario.start[:, 1] - fold) > st.portfolio.unfolded_deg
+    unfolded = float(np.mean(away)) if scenario.n else 0.0
     return scenario.n > st.whole_field_max and unfolded > st.portfolio.unfolded_share
 
 

@@ -352,7 +352,7 @@ def _retreat_pose(problem: RolloutProblem, state: RolloutState, loser: np.ndarra
         better = c < cost
         best[better], cost[better] = cand[better], c[better]
     alpha = np.where(np.isfinite(cost), best, alpha_now)
-    return np.column_stack([alpha, pos.beta_range[loser, 1]])
+    return np.column_stack([alpha, pos.fold_beta[loser]])
 
 
 def _release_yielders(settings: RolloutSettings, state: RolloutState, inside: np.ndarray,

@@ -134,7 +134,7 @@ def build_profiles(pos: Positioners, start: np.ndarray, goal: np.ndarray,
 
 def piece_deltas(pos: Positioners, start: np.ndarray, goal: np.ndarray) -> np.ndarray:
     """(P, N, 2) deg: what each piece of :data:`PIECES` adds to the joints."""
-    fold_beta = pos.beta_range[:, 1]
+    fold_beta = pos.fold_beta
     zero = np.zeros(pos.n)
 
     def alpha(d: np.ndarray) -> np.ndarray:

@@ -15,7 +15,7 @@ from ..model.geometry import (
     segment_distance,
 )
 from ..model.scenario import Positioners
-from ..workers import Workers
+from ..workers import Workers, run_all
 from .families import LATTICE
 from .lattice import (
     LatticePath,
@@ -40,9 +40,6 @@ from .moves import (
 )
 from .settings import ScheduleSettings
 
-#: Positioners in conflict from which lattice searches run in worker processes.
-PARALLEL_MIN = 8
-
 log = logging.getLogger(__name__)
 
 
@@ -61,9 +58,11 @@ def lattice_moves(fld: SearchField, state: SearchState, start: np.ndarray, goal:
     for pairs still in conflict, park-and-pass moves (either row parks); with
     ``aside``, only the pass-and-step-aside moves instead (see :func:`untangle`).
     A move is kept only if every search in it succeeds. Repeated while conflicts go away.
-    With a pool, positioners alone that are not neighbours are searched at once
-    first. ``profiles``: each row's rest-to-rest pieces, kept between searches
-    (filled in). Returns the searches run."""
+    From ``settings.batch_min`` positioners in conflict, the searches of positioners
+    alone go first in batches of positioners that are not neighbours, each against
+    the field as it was before its batch (side by side in ``pool`` where it has
+    several workers; the paths are the same either way). ``profiles``: each row's
+    rest-to-rest pieces, kept between searches (filled in). Returns the searches run."""
     searches = [0]
     failed: set = set()     # searches that found nothing, by what they saw
     none = np.zeros(0, dtype=np.int64)
@@ -175,9 +174,9 @@ def lattice_moves(fld: SearchField, state: SearchState, start: np.ndarray, goal:
             restore_rows(state, snap)
         return False
 
-    def alone_in_parallel() -> None:
+    def alone_in_batches() -> None:
         """Each positioner in conflict alone (earliest arrival, else latest
-        departure), positioners that are not neighbours searched at once."""
+        departure), in batches of positioners that are not neighbours."""
         tried: set = set()
         while True:
             todo = [i for i in most_conflicted() if i not in tried]
@@ -192,14 +191,15 @@ def lattice_moves(fld: SearchField, state: SearchState, start: np.ndarray, goal:
             tried.update(batch)
             keys = {i: [search_key(fld, state, i, none, none, late) for late in (False, True)]
                     for i in batch}
-            jobs = [(i, pool.submit(alone_job, fld.pos.subset(np.array([i])), start[i],
-                                    goal[i], obstacles_of(fld, state, i, none, none, start),
-                                    obstacles_of(fld, state, i, none, none, goal),
-                                    settings.dt_s, deadline, len(state.q), settings.lattice,
-                                    settings.limit_margin, profiles.get(i)))
-                    for i in batch if keys[i][1] not in failed]
-            for i, job in jobs:
-                path, tries, profiles[i] = job.result()
+            rows = [i for i in batch if keys[i][1] not in failed]
+            calls = [(fld.pos.subset(np.array([i])), start[i], goal[i],
+                      obstacles_of(fld, state, i, none, none, start),
+                      obstacles_of(fld, state, i, none, none, goal), settings.dt_s, deadline,
+                      len(state.q), settings.lattice, settings.limit_margin, profiles.get(i))
+                     for i in rows]
+            for i, (path, tries, kept) in zip(rows, run_all(pool, alone_job, calls),
+                                              strict=True):
+                profiles[i] = kept
                 searches[0] += tries
                 failed.update(keys[i][:tries] if path is None else keys[i][:tries - 1])
                 if path is not None:
@@ -234,8 +234,8 @@ def lattice_moves(fld: SearchField, state: SearchState, start: np.ndarray, goal:
             each_pair(pass_and_step_aside,
                       lambda f, s: np.union1d([f, s], fld.neighbours(s)[0]))
         else:
-            if pool.parallel(int((state.count > 0).sum()), PARALLEL_MIN):
-                alone_in_parallel()
+            if int((state.count > 0).sum()) >= settings.batch_min:
+                alone_in_batches()
             for i in most_conflicted():
                 if state.count[i] > 0 and not search(i):
                     search(i, latest=True)

@@ -6,6 +6,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..model.errors import SettingsError
+from ..workers import available_cores
 from .lattice import LatticeSettings
 
 #: The lattice of the searches that move late rows earlier at the end of a
@@ -23,8 +24,9 @@ class ScheduleSettings:
     conflicted positioner; noise: chance of a random pick among non-worse motions;
     seed; limit_margin: fraction of the motor limits used; lattice: settings of
     the lattice search for positioners the families leave in conflict; workers:
-    processes that run lattice searches of positioners that are not neighbours
-    at once (1: none started); park_poses: park poses a park-and-pass move
+    processes the plan's searches and refinements run in side by side (default:
+    the cores available to this process; 1: none started; the plan is the same
+    with any number); park_poses: park poses a park-and-pass move
     tries per pair and order (0: no such moves); tighten: the lattice of the
     searches that move late rows earlier at the end (see :func:`tighten_state`),
     tighten_rows of them at most (0: none); pair_moves: the pair and cluster
@@ -40,7 +42,10 @@ class ScheduleSettings:
     which no row is moved earlier; park_step_deg and park_room_mm, the lattice
     spacing of park poses and the room they keep beyond the clearance needed;
     tile_size, the positioners per tile of a large field (tiles are scheduled on
-    their own first)."""
+    their own first); batch_min, the positioners in conflict from which the
+    lattice searches of positioners alone go in batches of non-neighbours, each
+    against the field as it was before its batch (side by side where there are
+    workers: ``workers`` changes how fast a schedule comes, never what it is)."""
 
     dt_s: float = 0.1
     margin_mm: float = 0.1
@@ -52,7 +57,7 @@ class ScheduleSettings:
     seed: int = 0
     limit_margin: float = 0.995
     lattice: LatticeSettings = field(default_factory=LatticeSettings)
-    workers: int = 2
+    workers: int = field(default_factory=available_cores)
     park_poses: int = 3
     tighten: LatticeSettings = TIGHTEN_LATTICE
     tighten_rows: int = 20
@@ -67,6 +72,7 @@ class ScheduleSettings:
     park_step_deg: float = 30.0
     park_room_mm: float = 0.5
     tile_size: int = 1000
+    batch_min: int = 8
 
     def __post_init__(self) -> None:
         for name in ("dt_s", "delay_step_s", "limit_margin"):

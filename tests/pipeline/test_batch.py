@@ -184,3 +184,71 @@ def test_planning_does_not_need_dask():
     with tempfile.TemporaryDirectory() as tmp:
         subprocess.run([sys.executable, "-c", code, str(SCENARIOS / "headon-2.json"), tmp],
                        check=True)
+
+
+@pytest.fixture()
+def external_cluster(tmp_path):
+    """A real ``dask scheduler`` and two ``dask worker`` processes (nannies), started
+    in a working directory of their own that shares nothing with the client's."""
+    where = Path(tempfile.mkdtemp(prefix="dask-elsewhere-"))
+    address_file = where / "scheduler.json"
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(sys.path))
+    scheduler = subprocess.Popen(
+        [sys.executable, "-m", "distributed.cli.dask_scheduler", "--port", "0",
+         "--dashboard-address", ":0", "--scheduler-file", str(address_file)],
+        cwd=where, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 60
+    while not address_file.exists():
+        assert time.monotonic() < deadline and scheduler.poll() is None, "no scheduler"
+        time.sleep(0.1)
+    time.sleep(0.2)
+    address = json.loads(address_file.read_text())["address"]
+    workers = subprocess.Popen(
+        [sys.executable, "-m", "distributed.cli.dask_worker", address, "--nworkers", "2",
+         "--nthreads", "1", "--dashboard-address", ":0", "--local-directory", str(where)],
+        cwd=where, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    client = distributed.Client(address, set_as_default=False, timeout=30)
+    client.wait_for_workers(2, timeout=60)
+    try:
+        yield address, client, where
+    finally:
+        client.close()
+        for proc in (workers, scheduler):
+            proc.terminate()
+            try:
+                proc.wait(20)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+
+
+def test_an_external_cluster_returns_plans_that_the_client_writes(external_cluster, tmp_path):
+    """Workers started elsewhere plan and hand back; the client writes complete,
+    verified folders (nothing appears in the workers' directory); a worker killed
+    mid-field loses nothing; a resumed batch keeps what was done; a field's table is
+    byte-identical to the same field planned alone."""
+    address, client, where = external_cluster
+    paths = _moons(tmp_path, n=80)
+    out = tmp_path / "out"
+    pids = list(client.run(os.getpid).values())
+    box: dict = {}
+    runner = threading.Thread(target=lambda: box.update(result=run_batch(
+        paths, out, BatchSettings(scheduler=address))))
+    runner.start()
+    time.sleep(1.0)
+    os.kill(pids[0], signal.SIGKILL)        # a worker dies, probably mid-field
+    runner.join(240)
+    result = box["result"]
+    assert result.ok, [(f.name, f.status, f.reason) for f in result.fields]
+    for p in paths:
+        _assert_verified(out, p)
+    assert not list(where.rglob("commands.csv")) and not list(where.rglob("report.json"))
+    alone = tmp_path / "alone"
+    assert main(["plan", str(paths[0]), "--out", str(alone), "--workers", "2", "-q"]) == 0
+    assert (alone / "commands.csv").read_bytes() == \
+        (out / field_name(paths[0]) / "commands.csv").read_bytes()
+    # resumed: nothing planned again, every field reported as resumed
+    mtimes = {p: (out / field_name(p) / "report.json").stat().st_mtime_ns for p in paths}
+    again = run_batch(paths, out, BatchSettings(scheduler=address, resume=True))
+    assert again.ok and all(f.resumed for f in again.fields)
+    assert mtimes == {p: (out / field_name(p) / "report.json").stat().st_mtime_ns
+                      for p in paths}

@@ -24,15 +24,17 @@ from .windows import Grid, GridOutcome, GridRequest, schedule_grid
 
 
 def folded_pose(scenario: Scenario, tuck: float) -> np.ndarray:
-    """(N, 2) deg: every positioner with beta folded (its range maximum, where the arm
-    fits inside its own cell) and alpha turned from its start against beta's fold by
-    ``tuck`` of it, within alpha's range (so that the tip heads for the centre instead
-    of sweeping sideways into the neighbours; exactly so for equal arms)."""
+    """(N, 2) deg: every positioner with beta at its model's fold (``fold_beta``, where
+    the arm fits inside its own cell) and alpha at its park angle where the model
+    names one, else turned from its start against beta's fold by ``tuck`` of it,
+    within alpha's range (so that the tip heads for the centre instead of sweeping
+    sideways into the neighbours; exactly so for equal arms)."""
     pos = scenario.positioners
     fold = scenario.start.copy()
-    fold[:, 1] = pos.beta_range[:, 1]
-    fold[:, 0] = np.clip(scenario.start[:, 0] - tuck * (fold[:, 1] - scenario.start[:, 1]),
-                         pos.joint_range[:, 0, 0], pos.joint_range[:, 0, 1])
+    fold[:, 1] = pos.fold_beta
+    tucked = np.clip(scenario.start[:, 0] - tuck * (fold[:, 1] - scenario.start[:, 1]),
+                     pos.joint_range[:, 0, 0], pos.joint_range[:, 0, 1])
+    fold[:, 0] = np.where(np.isnan(pos.fold_alpha), tucked, pos.fold_alpha)
     return fold
 
 

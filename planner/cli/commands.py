@@ -126,7 +126,8 @@ def cmd_check(args: argparse.Namespace) -> int:
 def cmd_generate(args: argparse.Namespace) -> int:
     out = claim_output(args.out, args.force)
     settings = GenerateSettings(preset=args.preset, n=args.n, seed=args.seed,
-                                start=args.start, fill=args.fill, name=args.name)
+                                start=args.start, fill=args.fill, name=args.name,
+                                vary=args.vary, fiducials=args.fiducials)
     scenario = generate(settings)
     write_scenario(scenario, out)
     if not args.quiet:

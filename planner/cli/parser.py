@@ -240,6 +240,12 @@ def build_parser(runners: dict[str, Runner]) -> argparse.ArgumentParser:
                    help="start poses: folded or random collision-free")
     g.add_argument("--fill", type=flags.fraction, default=1.0,
                    help="fraction of positioners given a target, in (0, 1]")
+    g.add_argument("--vary", type=flags.nonneg_float, default=0.0, metavar="FRACTION",
+                   help="a calibrated model per positioner: arm lengths and buffers within "
+                   "FRACTION of the preset's, speeds within twice that, an alpha offset, "
+                   "beta ranges mixed between [0, 180], [-10, 190] and [0, 360] (at most 0.2)")
+    g.add_argument("--fiducials", type=flags.nonneg_int, default=0, metavar="N",
+                   help="N fiducials between the robots (at centres of base triangles)")
     g.add_argument("--name", help="scenario name (default PRESET-N-sSEED)")
     _out(g, "file to write (JSON)")
     g.set_defaults(run=runners["generate"])

@@ -158,7 +158,10 @@ def _unreachable_detail(scenario: Scenario, k: int, given: bool, in_annulus: boo
 
 def _choose_branches(scenario: Scenario, graph: NeighbourGraph, end: np.ndarray,
                      branch: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Greedy local search over positioners that have two allowed branches."""
+    """Local search over the branches of positioners with two allowed ones: each in
+    conflict flips alone where that lowers its conflicts; a pair of neighbours in
+    conflict tries its four combinations together (two branches can each clash with
+    the other's current one while another pairing is clear)."""
     pos, t = scenario.positioners, scenario.targets
     if t.m == 0:
         return end, branch
@@ -188,9 +191,31 @@ def _choose_branches(scenario: Scenario, graph: NeighbourGraph, end: np.ndarray,
             if best != branch[i] and counts[best] < counts[branch[i]]:
                 branch[i], end[i] = best, options[i, best]
                 changed = True
+        for i, j in graph.pairs[clear < 0]:
+            if flexible[i] and flexible[j]:
+                changed |= _flip_pair(scenario, graph, end, branch, options, int(i), int(j))
         if not changed:
             break
     return end, branch
+
+
+def _flip_pair(scenario: Scenario, graph: NeighbourGraph, end: np.ndarray, branch: np.ndarray,
+               options: np.ndarray, i: int, j: int) -> bool:
+    """Rows i and j on the combination of their branches with the fewest conflicts
+    (both counted, each against the other's branch in the combination), where that
+    is fewer than now; whether they changed."""
+    def total(bi: int, bj: int) -> int:
+        trial = end.copy()
+        trial[i], trial[j] = options[i, bi], options[j, bj]
+        return (_conflicts(scenario, graph, trial, i, trial[i])
+                + _conflicts(scenario, graph, trial, j, trial[j]))
+    now = (int(branch[i]), int(branch[j]))
+    scores = {(bi, bj): total(bi, bj) for bi in (0, 1) for bj in (0, 1)}
+    best = min(scores, key=lambda k: (scores[k], k != now))
+    if scores[best] >= scores[now]:
+        return False
+    (branch[i], branch[j]), end[i], end[j] = best, options[i, best[0]], options[j, best[1]]
+    return True
 
 
 def _conflicts(scenario: Scenario, graph: NeighbourGraph, end: np.ndarray, i: int,

@@ -7,14 +7,22 @@ poses). Every random choice comes from ``numpy.random.default_rng(seed)``.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from .errors import SettingsError
-from .geometry import forward_kinematics, inverse_kinematics, pair_clearance
+from .geometry import fiducial_clearance, forward_kinematics, inverse_kinematics, pair_clearance
 from .neighbours import NeighbourGraph, neighbour_graph
-from .scenario import Fiducials, FieldParameters, Positioners, RobotModel, Scenario, Targets
+from .scenario import (
+    Fiducials,
+    FieldParameters,
+    Positioners,
+    RobotModel,
+    Scenario,
+    Targets,
+    default_fold_beta,
+)
 
 #: Clearance (mm) kept between generated poses, so that rounding to 6 decimals
 #: in the file cannot turn a near-miss into a collision.
@@ -56,6 +64,13 @@ PRESETS: dict[str, Preset] = {
                    "DESI: 10.4 mm pitch, 3 + 3 mm arms, ~176 deg/s"),
     "pfs": Preset("pfs", 8.0, _robot(2.375, 2.375, 1.0, 30.0, 30.0, 60.0, 240.0),
                   "Subaru PFS (Cobra): 8 mm pitch, phi-link capsule radius 1.0 mm"),
+    "sdss5-wok": Preset("sdss5-wok", 22.4,
+                        RobotModel(l_alpha=7.4, l_beta=15.0, collision_buffer=1.5,
+                                   alpha_vmax=12.0, beta_vmax=12.0, alpha_amax=24.0,
+                                   beta_amax=24.0, alpha_jmax=96.0, beta_jmax=96.0,
+                                   alpha_range=(0.0, 360.0), beta_range=(0.0, 360.0)),
+                        "SDSS-V as built (kaiju's conventions): beta range [0, 360] (360 is "
+                        "the arm extended), 1.5 mm buffer, 12 deg/s, fold at beta 180"),
     "nextgen": Preset("nextgen", 6.2,
                       _robot(7.4 * 6.2 / 22.4, 15.0 * 6.2 / 22.4, 2.0 * 6.2 / 22.4,
                              30.0, 30.0, 60.0, 240.0),
@@ -67,8 +82,14 @@ PRESETS: dict[str, Preset] = {
 @dataclass(frozen=True)
 class GenerateSettings:
     """preset: a key of :data:`PRESETS`; n positioners; seed; start 'folded'
-    (alpha 0, beta at its range maximum) or 'random' (collision-free); fill:
-    fraction of positioners given a target, in (0, 1]."""
+    (alpha at its range minimum, beta at the model's fold) or 'random'
+    (collision-free); fill: fraction of positioners given a target, in (0, 1];
+    vary: a calibrated model per positioner, as real instruments have: arm lengths
+    and buffers within ``vary`` (a fraction) of the preset's, speeds, accelerations
+    and jerks within twice that, an alpha offset within 10 deg, and beta ranges mixed
+    between [0, 180], [-10, 190] and [0, 360] (0: every positioner the preset's model);
+    fiducials: fixed fiducials of ``fiducial_radius_mm`` placed at the centres of
+    triangles of bases (as on SDSS-V's wok), which start and end poses keep clear of."""
 
     preset: str
     n: int
@@ -76,6 +97,9 @@ class GenerateSettings:
     start: str = "folded"
     fill: float = 1.0
     name: str | None = None
+    vary: float = 0.0
+    fiducials: int = 0
+    fiducial_radius_mm: float = 1.5
 
     def __post_init__(self) -> None:
         if self.preset not in PRESETS:
@@ -86,6 +110,10 @@ class GenerateSettings:
             raise SettingsError("start", self.start, "choose 'folded' or 'random'")
         if not 0.0 < self.fill <= 1.0:
             raise SettingsError("fill", self.fill, "must be in (0, 1]")
+        if not 0.0 <= self.vary <= 0.2:
+            raise SettingsError("vary", self.vary, "must be in [0, 0.2]")
+        if self.fiducials < 0 or not self.fiducial_radius_mm > 0:
+            raise SettingsError("fiducials", self.fiducials, "need a count >= 0, a radius > 0")
 
 
 def hex_layout(n: int, pitch: float) -> np.ndarray:
@@ -124,12 +152,16 @@ def generate(settings: GenerateSettings) -> Scenario:
     preset = PRESETS[settings.preset]
     rng = np.random.default_rng(settings.seed)
     pos = positioners_for(preset, hex_layout(settings.n, preset.pitch))
-    graph = neighbour_graph(pos, margin=GEN_CLEARANCE_MM)
+    if settings.vary:
+        pos = varied(pos, settings.vary, rng)
+    fiducials = fiducials_between(pos.base, preset.pitch, settings.fiducials,
+                                  settings.fiducial_radius_mm, rng)
+    graph = neighbour_graph(pos, fiducials, margin=GEN_CLEARANCE_MM)
     folded = pos.folded_start
     if settings.start == "folded":
         start = folded
     else:
-        start = _resolve(pos, graph, _random_poses(pos, rng), np.ones(pos.n, bool),
+        start = _resolve(pos, graph, fiducials, _random_poses(pos, rng), np.ones(pos.n, bool),
                          lambda idx: _random_poses(pos.subset(idx), rng), "start")
     start = np.round(start, GEN_DECIMALS)
     n_targets = max(1, int(round(settings.fill * pos.n)))
@@ -138,17 +170,38 @@ def generate(settings: GenerateSettings) -> Scenario:
     mask[chosen] = True
     end = start.copy()
     end[chosen] = _random_target_poses(pos.subset(chosen), rng)
-    end = _resolve(pos, graph, end, mask,
+    end = _resolve(pos, graph, fiducials, end, mask,
                    lambda idx: _random_target_poses(pos.subset(idx), rng), "target")
     _, tip = forward_kinematics(pos, end)
     targets = Targets(index=chosen, xy=np.round(tip[chosen], GEN_DECIMALS),
                       priority=np.ones(n_targets), pose=np.full((n_targets, 2), np.nan))
     name = settings.name or f"{preset.name}-{settings.n}-s{settings.seed}"
     notes = (f"generated: preset={preset.name} n={settings.n} seed={settings.seed} "
-             f"start={settings.start} fill={settings.fill:g}")
+             f"start={settings.start} fill={settings.fill:g} vary={settings.vary:g}")
     return Scenario(name=name, robot=preset.robot, positioners=pos, start=start,
-                    targets=targets, fiducials=Fiducials(np.empty((0, 2)), np.empty(0)),
+                    targets=targets, fiducials=fiducials,
                     parameters=FieldParameters(), notes=notes)
+
+
+#: Beta ranges a varied field mixes (deg).
+VARIED_BETA_RANGES = ((0.0, 180.0), (-10.0, 190.0), (0.0, 360.0))
+
+
+def varied(pos: Positioners, spread: float, rng: np.random.Generator) -> Positioners:
+    """``pos`` with a calibrated model per positioner (see ``GenerateSettings.vary``)."""
+    n = pos.n
+
+    def scale(values: np.ndarray, width: float) -> np.ndarray:
+        shape = (n,) + values.shape[1:]
+        return np.round(values * (1.0 + rng.uniform(-width, width, shape)), 4)
+
+    ranges = np.array(VARIED_BETA_RANGES)[rng.integers(len(VARIED_BETA_RANGES), size=n)]
+    return replace(pos, l_alpha=scale(pos.l_alpha, spread), l_beta=scale(pos.l_beta, spread),
+                   buffer=scale(pos.buffer, spread),
+                   alpha_offset=np.round(rng.uniform(-10.0, 10.0, n), 4),
+                   beta_range=ranges, fold_beta=default_fold_beta(ranges),
+                   vmax=scale(pos.vmax, 2 * spread),
+                   amax=scale(pos.amax, 2 * spread), jmax=scale(pos.jmax, 2 * spread))
 
 
 def _random_poses(pos: Positioners, rng: np.random.Generator) -> np.ndarray:
@@ -172,18 +225,43 @@ def _random_target_poses(pos: Positioners, rng: np.random.Generator) -> np.ndarr
     return q
 
 
-def _resolve(pos: Positioners, graph: NeighbourGraph, q: np.ndarray, movable: np.ndarray,
-             redraw: Callable[[np.ndarray], np.ndarray], what: str) -> np.ndarray:
-    """Redraw the movable positioners involved in collisions until none remain."""
+def fiducials_between(base: np.ndarray, pitch: float, count: int, radius: float,
+                      rng: np.random.Generator) -> Fiducials:
+    """``count`` fiducials of ``radius`` mm at the centres of distinct triangles of
+    neighbouring bases (N, 2) mm of a hexagonal grid of ``pitch`` mm."""
+    if count == 0 or len(base) < 3:
+        return Fiducials(np.empty((0, 2)), np.empty(0))
+    up = np.array([0.5 * pitch, pitch / (2 * np.sqrt(3))])       # centre above a base
+    down = np.array([0.5 * pitch, -pitch / (2 * np.sqrt(3))])
+    centres = np.concatenate([base + up, base + down])
+    # keep centres that lie inside the field (three bases around them)
+    d = np.linalg.norm(centres[:, None, :] - base[None, :, :], axis=2)
+    inside = (d < 0.6 * pitch).sum(axis=1) == 3
+    centres = np.unique(np.round(centres[inside], GEN_DECIMALS), axis=0)
+    pick = rng.choice(len(centres), size=min(count, len(centres)), replace=False)
+    xy = centres[np.sort(pick)]
+    return Fiducials(xy, np.full(len(xy), float(radius)))
+
+
+def _resolve(pos: Positioners, graph: NeighbourGraph, fiducials: Fiducials, q: np.ndarray,
+             movable: np.ndarray, redraw: Callable[[np.ndarray], np.ndarray], what: str
+             ) -> np.ndarray:
+    """Redraw the movable positioners involved in collisions (with each other or a
+    fiducial) until none remain."""
     q = q.copy()
     for _ in range(GEN_MAX_ROUNDS):
         elbow, tip = forward_kinematics(pos, q)
         clear = pair_clearance(pos, elbow, tip, graph.pairs)
         hit = graph.pairs[clear < GEN_CLEARANCE_MM]
-        if not len(hit):
+        on_fiducial = np.zeros(0, dtype=np.int64)
+        if len(graph.fiducial_pairs):
+            fc = fiducial_clearance(pos, elbow, tip, fiducials.xy, fiducials.radius,
+                                    graph.fiducial_pairs)
+            on_fiducial = graph.fiducial_pairs[fc < GEN_CLEARANCE_MM, 0]
+        if not len(hit) and not len(on_fiducial):
             return q
         # Redraw one side of each colliding pair (the movable one, else the first).
-        pick = np.where(movable[hit[:, 1]], hit[:, 1], hit[:, 0])
+        pick = np.concatenate([np.where(movable[hit[:, 1]], hit[:, 1], hit[:, 0]), on_fiducial])
         pick = np.unique(pick[movable[pick]])
         if not pick.size:
             break

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..model.geometry import forward_kinematics, pair_clearance
-from ..model.scenario import Positioners
+from ..model.geometry import fiducial_clearance, forward_kinematics, pair_clearance
+from ..model.scenario import Fiducials, Positioners
 from .settings import RefineSettings
 
 #: Clearances (mm) above which :func:`clearances` may give a lower bound instead
@@ -54,3 +54,22 @@ def needed_clearance(pos: Positioners, q: np.ndarray, pairs: np.ndarray,
     fixed end (first or last knot) is closer than that."""
     ends = clearances(pos, q[[0, -1]], pairs, max(EXACT_BELOW_MM, 2.0 * margin))[[0, 2]]
     return np.clip(ends.min(axis=0), 0.0, margin)
+
+
+def fiducial_rows(pos: Positioners, fiducials: Fiducials, fid_pairs: np.ndarray,
+                  q: np.ndarray) -> np.ndarray:
+    """Rows whose beta arm in q (K, N, 2) deg, at a knot or a midpoint, comes closer to
+    a fiducial of ``fid_pairs`` (rows [positioner, fiducial]) than its buffer plus the
+    fiducial's radius, less what it had at its first or last knot (a pose the plan is
+    given, not one it chose)."""
+    if not len(fid_pairs):
+        return np.zeros(0, dtype=np.int64)
+    rows = np.unique(fid_pairs[:, 0])
+    local = np.searchsorted(rows, fid_pairs[:, 0])
+    sub = pos.subset(rows)
+    pairs = np.column_stack([local, fid_pairs[:, 1]])
+    poses = sample_poses(q, np.arange(2 * len(q) - 1), rows)
+    elbow, tip = forward_kinematics(sub, poses)
+    clear = fiducial_clearance(sub, elbow, tip, fiducials.xy, fiducials.radius, pairs)
+    floor = np.minimum(0.0, np.minimum(clear[0], clear[-1])) - 1e-9
+    return np.unique(fid_pairs[(clear < floor).any(axis=0), 0])

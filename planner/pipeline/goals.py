@@ -9,7 +9,7 @@ from ..feasibility.check import CheckResult
 from ..io.export import CommandTable
 from ..model.geometry import forward_kinematics, pair_clearance
 from ..model.neighbours import NeighbourGraph
-from ..model.scenario import Scenario
+from ..model.scenario import Positioners, Scenario
 from .result import Unreached, UnreachedReason
 
 
@@ -81,3 +81,23 @@ def unreached_rows(end: np.ndarray, goal: np.ndarray) -> np.ndarray:
     """Rows whose pose ``end`` (N, 2) deg is not ``goal`` (N, 2) deg."""
     return np.flatnonzero(~np.isclose(end, goal, atol=1e-6).all(axis=1))
 
+
+def clear_ends(pos: Positioners, graph: NeighbourGraph, goal: np.ndarray, rest: np.ndarray,
+               fixed: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``goal`` (N, 2) deg where the end poses collide (rows ``fixed`` rest on theirs):
+    the other rows of each colliding pair end on ``rest`` (N, 2) deg instead, in turn
+    until none collide (or only fixed rows do); and those rows. A schedule's goals must
+    be clear of each other: it allows what its ends allow."""
+    goal = goal.copy()
+    held = np.zeros(pos.n, dtype=bool)
+    held[fixed] = True
+    for _ in range(pos.n):
+        elbow, tip = forward_kinematics(pos, goal)
+        rows = np.unique(graph.pairs[pair_clearance(pos, elbow, tip, graph.pairs) < 0])
+        rows = rows[~held[rows]]
+        if not len(rows):
+            break
+        held[rows] = True
+        goal[rows] = rest[rows]
+    held[fixed] = False
+    return goal, np.flatnonzero(held)

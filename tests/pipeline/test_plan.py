@@ -186,7 +186,8 @@ def test_the_retract_folds_what_its_phase_leaves_on_the_starts(monkeypatch):
         rested.append(int(out.resting[0]))
         return out
     monkeypatch.setattr(staged_module, "phase", phase)
-    (times, q), detail, unfolded = staged_module.retract(scenario, graph, PlanSettings(), fold)
+    (times, q), detail, unfolded, _ = staged_module.retract(scenario, graph, PlanSettings(),
+                                                            fold)
     assert len(rested) == 1 and not len(unfolded)
     assert "retract tail for 1 positioners short of their folded poses" in detail
     assert np.allclose(q[0], scenario.start) and np.allclose(q[-1], fold)
@@ -632,7 +633,8 @@ def test_ends_covered_by_rows_left_on_their_starts_wait_on_their_folds():
     fixed = np.array(covering[:2])
     held = goal.copy()
     held[fixed] = s.start[fixed]
-    ends, waiting = staged_module.clear_ends(pos, g, held, fold, fixed)
+    from planner.pipeline.goals import clear_ends
+    ends, waiting = clear_ends(pos, g, held, fold, fixed)
     assert len(waiting) and not np.isin(waiting, fixed).any()
     assert not len(overlaps(ends))
     np.testing.assert_array_equal(ends[waiting], fold[waiting])

@@ -8,7 +8,8 @@ import numpy as np
 
 from ...io.export import CommandTable, table_from_grid
 from ...model.neighbours import NeighbourGraph
-from ...model.scenario import Positioners, Scenario
+from ...model.scenario import Fiducials, Positioners, Scenario
+from ...optimise.clearance import fiducial_rows
 from ...optimise.refine import knot_times, refine
 from ...potential.apf import FieldSettings
 from ...potential.rollout import RolloutSettings, build_rollout, run_rollout
@@ -55,15 +56,20 @@ def straight_start(scenario: Scenario, goal: np.ndarray, k_count: int) -> np.nda
     return q
 
 
-def refine_grid(pos: Positioners, graph: NeighbourGraph, q0: np.ndarray, st: PlanSettings
-                ) -> tuple[tuple[np.ndarray, np.ndarray] | None, str]:
+def refine_grid(pos: Positioners, graph: NeighbourGraph, fiducials: Fiducials, q0: np.ndarray,
+                st: PlanSettings) -> tuple[tuple[np.ndarray, np.ndarray] | None, str]:
     """Warm start q0 (K, N, 2) deg refined and timed to the limits: knot times (K,) s
-    and knots, or None where collisions are left; and the detail. (Runs in a worker
+    and knots, or None where collisions are left (with each other, or with a
+    fiducial: the refinement sees only the pairs); and the detail. (Runs in a worker
     process too.)"""
     result = refine(pos, graph, q0)
     if result.min_clearance_mm < 0:  # (margins not quite met are for verify() to judge)
         return None, (f"refinement left collisions (min clearance {result.min_clearance_mm:.3f} "
                       f"mm after {result.iterations} QPs on groups of {list(result.groups)[:10]})")
+    on_fiducial = fiducial_rows(pos, fiducials, graph.fiducial_pairs, result.q)
+    if len(on_fiducial):
+        return None, (f"refinement moved {len(on_fiducial)} positioners through a fiducial "
+                      f"({pos.ids[on_fiducial][:10].tolist()})")
     times = knot_times(pos, result.q, st.timing.limit_margin)
     return (times, result.q), (f"{result.iterations} QPs on {len(result.groups)} groups, "
                                f"{len(result.q)} knots")
@@ -78,7 +84,8 @@ class _WholeField(Strategy):
 
     def plan_table(self, problem: PlanProblem) -> tuple[CommandTable | None, str]:
         pos = problem.scenario.positioners
-        grid, detail = refine_grid(pos, problem.graph, self.warm(problem), problem.settings)
+        grid, detail = refine_grid(pos, problem.graph, problem.scenario.fiducials,
+                                   self.warm(problem), problem.settings)
         if grid is None:
             return None, detail
         return table_from_grid(pos.ids, *grid), f"{self.label}, {detail}"

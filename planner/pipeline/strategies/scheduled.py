@@ -14,7 +14,7 @@ from ...io.export import CommandTable, table_from_grid
 from ...search.settings import ScheduleSettings
 from ..settings import WindowTry
 from ..strategy import PlanProblem, Strategy
-from .tail import tail
+from .tail import held_where_they_end, tail
 from .windows import Grid, GridRequest, Restart, schedule_grid
 
 
@@ -33,12 +33,14 @@ def scheduled_once(problem: PlanProblem, settings: ScheduleSettings, tail_rest: 
     out = schedule_grid(scenario, problem.graph, st, GridRequest(
         scenario.start, problem.goal, settings, problem.bound_s, tries, resume=resume,
         rest=scenario.start if tail_rest else None, quick=quick, restart=restart))
-    problem.memo.schedule = out.search
+    # (a search that went on around stuck rows has other goals: not one to resume)
+    problem.memo.schedule = out.search if not len(out.stuck) else None
     if out.grid is None:
         return None, out.detail
     grid, detail = out.grid, out.detail
     if len(out.resting):
-        times, q, more = tail(scenario, problem.graph, st, grid, problem.goal)
+        times, q, more = tail(scenario, problem.graph, st, grid,
+                              held_where_they_end(problem.goal, grid, out.stuck))
         grid, detail = (times, q), f"{detail}; {more}"
     return table_from_grid(scenario.positioners.ids, *grid), detail
 

@@ -12,14 +12,14 @@ from ...io.export import CommandTable, table_from_grid
 from ...model.geometry import forward_kinematics, pair_clearance
 from ...model.motion import lower_bound_s
 from ...model.neighbours import NeighbourGraph
-from ...model.scenario import Positioners, Scenario
+from ...model.scenario import Scenario
 from ...search.schedule import rested
 from ...search.settings import ScheduleResult
 from ...workers import Workers
-from ..goals import unreached_rows
+from ..goals import clear_ends, unreached_rows
 from ..settings import PlanSettings, WindowTry
 from ..strategy import PlanProblem, Strategy
-from .tail import joined, tail
+from .tail import held_where_they_end, joined, tail
 from .windows import Grid, GridOutcome, GridRequest, schedule_grid
 
 
@@ -59,12 +59,13 @@ def phase(scenario: Scenario, graph: NeighbourGraph, st: PlanSettings, start: np
 
 
 def retract(scenario: Scenario, graph: NeighbourGraph, st: PlanSettings, fold: np.ndarray,
-            tail_workers: int | None = None) -> tuple[Grid, str, np.ndarray]:
+            tail_workers: int | None = None) -> tuple[Grid, str, np.ndarray, np.ndarray]:
     """``staged``'s retract: the phase from ``fold`` (N, 2) deg to the start played
     backwards, then a tail that folds those it leaves on their starts (with
     ``tail_workers``, if given, instead of ``st.schedule.workers``). Its grid, detail,
-    and the rows still unfolded at its end (resting on their starts throughout).
-    (Runs in a worker process beside the extend.)"""
+    the rows still unfolded at its end (resting on their starts throughout), and of
+    those the ones stuck (every motion found for them meets a fiducial: no tail is
+    tried for them). (Runs in a worker process beside the extend.)"""
     out = phase(scenario, graph, st, fold, scenario.start, scenario.start, retract=True)
     if out.grid is None:      # (a phase with somewhere to rest always has a grid)
         raise RuntimeError("retract phase without a grid")
@@ -74,31 +75,12 @@ def retract(scenario: Scenario, graph: NeighbourGraph, st: PlanSettings, fold: n
     if len(unfolded):
         tail_st = st if tail_workers is None else replace(
             st, schedule=replace(st.schedule, workers=tail_workers))
-        times, q, more = tail(scenario, graph, tail_st, (times, q), fold, "their folded poses")
+        times, q, more = tail(scenario, graph, tail_st, (times, q),
+                              held_where_they_end(fold, (times, q), out.stuck),
+                              "their folded poses")
         detail += f"; retract {more}"
-        unfolded = unreached_rows(q[-1], fold)
-    return (times, q), detail, unfolded
-
-
-def clear_ends(pos: Positioners, graph: NeighbourGraph, goal: np.ndarray, rest: np.ndarray,
-               fixed: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``goal`` (N, 2) deg where the end poses collide (rows ``fixed`` rest on theirs):
-    the other rows of each colliding pair end on ``rest`` (N, 2) deg instead, in turn
-    until none collide (or only fixed rows do); and those rows. A schedule's goals must
-    be clear of each other: it allows what its ends allow."""
-    goal = goal.copy()
-    held = np.zeros(pos.n, dtype=bool)
-    held[fixed] = True
-    for _ in range(pos.n):
-        elbow, tip = forward_kinematics(pos, goal)
-        rows = np.unique(graph.pairs[pair_clearance(pos, elbow, tip, graph.pairs) < 0])
-        rows = rows[~held[rows]]
-        if not len(rows):
-            break
-        held[rows] = True
-        goal[rows] = rest[rows]
-    held[fixed] = False
-    return goal, np.flatnonzero(held)
+    unfolded = unreached_rows(q[-1], fold)
+    return (times, q), detail, unfolded, out.stuck
 
 
 class Staged(Strategy):
@@ -124,9 +106,9 @@ class Staged(Strategy):
                 alone = replace(st, schedule=replace(st.schedule, workers=1))
                 job = pool.submit(retract, scenario, graph, alone, fold, st.schedule.workers)
                 extended = phase(scenario, graph, st, fold, goal, fold)
-                (t_a, q_a), r_detail, unfolded = job.result()
+                (t_a, q_a), r_detail, unfolded, stuck = job.result()
             else:
-                (t_a, q_a), r_detail, unfolded = retract(scenario, graph, st, fold)
+                (t_a, q_a), r_detail, unfolded, stuck = retract(scenario, graph, st, fold)
                 extended = phase(scenario, graph, st, fold, goal, fold)
         notes = [f"retract: {r_detail}"]
         if len(unfolded):       # they stay on their starts: the extend starts them there
@@ -145,7 +127,9 @@ class Staged(Strategy):
         notes.append(f"extend: {extended.detail}")
         times, q = joined(pos, (t_a, q_a), (t_b, q_b), st.timing.limit_margin)
         sums = f"retract {t_a[-1]:.2f} s + extend {t_b[-1]:.2f} s"
-        times, q, more = tail(scenario, graph, st, (times, q), problem.goal)
+        stuck = np.union1d(stuck, extended.stuck)
+        times, q, more = tail(scenario, graph, st, (times, q),
+                              held_where_they_end(problem.goal, (times, q), stuck))
         if more:
             notes.append(more)
             sums += f" + tail {times[-1] - t_a[-1] - t_b[-1]:.2f} s"

@@ -27,6 +27,16 @@ def joined(pos: Positioners, first: Grid, second: Grid, margin: float) -> Grid:
     return knot_times(pos, q, margin, h0=np.diff(times)), q
 
 
+def held_where_they_end(goal: np.ndarray, grid: Grid, rows: np.ndarray) -> np.ndarray:
+    """``goal`` (N, 2) deg with ``rows`` held where ``grid`` ends them (no tail for
+    them: positioners whose every motion meets a fiducial)."""
+    if not len(rows):
+        return goal
+    goal = goal.copy()
+    goal[rows] = grid[1][-1][rows]
+    return goal
+
+
 def tail(scenario: Scenario, graph: NeighbourGraph, st: PlanSettings, grid: Grid,
          goal: np.ndarray, aim: str = "their goals") -> tuple[np.ndarray, np.ndarray, str]:
     """Grid followed, where it leaves positioners short of ``goal`` (N, 2) deg, by a
@@ -70,7 +80,7 @@ def tail_from(scenario: Scenario, graph: NeighbourGraph, st: PlanSettings, end: 
     for _, warm in starts:
         q0 = np.repeat(end[None], len(warm), axis=0)
         q0[:, rows] = warm
-        calls.append((pos, graph, q0, st))
+        calls.append((pos, graph, scenario.fiducials, q0, st))
     with Workers(st.schedule.workers) as pool:     # independent: side by side
         outcomes = run_all(pool, refine_grid, calls)
     best = None

@@ -5,22 +5,23 @@ variants and by ``staged``'s phases."""
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from ...model.geometry import DEG
 from ...model.neighbours import NeighbourGraph
 from ...model.scenario import Positioners, Scenario
-from ...optimise.clearance import clearances
+from ...optimise.clearance import clearances, fiducial_rows
 from ...optimise.refine import knot_times, refine_windows
 from ...optimise.settings import RefineResult, RefineSettings
 from ...retime.speedup import slow_down, smooth
 from ...search.families import FAMILIES
-from ...search.schedule import schedule, tighten, untangle
+from ...search.schedule import rested, schedule, tighten, untangle
 from ...search.settings import ScheduleResult, ScheduleSettings
 from ...search.tiles import schedule_tiled
 from ...workers import Workers
+from ..goals import clear_ends
 from ..settings import Patience, PlanSettings, PortfolioSettings, Source, WindowSettings, WindowTry
 
 Grid = tuple[np.ndarray, np.ndarray]
@@ -56,12 +57,16 @@ class GridRequest:
 @dataclass(frozen=True)
 class GridOutcome:
     """A request's grid (None where refinement left collisions and nothing rests), its
-    detail, the search it came from, and the rows left resting on ``rest``."""
+    detail, the search it came from, the rows left resting on ``rest`` (a tail may
+    bring them home), and the rows ``stuck``: kept where the phase starts them
+    because every motion found for them meets a fiducial (no tail is tried: they
+    are left short of their goals, and the plan says so)."""
 
     grid: Grid | None
     detail: str
     search: ScheduleResult
     resting: np.ndarray
+    stuck: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
 
 
 def schedule_dt(pos: Positioners, dt_s: float, st: PortfolioSettings) -> float:
@@ -107,15 +112,78 @@ def schedule_grid(scenario: Scenario, graph: NeighbourGraph, st: PlanSettings,
         detail += (f"; untangled: {len(u.conflicts)} pairs left, "
                    f"{r.times[-1]:.2f} -> {u.times[-1]:.2f} s" + ("" if kept else ", not kept"))
         r = u if kept else r
+    r, stuck, more = _unstuck(scenario, graph, r, request, settings)
+    detail += more
+    if len(stuck):      # (the search went on with them resting: so do the steps below)
+        start, goal = start.copy(), goal.copy()
+        start[stuck] = goal[stuck] = _rest_pose(request)[stuck]
     if r.converged:
-        return GridOutcome((r.times, r.q), detail, r, np.zeros(0, dtype=np.int64))
+        return GridOutcome((r.times, r.q), detail, r, np.zeros(0, dtype=np.int64), stuck)
     tightened = None if not settings.tighten_rows else (
         lambda q: tighten(pos, graph, scenario.fiducials, start, goal, q, bound_s, settings))
     with Workers(settings.workers) as workers:
         run = WindowRun(pos, graph, r, st, replace(request, settings=settings), workers,
                         tightened)
         grid, more, resting = run.refine()
-    return GridOutcome(grid, detail + more, r, resting)
+    detail += more
+    if grid is not None:
+        grid, resting, more = _fiducials_kept(scenario, graph, grid, resting, request)
+        detail += more
+    return GridOutcome(grid, detail, r, resting, stuck)
+
+
+def _rest_pose(request: GridRequest) -> np.ndarray:
+    """Where a positioner that cannot go rests: on ``rest``, else on the phase's start."""
+    return request.rest if request.rest is not None else request.start
+
+
+def _unstuck(scenario: Scenario, graph: NeighbourGraph, r: ScheduleResult,
+             request: GridRequest, settings: ScheduleSettings
+             ) -> tuple[ScheduleResult, np.ndarray, str]:
+    """Where every motion the search ``r`` found for some rows meets a fiducial (their
+    way is blocked: a path of one row at a time does not exist around it), those rows
+    rest where the phase starts them (its rest pose) and the search goes on around
+    them (:func:`planner.search.schedule.rested`); the search, those rows, and the
+    detail. The plan then leaves them short of their goals, and says so."""
+    pos = scenario.positioners
+    stuck = fiducial_rows(pos, scenario.fiducials, graph.fiducial_pairs, r.q)
+    if not len(stuck):
+        return r, stuck, ""
+    rest = _rest_pose(request)
+    start, goal = request.start.copy(), request.goal.copy()
+    start[stuck] = goal[stuck] = rest[stuck]
+    # Goals that the stuck rows' rest poses cover cannot be reached either: those rows
+    # end where they rest too (and any whose goals they then cover, in turn).
+    goal, held = clear_ends(pos, graph, goal, rest, stuck)
+    stuck = np.union1d(stuck, held)
+    start[stuck] = rest[stuck]
+    part = rested(pos, r, stuck, rest)
+    r = schedule(pos, graph, scenario.fiducials, start, goal, request.bound_s, settings,
+                 parts=[(np.arange(pos.n), part)])
+    detail = (f"; {len(stuck)} positioners whose every motion found meets a fiducial rest "
+              f"where the phase starts them, and the search went on around them "
+              f"({pos.ids[stuck][:20].tolist()}): {len(r.conflicts)} pairs left")
+    return r, stuck, detail
+
+
+def _fiducials_kept(scenario: Scenario, graph: NeighbourGraph, grid: Grid, rests: np.ndarray,
+                    request: GridRequest) -> tuple[Grid | None, np.ndarray, str]:
+    """The refined ``grid`` with any row the refinement moved into a fiducial resting on
+    the rest pose (and any that then collide with those, in turn), where the request
+    has one; None where it has not."""
+    pos = scenario.positioners
+    bad = fiducial_rows(pos, scenario.fiducials, graph.fiducial_pairs, grid[1])
+    if not len(bad):
+        return grid, rests, ""
+    if request.rest is None:
+        return None, rests, (f"; the refinement moved {len(bad)} positioners through a "
+                               f"fiducial: {pos.ids[bad][:20].tolist()}")
+    q = grid[1].copy()
+    q[:, bad] = request.rest[bad][None]
+    q, more = resting(pos, graph, q, request.rest)
+    rows = np.union1d(rests, np.union1d(bad, more))
+    return (grid[0], q), rows, (f"; {len(bad)} positioners the refinement moved through a "
+                                f"fiducial left resting: {pos.ids[bad][:20].tolist()}")
 
 
 def window_detail(factor: float, source: str, res: RefineResult, crossed: int) -> str:

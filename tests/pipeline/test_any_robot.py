@@ -1,0 +1,61 @@
+"""Any robot, any instrument: fields where every positioner carries its own calibrated
+model (arm lengths, buffers, offsets, speeds, beta ranges mixed between [0, 180],
+[-10, 190] and [0, 360]) plan to a verified table; the fold comes from the model."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from planner import GenerateSettings, PlanStatus, generate, plan, verify
+from planner.io.scenario_file import scenario_from_json, scenario_to_json
+from planner.pipeline.settings import PortfolioSettings
+from planner.pipeline.strategies.staged import folded_pose
+
+
+@settings(max_examples=6, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(preset=st.sampled_from(["sdss5", "moons", "sdss5-wok"]), n=st.integers(3, 12),
+       seed=st.integers(0, 10_000), start=st.sampled_from(["folded", "random"]))
+def test_fields_of_random_robot_models_plan_complete_and_verified(preset, n, seed, start):
+    scenario = generate(GenerateSettings(preset=preset, n=n, seed=seed, start=start,
+                                         vary=0.05))
+    scenario = scenario_from_json(scenario_to_json(scenario))   # as a file carries it
+    result = plan(scenario)
+    assert result.status is PlanStatus.COMPLETE, [a.detail for a in result.attempts]
+    assert verify(scenario, result.table).ok
+
+
+@settings(max_examples=4, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(n=st.integers(7, 19), seed=st.integers(0, 10_000))
+def test_fields_with_fiducials_plan_verified_and_name_what_they_leave(n, seed):
+    """With fiducials between the robots a target may have a clear end pose and no
+    way there; the plan is verified anyway, and every target it leaves has a reason."""
+    scenario = generate(GenerateSettings(preset="sdss5-wok", n=n, seed=seed, vary=0.05,
+                                         fiducials=n // 3))
+    result = plan(scenario)
+    assert result.status is not PlanStatus.NO_PLAN, [a.detail for a in result.attempts]
+    assert verify(scenario, result.table).ok
+    assert result.targets - len(result.unreached) == result.report(scenario)["reached"]
+    assert all(u.reason.value in ("unreachable", "end_collision", "no_path")
+               for u in result.unreached)
+
+
+def test_the_fold_is_the_models_not_the_top_of_the_range():
+    """SDSS-V's beta range is [0, 360], where 360 is the arm extended: the fold (and
+    the folded start) is beta 180, and a robot may name its own."""
+    scenario = generate(GenerateSettings(preset="sdss5-wok", n=7, seed=1))
+    pos = scenario.positioners
+    assert np.all(pos.beta_range[:, 1] == 360.0) and np.all(pos.fold_beta == 180.0)
+    assert np.allclose(scenario.start[:, 1], 180.0)
+    fold = folded_pose(scenario, PortfolioSettings().tuck)
+    assert np.allclose(fold[:, 1], 180.0)
+
+
+@pytest.mark.parametrize("bad, message", [(400.0, "fold_beta"), (-20.0, "fold_beta")])
+def test_a_fold_outside_the_range_is_rejected(bad, message):
+    from planner import ScenarioError
+    doc = scenario_to_json(generate(GenerateSettings(preset="moons", n=3, seed=1)))
+    doc["positioners"][1]["fold_beta"] = bad
+    with pytest.raises(ScenarioError, match=message):
+        scenario_from_json(doc, file="f.json")

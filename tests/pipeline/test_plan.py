@@ -363,10 +363,11 @@ def test_a_tail_phase_brings_home_the_positioners_a_grid_left_short():
     # its three warm starts, refined side by side, give what one process gives
     from dataclasses import replace
     st = PlanSettings()
+    two = tail(s, graph, replace(st, schedule=replace(st.schedule, workers=2)), rest, goal)
     alone = tail(s, graph, replace(st, schedule=replace(st.schedule, workers=1)), rest, goal)
-    assert st.schedule.workers > 1 and alone[2] == detail
-    np.testing.assert_array_equal(alone[0], times)
-    np.testing.assert_array_equal(alone[1], q)
+    assert alone[2] == two[2] == detail
+    np.testing.assert_array_equal(alone[0], two[0])
+    np.testing.assert_array_equal(alone[1], two[1])
     # nothing short: the grid is returned as it is
     done = (np.array([0.0, 1.0]), np.stack([s.start, goal]))
     assert tail(s, graph, PlanSettings(), done, goal)[2] == ""

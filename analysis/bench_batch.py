@@ -1,10 +1,10 @@
 """Batch throughput: a batch of N fields on W local Dask workers against the sum of the
 fields' one-process wall times, divided by W.
 
-    python analysis/bench_batch.py [--fields 8] [--n 60] [--workers 1 2]
+    python analysis/bench_batch.py [--fields 8] [--n 200] [--start folded] [--workers 1 2]
                                    [--out analysis/results/bench_batch.md]
 
-The fields are generated MOONS fields of ``--n`` robots, random starts, seeds 1..N.
+The fields are generated MOONS fields of ``--n`` robots (``--start`` poses), seeds 1..N.
 """
 from __future__ import annotations
 
@@ -26,7 +26,8 @@ import planner  # noqa: E402
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--fields", type=int, default=8)
-    ap.add_argument("--n", type=int, default=60)
+    ap.add_argument("--n", type=int, default=200)
+    ap.add_argument("--start", choices=("folded", "random"), default="folded")
     ap.add_argument("--workers", nargs="+", type=int, default=[1, 2])
     ap.add_argument("--out", default=str(ROOT / "analysis/results/bench_batch.md"))
     args = ap.parse_args(argv)
@@ -35,7 +36,7 @@ def main(argv: list[str] | None = None) -> int:
         for seed in range(1, args.fields + 1):
             path = Path(tmp) / f"moons{args.n}-s{seed}.json"
             planner.write_scenario(planner.generate(planner.GenerateSettings(
-                "moons", args.n, seed=seed, start="random")), path)
+                "moons", args.n, seed=seed, start=args.start)), path)
             paths.append(path)
         one = planner.PlanSettings()
         one = replace(one, schedule=replace(one.schedule, workers=1))
@@ -55,7 +56,7 @@ def main(argv: list[str] | None = None) -> int:
             print(rows[-1], flush=True)
     lines = [provenance("bench_batch.py", sys.argv[1:] if argv is None else argv),
              "# Batch throughput", "",
-             f"{args.fields} generated MOONS fields of {args.n} robots, random starts; "
+             f"{args.fields} generated MOONS fields of {args.n} robots, {args.start} starts; "
              f"sum of their one-process wall times {total:.1f} s "
              f"(each {min(alone):.1f}-{max(alone):.1f} s). Batch wall time includes the "
              "local cluster's start-up.", "",

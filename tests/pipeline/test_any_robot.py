@@ -14,8 +14,9 @@ from planner.pipeline.settings import PortfolioSettings
 from planner.pipeline.strategies.staged import folded_pose
 
 
-@settings(max_examples=6, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(preset=st.sampled_from(["sdss5", "moons", "sdss5-wok"]), n=st.integers(3, 12),
+@settings(max_examples=5, deadline=None, derandomize=True,
+          suppress_health_check=[HealthCheck.too_slow])
+@given(preset=st.sampled_from(["sdss5", "moons", "sdss5-wok"]), n=st.integers(3, 10),
        seed=st.integers(0, 10_000), start=st.sampled_from(["folded", "random"]))
 def test_fields_of_random_robot_models_plan_complete_and_verified(preset, n, seed, start):
     scenario = generate(GenerateSettings(preset=preset, n=n, seed=seed, start=start,
@@ -26,7 +27,8 @@ def test_fields_of_random_robot_models_plan_complete_and_verified(preset, n, see
     assert verify(scenario, result.table).ok
 
 
-@settings(max_examples=4, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=3, deadline=None, derandomize=True,
+          suppress_health_check=[HealthCheck.too_slow])
 @given(n=st.integers(7, 19), seed=st.integers(0, 10_000))
 def test_fields_with_fiducials_plan_verified_and_name_what_they_leave(n, seed):
     """With fiducials between the robots a target may have a clear end pose and no

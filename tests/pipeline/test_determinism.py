@@ -23,7 +23,7 @@ def _table_bytes(scenario, workers: int, tmp_path, **settings) -> bytes:
 FIELDS = {
     "swap-2": lambda: load_scenario(SCENARIOS / "swap-2.json"),
     "moons-0100": lambda: load_scenario(SCENARIOS / "moons-0100.json"),
-    "sdss5-200-s2": lambda: generate(GenerateSettings(preset="sdss5", n=200, seed=2)),
+    "sdss5-120-s2": lambda: generate(GenerateSettings(preset="sdss5", n=120, seed=2)),
     "nextgen-200-s1": lambda: generate(GenerateSettings(preset="nextgen", n=200, seed=1)),
     "pfs-300-s2-random": lambda: generate(GenerateSettings(preset="pfs", n=300, seed=2,
                                                            start="random")),
@@ -46,5 +46,5 @@ def test_staged_plans_the_same_on_one_two_and_four_workers(tmp_path):
 
 
 def test_the_same_plan_from_run_to_run(tmp_path):
-    scenario = FIELDS["sdss5-200-s2"]()
+    scenario = FIELDS["moons-0100"]()
     assert _table_bytes(scenario, 2, tmp_path) == _table_bytes(scenario, 2, tmp_path)

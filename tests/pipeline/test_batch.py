@@ -119,6 +119,7 @@ def test_a_lost_worker_loses_no_finished_field(cluster, tmp_path):
     _no_partials(out)
 
 
+@pytest.mark.slow
 def test_interrupted_batch_resumes_without_redoing_fields(tmp_path):
     # Fields of 80 (about 1 s each): of 30 (0.2 s) the batch could finish them all
     # before the interrupt arrives.

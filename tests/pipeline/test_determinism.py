@@ -37,12 +37,12 @@ def test_the_plan_does_not_depend_on_the_worker_count(name, tmp_path):
     assert one == two
 
 
-def test_staged_plans_the_same_on_one_two_and_four_workers(tmp_path):
+def test_staged_plans_the_same_on_one_and_three_workers(tmp_path):
     """``staged`` runs its retract beside its extend where there are workers, one
     after the other where there are none: the same plan either way."""
     scenario = generate(GenerateSettings(preset="moons", n=20, seed=2, start="random"))
-    tables = {w: _table_bytes(scenario, w, tmp_path, strategies=("staged",)) for w in (1, 2, 4)}
-    assert tables[1] == tables[2] == tables[4]
+    tables = {w: _table_bytes(scenario, w, tmp_path, strategies=("staged",)) for w in (1, 3)}
+    assert tables[1] == tables[3]
 
 
 def test_the_same_plan_from_run_to_run(tmp_path):

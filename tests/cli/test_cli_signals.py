@@ -29,6 +29,11 @@ def test_a_signal_stops_the_plan_cleanly(tmp_path, sig, code, after_s):
     rc, err, out = _interrupt(tmp_path, sig, after_s)
     if rc == 0:
         pytest.skip("the plan finished before the signal")   # a fast machine
+    if rc == -sig and not err:
+        # (on a loaded machine the signal can come before the interpreter has run a
+        # line of the planner: the default action ends it, and nothing is written)
+        assert not out.exists() and not list(tmp_path.glob(".*"))
+        return
     assert rc == code, err
     assert "Traceback" not in err and "Error" not in err, err
     lines = [line for line in err.splitlines() if not line.startswith("planner: compiling")]

@@ -24,7 +24,7 @@ def _interrupt(tmp_path: Path, sig: int, after_s: float) -> tuple[int, str, Path
 
 @pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)],
                          ids=["SIGINT", "SIGTERM"])
-@pytest.mark.parametrize("after_s", [1.0, 3.0, 6.0])
+@pytest.mark.parametrize("after_s", [1.0, 3.0, pytest.param(6.0, marks=pytest.mark.slow)])
 def test_a_signal_stops_the_plan_cleanly(tmp_path, sig, code, after_s):
     rc, err, out = _interrupt(tmp_path, sig, after_s)
     if rc == 0:

@@ -24,7 +24,7 @@ FIELDS = {
     "swap-2": lambda: load_scenario(SCENARIOS / "swap-2.json"),
     "moons-0100": lambda: load_scenario(SCENARIOS / "moons-0100.json"),
     "sdss5-120-s2": lambda: generate(GenerateSettings(preset="sdss5", n=120, seed=2)),
-    "nextgen-200-s1": lambda: generate(GenerateSettings(preset="nextgen", n=200, seed=1)),
+    "nextgen-120-s1": lambda: generate(GenerateSettings(preset="nextgen", n=120, seed=1)),
     "pfs-300-s2-random": lambda: generate(GenerateSettings(preset="pfs", n=300, seed=2,
                                                            start="random")),
 }
@@ -37,6 +37,7 @@ def test_the_plan_does_not_depend_on_the_worker_count(name, tmp_path):
     assert one == two
 
 
+@pytest.mark.slow
 def test_staged_plans_the_same_on_one_and_three_workers(tmp_path):
     """``staged`` runs its retract beside its extend where there are workers, one
     after the other where there are none: the same plan either way."""

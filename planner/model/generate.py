@@ -10,6 +10,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, replace
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from .errors import SettingsError
 from .geometry import fiducial_clearance, forward_kinematics, inverse_kinematics, pair_clearance
@@ -234,9 +235,9 @@ def fiducials_between(base: np.ndarray, pitch: float, count: int, radius: float,
     up = np.array([0.5 * pitch, pitch / (2 * np.sqrt(3))])       # centre above a base
     down = np.array([0.5 * pitch, -pitch / (2 * np.sqrt(3))])
     centres = np.concatenate([base + up, base + down])
-    # keep centres that lie inside the field (three bases around them)
-    d = np.linalg.norm(centres[:, None, :] - base[None, :, :], axis=2)
-    inside = (d < 0.6 * pitch).sum(axis=1) == 3
+    # keep centres that lie inside the field (three bases around them, at pitch / sqrt 3)
+    around = cKDTree(base).query_ball_point(centres, 0.6 * pitch, return_length=True)
+    inside = around == 3
     centres = np.unique(np.round(centres[inside], GEN_DECIMALS), axis=0)
     pick = rng.choice(len(centres), size=min(count, len(centres)), replace=False)
     xy = centres[np.sort(pick)]

@@ -226,16 +226,6 @@ def plan_text(path: str, text: str, settings: PlanSettings) -> FieldPlan:
                                             wall_time_s=round(time.perf_counter() - t0, 3)))
 
 
-def plan_field(path: str | Path, out_dir: str | Path, settings: PlanSettings) -> FieldOutcome:
-    """Plan one field here and write its verified outputs to ``out_dir/<name>/``."""
-    try:
-        text = Path(path).read_text(encoding="utf-8")
-    except OSError as exc:
-        return FieldOutcome(field_name(path), str(path), "malformed",
-                            reason=f"{path}: cannot read file: {exc.strerror or exc}")
-    return write_field(plan_text(str(path), text, settings), str(path), text, out_dir)
-
-
 def write_field(planned: FieldPlan, path: str, text: str, out_dir: str | Path) -> FieldOutcome:
     """The client's side of a field: its verified outputs written to
     ``out_dir/<name>/`` (whole, as ``planner plan`` writes them), and its outcome."""

@@ -51,10 +51,9 @@ def reseeded_grid(problem: PlanProblem) -> tuple[Grid | None, str]:
     also kept in the memo."""
     st = problem.settings
     settings = replace(st.schedule, seed=st.schedule.seed + 1)
-    reseeded = replace(problem, settings=replace(st, schedule=settings))
-    out = schedule_grid(problem.scenario, problem.graph, reseeded.settings, GridRequest(
-        problem.scenario.start, problem.goal, settings, problem.bound_s,
-        st.windows.tries[:1], quick=True))
+    request = GridRequest(problem.scenario.start, problem.goal, settings, problem.bound_s,
+                          st.windows.tries[:1], quick=True)
+    out = schedule_grid(problem.scenario, problem.graph, replace(st, schedule=settings), request)
     detail = f"seed {settings.seed}: {out.detail}"
     problem.memo.restart_detail = detail
     return out.grid, detail

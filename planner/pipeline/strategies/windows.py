@@ -112,11 +112,9 @@ def schedule_grid(scenario: Scenario, graph: NeighbourGraph, st: PlanSettings,
         detail += (f"; untangled: {len(u.conflicts)} pairs left, "
                    f"{r.times[-1]:.2f} -> {u.times[-1]:.2f} s" + ("" if kept else ", not kept"))
         r = u if kept else r
-    r, stuck, more = _unstuck(scenario, graph, r, request, settings)
+    r, stuck, request, more = _unstuck(scenario, graph, r, request, settings)
+    start, goal = request.start, request.goal     # (stuck rows start and end at rest)
     detail += more
-    if len(stuck):      # (the search went on with them resting: so do the steps below)
-        start, goal = start.copy(), goal.copy()
-        start[stuck] = goal[stuck] = _rest_pose(request)[stuck]
     if r.converged:
         return GridOutcome((r.times, r.q), detail, r, np.zeros(0, dtype=np.int64), stuck)
     tightened = None if not settings.tighten_rows else (
@@ -139,19 +137,20 @@ def _rest_pose(request: GridRequest) -> np.ndarray:
 
 def _unstuck(scenario: Scenario, graph: NeighbourGraph, r: ScheduleResult,
              request: GridRequest, settings: ScheduleSettings
-             ) -> tuple[ScheduleResult, np.ndarray, str]:
+             ) -> tuple[ScheduleResult, np.ndarray, GridRequest, str]:
     """Where every motion the search ``r`` found for some rows meets a fiducial (their
     way is blocked: a path of one row at a time does not exist around it), those rows
     rest where the phase starts them (its rest pose) and the search goes on around
-    them (:func:`planner.search.schedule.rested`); the search, those rows, and the
-    detail. The plan then leaves them short of their goals, and says so."""
+    them (:func:`planner.search.schedule.rested`); the search, those rows, the request
+    with them starting and ending at rest, and the detail. The plan then leaves them
+    short of their goals, and says so."""
     pos = scenario.positioners
     stuck = fiducial_rows(pos, scenario.fiducials, graph.fiducial_pairs, r.q)
     if not len(stuck):
-        return r, stuck, ""
+        return r, stuck, request, ""
     rest = _rest_pose(request)
     start, goal = request.start.copy(), request.goal.copy()
-    start[stuck] = goal[stuck] = rest[stuck]
+    goal[stuck] = rest[stuck]
     # Goals that the stuck rows' rest poses cover cannot be reached either: those rows
     # end where they rest too (and any whose goals they then cover, in turn).
     goal, held = clear_ends(pos, graph, goal, rest, stuck)
@@ -163,7 +162,7 @@ def _unstuck(scenario: Scenario, graph: NeighbourGraph, r: ScheduleResult,
     detail = (f"; {len(stuck)} positioners whose every motion found meets a fiducial rest "
               f"where the phase starts them, and the search went on around them "
               f"({pos.ids[stuck][:20].tolist()}): {len(r.conflicts)} pairs left")
-    return r, stuck, detail
+    return r, stuck, replace(request, start=start, goal=goal), detail
 
 
 def _fiducials_kept(scenario: Scenario, graph: NeighbourGraph, grid: Grid, rests: np.ndarray,
@@ -283,7 +282,7 @@ class WindowRun:
         for attempt, window_try in enumerate(request.tries):
             patience = window_try.patience
             if attempt == 0 and narrow_first:
-                patience = type(patience).NARROW
+                patience = Patience.NARROW
             factor = window_try.factor
             q0, clear0 = knots[window_try.source]
             res = refine_windows(self.pos, self.graph, q0, self.refine_st, pad=win.pad,

@@ -33,6 +33,7 @@ _PUBLIC = {
     "ScenarioError": "model.errors", "SettingsError": "model.errors",
     "CommandTable": "io.export", "export_table": "io.export", "read_commands": "io.export",
     "write_commands": "io.export",
+    "JaegerSettings": "io.jaeger", "read_jaeger": "io.jaeger", "for_jaeger": "verification",
     "PRESETS": "model.generate", "GenerateSettings": "model.generate",
     "generate": "model.generate",
     "forward_kinematics": "model.geometry", "inverse_kinematics": "model.geometry",
@@ -64,7 +65,8 @@ _ALIASES = {"export": ("io.export", "export_table")}
 __all__ = [
     "BatchResult", "BatchSettings", "CatchUpSettings", "CheckResult", "CommandTable",
     "CompletenessResult", "Fiducials", "FieldOutcome", "FieldParameters", "FieldSettings",
-    "GenerateSettings", "NeighbourGraph", "Outcome", "OutcomeStatus", "OutputError",
+    "GenerateSettings", "JaegerSettings", "NeighbourGraph", "Outcome", "OutcomeStatus",
+    "OutputError",
     "PRESETS", "PlanProblem", "PlanResult", "PlanSettings", "PlanStatus", "PlannerError",
     "PlotSettings", "PortfolioSettings", "Positioners", "Problem",
     "RobotModel", "RolloutResult", "RolloutSettings", "Scenario", "ScenarioError",
@@ -72,8 +74,10 @@ __all__ = [
     "ShortenSettings", "SimplifyResult", "SimplifySettings", "Strategy", "Targets",
     "Unreached", "UnreachedReason", "VerifyResult", "VerifySettings", "WarpSettings",
     "WindowSettings", "__version__", "animate_plan", "check", "export",
-    "export_table", "forward_kinematics", "generate", "inverse_kinematics", "load_scenario",
-    "neighbour_graph", "plan", "plot_field", "predict", "read_commands", "rollout",
+    "export_table", "for_jaeger", "forward_kinematics", "generate", "inverse_kinematics",
+    "load_scenario",
+    "neighbour_graph", "plan", "plot_field", "predict", "read_commands", "read_jaeger",
+    "rollout",
     "run_batch", "schedule", "seek", "simplify", "tip_jacobian", "verify", "write_commands",
     "write_plan", "write_scenario",
 ]
@@ -100,6 +104,7 @@ if TYPE_CHECKING:  # the names as a type checker sees them
     from .feasibility.completeness import CompletenessResult, predict
     from .feasibility.seek import SeekResult, SeekSettings, seek
     from .io.export import CommandTable, export_table, read_commands, write_commands
+    from .io.jaeger import JaegerSettings, read_jaeger
     from .io.scenario_file import load_scenario, write_scenario
     from .model.errors import OutputError, PlannerError, ScenarioError, SettingsError
     from .model.generate import PRESETS, GenerateSettings, generate
@@ -127,6 +132,6 @@ if TYPE_CHECKING:  # the names as a type checker sees them
     from .retime.warp import WarpSettings
     from .search.schedule import schedule
     from .search.settings import ScheduleResult, ScheduleSettings
-    from .verification import VerifyResult, VerifySettings, verify
+    from .verification import VerifyResult, VerifySettings, for_jaeger, verify
     from .viz.plot import PlotSettings, animate_plan, plot_field
     export = export_table

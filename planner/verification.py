@@ -5,7 +5,7 @@ scenario and the table (nothing from the optimiser):
 
 - every positioner of the scenario has knots, and no unknown one does;
 - the first knot is at t = 0 and equals the start pose; all last knots share the
-  same time (the makespan);
+  same time (the makespan); every knot of a disabled positioner is its start pose;
 - joint ranges at every knot (linear interpolation stays inside a box);
 - segment velocities ``|dq/dt| <= vmax`` and knot accelerations (the spec's
   finite differences) ``<= amax`` per joint;
@@ -30,13 +30,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from .io.export import CommandTable
-from .model.errors import SettingsError
+from .io.jaeger import TIME_STEP_S, snap_times
+from .model.errors import PlannerError, SettingsError
 from .model.geometry import forward_kinematics, kernel_arms, kernel_fiducials
 from .model.kernels import sweep_pairs
 from .model.neighbours import neighbour_graph
 from .model.scenario import Scenario
 
-KINDS = ("missing", "unknown", "start", "timing", "range", "velocity", "acceleration",
+KINDS = ("missing", "unknown", "start", "disabled", "timing", "range", "velocity", "acceleration",
          "collision", "fiducial_collision")
 
 
@@ -157,6 +158,13 @@ def _check_timing(scenario: Scenario, table: CommandTable, col: np.ndarray,
     for i in np.flatnonzero((np.abs(t_first) > st.time_tol_s) | (dq > st.start_tol_deg)):
         v.append(Violation("start", int(ids[i]), float(t_first[i]), float(dq[i]),
                            st.start_tol_deg, "first knot is not the start pose at t = 0"))
+    for i in np.flatnonzero(scenario.positioners.disabled):
+        t_i, q_i = table.knots(int(col[i]))
+        moved = np.abs(q_i - scenario.start[i]).max(axis=1)
+        if moved.max() > st.start_tol_deg:
+            k = int(np.argmax(moved > st.start_tol_deg))
+            v.append(Violation("disabled", int(ids[i]), float(t_i[k]), float(moved[k]),
+                               st.start_tol_deg, "a disabled positioner moves"))
     makespan = float(t_last.max())
     for i in np.flatnonzero(t_last < makespan - st.time_tol_s):
         v.append(Violation("timing", int(ids[i]), float(t_last[i]), float(t_last[i]), makespan,
@@ -247,3 +255,36 @@ def _sweep(table: CommandTable, col: np.ndarray, geo: np.ndarray, pairs: np.ndar
     with ThreadPoolExecutor(len(cuts) - 1) as pool:
         list(pool.map(part, range(len(cuts) - 1)))
     return out, count
+
+
+class SnapRefused(PlannerError):
+    """No stretch of ``table``'s times put on jaeger's grid verifies. Fields:
+    ``violations`` (of the last try)."""
+
+    def __init__(self, violations: tuple[Violation, ...]) -> None:
+        self.violations = violations
+        v = violations[0]
+        super().__init__(f"the table on jaeger's {TIME_STEP_S * 1e3:g} ms time grid fails "
+                         f"verification ({len(violations)} violations, first: {v.kind} "
+                         f"positioner {v.positioner} at t={v.t_s:.4f} s: {v.detail})")
+
+
+#: Time stretches tried, in order, when a table snapped to jaeger's grid breaks a
+#: limit (a stretch of every time slows every motion, collision-free as before).
+SNAP_STRETCHES = (1.0, 1.0005, 1.001, 1.002, 1.005, 1.01, 1.02, 1.05)
+
+
+def for_jaeger(scenario: Scenario, table: CommandTable,
+               settings: VerifySettings | None = None) -> CommandTable:
+    """``table`` with its times on jaeger's 0.5 ms grid (:func:`snap_times`), verified
+    against ``scenario``; stretched by the first of :data:`SNAP_STRETCHES` that
+    verifies, else :class:`SnapRefused`."""
+    result = None
+    for stretch in SNAP_STRETCHES:
+        snapped = snap_times(CommandTable(table.ids, table.offsets, table.t_s * stretch,
+                                          table.q_deg))
+        result = verify(scenario, snapped, settings)
+        if result.ok:
+            return snapped
+    assert result is not None
+    raise SnapRefused(result.violations)

@@ -44,5 +44,5 @@ def test_python_block_runs_as_a_script(tmp_path, block):
                          text=True, timeout=600)
     assert run.returncode == 0, run.stderr
     for written in ("moons-60.json", "plan-c7/commands.csv", "plan-c7/manifest.json",
-                    "trajectory.json", "plans/summary.csv"):
+                    "trajectory.yaml", "plans/summary.csv"):
         assert (folder / written).exists(), written

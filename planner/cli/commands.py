@@ -21,6 +21,7 @@ from ..io.atomic import (
     write_files_whole,
 )
 from ..io.export import CommandTable, CommandTableError, export_table, read_commands
+from ..io.jaeger import JaegerSettings, read_id_map, robot_ids
 from ..io.manifest import file_sha256, read_manifest
 from ..io.scenario_file import load_scenario, scenario_text, write_scenario
 from ..model.errors import OutputError
@@ -39,7 +40,7 @@ from ..retime.shorten import ShortenSettings
 from ..retime.simplify import SimplifySettings
 from ..retime.warp import WarpSettings
 from ..search.settings import ScheduleSettings
-from ..verification import VerifyResult, verify
+from ..verification import VerifyResult, for_jaeger, verify
 from .parser import EXIT_INFEASIBLE, EXIT_NO_PLAN, EXIT_OK
 from .progress import batch_progress, busy, compile_notice, stage_progress
 
@@ -127,11 +128,14 @@ def cmd_generate(args: argparse.Namespace) -> int:
     out = claim_output(args.out, args.force)
     settings = GenerateSettings(preset=args.preset, n=args.n, seed=args.seed,
                                 start=args.start, fill=args.fill, name=args.name,
-                                vary=args.vary, fiducials=args.fiducials)
+                                vary=args.vary, fiducials=args.fiducials,
+                                disabled=args.disabled)
     scenario = generate(settings)
     write_scenario(scenario, out)
     if not args.quiet:
-        print(f"wrote {out}: {scenario.n} positioners, {scenario.targets.m} targets")
+        stuck = int(scenario.positioners.disabled.sum())
+        print(f"wrote {out}: {scenario.n} positioners, {scenario.targets.m} targets"
+              + (f", {stuck} disabled" if stuck else ""))
     return EXIT_OK
 
 
@@ -195,10 +199,19 @@ def _ratio(value: object) -> str:
     return "-" if value is None else f"x{value}"
 
 
+def jaeger_settings(args: argparse.Namespace) -> JaegerSettings:
+    """The jaeger export's settings from ``--t0`` and ``--id-map``."""
+    id_map = read_id_map(args.id_map) if getattr(args, "id_map", None) else {}
+    return JaegerSettings(t0_s=getattr(args, "t0", 0.0) or 0.0, id_map=id_map)
+
+
 def cmd_plan(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario)
     out = claim_output(args.out, args.force)
     settings = plan_settings(args)
+    jaeger = jaeger_settings(args)
+    if "jaeger" in args.format:
+        robot_ids(scenario.positioners.ids, jaeger.id_map)   # refused before planning
     compile_notice(args)
     with stage_progress(enabled=not (args.quiet or args.json)) as on_stage:
         result = plan(scenario, settings,
@@ -212,7 +225,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
             _emit_json(report)
         return EXIT_NO_PLAN
     write_plan(result, scenario, out, scenario_file=args.scenario, formats=tuple(args.format),
-               force=args.force)
+               force=args.force, jaeger=jaeger)
     if args.json:
         _emit_json(report)
     elif not args.quiet:
@@ -299,7 +312,12 @@ def cmd_export(args: argparse.Namespace) -> int:
               f"positioner {v.positioner} at t={v.t_s:.3f} s: {v.detail}); nothing written",
               file=sys.stderr)
         return EXIT_INFEASIBLE
-    export_table(table, args.format, out)
+    if args.format == "jaeger":
+        jaeger = jaeger_settings(args)
+        robot_ids(table.ids, jaeger.id_map)
+        export_table(for_jaeger(scenario, table), "jaeger", out, jaeger)
+    else:
+        export_table(table, args.format, out)
     _summary(args, {"output": str(out), "format": args.format, "positioners": table.n,
                     "verification": result.to_json(limit=0)},
              f"{folder}: verified against {scenario_path}; {table.n} positioners, "

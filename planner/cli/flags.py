@@ -36,7 +36,7 @@ SETTING_FLAGS = {
     "retries": "--retries", "t_max_s": "--t-max", "converge_tol_mm": "--tol",
     "tolerance_mm": "--tol", "lambda3_max_fraction": "--lambda3-max", "n": "--n",
     "fill": "--fill", "preset": "--preset", "start": "--start", "lambda1": "--lambda1",
-    "vary": "--vary", "fiducials": "--fiducials",
+    "vary": "--vary", "fiducials": "--fiducials", "disabled": "--disabled",
     "lambda2": "--lambda2", "lambda3": "--lambda3", "D": "--activation-radius",
     "d": "--safety-radius", "dpi": "--dpi", "fps": "--fps", "max_frames": "--frames",
     "warn_mm": "--warn", "scheduler": "--scheduler", "scenarios": "SCENARIO",

@@ -152,12 +152,15 @@ def build_parser(runners: dict[str, Runner]) -> argparse.ArgumentParser:
                     "process); the plan is the same with any number, only its speed changes")
     pl.add_argument("--format", choices=FORMATS, action="append", default=[],
                     help="also write the table in this format (repeatable): jaeger -> "
-                    "DIR/trajectory.json, parquet -> DIR/commands.parquet")
+                    "DIR/trajectory.yaml, parquet -> DIR/commands.parquet")
+    _jaeger_flags(pl)
 
     ex = command("export", "export a verified command table", scenario=False,
                  json_what="what was written",
                  description="Write the command table of PLAN_DIR in another format: csv "
-                 "(the interchange table), jaeger (the SDSS-V trajectory document) or "
+                 "(the interchange table), jaeger (the SDSS-V controller's trajectory: YAML with "
+                 "int robot ids, or {\"trajectory\": ...} JSON where FILE ends in .json; "
+                 "times on its 0.5 ms grid, verified again there) or "
                  "parquet (needs the parquet extra). The table is verified again against "
                  "its scenario first (the manifest's, or --scenario) and refused, nothing "
                  "written, if it changed since planning or fails verification; a table "
@@ -167,6 +170,7 @@ def build_parser(runners: dict[str, Runner]) -> argparse.ArgumentParser:
     _out(ex, "file to write")
     ex.add_argument("--scenario", metavar="FILE",
                     help="verify against this scenario (default: the one in the manifest)")
+    _jaeger_flags(ex)
 
     ve = command("verify", "verify a command table",
                  "Check a command table as the motors would run it (linear interpolation "
@@ -246,10 +250,23 @@ def build_parser(runners: dict[str, Runner]) -> argparse.ArgumentParser:
                    "beta ranges mixed between [0, 180], [-10, 190] and [0, 360] (at most 0.2)")
     g.add_argument("--fiducials", type=flags.nonneg_int, default=0, metavar="N",
                    help="N fiducials between the robots (at centres of base triangles)")
+    g.add_argument("--disabled", type=flags.nonneg_float, default=0.0, metavar="FRACTION",
+                   help="FRACTION of the positioners disabled (stuck at random poses, no "
+                   "target), in [0, 1)")
     g.add_argument("--name", help="scenario name (default PRESET-N-sSEED)")
     _out(g, "file to write (JSON)")
     g.set_defaults(run=runners["generate"])
     return p
+
+
+def _jaeger_flags(p: argparse.ArgumentParser) -> None:
+    """The jaeger format's robot ids and time offset."""
+    p.add_argument("--id-map", metavar="FILE",
+                   help="jaeger format: scenario id -> robot id (CSV positioner_id,robot_id "
+                   "or a JSON object); without it the scenario ids must be 1-2047")
+    p.add_argument("--t0", type=flags.nonneg_float, default=0.0, metavar="S",
+                   help="jaeger format: seconds added to every time (jaeger's own paths "
+                   "start at 0.1 or 1 s)")
 
 
 def _out(p: argparse.ArgumentParser, what: str) -> None:

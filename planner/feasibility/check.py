@@ -3,8 +3,11 @@
 ``check(scenario)`` answers: are the start poses collision-free, is every target
 reachable within the joint ranges, and do the end poses (targets, plus the start
 pose of every positioner without a target) collide with each other or with a
-fiducial? Where both inverse-kinematics branches are allowed it chooses branches
-so that end poses do not collide where possible.
+fiducial? Can it get there at all around the fiducials and disabled arms? A disabled
+positioner holds its start pose: a target on it is ``disabled``, and so is a target
+whose end pose overlaps a disabled arm or that no path reaches around one. Where both
+inverse-kinematics branches are allowed it chooses branches so that end poses do not
+collide where possible.
 """
 from __future__ import annotations
 
@@ -24,9 +27,10 @@ from ..model.geometry import (
 )
 from ..model.neighbours import NeighbourGraph, neighbour_graph
 from ..model.scenario import Positioners, Scenario
+from .static_reach import static_capsules, statically_blocked
 
 #: Problem kinds, in the order they are reported.
-KINDS = ("start_collision", "unreachable", "end_collision", "fiducial_collision")
+KINDS = ("start_collision", "unreachable", "disabled", "end_collision", "fiducial_collision")
 #: Sweeps of the end-pose branch search.
 BRANCH_SWEEPS = 4
 
@@ -90,6 +94,7 @@ def check(scenario: Scenario, graph: NeighbourGraph | None = None) -> CheckResul
     problems += unreachable
     # Unreachable targets are already reported; their end pose is the start pose.
     end, branch = _choose_branches(scenario, graph, end, branch)
+    problems += _cut_off(scenario, end, branch, reachable)
     problems += _pose_problems(scenario, graph, end, "end")
     order = {k: n for n, k in enumerate(KINDS)}
     problems.sort(key=lambda p: (order[p.kind], p.positioner))
@@ -117,7 +122,14 @@ def _end_poses(scenario: Scenario) -> tuple[np.ndarray, np.ndarray, np.ndarray, 
     cost = np.where(ik.allowed, cost, np.inf)
     pick = np.argmin(cost, axis=1)
     ok = np.where(given, in_range, ik.reachable)
-    for k in np.flatnonzero(~ok):
+    off = pos.disabled[t.index]
+    for k in np.flatnonzero(off):
+        row = int(t.index[k])
+        reachable[row] = False
+        problems.append(Problem(int(pos.ids[row]), "disabled",
+                                "the positioner is disabled: it holds its start pose", "target"))
+    ok &= ~off
+    for k in np.flatnonzero(~ok & ~off):
         row = int(t.index[k])
         reachable[row] = False
         problems.append(Problem(int(pos.ids[row]), "unreachable",
@@ -127,6 +139,47 @@ def _end_poses(scenario: Scenario) -> tuple[np.ndarray, np.ndarray, np.ndarray, 
     end[rows] = np.where(given[ok, None], t.pose[ok], ik.q[ok, pick[ok]])
     branch[rows] = np.where(given[ok], _branch_of(t.pose[ok]), pick[ok])
     return end, branch, reachable, problems
+
+
+def _cut_off(scenario: Scenario, end: np.ndarray, branch: np.ndarray,
+             reachable: np.ndarray) -> list[Problem]:
+    """Problems for the targets that no path reaches around the fiducials and disabled
+    arms (:func:`statically_blocked`), on either allowed branch; a target reached only
+    on its other branch moves there. ``end``, ``branch`` and ``reachable`` are updated."""
+    pos, t = scenario.positioners, scenario.targets
+    caps = static_capsules(scenario)
+    if not len(caps[2]) or t.m == 0:
+        return []
+    ik = inverse_kinematics(pos.subset(t.index), t.xy, near=scenario.start[t.index])
+    problems: list[Problem] = []
+    for k, row in enumerate(t.index):
+        if not reachable[row] or not statically_blocked(scenario, int(row), end[row], caps):
+            continue
+        other = 1 - int(branch[row])
+        if (np.isnan(t.pose[k, 0]) and ik.allowed[k, other]
+                and not statically_blocked(scenario, int(row), ik.q[k, other], caps)):
+            end[row], branch[row] = ik.q[k, other], other
+            continue
+        stuck = sorted(int(pos.ids[o]) for o in set(caps[3][caps[3] >= 0]) if
+                       np.linalg.norm(pos.base[o] - pos.base[row]) < pos.reach[o] + pos.reach[row]
+                       + pos.buffer[o] + pos.buffer[row])
+        names = ([f"disabled positioner{'s' if len(stuck) > 1 else ''} "
+                  f"{', '.join(map(str, stuck))}"] if stuck else []) + \
+            (["fiducials"] if scenario.fiducials.f else [])
+        kind, around = "disabled" if stuck else "unreachable", " and ".join(names)
+        problems.append(Problem(int(pos.ids[row]), kind, f"no path from its start pose to "
+                                f"the target around the {around}: they cut its joint space "
+                                f"(branches tried: {_branches_tried(ik.allowed[k], t.pose[k])})",
+                                "target"))
+        reachable[row] = False
+        end[row], branch[row] = scenario.start[row], -1
+    return problems
+
+
+def _branches_tried(allowed: np.ndarray, pose: np.ndarray) -> str:
+    if not np.isnan(pose[0]):
+        return "the given pose"
+    return " and ".join(str(b) for b in (0, 1) if allowed[b])
 
 
 def _branch_of(q: np.ndarray) -> np.ndarray:
@@ -239,21 +292,27 @@ def _conflicts(scenario: Scenario, graph: NeighbourGraph, end: np.ndarray, i: in
 def _pose_problems(scenario: Scenario, graph: NeighbourGraph, q: np.ndarray,
                    phase: str) -> list[Problem]:
     """Collisions among the ``phase`` ("start" or "end") poses ``q`` (N, 2) deg:
-    ``end_collision`` between positioners (callers rename for start poses) and
-    ``fiducial_collision``."""
+    ``end_collision`` between positioners (callers rename for start poses),
+    ``fiducial_collision``, and, among end poses, ``disabled`` for an arm that overlaps
+    a disabled one (whose end pose is its start, already checked)."""
     pos, fid = scenario.positioners, scenario.fiducials
-    ids = pos.ids
+    ids, off = pos.ids, pos.disabled if phase == "end" else np.zeros(pos.n, dtype=bool)
     elbow, tip = forward_kinematics(pos, q)
     problems: list[Problem] = []
     clear = pair_clearance(pos, elbow, tip, graph.pairs)
     for (i, j), c in zip(graph.pairs[clear < 0], clear[clear < 0], strict=True):
         for a, b in ((i, j), (j, i)):
-            problems.append(Problem(int(ids[a]), "end_collision",
-                                    f"{phase} pose: beta arm overlaps positioner "
-                                    f"{int(ids[b])}'s by {-c:.3f} mm", phase))
+            if off[a]:
+                continue
+            kind, whose = ("disabled", "disabled positioner") if off[b] else \
+                ("end_collision", "positioner")
+            problems.append(Problem(int(ids[a]), kind, f"{phase} pose: beta arm overlaps "
+                                    f"{whose} {int(ids[b])}'s by {-c:.3f} mm", phase))
     if graph.fiducial_pairs.size:
         fc = fiducial_clearance(pos, elbow, tip, fid.xy, fid.radius, graph.fiducial_pairs)
         for (i, k), c in zip(graph.fiducial_pairs[fc < 0], fc[fc < 0], strict=True):
+            if off[i]:
+                continue
             problems.append(Problem(int(ids[i]), "fiducial_collision",
                                     f"{phase} pose: beta arm overlaps fiducial {int(k)} at "
                                     f"({fid.xy[k, 0]:.3f}, {fid.xy[k, 1]:.3f}) mm by {-c:.3f} mm",

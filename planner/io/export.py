@@ -263,81 +263,23 @@ def read_commands(path: str | Path) -> CommandTable:
 
 
 #: File a plan folder holds for each export format.
-FORMAT_FILES = {"csv": "commands.csv", "jaeger": "trajectory.json",
+FORMAT_FILES = {"csv": "commands.csv", "jaeger": "trajectory.yaml",
                 "parquet": "commands.parquet"}
 #: Export formats.
 FORMATS = tuple(FORMAT_FILES)
 
 
-def jaeger_document(table: CommandTable) -> dict[str, dict[str, list[list[float]]]]:
-    """The SDSS-V trajectory document (what jaeger streams to its robots): each
-    positioner id (a string) -> ``{"alpha": [[deg, t_s], ...], "beta": [...]}``,
-    time-ordered from t = 0, at the table's knots, with the CSV's decimals."""
-    doc = {}
-    for k in np.argsort(table.ids, kind="stable"):
-        t, q = (np.round(a, DECIMALS) for a in table.knots(int(k)))
-        doc[str(int(table.ids[k]))] = {
-            "alpha": np.column_stack([q[:, 0], t]).tolist(),
-            "beta": np.column_stack([q[:, 1], t]).tolist()}
-    return doc
-
-
-def write_jaeger(table: CommandTable, path: str | Path) -> None:
-    """Write :func:`jaeger_document` as JSON, atomically."""
-    import json
-
-    with atomic_open(path) as fh:
-        json.dump(jaeger_document(table), fh, separators=(",", ":"))
-        fh.write("\n")
-
-
-def read_jaeger(path: str | Path) -> CommandTable:
-    """Read a jaeger trajectory document back into a table. Where a positioner's
-    alpha and beta lists have different times, each joint is interpolated
-    linearly at the union of its times (as the motors move between points)."""
-    import json
-
-    file = str(path)
-    try:
-        with open(path, encoding="utf-8") as fh:
-            doc = json.load(fh)
-    except OSError as exc:
-        raise CommandTableError(file, None, f"cannot read file: {exc.strerror or exc}") from exc
-    except ValueError as exc:
-        raise CommandTableError(file, None, f"not JSON: {exc}") from exc
-    if not isinstance(doc, dict) or not doc:
-        raise CommandTableError(file, None, "expected an object of positioner ids")
-    for key in doc:
-        if not key.lstrip("-").isdigit():
-            raise CommandTableError(file, None, f"positioner id {key!r} is not an integer")
-    ids, offsets, times, angles = [], [0], [], []
-    for key in sorted(doc, key=int):
-        joints = []
-        for name in ("alpha", "beta"):
-            try:
-                pts = np.asarray(doc[key][name], dtype=float).reshape(-1, 2)
-            except (KeyError, TypeError, ValueError) as exc:
-                raise CommandTableError(file, None, f"positioner {key}: {name}: expected "
-                                        "[[deg, t_s], ...]") from exc
-            if len(pts) == 0 or np.any(np.diff(pts[:, 1]) <= 0) or \
-                    not np.isfinite(pts).all():
-                raise CommandTableError(file, None, f"positioner {key}: {name}: times must "
-                                        "be finite and increase")
-            joints.append(pts)
-        t = np.union1d(joints[0][:, 1], joints[1][:, 1])
-        q = np.column_stack([np.interp(t, p[:, 1], p[:, 0]) for p in joints])
-        ids.append(int(key))
-        times.append(t)
-        angles.append(q)
-        offsets.append(offsets[-1] + len(t))
-    return CommandTable(ids=np.array(ids, dtype=np.int64),
-                        offsets=np.array(offsets, dtype=np.int64),
-                        t_s=np.concatenate(times), q_deg=np.concatenate(angles))
-
-
-def export_table(table: CommandTable, fmt: str, path: str | Path) -> None:
-    """Write ``table`` to ``path`` in format ``fmt`` (one of :data:`FORMATS`)."""
-    writers = {"csv": write_commands, "jaeger": write_jaeger, "parquet": write_parquet}
-    if fmt not in writers:
+def export_table(table: CommandTable, fmt: str, path: str | Path,
+                 jaeger: Any = None) -> None:
+    """Write ``table`` to ``path`` in format ``fmt`` (one of :data:`FORMATS`);
+    ``jaeger``: the :class:`planner.io.jaeger.JaegerSettings` of that format (the
+    table's times must already lie on jaeger's grid: ``planner.verification.for_jaeger``)."""
+    if fmt not in FORMATS:
         raise ValueError(f"unknown format {fmt!r}; choose from {', '.join(FORMATS)}")
-    writers[fmt](table, path)
+    if fmt == "jaeger":
+        from .jaeger import write_jaeger
+        write_jaeger(table, path, jaeger)
+    elif fmt == "parquet":
+        write_parquet(table, path)
+    else:
+        write_commands(table, path)

@@ -38,7 +38,8 @@ log = logging.getLogger(__name__)
 
 _TOP_KEYS = {"format", "name", "robot", "positioners", "targets", "fiducials", "notes",
              "parameters"}
-_POSITIONER_KEYS = {"id", "x", "y", "alpha0", "beta0", "alpha_offset", *ROBOT_KEYS}
+_POSITIONER_KEYS = {"id", "x", "y", "alpha0", "beta0", "alpha_offset", "disabled",
+                    *ROBOT_KEYS}
 _TARGET_KEYS = {"positioner", "x", "y", "priority", "alpha", "beta"}
 _FIDUCIAL_KEYS = {"x", "y", "radius"}
 _PARAMETER_KEYS = {"lambda1", "lambda2", "lambda3", "D", "d"}
@@ -92,6 +93,15 @@ class _Reader:
         value = obj[key]
         if isinstance(value, bool) or not isinstance(value, int):
             raise self.fail(p, f"expected an integer, got {_kind(value)}")
+        return value
+
+    def boolean(self, obj: dict[str, Any], key: str, path: str, pid: int | None = None,
+                *, default: bool = False) -> bool:
+        if key not in obj:
+            return default
+        value = obj[key]
+        if not isinstance(value, bool):
+            raise self.fail(f"{path}.{key}", f"expected true or false, got {_kind(value)}", pid)
         return value
 
     def joint_range(self, obj: dict[str, Any], key: str, path: str,
@@ -204,6 +214,7 @@ def _read_positioners(r: _Reader, top: dict[str, Any],
     xy = np.empty((n, 2))
     start = np.empty((n, 2))
     offset = np.empty(n)
+    disabled = np.zeros(n, dtype=bool)
     per_key = {k: [getattr(robot, k)] * n for k in ROBOT_KEYS}
     seen: dict[int, int] = {}
     for i, item in enumerate(items):
@@ -218,6 +229,7 @@ def _read_positioners(r: _Reader, top: dict[str, Any],
         xy[i] = r.number(obj, "x", path, pid), r.number(obj, "y", path, pid)
         start[i] = r.number(obj, "alpha0", path, pid), r.number(obj, "beta0", path, pid)
         offset[i] = r.number(obj, "alpha_offset", path, pid, default=0.0)
+        disabled[i] = r.boolean(obj, "disabled", path, pid)
         for k in ROBOT_KEYS:
             if k in obj:
                 per_key[k][i] = r.robot_value(obj, k, path, pid)
@@ -232,7 +244,7 @@ def _read_positioners(r: _Reader, top: dict[str, Any],
         vmax=np.stack([arr["alpha_vmax"], arr["beta_vmax"]], axis=1),
         amax=np.stack([arr["alpha_amax"], arr["beta_amax"]], axis=1),
         jmax=np.stack([arr["alpha_jmax"], arr["beta_jmax"]], axis=1),
-        fold_beta=fold_beta, fold_alpha=arr["fold_alpha"],
+        fold_beta=fold_beta, fold_alpha=arr["fold_alpha"], disabled=disabled,
     )
     _check_start_in_range(r, pos, start)
     _check_fold_in_range(r, pos)
@@ -371,6 +383,8 @@ def scenario_to_json(scenario: Scenario) -> dict[str, Any]:
                                 "beta0": float(scenario.start[i, 1])}
         if pos.alpha_offset[i] != 0.0:
             item["alpha_offset"] = float(pos.alpha_offset[i])
+        if pos.disabled[i]:
+            item["disabled"] = True
         for key, col in columns.items():
             default = np.asarray(getattr(robot, key), dtype=float)
             if not np.array_equal(col[i], default):

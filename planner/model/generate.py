@@ -90,7 +90,9 @@ class GenerateSettings:
     and jerks within twice that, an alpha offset within 10 deg, and beta ranges mixed
     between [0, 180], [-10, 190] and [0, 360] (0: every positioner the preset's model);
     fiducials: fixed fiducials of ``fiducial_radius_mm`` placed at the centres of
-    triangles of bases (as on SDSS-V's wok), which start and end poses keep clear of."""
+    triangles of bases (as on SDSS-V's wok), which start and end poses keep clear of;
+    disabled: the fraction of positioners stuck (``"disabled": true``) at random
+    collision-free poses, without targets (the others' end poses keep clear of them)."""
 
     preset: str
     n: int
@@ -101,6 +103,7 @@ class GenerateSettings:
     vary: float = 0.0
     fiducials: int = 0
     fiducial_radius_mm: float = 1.5
+    disabled: float = 0.0
 
     def __post_init__(self) -> None:
         if self.preset not in PRESETS:
@@ -115,6 +118,8 @@ class GenerateSettings:
             raise SettingsError("vary", self.vary, "must be in [0, 0.2]")
         if self.fiducials < 0 or not self.fiducial_radius_mm > 0:
             raise SettingsError("fiducials", self.fiducials, "need a count >= 0, a radius > 0")
+        if not 0.0 <= self.disabled < 1.0:
+            raise SettingsError("disabled", self.disabled, "must be in [0, 1)")
 
 
 def hex_layout(n: int, pitch: float) -> np.ndarray:
@@ -164,9 +169,18 @@ def generate(settings: GenerateSettings) -> Scenario:
     else:
         start = _resolve(pos, graph, fiducials, _random_poses(pos, rng), np.ones(pos.n, bool),
                          lambda idx: _random_poses(pos.subset(idx), rng), "start")
+    stuck = np.zeros(pos.n, dtype=bool)
+    if settings.disabled:
+        stuck[rng.choice(pos.n, size=int(round(settings.disabled * pos.n)), replace=False)] = True
+        start = start.copy()
+        start[stuck] = _random_poses(pos.subset(stuck), rng)
+        start = _resolve(pos, graph, fiducials, start, stuck,
+                         lambda idx: _random_poses(pos.subset(idx), rng), "stuck")
+        pos = replace(pos, disabled=stuck)
     start = np.round(start, GEN_DECIMALS)
-    n_targets = max(1, int(round(settings.fill * pos.n)))
-    chosen = np.sort(rng.choice(pos.n, size=n_targets, replace=False))
+    free = np.flatnonzero(~stuck)
+    n_targets = min(len(free), max(1, int(round(settings.fill * pos.n))))
+    chosen = np.sort(rng.choice(free, size=n_targets, replace=False))
     mask = np.zeros(pos.n, dtype=bool)
     mask[chosen] = True
     end = start.copy()
@@ -178,7 +192,8 @@ def generate(settings: GenerateSettings) -> Scenario:
                       priority=np.ones(n_targets), pose=np.full((n_targets, 2), np.nan))
     name = settings.name or f"{preset.name}-{settings.n}-s{settings.seed}"
     notes = (f"generated: preset={preset.name} n={settings.n} seed={settings.seed} "
-             f"start={settings.start} fill={settings.fill:g} vary={settings.vary:g}")
+             f"start={settings.start} fill={settings.fill:g} vary={settings.vary:g}"
+             + (f" disabled={settings.disabled:g}" if settings.disabled else ""))
     return Scenario(name=name, robot=preset.robot, positioners=pos, start=start,
                     targets=targets, fiducials=fiducials,
                     parameters=FieldParameters(), notes=notes)

@@ -189,6 +189,33 @@ def point_segment_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.nd
     return np.hypot(px - t * dx, py - t * dy)
 
 
+def capsule_cover(elbow: np.ndarray, tip: np.ndarray, buffer: np.ndarray,
+                  excess_mm: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Discs whose union covers each capsule (segment elbow (S, 2) -> tip (S, 2) mm
+    inflated by ``buffer`` (S,) mm), each at most ``excess_mm`` wider than the capsule.
+
+    Centres sit on the segment at spacing ``s = sqrt(8 b e)`` (ends included), radius
+    ``sqrt(b^2 + (s/2)^2) <= b + e``: every point of the capsule lies within that of a
+    centre, so an arm clear of every disc is clear of the capsule. Returns centres
+    (D, 2) mm, radii (D,) mm and the capsule (D,) each disc belongs to."""
+    if excess_mm <= 0:
+        raise ValueError("capsule_cover: excess_mm must be > 0")
+    xy, radius, owner = [], [], []
+    for k in range(len(buffer)):
+        b = float(buffer[k])
+        spacing = np.sqrt(8.0 * b * excess_mm)
+        length = float(np.linalg.norm(tip[k] - elbow[k]))
+        count = max(2, int(np.ceil(length / spacing)) + 1)
+        f = np.linspace(0.0, 1.0, count)[:, None]
+        xy.append(elbow[k] + f * (tip[k] - elbow[k]))
+        step = length / (count - 1)
+        radius.append(np.full(count, np.sqrt(b * b + step * step / 4.0)))
+        owner.append(np.full(count, k, dtype=np.int64))
+    if not xy:
+        return np.empty((0, 2)), np.empty(0), np.empty(0, dtype=np.int64)
+    return np.concatenate(xy), np.concatenate(radius), np.concatenate(owner)
+
+
 def kernel_arms(pos: Positioners) -> np.ndarray:
     """(N, 6): each positioner's base x, y (mm), alpha offset (deg), l_alpha,
     l_beta and collision buffer (mm), the rows the compiled kernels read

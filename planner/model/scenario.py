@@ -70,7 +70,8 @@ class Positioners:
     vmax (N, 2) deg/s, amax (N, 2) deg/s^2, jmax (N, 2) deg/s^3, columns
     [alpha, beta]; fold_beta (N,) deg, the beta of each robot's stowed pose (default:
     within its range, nearest 180); fold_alpha (N,) deg, the alpha it parks at (NaN:
-    any alpha in range is a fold).
+    any alpha in range is a fold); disabled (N,) bool, True for a robot that cannot
+    move (it holds its start pose, as an obstacle).
     """
 
     ids: np.ndarray
@@ -86,9 +87,14 @@ class Positioners:
     jmax: np.ndarray
     fold_beta: np.ndarray = None  # type: ignore[assignment]  # (filled in below)
     fold_alpha: np.ndarray = None  # type: ignore[assignment]
+    disabled: np.ndarray = None  # type: ignore[assignment]
 
     def __post_init__(self) -> None:
         n = len(self.ids)
+        if self.disabled is None:
+            object.__setattr__(self, "disabled", np.zeros(n, dtype=bool))
+        if self.disabled.shape != (n,) or self.disabled.dtype != bool:
+            raise ValueError(f"Positioners.disabled must be a bool array of shape ({n},)")
         if self.fold_beta is None:
             object.__setattr__(self, "fold_beta", default_fold_beta(self.beta_range))
         if self.fold_alpha is None:

@@ -21,13 +21,13 @@ def resolve_goals(scenario: Scenario, checked: CheckResult,
     pos, ids = scenario.positioners, scenario.positioners.ids
     goal = checked.end_pose.copy()
     unreached: dict[int, Unreached] = {}
+    row = {int(pid): i for i, pid in enumerate(ids)}
     for p in checked.problems:
-        if p.kind == "unreachable":
-            unreached[p.positioner] = Unreached(p.positioner, UnreachedReason.UNREACHABLE,
-                                                p.detail)
+        if p.kind in ("unreachable", "disabled"):
+            unreached[p.positioner] = Unreached(p.positioner, UnreachedReason(p.kind), p.detail)
+            goal[row[p.positioner]] = scenario.start[row[p.positioner]]
     priority = np.full(scenario.n, -1.0)
     priority[scenario.targets.index] = scenario.targets.priority
-    row = {int(pid): i for i, pid in enumerate(ids)}
     for _ in range(scenario.n):
         elbow, tip = forward_kinematics(pos, goal)
         clear = pair_clearance(pos, elbow, tip, graph.pairs)

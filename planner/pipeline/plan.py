@@ -15,6 +15,9 @@ Stages, each timed in the result:
    caught up, each verified again and kept only where it ends sooner;
 5. **simplify** (off by default): the knot budget, verified again.
 
+Disabled positioners hold their start poses: the others are planned around them
+(:mod:`planner.pipeline.disabled`) and the whole table is verified again.
+
 Status: COMPLETE (verified, every feasible target reached), INCOMPLETE (verified, some
 targets unreached, each with a reason), NO_PLAN (no candidate verified).
 """
@@ -28,6 +31,7 @@ from ..model.motion import lower_bound_s
 from ..model.neighbours import neighbour_graph
 from ..model.scenario import Scenario
 from ..retime.simplify import SimplifyResult, simplify
+from .disabled import plan_around_disabled
 from .goals import left_short, resolve_goals
 from .polish import Candidate, catching_up, caught_up, warp_grid, warped
 from .portfolio import PortfolioRun, run_portfolio
@@ -46,6 +50,9 @@ def plan(scenario: Scenario, settings: PlanSettings | None = None,
     warp, catch-up, simplify) begins. ``strategies``: strategy objects to run in this
     order instead of those the settings name (for a strategy of your own)."""
     st = settings or PlanSettings()
+    if scenario.positioners.disabled.any():
+        return plan_around_disabled(scenario, st,
+                                    lambda movable: plan(movable, st, on_stage, strategies))
     stage = on_stage or (lambda name: None)
     stage("check")
     timings: dict[str, float] = {}

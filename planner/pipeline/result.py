@@ -10,10 +10,11 @@ import numpy as np
 
 from ..io.atomic import atomic_dir, atomic_write_json, claim_output
 from ..io.export import FORMAT_FILES, CommandTable, export_table, write_commands
+from ..io.jaeger import JaegerSettings
 from ..io.manifest import MANIFEST_FILE, Manifest, file_sha256
 from ..model.scenario import Scenario
 from ..retime.simplify import SimplifyResult
-from ..verification import VerifyResult
+from ..verification import VerifyResult, for_jaeger
 from ..version import __version__
 from .settings import PlanSettings
 
@@ -30,9 +31,12 @@ class PlanStatus(str, Enum):
 class UnreachedReason(str, Enum):
     """Why a target is not reached: UNREACHABLE, outside the arm's reach or joint
     ranges; END_COLLISION, its end pose collides with a higher-priority target's
-    or a fiducial; NO_PATH, no strategy found a verified plan that reaches it."""
+    or a fiducial; DISABLED, its positioner is disabled, or its end pose overlaps a
+    disabled positioner's arm; NO_PATH, no strategy found a verified plan that reaches
+    it."""
 
     UNREACHABLE = "unreachable"
+    DISABLED = "disabled"
     END_COLLISION = "end_collision"
     NO_PATH = "no_path"
 
@@ -127,10 +131,12 @@ class PlanResult:
 
 def write_plan(result: PlanResult, scenario: Scenario, folder: str | Path, *,
                scenario_file: str | Path | None = None, formats: tuple[str, ...] = (),
-               force: bool = False) -> dict[str, object]:
+               force: bool = False, jaeger: JaegerSettings | None = None) -> dict[str, object]:
     """Write the plan folder whole, or not at all: ``commands.csv``, ``report.json``,
     ``manifest.json`` (the scenario file's and the table's sha256, the settings, the
-    verification) and the table in each of ``formats`` (see ``export.FORMAT_FILES``).
+    verification) and the table in each of ``formats`` (see ``export.FORMAT_FILES``;
+    jaeger's on its 0.5 ms time grid, verified again there, with ``jaeger``'s ids and
+    offset).
 
     The folder is built as a temporary sibling and renamed into place, so no file of an
     earlier plan ever sits beside the new table; an existing non-empty ``folder`` is
@@ -144,7 +150,10 @@ def write_plan(result: PlanResult, scenario: Scenario, folder: str | Path, *,
         write_commands(result.table, tmp / "commands.csv")
         atomic_write_json(tmp / "report.json", report)
         for fmt in dict.fromkeys(formats):
-            if FORMAT_FILES[fmt] != "commands.csv":
+            if fmt == "jaeger":
+                export_table(for_jaeger(scenario, result.table, result.settings.verify), fmt,
+                             tmp / FORMAT_FILES[fmt], jaeger)
+            elif FORMAT_FILES[fmt] != "commands.csv":
                 export_table(result.table, fmt, tmp / FORMAT_FILES[fmt])
         source = None if scenario_file is None else Path(scenario_file).resolve()
         manifest = Manifest(

@@ -196,7 +196,9 @@ class PlanSettings:
     that retiming; catch_up: the positioners that end it last re-timed;
     portfolio, windows: see :class:`PortfolioSettings` and :class:`WindowSettings`;
     time_limit_s: wall time (s) after which no further strategy is started
-    (None: no limit; a strategy that has started runs to its end)."""
+    (None: no limit; a strategy that has started runs to its end); stuck_cover_mm:
+    how much wider (mm) than a disabled positioner's capsule the discs that stand for
+    it while the others are planned may be (smaller: more discs)."""
 
     timing: TimingSettings = field(default_factory=TimingSettings)
     schedule: ScheduleSettings = field(default_factory=ScheduleSettings)
@@ -210,6 +212,7 @@ class PlanSettings:
     strategies: tuple[str, ...] = STRATEGIES
     whole_field_max: int = 150
     time_limit_s: float | None = None
+    stuck_cover_mm: float = 0.005
 
     def __post_init__(self) -> None:
         unknown = [name for name in self.strategies if name not in STRATEGIES]
@@ -218,3 +221,5 @@ class PlanSettings:
                                 f"choose from {', '.join(STRATEGIES)}")
         if self.time_limit_s is not None and not self.time_limit_s > 0:
             raise SettingsError("time_limit_s", self.time_limit_s, "must be > 0")
+        if not self.stuck_cover_mm > 0:
+            raise SettingsError("stuck_cover_mm", self.stuck_cover_mm, "must be > 0")

@@ -30,7 +30,8 @@ from ..model.scenario import Scenario
 _ARC = 7
 #: Reasons drawn for unreached positioners, with their colours.
 REASON_COLOURS = {"unreachable": "#d62728", "end_collision": "#ff7f0e", "no_path": "#9467bd",
-                  "start_collision": "#8c564b", "fiducial_collision": "#e377c2"}
+                  "start_collision": "#8c564b", "disabled": "#7f7f7f",
+                  "fiducial_collision": "#e377c2"}
 
 
 @dataclass(frozen=True)
@@ -123,7 +124,7 @@ def motion_times(scenario: Scenario, table: CommandTable, tol_deg: float = 1e-6
 
 
 def _draw_static(ax, scenario: Scenario) -> None:
-    from matplotlib.collections import PatchCollection
+    from matplotlib.collections import PatchCollection, PolyCollection
     from matplotlib.patches import Circle
 
     pos = scenario.positioners
@@ -137,6 +138,12 @@ def _draw_static(ax, scenario: Scenario) -> None:
         ax.add_collection(PatchCollection(fids, facecolor="black", edgecolor="none",
                                           label="fiducial"))
     ax.plot(pos.base[:, 0], pos.base[:, 1], ".", color="0.3", markersize=2, label="base")
+    off = np.flatnonzero(pos.disabled)
+    if off.size:
+        ax.add_collection(PolyCollection(list(capsule_outlines(scenario, scenario.start)[off]),
+                                         facecolors="none", edgecolors="k", hatch="////",
+                                         linewidths=0.6, label=f"disabled ({off.size})"))
+        ax.plot(pos.base[off, 0], pos.base[off, 1], "s", color="k", markersize=3)
     ax.set_aspect("equal")
     pad = float(pos.reach.max(initial=1.0))
     ax.set_xlim(pos.base[:, 0].min() - pad, pos.base[:, 0].max() + pad)

@@ -1,42 +1,88 @@
-"""Export formats: the jaeger trajectory document round-trips the command table."""
+"""Export formats: the jaeger trajectory (YAML with int robot ids, times on its 0.5 ms
+grid) carries the verified motion; malformed documents are rejected."""
 from __future__ import annotations
 
 import json
 
 import numpy as np
 import pytest
+import yaml
 from conftest import SCENARIOS
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
+from planner import load_scenario, verify
 from planner.cli import main
-from planner.io.export import CommandTableError, read_commands, read_jaeger
+from planner.io.export import CommandTable, CommandTableError, read_commands
+from planner.io.jaeger import TIME_STEP_S, read_jaeger, snap_times
 
 
 @pytest.fixture(scope="module")
 def plan_dir(tmp_path_factory):
     out = tmp_path_factory.mktemp("plan")
+    ids = tmp_path_factory.mktemp("ids") / "robots.csv"
+    ids.write_text("positioner_id,robot_id\n0,101\n1,102\n")
     assert main(["plan", str(SCENARIOS / "swap-2.json"), "--out", str(out), "--format",
-                 "jaeger", "-q"]) == 0
-    return out
+                 "jaeger", "--id-map", str(ids), "-q"]) == 0
+    return out, ids
 
 
-def test_jaeger_export_round_trips_the_table(plan_dir, tmp_path):
-    path = tmp_path / "jaeger.json"
-    assert main(["export", str(plan_dir), "--format", "jaeger", "-o", str(path), "-q"]) == 0
-    assert path.read_text() == (plan_dir / "trajectory.json").read_text()
-    table = read_commands(plan_dir / "commands.csv")
-    doc = json.loads(path.read_text())
-    assert sorted(doc) == sorted(str(i) for i in table.ids)
-    for k, pid in enumerate(table.ids):
+def test_jaeger_export_is_yaml_with_int_robot_ids_on_the_half_ms_grid(plan_dir, tmp_path):
+    folder, ids = plan_dir
+    path = tmp_path / "trajectory.yaml"
+    assert main(["export", str(folder), "--format", "jaeger", "--id-map", str(ids),
+                 "-o", str(path), "-q"]) == 0
+    assert path.read_text() == (folder / "trajectory.yaml").read_text()
+    doc = yaml.safe_load(path.read_text())
+    assert sorted(doc) == [101, 102]                       # ints, as jaeger looks them up
+    table = read_commands(folder / "commands.csv")
+    for k, rid in ((0, 101), (1, 102)):
         t, q = table.knots(k)
         for j, name in enumerate(("alpha", "beta")):
-            pts = np.array(doc[str(pid)][name])
+            pts = np.array(doc[rid][name])
+            steps = pts[:, 1] / TIME_STEP_S
             assert pts[0, 1] == 0.0 and np.all(np.diff(pts[:, 1]) > 0)
-            # the same motion: the table's linear interpolation at the document's times
-            np.testing.assert_allclose(pts[:, 0], np.interp(pts[:, 1], t, q[:, j]), atol=1e-6)
+            np.testing.assert_allclose(steps, np.round(steps), atol=1e-6)   # on the grid
+            # the knots as planned, their times stretched by at most 1 % (snapping a
+            # segment that runs at its acceleration limit may break it by a hair)
+            assert np.all(pts[:, 1] >= t - 1e-9) and pts[-1, 1] <= 1.01 * t[-1] + TIME_STEP_S
+            np.testing.assert_allclose(pts[:, 0], q[:, j], atol=1e-6)
     back = read_jaeger(path)
-    np.testing.assert_array_equal(back.ids, np.sort(table.ids))
-    np.testing.assert_allclose(back.q_deg, table.q_deg, atol=1e-6)
-    np.testing.assert_allclose(back.t_s, table.t_s, atol=1e-9)
+    scenario = load_scenario(SCENARIOS / "swap-2.json")
+    renamed = CommandTable(np.array([0, 1]), back.offsets, back.t_s, back.q_deg)
+    assert verify(scenario, renamed).ok                    # what jaeger runs still verifies
+
+
+def test_jaeger_json_is_wrapped_and_t0_shifts_every_time(plan_dir, tmp_path):
+    folder, ids = plan_dir
+    path = tmp_path / "trajectory.json"
+    assert main(["export", str(folder), "--format", "jaeger", "--id-map", str(ids),
+                 "--t0", "0.1", "-o", str(path), "-q"]) == 0
+    doc = json.loads(path.read_text())
+    assert sorted(doc) == ["trajectory"] and sorted(doc["trajectory"]) == ["101", "102"]
+    assert doc["trajectory"]["101"]["alpha"][0][1] == pytest.approx(0.1)
+    assert read_jaeger(path).t_s.min() == pytest.approx(0.1)
+
+
+def test_jaeger_refuses_robot_id_zero_without_an_id_map(plan_dir, tmp_path, capsys):
+    folder, _ = plan_dir
+    code = main(["export", str(folder), "--format", "jaeger", "-o", str(tmp_path / "t.yaml")])
+    err = capsys.readouterr().err
+    assert code == 2 and not (tmp_path / "t.yaml").exists()
+    assert "positioner 0" in err and "broadcast" in err and "--id-map" in err
+    assert len(err.strip().splitlines()) == 1
+
+
+@settings(max_examples=30, deadline=None, derandomize=True)
+@given(times=st.lists(st.floats(0.0, 30.0), min_size=2, max_size=30, unique=True))
+def test_snapped_times_lie_on_the_grid_in_order_never_early(times):
+    t = np.sort(np.array(times))
+    t -= t[0]
+    table = CommandTable(np.array([5]), np.array([0, len(t)]), t, np.zeros((len(t), 2)))
+    out = snap_times(table).t_s
+    steps = out / TIME_STEP_S
+    np.testing.assert_allclose(steps, np.round(steps), atol=1e-6)
+    assert np.all(np.diff(out) >= TIME_STEP_S - 1e-9) and np.all(out >= t - 1e-9)
 
 
 def test_jaeger_joints_with_their_own_times_are_interpolated(tmp_path):
@@ -72,8 +118,9 @@ def test_parquet_export_round_trips_the_table_exactly(plan_dir, tmp_path):
     pytest.importorskip("pyarrow")
     from planner.io.export import read_parquet
     path = tmp_path / "commands.parquet"
-    assert main(["export", str(plan_dir), "--format", "parquet", "-o", str(path), "-q"]) == 0
-    table, back = read_commands(plan_dir / "commands.csv"), read_parquet(path)
+    folder, _ = plan_dir
+    assert main(["export", str(folder), "--format", "parquet", "-o", str(path), "-q"]) == 0
+    table, back = read_commands(folder / "commands.csv"), read_parquet(path)
     np.testing.assert_array_equal(back.ids, table.ids)
     np.testing.assert_array_equal(back.offsets, table.offsets)
     np.testing.assert_array_equal(back.t_s, table.t_s)       # typed: no decimal loss

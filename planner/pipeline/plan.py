@@ -2,9 +2,11 @@
 
 Stages, each timed in the result:
 
-1. **check**: the end poses (targets; the start pose where a positioner has no
+1. **check** and **precheck**: the end poses (targets; the start pose where a positioner has no
    target, an unreachable one, or loses an end-pose collision to a higher-priority
-   target; :func:`planner.pipeline.goals.resolve_goals`);
+   target; :func:`planner.pipeline.goals.resolve_goals`), then the completeness
+   equation over the whole field (:class:`Precheck`: which neighbourhoods the potential
+   field's equilibrium leaves short, reported in ``report.json``);
 2. **lower bound**: Ruckig's time-optimal single moves;
 3. **strategies** (:mod:`planner.pipeline.portfolio`): each candidate table is
    verified independently; ``direct`` (straight moves), ``scheduled`` and its
@@ -23,21 +25,26 @@ targets unreached, each with a reason), NO_PLAN (no candidate verified).
 """
 from __future__ import annotations
 
+import logging
 import time
 from collections.abc import Callable, Sequence
+from dataclasses import replace
 
-from ..feasibility.check import check
+from ..feasibility.check import CheckResult, check
+from ..feasibility.completeness import predict
 from ..model.motion import lower_bound_s
-from ..model.neighbours import neighbour_graph
+from ..model.neighbours import NeighbourGraph, neighbour_graph
 from ..model.scenario import Scenario
 from ..retime.simplify import SimplifyResult, simplify
 from .disabled import plan_around_disabled
 from .goals import left_short, resolve_goals
 from .polish import Candidate, catching_up, caught_up, warp_grid, warped
 from .portfolio import PortfolioRun, run_portfolio
-from .result import Attempt, PlanResult, PlanStatus, Unreached
+from .result import Attempt, PlanResult, PlanStatus, Precheck, Unreached
 from .settings import PlanSettings
 from .strategy import PlanProblem, Strategy
+
+log = logging.getLogger(__name__)
 
 
 def plan(scenario: Scenario, settings: PlanSettings | None = None,
@@ -64,6 +71,7 @@ def plan(scenario: Scenario, settings: PlanSettings | None = None,
                       or (p.kind == "fiducial_collision" and p.phase == "start")]
     goal, unreached = resolve_goals(scenario, checked, graph)
     timings["check"] = time.perf_counter() - t0
+    pre = _precheck(scenario, checked, graph, stage) if st.precheck else None
     t1 = time.perf_counter()
     bound = lower_bound_s(pos, scenario.start, goal)
     timings["lower_bound"] = time.perf_counter() - t1
@@ -81,7 +89,29 @@ def plan(scenario: Scenario, settings: PlanSettings | None = None,
         unreached = left_short(scenario, best.strategy, run.partial[1], unreached)
     best, simplified = _polished(problem, best, run.attempts, timings, stage)
     timings["total"] = time.perf_counter() - t0
-    return _result(scenario, st, best, unreached, bound, run.attempts, timings, simplified)
+    result = _result(scenario, st, best, unreached, bound, run.attempts, timings, simplified)
+    result = replace(result, precheck=pre)
+    for s in result.stages:
+        log.info("stage %-22s %8.3f s  makespan %s -> %s  %s", s.name, s.wall_s,
+                 _s(s.makespan_before_s), _s(s.makespan_after_s), s.detail[:120])
+    return result
+
+
+def _s(x: float | None) -> str:
+    return "-" if x is None else f"{x:.3f}"
+
+
+def _precheck(scenario: Scenario, checked: CheckResult, graph: NeighbourGraph,
+              stage: Callable[[str], None]) -> Precheck:
+    """Stage one: the completeness equation over the whole field, around the checked
+    end poses (:func:`predict`)."""
+    stage("precheck")
+    t = time.perf_counter()
+    prediction = predict(scenario, checked=checked, graph=graph)
+    bad = prediction.incomplete
+    flagged = sorted({int(m) for h in bad for m in h.members})
+    return Precheck(prediction.complete, tuple(flagged), len(bad),
+                    len(prediction.neighbourhoods), time.perf_counter() - t)
 
 
 def _polished(problem: PlanProblem, best: Candidate | None, attempts: list[Attempt],

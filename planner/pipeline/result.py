@@ -73,6 +73,68 @@ class Attempt:
 
 
 @dataclass(frozen=True)
+class Precheck:
+    """The completeness equation over the whole field, before any motion is planned
+    (:func:`planner.feasibility.completeness.predict`): predicted_complete; flagged, the
+    ids of the positioners in neighbourhoods predicted incomplete (where the potential
+    field's equilibrium misses a target: more than a direct move is needed);
+    neighbourhoods, how many were predicted incomplete of ``assembled``; seconds."""
+
+    predicted_complete: bool
+    flagged: tuple[int, ...]
+    neighbourhoods: int
+    assembled: int
+    seconds: float
+
+    def to_json(self) -> dict[str, object]:
+        return {"predicted_complete": self.predicted_complete, "flagged": list(self.flagged),
+                "neighbourhoods": self.neighbourhoods, "assembled": self.assembled,
+                "seconds": round(self.seconds, 6)}
+
+
+@dataclass(frozen=True)
+class Stage:
+    """One stage that ran, in order: name, wall_s, the best verified makespan (s)
+    before and after it (None: no verified table yet), verified (whether the stage's
+    own table verified; None for stages without one), detail."""
+
+    name: str
+    wall_s: float
+    makespan_before_s: float | None
+    makespan_after_s: float | None
+    verified: bool | None
+    detail: str
+
+    def to_json(self) -> dict[str, object]:
+        def r(x: float | None) -> float | None:
+            return None if x is None else round(x, 6)
+        return {"name": self.name, "wall_s": round(self.wall_s, 6),
+                "makespan_before_s": r(self.makespan_before_s),
+                "makespan_after_s": r(self.makespan_after_s), "verified": self.verified,
+                "detail": self.detail}
+
+
+def stages_of(attempts: tuple[Attempt, ...], timings: dict[str, float],
+              precheck: Precheck | None) -> tuple[Stage, ...]:
+    """The stages in the order they ran: check, precheck, lower bound, then every
+    attempt (strategies, polishing), with the best makespan before and after each."""
+    out = [Stage("check", timings.get("check", 0.0), None, None, None, "end poses resolved")]
+    if precheck is not None:
+        out.append(Stage("precheck", precheck.seconds, None, None, None,
+                         f"completeness equation: {precheck.neighbourhoods} of "
+                         f"{precheck.assembled} neighbourhoods predicted incomplete"))
+    out.append(Stage("lower_bound", timings.get("lower_bound", 0.0), None, None, None,
+                     "Ruckig's time-optimal single moves"))
+    best: float | None = None
+    for a in attempts:
+        before = best
+        if a.ok and not np.isnan(a.makespan_s):   # the shortest verified table so far
+            best = a.makespan_s if best is None else min(best, a.makespan_s)
+        out.append(Stage(a.strategy, a.wall_time_s, before, best, a.ok, a.detail))
+    return tuple(out)
+
+
+@dataclass(frozen=True)
 class PlanResult:
     """What ``plan`` returns: the status, the verified table (None with NO_PLAN) and
     its verification, the strategy that made it, the unreached targets, the lower
@@ -89,6 +151,12 @@ class PlanResult:
     timings_s: dict[str, float]
     settings: PlanSettings
     simplified: SimplifyResult | None = None
+    precheck: Precheck | None = None
+
+    @property
+    def stages(self) -> tuple[Stage, ...]:
+        """Every stage that ran, in order (see :class:`Stage`)."""
+        return stages_of(self.attempts, self.timings_s, self.precheck)
 
     @property
     def makespan_s(self) -> float:
@@ -114,6 +182,8 @@ class PlanResult:
             "knots": None if self.table is None else int(self.table.knot_counts.sum()),
             "verification": None if ver is None else ver.to_json(limit=20),
             "attempts": [a.to_json() for a in self.attempts],
+            "precheck": None if self.precheck is None else self.precheck.to_json(),
+            "stages": [st.to_json() for st in self.stages],
             "simplification": (None if self.simplified is None
                                else self.simplified.to_json(self.settings.simplify)),
             "timings_s": {k: round(v, 6) for k, v in self.timings_s.items()},

@@ -198,7 +198,8 @@ class PlanSettings:
     time_limit_s: wall time (s) after which no further strategy is started
     (None: no limit; a strategy that has started runs to its end); stuck_cover_mm:
     how much wider (mm) than a disabled positioner's capsule the discs that stand for
-    it while the others are planned may be (smaller: more discs)."""
+    it while the others are planned may be (smaller: more discs); precheck: run the
+    completeness equation over the field before planning (reported, see ``Precheck``)."""
 
     timing: TimingSettings = field(default_factory=TimingSettings)
     schedule: ScheduleSettings = field(default_factory=ScheduleSettings)
@@ -213,6 +214,7 @@ class PlanSettings:
     whole_field_max: int = 150
     time_limit_s: float | None = None
     stuck_cover_mm: float = 0.005
+    precheck: bool = True
 
     def __post_init__(self) -> None:
         unknown = [name for name in self.strategies if name not in STRATEGIES]

@@ -728,3 +728,21 @@ def test_window_tries_must_start_from_the_schedule():
         WindowSettings(tries=(WindowTry(1.0, Source.LAST_TRY, Patience.HASTY),))
     with pytest.raises(SettingsError):
         PortfolioSettings(min_knots=500)
+
+
+def test_report_carries_the_precheck_and_every_stage_in_order():
+    from planner import load_scenario, plan
+    scenario = load_scenario(SCENARIOS / "headon-2.json")
+    result = plan(scenario)
+    report = result.report(scenario)
+    pre = report["precheck"]
+    assert set(pre) >= {"predicted_complete", "flagged", "neighbourhoods", "seconds"}
+    assert pre["seconds"] >= 0 and set(pre["flagged"]) <= set(scenario.positioners.ids.tolist())
+    assert pre["predicted_complete"] == (pre["neighbourhoods"] == 0)
+    names = [s["name"] for s in report["stages"]]
+    assert names[:3] == ["check", "precheck", "lower_bound"]
+    assert names[3:] == [a["strategy"] for a in report["attempts"]]
+    last = report["stages"][-1]
+    assert last["makespan_after_s"] == pytest.approx(report["makespan_s"], abs=1e-6)
+    off = plan(scenario, PlanSettings(precheck=False)).report(scenario)
+    assert off["precheck"] is None and "precheck" not in [s["name"] for s in off["stages"]]

@@ -30,6 +30,7 @@ from ..model.motion import TimingSettings
 from ..model.scenario import Scenario
 from ..optimise.catchup_qp import CatchUpSettings
 from ..pipeline.batch import BatchSettings, run_batch
+from ..pipeline.chain import starting_from, to_fold
 from ..pipeline.plan import plan
 from ..pipeline.result import PlanStatus, write_plan
 from ..pipeline.rollout import rollout_problem
@@ -207,6 +208,11 @@ def jaeger_settings(args: argparse.Namespace) -> JaegerSettings:
 
 def cmd_plan(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario)
+    if args.start_from:
+        where = str(Path(args.start_from) / "commands.csv")
+        scenario = starting_from(scenario, read_commands(where), where)
+    if args.to == "fold":
+        scenario = to_fold(scenario)
     out = claim_output(args.out, args.force)
     settings = plan_settings(args)
     jaeger = jaeger_settings(args)
@@ -225,7 +231,8 @@ def cmd_plan(args: argparse.Namespace) -> int:
             _emit_json(report)
         return EXIT_NO_PLAN
     write_plan(result, scenario, out, scenario_file=args.scenario, formats=tuple(args.format),
-               force=args.force, jaeger=jaeger)
+               force=args.force, jaeger=jaeger,
+               embed_scenario=bool(args.start_from) or args.to == "fold")
     if args.json:
         _emit_json(report)
     elif not args.quiet:

@@ -154,6 +154,12 @@ def build_parser(runners: dict[str, Runner]) -> argparse.ArgumentParser:
                     help="also write the table in this format (repeatable): jaeger -> "
                     "DIR/trajectory.yaml, parquet -> DIR/commands.parquet")
     _jaeger_flags(pl)
+    pl.add_argument("--from", dest="start_from", metavar="PLAN_DIR",
+                    help="start every positioner where the plan in PLAN_DIR ends (the next "
+                    "observation, without folding in between)")
+    pl.add_argument("--to", dest="to", choices=("targets", "fold"), default="targets",
+                    help="plan to the scenario's targets, or every positioner to its fold "
+                    "pose (the end of the night, or unwinding any tangle)")
 
     ex = command("export", "export a verified command table", scenario=False,
                  json_what="what was written",

@@ -12,6 +12,7 @@ from ..io.atomic import atomic_dir, atomic_write_json, claim_output
 from ..io.export import FORMAT_FILES, CommandTable, export_table, write_commands
 from ..io.jaeger import JaegerSettings
 from ..io.manifest import MANIFEST_FILE, Manifest, file_sha256
+from ..io.scenario_file import write_scenario
 from ..model.scenario import Scenario
 from ..retime.simplify import SimplifyResult
 from ..verification import VerifyResult, for_jaeger
@@ -201,12 +202,15 @@ class PlanResult:
 
 def write_plan(result: PlanResult, scenario: Scenario, folder: str | Path, *,
                scenario_file: str | Path | None = None, formats: tuple[str, ...] = (),
-               force: bool = False, jaeger: JaegerSettings | None = None) -> dict[str, object]:
+               force: bool = False, jaeger: JaegerSettings | None = None,
+               embed_scenario: bool = False) -> dict[str, object]:
     """Write the plan folder whole, or not at all: ``commands.csv``, ``report.json``,
     ``manifest.json`` (the scenario file's and the table's sha256, the settings, the
     verification) and the table in each of ``formats`` (see ``export.FORMAT_FILES``;
     jaeger's on its 0.5 ms time grid, verified again there, with ``jaeger``'s ids and
-    offset).
+    offset). ``embed_scenario``: the scenario as planned is written beside the table
+    as ``scenario.json`` and the manifest names that file (for a scenario that differs
+    from any file, e.g. one starting where a previous plan ended).
 
     The folder is built as a temporary sibling and renamed into place, so no file of an
     earlier plan ever sits beside the new table; an existing non-empty ``folder`` is
@@ -226,9 +230,14 @@ def write_plan(result: PlanResult, scenario: Scenario, folder: str | Path, *,
             elif FORMAT_FILES[fmt] != "commands.csv":
                 export_table(result.table, fmt, tmp / FORMAT_FILES[fmt])
         source = None if scenario_file is None else Path(scenario_file).resolve()
+        digest = None if source is None else file_sha256(source)
+        if embed_scenario:
+            write_scenario(scenario, tmp / "scenario.json")
+            source = Path(folder).resolve() / "scenario.json"
+            digest = file_sha256(tmp / "scenario.json")
         manifest = Manifest(
             scenario_name=scenario.name, scenario_path=None if source is None else str(source),
-            scenario_sha256=None if source is None else file_sha256(source),
+            scenario_sha256=digest,
             table_file="commands.csv", table_sha256=file_sha256(tmp / "commands.csv"),
             planner_version=__version__, verified=True,
             settings=asdict(result.settings), verification=result.verification.to_json(limit=0))

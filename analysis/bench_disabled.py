@@ -1,7 +1,7 @@
 """Fields with stuck robots: 3-5 % of the positioners disabled at random poses, on
 SDSS-V as built (beta [0, 360]) and on varied per-robot models, planned and verified.
 
-    python analysis/bench_disabled.py [--sizes 150 500 1000] [--seeds 1 2]
+    python analysis/bench_disabled.py [--sizes 150 500 1000] [--seeds 1 2] [--kinds 0 1 2]
 
 For each field: the disabled count; targets; reached; lost to a disabled positioner
 (on it, over its arm, or cut off from its start by it: reason ``disabled``); other
@@ -47,6 +47,9 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sizes", type=int, nargs="+", default=[150, 500, 1000])
     parser.add_argument("--seeds", type=int, nargs="+", default=[1, 2])
+    parser.add_argument("--kinds", type=int, nargs="+", default=list(range(len(KINDS))),
+                        help="rows of KINDS: 0 SDSS-V as built, 1 varied models, "
+                        "2 varied MOONS from random starts")
     parser.add_argument("--out", type=Path, default=ROOT / "analysis/results/bench_disabled.md")
     args = parser.parse_args(argv)
     lines = [provenance("bench_disabled.py", sys.argv[1:] if argv is None else argv),
@@ -56,7 +59,7 @@ def main(argv: list[str] | None = None) -> int:
              "| field | n | seed | disabled | targets | reached | lost | other | verified | "
              "makespan / bound | wall s |", "|---|---|---|---|---|---|---|---|---|---|---|"]
     plan(generate(GenerateSettings(preset="moons", n=8, seed=0, disabled=0.2)))  # compile
-    for preset, vary, fid, start, stuck in KINDS:
+    for preset, vary, fid, start, stuck in (KINDS[k] for k in args.kinds):
         for n in args.sizes:
             for seed in args.seeds:
                 lines.append(one(preset, vary, fid, start, stuck, n, seed))

@@ -31,6 +31,7 @@ from ..model.scenario import Scenario
 from ..optimise.catchup_qp import CatchUpSettings
 from ..pipeline.batch import BatchSettings, run_batch
 from ..pipeline.chain import starting_from, to_fold
+from ..pipeline.late_starts import LateStartSettings
 from ..pipeline.plan import plan
 from ..pipeline.result import PlanStatus, write_plan
 from ..pipeline.rollout import rollout_problem
@@ -41,6 +42,7 @@ from ..retime.shorten import ShortenSettings
 from ..retime.simplify import SimplifySettings
 from ..retime.warp import WarpSettings
 from ..search.settings import ScheduleSettings
+from ..skew import verify_skew
 from ..verification import VerifyResult, for_jaeger, verify
 from .parser import EXIT_INFEASIBLE, EXIT_NO_PLAN, EXIT_OK
 from .progress import batch_progress, busy, compile_notice, stage_progress
@@ -72,7 +74,8 @@ def plan_settings(args: argparse.Namespace) -> PlanSettings:
                         warp=WarpSettings(active=not args.no_warp),
                         shorten=ShortenSettings(active=not args.no_shorten),
                         catch_up=CatchUpSettings(active=not args.no_catch_up,
-                                                 qp_budget=args.catch_up_qps))
+                                                 qp_budget=args.catch_up_qps),
+                        late_starts=LateStartSettings(skew_s=args.skew_s))
 
 
 def _field_settings(args: argparse.Namespace, scenario: Scenario) -> FieldSettings:
@@ -426,11 +429,24 @@ def cmd_verify(args: argparse.Namespace) -> int:
     with busy(args, f"verifying {table.n} positioners"):
         result = verify(scenario, table)
     doc = result.to_json()
+    skew = None
+    if args.skew_s > 0 and result.ok:
+        with busy(args, f"checking every lag up to {args.skew_s:g} s"):
+            skew = verify_skew(scenario, table, args.skew_s)
+        doc["skew"] = skew.to_json()
     if args.json:
         _emit_json(doc)
     elif not args.quiet:
         _print_verify(args, scenario, result, doc)
-    return EXIT_OK if result.ok else EXIT_INFEASIBLE
+        if skew is not None:
+            verdict = "robust" if skew.ok else "NOT robust"
+            print(f"late starts up to {skew.skew_s:g} s: {verdict} ({len(skew.violations)} "
+                  f"pairs touch; lowest clearance over every lag "
+                  f"{skew.min_clearance_mm:.3f} mm)")
+            for v in skew.violations[:REPORT_LIMIT]:
+                print(f"  {v.positioner} and {v.other} touch when {v.other} starts "
+                      f"{v.lag_s:+.3f} s after {v.positioner}")
+    return EXIT_OK if result.ok and (skew is None or skew.ok) else EXIT_INFEASIBLE
 
 
 RUNNERS: dict[str, Callable[[argparse.Namespace], int]] = {

@@ -184,6 +184,9 @@ def build_parser(runners: dict[str, Runner]) -> argparse.ArgumentParser:
                  "acceleration limits, capsule clearance along the whole motion "
                  "(conservative continuous check) and targets reached.", json_what="the result")
     ve.add_argument("commands", help="command table (commands.csv)")
+    ve.add_argument("--skew-s", type=flags.nonneg_float, default=0.0, metavar="S",
+                    help="also check that no pair touches when any positioner starts up to "
+                    "S s late (every lag of every neighbour pair in [-S, S])")
 
     b = command("batch", "plan many fields in parallel (Dask)", scenario=False,
                 json_what="the summary",
@@ -304,6 +307,10 @@ def _field_flags(p: argparse.ArgumentParser) -> None:
 
 
 def _plan_flags(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--skew-s", type=flags.nonneg_float, default=0.0, metavar="S",
+                   help="make the plan collision-free when any positioner starts up to S s "
+                   "late, whatever the mix of delays (start offsets, checked over every "
+                   "lag; no plan if it cannot be made so)")
     p.add_argument("--dt", type=flags.positive_float, default=TimingSettings.dt_s,
                    help=f"knot spacing of the direct and whole-field strategies, s (the "
                    f"schedule keeps its {ScheduleSettings.dt_s} s grid)")

@@ -70,6 +70,7 @@ from .catchup_qp import (
     next_tier,
     solve_catch_up,
 )
+from .nlp import solve_catch_up_nlp
 from .repath import repath
 from .settings import RefineSettings
 
@@ -325,6 +326,13 @@ def _catch_group(scenario: Scenario, graph: NeighbourGraph, table: CommandTable,
         if out.ok:
             return _GroupCaught(free, problem.times, out.q[:, free], lines + [line], qps)
         lines.append(line)
+        if st.nlp:
+            nlp = solve_catch_up_nlp(pos, graph, problem, st)
+            line = (f"{name}, {len(free)} free: IPOPT ({nlp.qps} solves), min clearance "
+                    f"{nlp.worst_mm:.3f} mm")
+            if nlp.ok:
+                return _GroupCaught(free, problem.times, nlp.q[:, free], lines + [line], qps)
+            lines.append(line)
         if not len(out.blocking) or len(free) + len(out.blocking) > st.max_free:
             break
         free = np.union1d(free, out.blocking)

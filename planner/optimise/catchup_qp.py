@@ -57,7 +57,9 @@ class CatchUpSettings:
     default the schedule's tightening lattice, which moves late rows earlier
     the same way, pieces of up to 12 steps of 30 deg); verify_retries: tries of a
     tier again after its table failed verification (on the finer grid, the pairs
-    that collided asked their full margin)."""
+    that collided asked their full margin); nlp: a group the QPs leave short of
+    clearance is solved again as one nonlinear program (:mod:`planner.optimise.nlp`,
+    CasADi and IPOPT, exact smooth clearances) before it is given new paths."""
 
     active: bool = True
     min_ratio: float = 1.2
@@ -82,6 +84,7 @@ class CatchUpSettings:
     repath: bool = True
     lattice: LatticeSettings = TIGHTEN_LATTICE
     verify_retries: int = 2
+    nlp: bool = True
 
     def __post_init__(self) -> None:
         if not self.gaps or not all(0 < g < 1 for g in self.gaps):

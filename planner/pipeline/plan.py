@@ -14,8 +14,12 @@ Stages, each timed in the result:
    then extend) and, on small fields, whole-field SCP from three warm starts;
 4. **polish** (:mod:`planner.pipeline.polish`): the winner retimed per positioner
    (``warp``, with shortened paths where far from the bound), then its latecomers
-   caught up, each verified again and kept only where it ends sooner;
-5. **simplify** (off by default): the knot budget, verified again.
+   caught up, then the group that still ends it last solved for minimum time by
+   IPOPT through CasADi (:mod:`planner.optimise.mintime`), each verified again and
+   kept only where it ends sooner;
+5. **simplify** (off by default): the knot budget, verified again;
+6. **late starts** (``--skew-s S``): start offsets that keep every pair clear at every
+   lag up to S (:mod:`planner.pipeline.late_starts`), or no plan.
 
 Disabled positioners hold their start poses: the others are planned around them
 (:mod:`planner.pipeline.disabled`) and the whole table is verified again.
@@ -38,7 +42,16 @@ from ..model.scenario import Scenario
 from ..retime.simplify import SimplifyResult, simplify
 from .disabled import plan_around_disabled
 from .goals import left_short, resolve_goals
-from .polish import Candidate, catching_up, caught_up, warp_grid, warped
+from .late_starts import robust_to_late_starts
+from .polish import (
+    Candidate,
+    catching_up,
+    caught_up,
+    min_timed,
+    timing_min,
+    warp_grid,
+    warped,
+)
 from .portfolio import PortfolioRun, run_portfolio
 from .result import Attempt, PlanResult, PlanStatus, Precheck, Unreached
 from .settings import PlanSettings
@@ -88,6 +101,8 @@ def plan(scenario: Scenario, settings: PlanSettings | None = None,
         best = run.partial[0]
         unreached = left_short(scenario, best.strategy, run.partial[1], unreached)
     best, simplified = _polished(problem, best, run.attempts, timings, stage)
+    if best is not None and st.late_starts.skew_s > 0:
+        best = _robust(problem, best, run.attempts, timings, stage)
     timings["total"] = time.perf_counter() - t0
     result = _result(scenario, st, best, unreached, bound, run.attempts, timings, simplified)
     result = replace(result, precheck=pre)
@@ -95,6 +110,24 @@ def plan(scenario: Scenario, settings: PlanSettings | None = None,
         log.info("stage %-22s %8.3f s  makespan %s -> %s  %s", s.name, s.wall_s,
                  _s(s.makespan_before_s), _s(s.makespan_after_s), s.detail[:120])
     return result
+
+
+def _robust(problem: PlanProblem, best: Candidate, attempts: list[Attempt],
+            timings: dict[str, float], stage: Callable[[str], None]) -> Candidate | None:
+    """``best`` made robust to late starts (:mod:`planner.pipeline.late_starts`), or
+    None where it cannot be: a table that is not robust is not what was asked for."""
+    stage("late-starts")
+    ts = time.perf_counter()
+    st = problem.settings
+    robust = robust_to_late_starts(problem.scenario, best.table, st.late_starts, st.verify)
+    timings["late_starts"] = time.perf_counter() - ts
+    if robust.table is None or robust.verification is None:
+        attempts.append(Attempt("late-starts", False, float("nan"), robust.detail,
+                                timings["late_starts"]))
+        return None
+    attempts.append(Attempt("late-starts", True, robust.table.makespan_s, robust.detail,
+                            timings["late_starts"]))
+    return Candidate(robust.table, robust.verification, best.strategy)
 
 
 def _s(x: float | None) -> str:
@@ -133,6 +166,12 @@ def _polished(problem: PlanProblem, best: Candidate | None, attempts: list[Attem
         best, attempt = caught_up(problem, best)
         attempts.append(attempt)
         timings["catch_up"] = time.perf_counter() - ts
+    if best is not None and timing_min(st, best.table, problem.bound_s, ids):
+        ts = time.perf_counter()
+        stage("min-time")
+        best, attempt = min_timed(problem, best)
+        attempts.append(attempt)
+        timings["min_time"] = time.perf_counter() - ts
     simplified = None
     if best is not None and st.simplify.active:
         ts = time.perf_counter()

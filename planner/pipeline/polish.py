@@ -2,7 +2,8 @@
 sooner: the per-positioner retiming (:mod:`planner.retime.warp`; paths kept, waits on
 neighbours that cannot touch removed), optionally of paths shortened first
 (:mod:`planner.retime.shorten`), then the catch-up of the positioners that end the plan
-last (:mod:`planner.optimise.catchup`)."""
+last (:mod:`planner.optimise.catchup`), then the minimum-time NLP of the group that
+still ends it last (:mod:`planner.optimise.mintime`, CasADi and IPOPT)."""
 from __future__ import annotations
 
 import time
@@ -14,6 +15,7 @@ from ..io.export import CommandTable, grid_from_table
 from ..model.neighbours import NeighbourGraph
 from ..model.scenario import Scenario
 from ..optimise.catchup import catch_up
+from ..optimise.mintime import min_time
 from ..retime.shorten import shorten, variants_for
 from ..retime.warp import WarpResult, warp
 from ..verification import VerifyResult, verify
@@ -116,3 +118,24 @@ def caught_up(problem: PlanProblem, best: Candidate) -> tuple[Candidate, Attempt
                 Attempt("catch-up", True, result.table.makespan_s, detail,
                         time.perf_counter() - ts))
     return best, Attempt("catch-up", False, float("nan"), detail, time.perf_counter() - ts)
+
+
+def timing_min(st: PlanSettings, table: CommandTable, bound_s: float, ids: np.ndarray) -> bool:
+    """Whether the verified ``table`` gets its last group solved for minimum time:
+    over ``st.min_time.min_ratio`` times the bound, rows in the order of ``ids``."""
+    return (st.min_time.active and table.makespan_s > st.min_time.min_ratio * bound_s
+            and np.array_equal(table.ids, ids))
+
+
+def min_timed(problem: PlanProblem, best: Candidate) -> tuple[Candidate, Attempt]:
+    """``best`` with the group that ends it last solved for minimum time, where that
+    verifies and ends sooner; and the attempt's record."""
+    st = problem.settings
+    result = min_time(problem.scenario, problem.graph, best.table, st.min_time, st.catch_up,
+                      st.verify)
+    ids = problem.scenario.positioners.ids[result.rows].tolist()
+    detail = f"IPOPT on {ids}, {result.solves} solves: " + "; ".join(result.tries)
+    if result.verification is not None and result.table.makespan_s < best.table.makespan_s:
+        return (Candidate(result.table, result.verification, best.strategy),
+                Attempt("min-time", True, result.table.makespan_s, detail, result.wall_time_s))
+    return best, Attempt("min-time", False, float("nan"), detail, result.wall_time_s)

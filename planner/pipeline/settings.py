@@ -15,11 +15,13 @@ from typing import TypedDict
 from ..model.errors import SettingsError
 from ..model.motion import TimingSettings
 from ..optimise.catchup_qp import CatchUpSettings
+from ..optimise.mintime import MinTimeSettings
 from ..retime.shorten import ShortenSettings
 from ..retime.simplify import SimplifySettings
 from ..retime.warp import WarpSettings
 from ..search.settings import ScheduleSettings
 from ..verification import VerifySettings
+from .late_starts import LateStartSettings
 
 #: Every strategy, in the order tried; the first that verifies wins (``direct``,
 #: when it verifies, is within the limit margin of the lower bound).
@@ -193,13 +195,16 @@ class PlanSettings:
     the most positioners the whole-field SCP strategies are tried on; simplify:
     the knot budget applied to the verified table (off by default); warp: the
     per-positioner retiming of the best plan; shorten: its paths shortened before
-    that retiming; catch_up: the positioners that end it last re-timed;
+    that retiming; catch_up: the positioners that end it last re-timed; min_time: the
+    group that still ends it last solved for minimum time (CasADi, IPOPT);
     portfolio, windows: see :class:`PortfolioSettings` and :class:`WindowSettings`;
     time_limit_s: wall time (s) after which no further strategy is started
     (None: no limit; a strategy that has started runs to its end); stuck_cover_mm:
     how much wider (mm) than a disabled positioner's capsule the discs that stand for
     it while the others are planned may be (smaller: more discs); precheck: run the
-    completeness equation over the field before planning (reported, see ``Precheck``)."""
+    completeness equation over the field before planning (reported, see ``Precheck``);
+    late_starts: robustness to late starts (``skew_s`` > 0: the plan must stay clear
+    when any positioner starts up to that late)."""
 
     timing: TimingSettings = field(default_factory=TimingSettings)
     schedule: ScheduleSettings = field(default_factory=ScheduleSettings)
@@ -208,6 +213,7 @@ class PlanSettings:
     warp: WarpSettings = field(default_factory=WarpSettings)
     shorten: ShortenSettings = field(default_factory=ShortenSettings)
     catch_up: CatchUpSettings = field(default_factory=CatchUpSettings)
+    min_time: MinTimeSettings = field(default_factory=MinTimeSettings)
     portfolio: PortfolioSettings = field(default_factory=PortfolioSettings)
     windows: WindowSettings = field(default_factory=WindowSettings)
     strategies: tuple[str, ...] = STRATEGIES
@@ -215,6 +221,7 @@ class PlanSettings:
     time_limit_s: float | None = None
     stuck_cover_mm: float = 0.005
     precheck: bool = True
+    late_starts: LateStartSettings = field(default_factory=LateStartSettings)
 
     def __post_init__(self) -> None:
         unknown = [name for name in self.strategies if name not in STRATEGIES]

@@ -26,6 +26,7 @@ from planner.optimise.catchup_qp import (
     solve_catch_up,
     squeezed,
 )
+from planner.optimise.mintime import MinTimeSettings
 from planner.optimise.repath import repath
 from planner.pipeline.goals import resolve_goals
 from planner.pipeline.plan import plan
@@ -273,7 +274,8 @@ def test_plan_catches_up_a_slow_plan_and_not_with_catch_up_off():
     def one_by_one(scenario, graph, goal, st):
         return one_at_a_time(scenario, goal, lambda i, here, to: [to]), "one by one"
     by_one = [strategy_from("direct", one_by_one)]
-    st = PlanSettings(strategies=("direct",), warp=WarpSettings(active=False))
+    st = PlanSettings(strategies=("direct",), warp=WarpSettings(active=False),
+                      min_time=MinTimeSettings(active=False))
     off = plan(s, replace(st, catch_up=CatchUpSettings(active=False)), strategies=by_one)
     on = plan(s, st, strategies=by_one)
     assert on.status is PlanStatus.COMPLETE and verify(s, on.table).ok
@@ -346,9 +348,13 @@ def test_where_the_qps_fall_short_the_latecomer_gets_a_lattice_path(monkeypatch)
         out = real(pos, graph, problem, settings)
         return replace(out, ok=False, worst_mm=-1.0, blocking=problem.free[:0])
     monkeypatch.setattr(module, "solve_catch_up", short)
-    caught = catch_up(s, graph, table, CatchUpSettings(rounds=1))
+    caught = catch_up(s, graph, table, CatchUpSettings(rounds=1, nlp=False))
     assert caught.verification.ok and caught.table.makespan_s < 0.8 * table.makespan_s
     assert caught.tries[0].endswith("min clearance -1.000 mm")
     assert caught.tries[1].startswith("[12] by") and "lattice paths" in caught.tries[1]
-    kept = catch_up(s, graph, table, CatchUpSettings(rounds=1, repath=False))
+    kept = catch_up(s, graph, table, CatchUpSettings(rounds=1, repath=False, nlp=False))
     assert kept.table is table and "lattice" not in kept.detail
+    # With the NLP on, IPOPT catches the tier the QPs left short, before any lattice.
+    by_nlp = catch_up(s, graph, table, CatchUpSettings(rounds=1))
+    assert by_nlp.verification.ok and by_nlp.table.makespan_s < table.makespan_s - 1.0
+    assert "IPOPT" in by_nlp.tries[1] and "lattice" not in by_nlp.detail

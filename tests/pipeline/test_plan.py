@@ -118,14 +118,17 @@ def test_cli_verify_malformed_table_exits_2(tmp_path, capsys):
 
 
 def test_staged_plans_retract_to_the_folded_pose_then_extend():
-    """Without the retiming (which gives each positioner its own clock) and the
-    catch-up (which re-times the last ones on grids of their own), somewhere
-    in the middle of a ``staged`` plan every positioner is folded at once."""
+    """Without the retiming (which gives each positioner its own clock), the
+    catch-up and the minimum-time stage (which re-time the last ones on grids of their
+    own), somewhere in the middle of a ``staged`` plan every positioner is folded at
+    once."""
     from planner import GenerateSettings, PlanSettings, generate
+    from planner.optimise.mintime import MinTimeSettings
     scenario = generate(GenerateSettings(preset="moons", n=20, seed=2, start="random"))
     result = plan(scenario, PlanSettings(strategies=("staged",),
                                          warp=WarpSettings(active=False),
-                                         catch_up=CatchUpSettings(active=False)))
+                                         catch_up=CatchUpSettings(active=False),
+                                         min_time=MinTimeSettings(active=False)))
     assert result.status is PlanStatus.COMPLETE and result.strategy == "staged"
     assert verify(scenario, result.table).ok
     t = result.table.t_s[: result.table.offsets[1]]
@@ -299,8 +302,10 @@ def test_a_plan_far_above_the_bound_lets_the_next_strategies_try():
 
     mine = [slowed("direct", 3.0), slowed("scheduled", 2.0), slowed("staged", 1.2),
             slowed("refined", 1.1)]
+    from planner.optimise.mintime import MinTimeSettings
     r = plan(s, PlanSettings(warp=WarpSettings(active=False),   # (it would retime the 1.2x)
-                             catch_up=CatchUpSettings(active=False)), strategies=mine)
+                             catch_up=CatchUpSettings(active=False),
+                             min_time=MinTimeSettings(active=False)), strategies=mine)
     # 3x and 2x are above short_enough: go on; 1.2x is short enough: stop there.
     assert calls == [3.0, 2.0, 1.2] and r.strategy == "staged"
     assert [a.ok for a in r.attempts] == [True, True, True]

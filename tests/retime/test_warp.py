@@ -14,6 +14,7 @@ from planner.io.scenario_file import scenario_from_json
 from planner.model.errors import SettingsError
 from planner.model.neighbours import neighbour_graph
 from planner.optimise.catchup_qp import CatchUpSettings
+from planner.optimise.mintime import MinTimeSettings
 from planner.pipeline.plan import plan
 from planner.pipeline.result import PlanStatus
 from planner.pipeline.settings import PlanSettings
@@ -21,7 +22,7 @@ from planner.retime.warp import WarpSettings, build_warp, solve_warp, warp
 from planner.verification import verify
 
 OFF = replace(PlanSettings(), warp=WarpSettings(active=False),
-              catch_up=CatchUpSettings(active=False))
+              catch_up=CatchUpSettings(active=False), min_time=MinTimeSettings(active=False))
 
 
 def test_positioners_that_never_meet_move_at_once():
@@ -150,7 +151,8 @@ def test_plan_keeps_a_retiming_that_verifies_and_ends_sooner():
         """Straight joint-space lines, 20 knots each, one positioner at a time."""
         return one_at_a_time(scenario, goal, lambda i, here, to: [to]), "one by one"
     by_one = [strategy_from("direct", one_by_one)]
-    st = replace(PlanSettings(), strategies=("direct",), catch_up=CatchUpSettings(active=False))
+    st = replace(PlanSettings(), strategies=("direct",), catch_up=CatchUpSettings(active=False),
+                 min_time=MinTimeSettings(active=False))
     plain = plan(s, replace(st, warp=WarpSettings(active=False),
                             catch_up=CatchUpSettings(active=False)), strategies=by_one)
     assert plain.status is PlanStatus.COMPLETE and plain.makespan_s > 1.5 * plain.lower_bound_s

@@ -1,0 +1,165 @@
+"""Minimum time for the group that ends a plan last: its joint trajectories solved
+again by IPOPT (:mod:`planner.optimise.nlp`), paths and timing together.
+
+The group: the positioners that finish within :attr:`MinTimeSettings.tail` of the
+makespan, with the neighbours they come within :attr:`MinTimeSettings.near_mm` of
+(at most :attr:`MinTimeSettings.max_rows`); every other positioner keeps its verified
+motion, a moving obstacle. The group's end time comes down from where it ends now
+towards the slowest of its single moves (Ruckig, at the motors' limits), at the
+fractions :attr:`MinTimeSettings.steps` of the way, each warm-started from the last
+verified solution squeezed uniformly to the new time (IPOPT restores the limits the
+squeeze breaks), as long as the whole table verifies and ends sooner: a continuation
+in the end time, which IPOPT follows more surely than a cold start near the bound.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..io.export import CommandTable
+from ..model.motion import min_durations
+from ..model.neighbours import NeighbourGraph
+from ..model.scenario import Scenario
+from ..verification import VerifyResult, VerifySettings, verify
+from .catchup import replaced
+from .catchup_qp import CatchUpProblem, CatchUpSettings, finish_times
+from .clearance import clearances
+from .nlp import NlpSettings, solve_catch_up_nlp
+
+
+@dataclass(frozen=True)
+class MinTimeSettings:
+    """active; min_ratio: plans over this times the bound get it; tail: the group is
+    what finishes in the last ``tail`` of the makespan (a fraction); near_mm: and the
+    neighbours those come this close to; max_rows: at most this many in the group;
+    steps: end times tried, as fractions of the way from the group's slowest single
+    move to where it ends now (from the largest down), and once one fails, the
+    midpoint between it and the last that verified; dt_s: the grid's spacing (s, at
+    most); budget_s: no further end time is tried after this wall time (s); nlp:
+    IPOPT's."""
+
+    active: bool = True
+    min_ratio: float = 1.05
+    tail: float = 0.03
+    near_mm: float = 3.0
+    max_rows: int = 8
+    steps: tuple[float, ...] = (0.85, 0.7, 0.55, 0.4, 0.3, 0.2, 0.12, 0.06, 0.02)
+    dt_s: float = 0.2
+    budget_s: float = 15.0
+    nlp: NlpSettings = NlpSettings()
+
+
+@dataclass(frozen=True)
+class MinTimeResult:
+    """table: the verified table (the given one where nothing shorter verified);
+    verification (None where unchanged); rows: the group; tries: a line per end time
+    tried; solves: IPOPT solves; wall_time_s."""
+
+    table: CommandTable
+    verification: VerifyResult | None
+    rows: np.ndarray
+    tries: tuple[str, ...]
+    solves: int
+    wall_time_s: float
+
+
+def min_time(scenario: Scenario, graph: NeighbourGraph, table: CommandTable,
+             settings: MinTimeSettings, catch: CatchUpSettings,
+             verify_settings: VerifySettings | None = None) -> MinTimeResult:
+    """``table`` (verified, rows in positioner order) with its last group solved for
+    minimum time, where that verifies (see the module docstring)."""
+    t0 = time.perf_counter()
+    pos = scenario.positioners
+    finish = finish_times(table, pos.amax)
+    rows = _group(scenario, graph, table, finish, settings)
+    last = table.q_deg[table.offsets[1:] - 1]
+    single = float(min_durations(pos.subset(rows), scenario.start[rows], last[rows]).max())
+    now = float(finish[rows].max())
+    tries: list[str] = []
+    solves, best, checked_best = 0, table, None
+    ends = [single + f * (now - single) for f in sorted(settings.steps, reverse=True)]
+    failed_at = None
+    while ends and time.perf_counter() - t0 < settings.budget_s:
+        end_s = ends.pop(0)
+        if end_s >= min(float(finish_times(best, pos.amax)[rows].max()),
+                        best.makespan_s) - 1e-3:
+            continue
+        cand, checked, line, used = _attempt(scenario, graph, best, rows, end_s, settings,
+                                             catch, verify_settings)
+        solves += used
+        tries.append(line)
+        if cand is None:
+            if failed_at is None and checked_best is not None:
+                failed_at = end_s      # once: halfway back towards the last success
+                ends = [0.5 * (end_s + float(finish_times(best, pos.amax)[rows].max()))]
+                continue
+            break
+        best, checked_best = cand, checked
+    return MinTimeResult(best, checked_best, rows, tuple(tries), solves,
+                         time.perf_counter() - t0)
+
+
+def _attempt(scenario: Scenario, graph: NeighbourGraph, table: CommandTable, rows: np.ndarray,
+             end_s: float, settings: MinTimeSettings, catch: CatchUpSettings,
+             verify_settings: VerifySettings | None
+             ) -> tuple[CommandTable | None, VerifyResult | None, str, int]:
+    """The group ``rows`` of ``table`` solved to end by ``end_s``: the whole table
+    where it verifies and ends sooner (else None), its verification, a line, the
+    IPOPT solves."""
+    pos = scenario.positioners
+    problem = _problem(scenario, graph, table, rows, end_s, settings)
+    out = solve_catch_up_nlp(pos, graph, problem, catch, settings.nlp)
+    if not out.ok:
+        why = "IPOPT found no solution" if out.qp_failed else \
+            f"short of clearance ({out.worst_mm:.3f} mm)"
+        return None, None, f"by {end_s:.2f} s: {why}", out.qps
+    cand = replaced(table, rows, problem.times, out.q[:, rows], pos.amax)
+    checked = verify(scenario, cand, verify_settings)
+    if not checked.ok or cand.makespan_s >= table.makespan_s - 1e-3:
+        why = "not shorter" if checked.ok else f"{len(checked.violations)} violations"
+        return None, None, f"by {end_s:.2f} s: {why}", out.qps
+    return (cand, checked, f"by {end_s:.2f} s: verified, {table.makespan_s:.2f} -> "
+            f"{cand.makespan_s:.2f} s", out.qps)
+
+
+def _group(scenario: Scenario, graph: NeighbourGraph, table: CommandTable,
+           finish: np.ndarray, st: MinTimeSettings) -> np.ndarray:
+    """The latest finishers and the neighbours they come near (see the module
+    docstring), the latest first where there are more than ``max_rows``."""
+    pos = scenario.positioners
+    order = np.argsort(-finish, kind="stable")
+    late = order[finish[order] > (1.0 - st.tail) * finish[order[0]]][:st.max_rows]
+    pairs = graph.pairs[np.isin(graph.pairs, late).any(axis=1)]
+    if len(pairs):
+        times = np.arange(0.0, table.makespan_s + st.dt_s, st.dt_s)
+        q = np.zeros((len(times), pos.n, 2))
+        near = np.unique(pairs)
+        q[:, near] = table.sample(times, near)
+        close = pairs[(clearances(pos, q, pairs) < st.near_mm).any(axis=0)]
+        extra = [r for r in np.unique(close) if r not in late]
+        extra.sort(key=lambda r: -finish[r])
+        late = np.concatenate([late, np.array(extra, dtype=np.int64)])[:st.max_rows]
+    return np.sort(late)
+
+
+def _problem(scenario: Scenario, graph: NeighbourGraph, table: CommandTable, rows: np.ndarray,
+             end_s: float, st: MinTimeSettings) -> CatchUpProblem:
+    """The group ``rows`` to end by ``end_s`` on a uniform grid, warm-started from its
+    own motion stretched uniformly onto the grid (limits aside); the others fixed."""
+    pos = scenario.positioners
+    k_count = max(4, int(np.ceil(end_s / st.dt_s)) + 1)
+    times = np.linspace(0.0, end_s, k_count)
+    near = graph.with_neighbours(rows)
+    q = np.zeros((k_count, pos.n, 2))
+    q[:, near] = table.sample(times, near)
+    finish = finish_times(table, pos.amax)
+    for r in rows:
+        t, qr = table.knots(int(r))
+        scale = max(float(finish[r]), 1e-9) / end_s
+        q[:, r] = np.stack([np.interp(times * scale, t, qr[:, j]) for j in range(2)], axis=1)
+        q[-1, r] = qr[-1]
+    until = np.full(len(rows), k_count - 2, dtype=np.int64)
+    pairs = graph.pairs[np.isin(graph.pairs, rows).any(axis=1)]
+    return CatchUpProblem(rows, rows, times, q, until, pairs, np.full(len(pairs), np.inf))

@@ -44,7 +44,8 @@ class NlpSettings:
     proximal: weights of the squared second differences and of the distance to the
     warm start (deg^2) in the objective; limit_margin: fraction of the motor limits
     the knots use (IPOPT keeps its constraints to about ``tol``, far inside the
-    verifier's tolerance, so this can be near 1)."""
+    verifier's tolerance, so this can be near 1); max_seconds: IPOPT's time limit per
+    solve (s)."""
 
     active_mm: float = 2.0
     rounds: int = 6
@@ -53,6 +54,7 @@ class NlpSettings:
     smooth: float = 1.0
     proximal: float = 1e-3
     limit_margin: float = 0.998
+    max_seconds: float = 60.0
 
 
 def _casadi() -> Any:
@@ -127,8 +129,9 @@ def _solve(pos: Positioners, problem: CatchUpProblem, settings: CatchUpSettings,
     d2 = qf[2:, :] - 2 * qf[1:-1, :] + qf[:-2, :]
     opti.minimize(st.smooth * ca.sumsqr(d2) + st.proximal * ca.sumsqr(x - warm))
     opti.set_initial(x, warm)
-    opti.solver("ipopt", {"print_time": False},
+    opti.solver("ipopt", {"print_time": False, "expand": True},
                 {"print_level": 0, "max_iter": st.max_iter, "tol": st.tol,
+                 "max_cpu_time": st.max_seconds,
                  "acceptable_tol": 1e-4, "sb": "yes"})
     try:
         sol = opti.solve()
@@ -157,52 +160,64 @@ def _bounds(pos: Positioners, problem: CatchUpProblem, q0: np.ndarray
     return lo, hi
 
 
-def _separations(ca: Any, opti: Any, pos: Positioners, problem: CatchUpProblem, qf, q0: np.ndarray,
-                 active: np.ndarray, need: np.ndarray) -> None:
-    """A separating line for each active pair sample (see the module docstring)."""
+def _separations(ca: Any, opti: Any, pos: Positioners, problem: CatchUpProblem, qf: Any,
+                 q0: np.ndarray, active: np.ndarray, need: np.ndarray) -> None:
+    """A separating line for each active pair sample (see the module docstring), as a
+    handful of vector constraints over all of them."""
     free = problem.free
-    col = {int(r): a for a, r in enumerate(free)}
     hs, ps = np.nonzero(active)
     if not len(hs):
         return
+    k_count = len(problem.times)
+    n_h = 2 * k_count - 1
+    # Samples of the free rows' poses: knot k (h = 2k) or the midpoint after it.
+    avg = np.zeros((n_h, k_count))
+    avg[np.arange(0, n_h, 2), np.arange(k_count)] = 1.0
+    avg[np.arange(1, n_h, 2), np.arange(k_count - 1)] = 0.5
+    avg[np.arange(1, n_h, 2), np.arange(1, k_count)] = 0.5
+    poses = ca.mtimes(ca.DM(avg), qf)                               # (2K - 1, 2F)
+
+    def row(values: np.ndarray) -> Any:
+        return ca.repmat(ca.DM(values.reshape(1, -1)), n_h, 1)
+    alpha = (poses[:, 0::2] + row(pos.alpha_offset[free])) * (np.pi / 180)
+    ab = alpha + poses[:, 1::2] * (np.pi / 180)
+    ex = row(pos.base[free, 0]) + row(pos.l_alpha[free]) * ca.cos(alpha)
+    ey = row(pos.base[free, 1]) + row(pos.l_alpha[free]) * ca.sin(alpha)
+    sym = {"ex": ex, "ey": ey, "tx": ex + row(pos.l_beta[free]) * ca.cos(ab),
+           "ty": ey + row(pos.l_beta[free]) * ca.sin(ab)}
+    col = np.full(pos.n, -1)
+    col[free] = np.arange(len(free))
     n_var = opti.variable(len(hs), 2)
     c_var = opti.variable(len(hs), 1)
-    init_n, init_c = np.zeros((len(hs), 2)), np.zeros(len(hs))
-    for m, (hh, p) in enumerate(zip(hs, ps, strict=True)):
-        i, j = (int(v) for v in problem.pairs[p])
-        e_i, t_i = _arm(ca, pos, i, qf, col, q0, int(hh))
-        e_j, t_j = _arm(ca, pos, j, qf, col, q0, int(hh))
-        gap = 0.5 * float(need[p])
-        n_m, c_m = n_var[m, :], c_var[m]
-        for pt in (e_i, t_i):
-            opti.subject_to(ca.dot(n_m, pt) - c_m >= pos.buffer[i] + gap)
-        for pt in (e_j, t_j):
-            opti.subject_to(c_m - ca.dot(n_m, pt) >= pos.buffer[j] + gap)
-        opti.subject_to(ca.sumsqr(n_m) <= 1)
-        init_n[m], init_c[m] = _line_guess(pos, q0, int(hh), i, j)
-    opti.set_initial(n_var, init_n)
-    opti.set_initial(c_var, init_c)
+    gap = 0.5 * need[ps]
+    for rows, sign in ((problem.pairs[ps, 0], 1.0), (problem.pairs[ps, 1], -1.0)):
+        for x, y in _ends(ca, pos, sym, col, rows, hs, q0, n_h):
+            value = sign * (n_var[:, 0] * x + n_var[:, 1] * y - c_var)
+            opti.subject_to(value >= ca.DM(pos.buffer[rows] + gap))
+    opti.subject_to(n_var[:, 0] ** 2 + n_var[:, 1] ** 2 <= 1)
+    guess = [_line_guess(pos, q0, int(hh), int(problem.pairs[p, 0]), int(problem.pairs[p, 1]))
+             for hh, p in zip(hs, ps, strict=True)]
+    opti.set_initial(n_var, np.array([g[0] for g in guess]))
+    opti.set_initial(c_var, np.array([g[1] for g in guess]))
 
 
-def _arm(ca: Any, pos: Positioners, r: int, qf: Any, col: dict[int, int], q0: np.ndarray,
-         hh: int) -> tuple[Any, Any]:
-    """Elbow and tip (1 x 2 each) of row r at sample hh (knot hh // 2, or the midpoint
-    after it): symbolic for a free row, numbers for a fixed one."""
-    k, mid = divmod(hh, 2)
-    if r in col:
-        a = col[r]
-        pose = qf[k, 2 * a:2 * a + 2]
-        if mid:
-            pose = 0.5 * (pose + qf[k + 1, 2 * a:2 * a + 2])
-        alpha = (pose[0] + pos.alpha_offset[r]) * np.pi / 180
-        ab = alpha + pose[1] * np.pi / 180
-        elbow = ca.horzcat(pos.base[r, 0] + pos.l_alpha[r] * ca.cos(alpha),
-                           pos.base[r, 1] + pos.l_alpha[r] * ca.sin(alpha))
-        tip = elbow + pos.l_beta[r] * ca.horzcat(ca.cos(ab), ca.sin(ab))
-        return elbow, tip
-    pose_n = q0[k, r] if not mid else 0.5 * (q0[k, r] + q0[k + 1, r])
-    e, t = forward_kinematics(pos.subset(np.array([r])), pose_n[None])
-    return ca.DM(e.reshape(1, 2)), ca.DM(t.reshape(1, 2))
+def _ends(ca: Any, pos: Positioners, sym: dict[str, Any], col: np.ndarray, rows: np.ndarray,
+          hs: np.ndarray, q0: np.ndarray, n_h: int) -> list[tuple[Any, Any]]:
+    """The (x, y) column vectors (M,) of the elbows and of the tips of ``rows`` at
+    samples ``hs``: symbolic where a row is free, numbers where it is fixed."""
+    free = col[rows] >= 0
+    index = (np.maximum(col[rows], 0) * n_h + hs).tolist()     # column-major entries
+    k, mid = hs // 2, hs % 2
+    after = np.minimum(k + 1, len(q0) - 1)
+    pose = np.where(mid[:, None] == 1, 0.5 * (q0[k, rows] + q0[after, rows]), q0[k, rows])
+    e, t = forward_kinematics(pos.subset(rows), pose)
+    keep = ca.DM(free.astype(float))
+    out = []
+    for (nx, ny), num in ((("ex", "ey"), e), (("tx", "ty"), t)):
+        x = keep * sym[nx][index] + ca.DM(np.where(free, 0.0, num[:, 0]))
+        y = keep * sym[ny][index] + ca.DM(np.where(free, 0.0, num[:, 1]))
+        out.append((x, y))
+    return out
 
 
 def _line_guess(pos: Positioners, q0: np.ndarray, hh: int, i: int, j: int

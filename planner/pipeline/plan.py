@@ -154,24 +154,24 @@ def _polished(problem: PlanProblem, best: Candidate | None, attempts: list[Attem
     attempt and wall time recorded."""
     st, ids = problem.settings, problem.scenario.positioners.ids
     grid = None if best is None else warp_grid(st, best.table, problem.bound_s, ids)
-    if best is not None and grid is not None:
-        ts = time.perf_counter()
-        stage("warp")
-        best, attempt = warped(problem, best, grid)
-        attempts.append(attempt)
-        timings["warp"] = time.perf_counter() - ts
-    if best is not None and catching_up(st, best.table, problem.bound_s, ids):
-        ts = time.perf_counter()
-        stage("catch-up")
-        best, attempt = caught_up(problem, best)
-        attempts.append(attempt)
-        timings["catch_up"] = time.perf_counter() - ts
-    if best is not None and timing_min(st, best.table, problem.bound_s, ids):
-        ts = time.perf_counter()
-        stage("min-time")
-        best, attempt = min_timed(problem, best)
-        attempts.append(attempt)
-        timings["min_time"] = time.perf_counter() - ts
+
+    def warp_step(p: PlanProblem, b: Candidate) -> tuple[Candidate, Attempt]:
+        assert grid is not None
+        return warped(p, b, grid)
+    steps: list[tuple[str, str, Callable[[Candidate], bool],
+                      Callable[[PlanProblem, Candidate], tuple[Candidate, Attempt]]]] = [
+        ("warp", "warp", lambda b: grid is not None, warp_step),
+        ("catch-up", "catch_up", lambda b: catching_up(st, b.table, problem.bound_s, ids),
+         caught_up),
+        ("min-time", "min_time", lambda b: timing_min(st, b.table, problem.bound_s, ids),
+         lambda p, b: min_timed(p, b, sum(timings.values())))]
+    for name, key, wanted, step in steps:
+        if best is not None and wanted(best):
+            ts = time.perf_counter()
+            stage(name)
+            best, attempt = step(problem, best)
+            attempts.append(attempt)
+            timings[key] = time.perf_counter() - ts
     simplified = None
     if best is not None and st.simplify.active:
         ts = time.perf_counter()

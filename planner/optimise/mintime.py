@@ -14,7 +14,7 @@ in the end time, which IPOPT follows more surely than a cold start near the boun
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -37,20 +37,18 @@ class MinTimeSettings:
     steps: end times tried, as fractions of the way from the group's slowest single
     move to where it ends now (from the largest down), and once one fails, the
     midpoint between it and the last that verified; dt_s: the grid's spacing (s, at
-    most); its wall time (s) is at most budget_fraction of the plan's wall time before
-    it, at least min_budget_s, at most budget_s (no end time is started past it, and
-    IPOPT is stopped at it); nlp: IPOPT's."""
+    most); tries: end times tried, at most (IPOPT solves are capped by their
+    iterations, ``nlp.max_iter``, not by the clock: the plan must not depend on the
+    machine's speed); nlp: IPOPT's."""
 
     active: bool = True
-    min_ratio: float = 1.05
+    min_ratio: float = 1.1
     tail: float = 0.03
     near_mm: float = 3.0
     max_rows: int = 8
-    steps: tuple[float, ...] = (0.85, 0.7, 0.55, 0.4, 0.3, 0.2, 0.12, 0.06, 0.02)
+    steps: tuple[float, ...] = (0.7, 0.4, 0.15)
     dt_s: float = 0.2
-    budget_s: float = 15.0
-    budget_fraction: float = 0.15
-    min_budget_s: float = 1.0
+    tries: int = 4
     nlp: NlpSettings = NlpSettings()
 
 
@@ -70,33 +68,27 @@ class MinTimeResult:
 
 def min_time(scenario: Scenario, graph: NeighbourGraph, table: CommandTable,
              settings: MinTimeSettings, catch: CatchUpSettings,
-             verify_settings: VerifySettings | None = None,
-             planned_s: float = 0.0) -> MinTimeResult:
+             verify_settings: VerifySettings | None = None) -> MinTimeResult:
     """``table`` (verified, rows in positioner order) with its last group solved for
-    minimum time, where that verifies (see the module docstring); ``planned_s``: the
-    plan's wall time so far (s), of which the stage takes a fraction."""
+    minimum time, where that verifies (see the module docstring)."""
     t0 = time.perf_counter()
-    budget = min(settings.budget_s, max(settings.min_budget_s,
-                                        settings.budget_fraction * planned_s))
-    deadline = t0 + budget
     pos = scenario.positioners
     finish = finish_times(table, pos.amax)
     rows = _group(scenario, graph, table, finish, settings)
     last = table.q_deg[table.offsets[1:] - 1]
     single = float(min_durations(pos.subset(rows), scenario.start[rows], last[rows]).max())
-    now = float(finish[rows].max())
+    now = min(float(finish[rows].max()), table.makespan_s)
     tries: list[str] = []
     solves, best, checked_best = 0, table, None
     ends = [single + f * (now - single) for f in sorted(settings.steps, reverse=True)]
     failed_at = None
-    while ends and time.perf_counter() < deadline:
+    while ends and len(tries) < settings.tries:
         end_s = ends.pop(0)
         if end_s >= min(float(finish_times(best, pos.amax)[rows].max()),
                         best.makespan_s) - 1e-3:
             continue
-        nlp = replace(settings.nlp, max_seconds=max(0.1, deadline - time.perf_counter()))
-        cand, checked, line, used = _attempt(scenario, graph, best, rows, end_s,
-                                             replace(settings, nlp=nlp), catch, verify_settings)
+        cand, checked, line, used = _attempt(scenario, graph, best, rows, end_s, settings,
+                                             catch, verify_settings)
         solves += used
         tries.append(line)
         if cand is None:

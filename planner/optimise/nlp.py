@@ -44,17 +44,15 @@ class NlpSettings:
     proximal: weights of the squared second differences and of the distance to the
     warm start (deg^2) in the objective; limit_margin: fraction of the motor limits
     the knots use (IPOPT keeps its constraints to about ``tol``, far inside the
-    verifier's tolerance, so this can be near 1); max_seconds: IPOPT's time limit per
-    solve (s)."""
+    verifier's tolerance, so this can be near 1)."""
 
     active_mm: float = 2.0
     rounds: int = 6
-    max_iter: int = 200
+    max_iter: int = 150
     tol: float = 1e-6
     smooth: float = 1.0
     proximal: float = 1e-3
     limit_margin: float = 0.998
-    max_seconds: float = 60.0
 
 
 def _casadi() -> Any:
@@ -131,7 +129,6 @@ def _solve(pos: Positioners, problem: CatchUpProblem, settings: CatchUpSettings,
     opti.set_initial(x, warm)
     opti.solver("ipopt", {"print_time": False, "expand": True},
                 {"print_level": 0, "max_iter": st.max_iter, "tol": st.tol,
-                 "max_cpu_time": st.max_seconds,
                  "acceptable_tol": 1e-4, "sb": "yes"})
     try:
         sol = opti.solve()

@@ -164,7 +164,7 @@ def _polished(problem: PlanProblem, best: Candidate | None, attempts: list[Attem
         ("catch-up", "catch_up", lambda b: catching_up(st, b.table, problem.bound_s, ids),
          caught_up),
         ("min-time", "min_time", lambda b: timing_min(st, b.table, problem.bound_s, ids),
-         lambda p, b: min_timed(p, b, sum(timings.values())))]
+         min_timed)]
     for name, key, wanted, step in steps:
         if best is not None and wanted(best):
             ts = time.perf_counter()

@@ -127,14 +127,12 @@ def timing_min(st: PlanSettings, table: CommandTable, bound_s: float, ids: np.nd
             and np.array_equal(table.ids, ids))
 
 
-def min_timed(problem: PlanProblem, best: Candidate, planned_s: float
-              ) -> tuple[Candidate, Attempt]:
+def min_timed(problem: PlanProblem, best: Candidate) -> tuple[Candidate, Attempt]:
     """``best`` with the group that ends it last solved for minimum time, where that
-    verifies and ends sooner (in a share of ``planned_s``, the plan's wall time so far);
-    and the attempt's record."""
+    verifies and ends sooner; and the attempt's record."""
     st = problem.settings
     result = min_time(problem.scenario, problem.graph, best.table, st.min_time, st.catch_up,
-                      st.verify, planned_s)
+                      st.verify)
     ids = problem.scenario.positioners.ids[result.rows].tolist()
     detail = f"IPOPT on {ids}, {result.solves} solves: " + "; ".join(result.tries)
     if result.verification is not None and result.table.makespan_s < best.table.makespan_s:

@@ -14,7 +14,7 @@ in the end time, which IPOPT follows more surely than a cold start near the boun
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -35,8 +35,8 @@ class MinTimeSettings:
     what finishes in the last ``tail`` of the makespan (a fraction); near_mm: and the
     neighbours those come this close to; max_rows: at most this many in the group;
     steps: end times tried, as fractions of the way from the group's slowest single
-    move to where it ends now (from the largest down), and once one fails, the
-    midpoint between it and the last that verified; dt_s: the grid's spacing (s, at
+    move to where it ends now (from the largest down), and after one fails, the
+    midpoint between it and where the group ends by then; dt_s: the grid's spacing (s, at
     most); tries: end times tried, at most (IPOPT solves are capped by their
     iterations, ``nlp.max_iter``, not by the clock: the plan must not depend on the
     machine's speed); nlp: IPOPT's."""
@@ -48,7 +48,7 @@ class MinTimeSettings:
     max_rows: int = 8
     steps: tuple[float, ...] = (0.7, 0.4, 0.15)
     dt_s: float = 0.2
-    tries: int = 4
+    tries: int = 5
     nlp: NlpSettings = NlpSettings()
 
 
@@ -81,22 +81,18 @@ def min_time(scenario: Scenario, graph: NeighbourGraph, table: CommandTable,
     tries: list[str] = []
     solves, best, checked_best = 0, table, None
     ends = [single + f * (now - single) for f in sorted(settings.steps, reverse=True)]
-    failed_at = None
     while ends and len(tries) < settings.tries:
         end_s = ends.pop(0)
-        if end_s >= min(float(finish_times(best, pos.amax)[rows].max()),
-                        best.makespan_s) - 1e-3:
+        current = min(float(finish_times(best, pos.amax)[rows].max()), best.makespan_s)
+        if end_s >= current - 1e-3:
             continue
         cand, checked, line, used = _attempt(scenario, graph, best, rows, end_s, settings,
                                              catch, verify_settings)
         solves += used
         tries.append(line)
-        if cand is None:
-            if failed_at is None and checked_best is not None:
-                failed_at = end_s      # once: halfway back towards the last success
-                ends = [0.5 * (end_s + float(finish_times(best, pos.amax)[rows].max()))]
-                continue
-            break
+        if cand is None:       # halfway back towards where the group ends now
+            ends = [0.5 * (end_s + current)]
+            continue
         best, checked_best = cand, checked
     return MinTimeResult(best, checked_best, rows, tuple(tries), solves,
                          time.perf_counter() - t0)
@@ -112,6 +108,10 @@ def _attempt(scenario: Scenario, graph: NeighbourGraph, table: CommandTable, row
     pos = scenario.positioners
     problem = _problem(scenario, graph, table, rows, end_s, settings)
     out = solve_catch_up_nlp(pos, graph, problem, catch, settings.nlp)
+    if not out.ok:          # from the straight moves instead: another way round
+        problem = _problem(scenario, graph, table, rows, end_s, settings, straight=True)
+        again = solve_catch_up_nlp(pos, graph, problem, catch, settings.nlp)
+        out = replace(again, qps=out.qps + again.qps)
     if not out.ok:
         why = "IPOPT found no solution" if out.qp_failed else \
             f"short of clearance ({out.worst_mm:.3f} mm)"
@@ -146,9 +146,12 @@ def _group(scenario: Scenario, graph: NeighbourGraph, table: CommandTable,
 
 
 def _problem(scenario: Scenario, graph: NeighbourGraph, table: CommandTable, rows: np.ndarray,
-             end_s: float, st: MinTimeSettings) -> CatchUpProblem:
+             end_s: float, st: MinTimeSettings, straight: bool = False) -> CatchUpProblem:
     """The group ``rows`` to end by ``end_s`` on a uniform grid, warm-started from its
-    own motion stretched uniformly onto the grid (limits aside); the others fixed."""
+    own motion squeezed onto the grid, the whole group by one factor (limits aside), or
+    with ``straight``
+    from straight joint-space moves (smooth in time) from start to end; the others
+    fixed."""
     pos = scenario.positioners
     k_count = max(4, int(np.ceil(end_s / st.dt_s)) + 1)
     times = np.linspace(0.0, end_s, k_count)
@@ -156,11 +159,23 @@ def _problem(scenario: Scenario, graph: NeighbourGraph, table: CommandTable, row
     q = np.zeros((k_count, pos.n, 2))
     q[:, near] = table.sample(times, near)
     finish = finish_times(table, pos.amax)
+    ramp = 0.5 - 0.5 * np.cos(np.pi * times / end_s)          # (K,) from 0 to 1
+    # One scale for the whole group: its members keep their timing relative to each
+    # other (and so their clearances); only the limits are broken, by the squeeze.
+    scale = max(float(finish[rows].max()), end_s) / end_s
     for r in rows:
         t, qr = table.knots(int(r))
-        scale = max(float(finish[r]), 1e-9) / end_s
-        q[:, r] = np.stack([np.interp(times * scale, t, qr[:, j]) for j in range(2)], axis=1)
+        if straight:
+            q[:, r] = qr[0] + ramp[:, None] * (qr[-1] - qr[0])
+        else:
+            q[:, r] = np.stack([np.interp(times * scale, t, qr[:, j]) for j in range(2)],
+                               axis=1)
         q[-1, r] = qr[-1]
     until = np.full(len(rows), k_count - 2, dtype=np.int64)
     pairs = graph.pairs[np.isin(graph.pairs, rows).any(axis=1)]
-    return CatchUpProblem(rows, rows, times, q, until, pairs, np.full(len(pairs), np.inf))
+    # What each pair had in the table: it is asked no more where that is less.
+    seen = np.arange(0.0, table.makespan_s + st.dt_s, st.dt_s)
+    before = np.zeros((len(seen), pos.n, 2))
+    before[:, near] = table.sample(seen, near)
+    had = clearances(pos, before, pairs).min(axis=0, initial=np.inf)
+    return CatchUpProblem(rows, rows, times, q, until, pairs, had)

@@ -59,7 +59,10 @@ class CatchUpSettings:
     tier again after its table failed verification (on the finer grid, the pairs
     that collided asked their full margin); nlp: a group the QPs leave short of
     clearance is solved again as one nonlinear program (:mod:`planner.optimise.nlp`,
-    CasADi and IPOPT, exact smooth clearances) before it is given new paths."""
+    CasADi and IPOPT, exact smooth clearances) before it is given new paths (off by
+    default: a tier it catches can leave the next tiers less room, and the plan
+    longer, as on moons-batch2-0250; the minimum-time stage after the catch-up uses
+    the same NLP)."""
 
     active: bool = True
     min_ratio: float = 1.2
@@ -84,7 +87,7 @@ class CatchUpSettings:
     repath: bool = True
     lattice: LatticeSettings = TIGHTEN_LATTICE
     verify_retries: int = 2
-    nlp: bool = True
+    nlp: bool = False
 
     def __post_init__(self) -> None:
         if not self.gaps or not all(0 < g < 1 for g in self.gaps):

@@ -14,7 +14,7 @@ in the end time, which IPOPT follows more surely than a cold start near the boun
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -46,9 +46,9 @@ class MinTimeSettings:
     tail: float = 0.03
     near_mm: float = 3.0
     max_rows: int = 8
-    steps: tuple[float, ...] = (0.7, 0.4, 0.15)
+    steps: tuple[float, ...] = (0.8, 0.5, 0.2)
     dt_s: float = 0.2
-    tries: int = 5
+    tries: int = 3
     nlp: NlpSettings = NlpSettings()
 
 
@@ -108,10 +108,6 @@ def _attempt(scenario: Scenario, graph: NeighbourGraph, table: CommandTable, row
     pos = scenario.positioners
     problem = _problem(scenario, graph, table, rows, end_s, settings)
     out = solve_catch_up_nlp(pos, graph, problem, catch, settings.nlp)
-    if not out.ok:          # from the straight moves instead: another way round
-        problem = _problem(scenario, graph, table, rows, end_s, settings, straight=True)
-        again = solve_catch_up_nlp(pos, graph, problem, catch, settings.nlp)
-        out = replace(again, qps=out.qps + again.qps)
     if not out.ok:
         why = "IPOPT found no solution" if out.qp_failed else \
             f"short of clearance ({out.worst_mm:.3f} mm)"
@@ -146,12 +142,10 @@ def _group(scenario: Scenario, graph: NeighbourGraph, table: CommandTable,
 
 
 def _problem(scenario: Scenario, graph: NeighbourGraph, table: CommandTable, rows: np.ndarray,
-             end_s: float, st: MinTimeSettings, straight: bool = False) -> CatchUpProblem:
+             end_s: float, st: MinTimeSettings) -> CatchUpProblem:
     """The group ``rows`` to end by ``end_s`` on a uniform grid, warm-started from its
-    own motion squeezed onto the grid, the whole group by one factor (limits aside), or
-    with ``straight``
-    from straight joint-space moves (smooth in time) from start to end; the others
-    fixed."""
+    own motion squeezed onto the grid, the whole group by one factor (limits aside);
+    the others fixed."""
     pos = scenario.positioners
     k_count = max(4, int(np.ceil(end_s / st.dt_s)) + 1)
     times = np.linspace(0.0, end_s, k_count)
@@ -159,17 +153,12 @@ def _problem(scenario: Scenario, graph: NeighbourGraph, table: CommandTable, row
     q = np.zeros((k_count, pos.n, 2))
     q[:, near] = table.sample(times, near)
     finish = finish_times(table, pos.amax)
-    ramp = 0.5 - 0.5 * np.cos(np.pi * times / end_s)          # (K,) from 0 to 1
     # One scale for the whole group: its members keep their timing relative to each
     # other (and so their clearances); only the limits are broken, by the squeeze.
     scale = max(float(finish[rows].max()), end_s) / end_s
     for r in rows:
         t, qr = table.knots(int(r))
-        if straight:
-            q[:, r] = qr[0] + ramp[:, None] * (qr[-1] - qr[0])
-        else:
-            q[:, r] = np.stack([np.interp(times * scale, t, qr[:, j]) for j in range(2)],
-                               axis=1)
+        q[:, r] = np.stack([np.interp(times * scale, t, qr[:, j]) for j in range(2)], axis=1)
         q[-1, r] = qr[-1]
     until = np.full(len(rows), k_count - 2, dtype=np.int64)
     pairs = graph.pairs[np.isin(graph.pairs, rows).any(axis=1)]

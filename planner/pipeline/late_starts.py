@@ -47,7 +47,7 @@ class LateStartSettings:
 
     skew_s: float = 0.0
     jump_s: float = 1e-3
-    turns: int = 12
+    turns: int = 3
     check: SkewSettings = field(default_factory=SkewSettings)
 
     def __post_init__(self) -> None:

@@ -355,6 +355,6 @@ def test_where_the_qps_fall_short_the_latecomer_gets_a_lattice_path(monkeypatch)
     kept = catch_up(s, graph, table, CatchUpSettings(rounds=1, repath=False, nlp=False))
     assert kept.table is table and "lattice" not in kept.detail
     # With the NLP on, IPOPT catches the tier the QPs left short, before any lattice.
-    by_nlp = catch_up(s, graph, table, CatchUpSettings(rounds=1))
+    by_nlp = catch_up(s, graph, table, CatchUpSettings(rounds=1, nlp=True))
     assert by_nlp.verification.ok and by_nlp.table.makespan_s < table.makespan_s - 1.0
     assert "IPOPT" in by_nlp.tries[1] and "lattice" not in by_nlp.detail

@@ -31,7 +31,7 @@ _PUBLIC = {
     "rollout": "pipeline.rollout",
     "OutputError": "model.errors", "PlannerError": "model.errors",
     "ScenarioError": "model.errors", "SettingsError": "model.errors",
-    "CommandTable": "io.export", "export_table": "io.export", "read_commands": "io.export",
+    "CommandTable": "io.export", "export_table": "io.formats", "read_commands": "io.export",
     "write_commands": "io.export",
     "JaegerSettings": "io.jaeger", "read_jaeger": "io.jaeger", "for_jaeger": "verification",
     "PRESETS": "model.generate", "GenerateSettings": "model.generate",
@@ -60,7 +60,7 @@ _PUBLIC = {
     "verify": "verification",
 }
 #: ``planner.export(table, fmt, path)``: the CLI's ``export`` job.
-_ALIASES = {"export": ("io.export", "export_table")}
+_ALIASES = {"export": ("io.formats", "export_table")}
 
 __all__ = [
     "BatchResult", "BatchSettings", "CatchUpSettings", "CheckResult", "CommandTable",
@@ -103,7 +103,8 @@ if TYPE_CHECKING:  # the names as a type checker sees them
     from .feasibility.check import CheckResult, Problem, check
     from .feasibility.completeness import CompletenessResult, predict
     from .feasibility.seek import SeekResult, SeekSettings, seek
-    from .io.export import CommandTable, export_table, read_commands, write_commands
+    from .io.export import CommandTable, read_commands, write_commands
+    from .io.formats import export_table
     from .io.jaeger import JaegerSettings, read_jaeger
     from .io.scenario_file import load_scenario, write_scenario
     from .model.errors import OutputError, PlannerError, ScenarioError, SettingsError

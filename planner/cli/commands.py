@@ -20,7 +20,8 @@ from ..io.atomic import (
     json_text,
     write_files_whole,
 )
-from ..io.export import CommandTable, CommandTableError, export_table, read_commands
+from ..io.export import CommandTable, CommandTableError, read_commands
+from ..io.formats import export_table
 from ..io.jaeger import JaegerSettings, read_id_map, robot_ids
 from ..io.manifest import file_sha256, read_manifest
 from ..io.scenario_file import load_scenario, scenario_text, write_scenario

@@ -267,19 +267,3 @@ FORMAT_FILES = {"csv": "commands.csv", "jaeger": "trajectory.yaml",
                 "parquet": "commands.parquet"}
 #: Export formats.
 FORMATS = tuple(FORMAT_FILES)
-
-
-def export_table(table: CommandTable, fmt: str, path: str | Path,
-                 jaeger: Any = None) -> None:
-    """Write ``table`` to ``path`` in format ``fmt`` (one of :data:`FORMATS`);
-    ``jaeger``: the :class:`planner.io.jaeger.JaegerSettings` of that format (the
-    table's times must already lie on jaeger's grid: ``planner.verification.for_jaeger``)."""
-    if fmt not in FORMATS:
-        raise ValueError(f"unknown format {fmt!r}; choose from {', '.join(FORMATS)}")
-    if fmt == "jaeger":
-        from .jaeger import write_jaeger
-        write_jaeger(table, path, jaeger)
-    elif fmt == "parquet":
-        write_parquet(table, path)
-    else:
-        write_commands(table, path)

@@ -9,7 +9,8 @@ from pathlib import Path
 import numpy as np
 
 from ..io.atomic import atomic_dir, atomic_write_json, claim_output
-from ..io.export import FORMAT_FILES, CommandTable, export_table, write_commands
+from ..io.export import FORMAT_FILES, CommandTable, write_commands
+from ..io.formats import export_table
 from ..io.jaeger import JaegerSettings
 from ..io.manifest import MANIFEST_FILE, Manifest, file_sha256
 from ..io.scenario_file import write_scenario

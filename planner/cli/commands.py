@@ -234,9 +234,20 @@ def cmd_plan(args: argparse.Namespace) -> int:
         if args.json:
             _emit_json(report)
         return EXIT_NO_PLAN
+    back = None
+    if args.reverse:
+        home = to_fold(starting_from(scenario, result.table, f"{scenario.name} (planned)"))
+        with stage_progress(enabled=not (args.quiet or args.json)) as on_stage:
+            back_result = plan(home, settings,
+                               on_stage and (lambda name: on_stage(f"way back: {name}")))
+        if back_result.table is None:
+            print(f"planner: {scenario.name}: no verified plan of the way back to the fold; "
+                  "nothing written", file=sys.stderr)
+            return EXIT_NO_PLAN
+        back = (back_result, home)
     write_plan(result, scenario, out, scenario_file=args.scenario, formats=tuple(args.format),
                force=args.force, jaeger=jaeger,
-               embed_scenario=bool(args.start_from) or args.to == "fold")
+               embed_scenario=bool(args.start_from) or args.to == "fold", back=back)
     if args.json:
         _emit_json(report)
     elif not args.quiet:

@@ -160,6 +160,9 @@ def build_parser(runners: dict[str, Runner]) -> argparse.ArgumentParser:
     pl.add_argument("--to", dest="to", choices=("targets", "fold"), default="targets",
                     help="plan to the scenario's targets, or every positioner to its fold "
                     "pose (the end of the night, or unwinding any tangle)")
+    pl.add_argument("--reverse", action="store_true",
+                    help="also plan the way back, from the plan's end poses to the fold, "
+                    "into DIR/reverse/ (fold to targets and back, as SDSS-V's planner gives)")
 
     ex = command("export", "export a verified command table", scenario=False,
                  json_what="what was written",

@@ -204,44 +204,59 @@ class PlanResult:
 def write_plan(result: PlanResult, scenario: Scenario, folder: str | Path, *,
                scenario_file: str | Path | None = None, formats: tuple[str, ...] = (),
                force: bool = False, jaeger: JaegerSettings | None = None,
-               embed_scenario: bool = False) -> dict[str, object]:
+               embed_scenario: bool = False,
+               back: tuple[PlanResult, Scenario] | None = None) -> dict[str, object]:
     """Write the plan folder whole, or not at all: ``commands.csv``, ``report.json``,
     ``manifest.json`` (the scenario file's and the table's sha256, the settings, the
     verification) and the table in each of ``formats`` (see ``export.FORMAT_FILES``;
     jaeger's on its 0.5 ms time grid, verified again there, with ``jaeger``'s ids and
     offset). ``embed_scenario``: the scenario as planned is written beside the table
     as ``scenario.json`` and the manifest names that file (for a scenario that differs
-    from any file, e.g. one starting where a previous plan ended).
+    from any file, e.g. one starting where a previous plan ended). ``back``: the plan
+    of the way back (and its scenario), written the same way into ``reverse/``.
 
     The folder is built as a temporary sibling and renamed into place, so no file of an
     earlier plan ever sits beside the new table; an existing non-empty ``folder`` is
     refused unless ``force``, which replaces it as a whole. Returns the report. Misuse
     (no verified table) raises ``ValueError``."""
-    if result.table is None or result.verification is None or not result.verification.ok:
-        raise ValueError("write_plan: the plan has no verified table")
+    for r in (result,) + (() if back is None else (back[0],)):
+        if r.table is None or r.verification is None or not r.verification.ok:
+            raise ValueError("write_plan: the plan has no verified table")
     claim_output(folder, force)
     report = result.report(scenario)
     with atomic_dir(folder) as tmp:
-        write_commands(result.table, tmp / "commands.csv")
-        atomic_write_json(tmp / "report.json", report)
-        for fmt in dict.fromkeys(formats):
-            if fmt == "jaeger":
-                export_table(for_jaeger(scenario, result.table, result.settings.verify), fmt,
-                             tmp / FORMAT_FILES[fmt], jaeger)
-            elif FORMAT_FILES[fmt] != "commands.csv":
-                export_table(result.table, fmt, tmp / FORMAT_FILES[fmt])
-        source = None if scenario_file is None else Path(scenario_file).resolve()
-        digest = None if source is None else file_sha256(source)
-        if embed_scenario:
-            write_scenario(scenario, tmp / "scenario.json")
-            source = Path(folder).resolve() / "scenario.json"
-            digest = file_sha256(tmp / "scenario.json")
-        manifest = Manifest(
-            scenario_name=scenario.name, scenario_path=None if source is None else str(source),
-            scenario_sha256=digest,
-            table_file="commands.csv", table_sha256=file_sha256(tmp / "commands.csv"),
-            planner_version=__version__, verified=True,
-            settings=asdict(result.settings), verification=result.verification.to_json(limit=0))
-        atomic_write_json(tmp / MANIFEST_FILE, manifest.to_json())
+        _write_contents(result, scenario, tmp, Path(folder).resolve(), scenario_file,
+                        formats, jaeger, embed_scenario)
+        if back is not None:
+            (tmp / "reverse").mkdir()
+            _write_contents(back[0], back[1], tmp / "reverse",
+                            Path(folder).resolve() / "reverse", None, formats, jaeger, True)
     return report
 
+
+def _write_contents(result: PlanResult, scenario: Scenario, tmp: Path, final: Path,
+                    scenario_file: str | Path | None, formats: tuple[str, ...],
+                    jaeger: JaegerSettings | None, embed_scenario: bool) -> None:
+    """A plan folder's files, into ``tmp`` (to become ``final``)."""
+    assert result.table is not None and result.verification is not None
+    write_commands(result.table, tmp / "commands.csv")
+    atomic_write_json(tmp / "report.json", result.report(scenario))
+    for fmt in dict.fromkeys(formats):
+        if fmt == "jaeger":
+            export_table(for_jaeger(scenario, result.table, result.settings.verify), fmt,
+                         tmp / FORMAT_FILES[fmt], jaeger)
+        elif FORMAT_FILES[fmt] != "commands.csv":
+            export_table(result.table, fmt, tmp / FORMAT_FILES[fmt])
+    source = None if scenario_file is None else Path(scenario_file).resolve()
+    digest = None if source is None else file_sha256(source)
+    if embed_scenario:
+        write_scenario(scenario, tmp / "scenario.json")
+        source = final / "scenario.json"
+        digest = file_sha256(tmp / "scenario.json")
+    manifest = Manifest(
+        scenario_name=scenario.name, scenario_path=None if source is None else str(source),
+        scenario_sha256=digest,
+        table_file="commands.csv", table_sha256=file_sha256(tmp / "commands.csv"),
+        planner_version=__version__, verified=True,
+        settings=asdict(result.settings), verification=result.verification.to_json(limit=0))
+    atomic_write_json(tmp / MANIFEST_FILE, manifest.to_json())

@@ -40,3 +40,20 @@ def test_from_a_plan_of_other_positioners_is_refused_in_one_line(tmp_path, capsy
     assert code == 2 and len(err.splitlines()) == 1
     assert "commands.csv" in err and "positioner 2" in err
     assert not (tmp_path / "x").exists()
+
+
+def test_reverse_writes_the_way_back_to_the_fold_beside_the_plan(tmp_path):
+    out = tmp_path / "plan"
+    c7 = str(SCENARIOS / "contention-7.json")
+    assert main(["plan", c7, "--reverse", "--out", str(out), "-q"]) == 0
+    there = read_commands(out / "commands.csv")
+    back = read_commands(out / "reverse" / "commands.csv")
+    home = load_scenario(out / "reverse" / "scenario.json")
+    np.testing.assert_allclose(home.start, there.q_deg[there.offsets[1:] - 1], atol=1e-6)
+    assert verify(home, back).ok
+    np.testing.assert_allclose(back.q_deg[back.offsets[1:] - 1][:, 1],
+                               home.positioners.fold_beta, atol=1e-6)
+    assert main(["export", str(out / "reverse"), "--format", "csv",
+                 "-o", str(tmp_path / "back.csv"), "-q"]) == 0
+    assert main(["export", str(out), "--format", "csv", "-o", str(tmp_path / "there.csv"),
+                 "-q"]) == 0

@@ -32,11 +32,13 @@ class MovablePart:
     """The positioners that can move: ``scenario`` (their rows, the targets they may
     still reach, the fiducials and the discs covering the disabled arms) and ``rows``
     (E,), their rows in the whole scenario; ``unreached``: the targets lost to a
-    disabled positioner (on it, or with an end pose over a stuck arm)."""
+    disabled positioner (on it, or with an end pose over a stuck arm); ``end_pose``
+    (N, 2) deg: the whole scenario's checked end poses."""
 
     scenario: Scenario
     rows: np.ndarray
     unreached: tuple[Unreached, ...]
+    end_pose: np.ndarray
 
 
 def movable_part(scenario: Scenario, cover_mm: float) -> MovablePart:
@@ -56,10 +58,11 @@ def movable_part(scenario: Scenario, cover_mm: float) -> MovablePart:
     keep = ~np.isin(pos.ids[t.index], lost_ids)
     targets = Targets(t.index[keep], t.xy[keep], t.priority[keep], t.pose[keep])
     whole = replace(scenario, targets=targets, fiducials=fiducials)
-    return MovablePart(whole.subset(rows), rows, tuple(sorted(lost, key=lambda u: u.positioner)))
+    return MovablePart(whole.subset(rows), rows, tuple(sorted(lost, key=lambda u: u.positioner)),
+                       checked.end_pose)
 
 
-def with_disabled(scenario: Scenario, part: MovablePart, table: CommandTable) -> CommandTable:
+def with_disabled(scenario: Scenario, table: CommandTable) -> CommandTable:
     """``table`` (the movable part's) with every disabled positioner of ``scenario``
     holding its start pose from t = 0 to the makespan, in id order."""
     pos = scenario.positioners
@@ -86,7 +89,8 @@ def plan_around_disabled(scenario: Scenario, settings: PlanSettings,
     if not len(part.rows):
         return _all_disabled(scenario, settings, part, t0)
     inner = plan_movable(part.scenario)
-    unreached = tuple(sorted(part.unreached + _relabelled(scenario, inner.unreached,
+    unreached = tuple(sorted(part.unreached + _relabelled(scenario, part.end_pose,
+                                                          inner.unreached,
                                                           settings.stuck_cover_mm),
                              key=lambda u: u.positioner))
     timings = dict(inner.timings_s)
@@ -94,7 +98,7 @@ def plan_around_disabled(scenario: Scenario, settings: PlanSettings,
     if inner.table is None:
         timings["total"] = time.perf_counter() - t0
         return replace(inner, **common)  # type: ignore[arg-type]
-    table = with_disabled(scenario, part, inner.table)
+    table = with_disabled(scenario, inner.table)
     ts = time.perf_counter()
     ver = verify(scenario, table, settings.verify)
     timings["verify_with_disabled"] = time.perf_counter() - ts
@@ -112,12 +116,12 @@ def plan_around_disabled(scenario: Scenario, settings: PlanSettings,
                    **common)  # type: ignore[arg-type]
 
 
-def _relabelled(scenario: Scenario, unreached: tuple[Unreached, ...],
+def _relabelled(scenario: Scenario, end: np.ndarray, unreached: tuple[Unreached, ...],
                 cover_mm: float) -> tuple[Unreached, ...]:
-    """The movable part's ``unreached``, where an end pose was lost only to the discs
-    around a disabled arm (clear of the arm itself by less than ``cover_mm``) says so."""
+    """The movable part's ``unreached``, where an end pose (of ``end`` (N, 2) deg, the
+    whole scenario's checked ones) was lost only to the discs around a disabled arm
+    (clear of the arm itself by less than ``cover_mm``) says so."""
     pos = scenario.positioners
-    end = check(scenario).end_pose
     a, b, radius, owner = static_capsules(scenario)
     arm = owner >= 0
     row = {int(pid): i for i, pid in enumerate(pos.ids)}
@@ -142,7 +146,7 @@ def _all_disabled(scenario: Scenario, settings: PlanSettings, part: MovablePart,
     """The plan of a field where nothing can move: every positioner holds its start."""
     empty = CommandTable(np.empty(0, dtype=np.int64), np.zeros(1, dtype=np.int64),
                          np.empty(0), np.empty((0, 2)))
-    table = with_disabled(scenario, part, empty)
+    table = with_disabled(scenario, empty)
     ver = verify(scenario, table, settings.verify)
     wall = time.perf_counter() - t0
     attempt = Attempt("with-disabled", ver.ok, ver.makespan_s,

@@ -72,6 +72,19 @@ class CommandTable:
                 out[:, i, j] = np.interp(times, tk, qk[:, j])
         return out
 
+    def motion_spans(self, tol_deg: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+        """(N,) s each, per table row: when it first leaves its first knot and when it
+        last arrives (a segment moving a joint by more than ``tol_deg`` deg counts);
+        NaN for a row that never moves."""
+        first, last = np.full(self.n, np.nan), np.full(self.n, np.nan)
+        for k in range(self.n):
+            t, q = self.knots(k)
+            moving = np.flatnonzero(np.abs(np.diff(q, axis=0)).max(axis=1, initial=0.0)
+                                    > tol_deg) if len(t) > 1 else np.zeros(0, dtype=int)
+            if moving.size:
+                first[k], last[k] = t[moving[0]], t[moving[-1] + 1]
+        return first, last
+
     def rows_of(self, ids: np.ndarray) -> np.ndarray:
         """Table rows (R,) of positioner ``ids`` (R,); raises KeyError for an unknown id."""
         where = {int(pid): k for k, pid in enumerate(self.ids)}

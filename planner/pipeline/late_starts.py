@@ -82,8 +82,7 @@ def robust_to_late_starts(scenario: Scenario, table: CommandTable, st: LateStart
     least = least_delay(table, amax)[col]
     graph = neighbour_graph(pos, scenario.fiducials)
     sweep = LagSweeper(scenario, table, st.check.max_step_deg)
-    start, stop = _motion_spans(table)
-    start, stop = start[col], stop[col]
+    start, stop = (np.nan_to_num(x[col]) for x in table.motion_spans())   # 0: never moves
     base = float(stop.max()) + s           # room to place anyone before anyone
     offset = np.full(pos.n, base)
     placed = np.zeros(pos.n, dtype=bool)
@@ -164,15 +163,3 @@ class _Search:
             o = (float(np.max(offset[nb][hit] + hi[hit])) + s + jump if way > 0
                  else float(np.min(offset[nb][hit] + lo[hit])) - s - jump)
         return None
-
-
-def _motion_spans(table: CommandTable) -> tuple[np.ndarray, np.ndarray]:
-    """(N,) s each, per table row: when it first leaves its start, and when it last
-    reaches its end (both 0 for a row that never moves)."""
-    start, stop = np.zeros(table.n), np.zeros(table.n)
-    for k in range(table.n):
-        t, q = table.knots(k)
-        moving = np.flatnonzero(np.any(np.diff(q, axis=0) != 0, axis=1))
-        if moving.size:
-            start[k], stop[k] = t[moving[0]], t[moving[-1] + 1]
-    return start, stop

@@ -114,13 +114,9 @@ def motion_times(scenario: Scenario, table: CommandTable, tol_deg: float = 1e-6
                  ) -> tuple[np.ndarray, np.ndarray]:
     """(N,) first and last times (s) each positioner moves (NaN for one that never
     moves), in scenario order."""
-    first, last = np.full(scenario.n, np.nan), np.full(scenario.n, np.nan)
-    for i, k in enumerate(table.rows_of(scenario.positioners.ids)):
-        t, q = table.knots(int(k))
-        moving = np.flatnonzero(np.abs(np.diff(q, axis=0)).max(axis=1) > tol_deg)
-        if moving.size:
-            first[i], last[i] = t[moving[0]], t[moving[-1] + 1]
-    return first, last
+    rows = table.rows_of(scenario.positioners.ids)
+    first, last = table.motion_spans(tol_deg)
+    return first[rows], last[rows]
 
 
 def _draw_static(ax, scenario: Scenario) -> None:

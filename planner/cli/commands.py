@@ -206,8 +206,7 @@ def _ratio(value: object) -> str:
 
 def jaeger_settings(args: argparse.Namespace) -> JaegerSettings:
     """The jaeger export's settings from ``--t0`` and ``--id-map``."""
-    id_map = read_id_map(args.id_map) if getattr(args, "id_map", None) else {}
-    return JaegerSettings(t0_s=getattr(args, "t0", 0.0) or 0.0, id_map=id_map)
+    return JaegerSettings(t0_s=args.t0, id_map=read_id_map(args.id_map) if args.id_map else {})
 
 
 def cmd_plan(args: argparse.Namespace) -> int:

@@ -2,13 +2,14 @@
 fields' one-process wall times, divided by W.
 
     python analysis/bench_batch.py [--fields 8] [--n 200] [--start folded] [--workers 1 2]
-                                   [--out analysis/results/bench_batch.md]
+                                   [--reps 3] [--out analysis/results/bench_batch.md]
 
 The fields are generated MOONS fields of ``--n`` robots (``--start`` poses), seeds 1..N.
 """
 from __future__ import annotations
 
 import argparse
+import statistics
 import sys
 import tempfile
 import time
@@ -23,14 +24,32 @@ from provenance import provenance  # noqa: E402
 import planner  # noqa: E402
 
 
+def alone_walls(paths: list[Path]) -> list[float]:
+    """Each field planned alone on one process (after one warm-up plan), s."""
+    one = planner.PlanSettings()
+    one = replace(one, schedule=replace(one.schedule, workers=1))
+    planner.plan(planner.load_scenario(paths[0]), one)
+    walls = []
+    for path in paths:
+        t0 = time.perf_counter()
+        planner.plan(planner.load_scenario(path), one)
+        walls.append(time.perf_counter() - t0)
+    return walls
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--fields", type=int, default=8)
     ap.add_argument("--n", type=int, default=200)
     ap.add_argument("--start", choices=("folded", "random"), default="folded")
     ap.add_argument("--workers", nargs="+", type=int, default=[1, 2])
+    ap.add_argument("--reps", type=int, default=3,
+                    help="rounds of (fields alone, each batch), to take medians over")
     ap.add_argument("--out", default=str(ROOT / "analysis/results/bench_batch.md"))
     args = ap.parse_args(argv)
+    totals: list[float] = []
+    longest: list[float] = []
+    runs: dict[int, list[tuple[float, float, bool]]] = {w: [] for w in args.workers}
     with tempfile.TemporaryDirectory() as tmp:
         paths = []
         for seed in range(1, args.fields + 1):
@@ -38,32 +57,38 @@ def main(argv: list[str] | None = None) -> int:
             planner.write_scenario(planner.generate(planner.GenerateSettings(
                 "moons", args.n, seed=seed, start=args.start)), path)
             paths.append(path)
-        one = planner.PlanSettings()
-        one = replace(one, schedule=replace(one.schedule, workers=1))
-        alone = []
-        for path in paths:             # each field alone, one process
-            t0 = time.perf_counter()
-            planner.plan(planner.load_scenario(path), one)
-            alone.append(time.perf_counter() - t0)
-        total = sum(alone)
-        rows = []
-        for w in args.workers:
-            t0 = time.perf_counter()
-            result = planner.run_batch(paths, Path(tmp) / f"out-{w}",
-                                       planner.BatchSettings(workers=w))
-            wall = time.perf_counter() - t0
-            rows.append((w, wall, total / w, wall / (total / w), result.ok))
-            print(rows[-1], flush=True)
+        for rep in range(args.reps):     # interleaved: the machine's drift hits all alike
+            walls = alone_walls(paths)
+            totals.append(sum(walls))
+            longest.append(max(walls))
+            for w in args.workers:
+                t0 = time.perf_counter()
+                result = planner.run_batch(paths, Path(tmp) / f"out-{w}-{rep}",
+                                           planner.BatchSettings(workers=w))
+                runs[w].append((time.perf_counter() - t0, result.startup_s, result.ok))
+            print(rep, totals[-1], {w: r[-1] for w, r in runs.items()}, flush=True)
+    total, top = statistics.median(totals), statistics.median(longest)
     lines = [provenance("bench_batch.py", sys.argv[1:] if argv is None else argv),
              "# Batch throughput", "",
-             f"{args.fields} generated MOONS fields of {args.n} robots, {args.start} starts; "
-             f"sum of their one-process wall times {total:.1f} s "
-             f"(each {min(alone):.1f}-{max(alone):.1f} s). Batch wall time includes the "
-             "local cluster's start-up.", "",
-             "| workers | batch wall s | sum / workers s | ratio | all complete |",
-             "|---|---|---|---|---|"]
-    lines += [f"| {w} | {wall:.1f} | {ideal:.1f} | {ratio:.2f} | {ok} |"
-              for w, wall, ideal, ratio, ok in rows]
+             f"{args.fields} generated MOONS fields of {args.n} robots, {args.start} starts, "
+             f"on a local Dask cluster of W worker processes. Medians of {args.reps} "
+             "rounds, each round planning the fields alone on one process one after "
+             f"another (sum: {total:.1f} s; rounds {min(totals):.1f}-{max(totals):.1f} s), "
+             "then each batch. Start-up: starting the cluster and warming its workers up "
+             "(loading the compiled kernels), before the first field is handed out. "
+             "Ratio: (batch wall - start-up) / (sum alone / W). No order of the fields "
+             "can finish before the longest field alone "
+             f"({top:.1f} s): the last column is the ratio to max(sum / W, longest).", "",
+             "| W | batch wall s | start-up s | sum alone / W s | ratio | with start-up "
+             "| all complete | ratio to max(sum / W, longest) |",
+             "|---|---|---|---|---|---|---|---|"]
+    for w, r in runs.items():
+        wall = statistics.median(x[0] for x in r)
+        startup = statistics.median(x[1] for x in r)
+        ideal = total / w
+        lines.append(f"| {w} | {wall:.1f} | {startup:.1f} | {ideal:.1f} | "
+                     f"{(wall - startup) / ideal:.2f} | {wall / ideal:.2f} | "
+                     f"{all(x[2] for x in r)} | {(wall - startup) / max(ideal, top):.2f} |")
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text("\n".join(lines) + "\n", encoding="utf-8")
     return 0

@@ -13,7 +13,14 @@ every time a field finishes.
 Worker model: each Dask worker process plans one field at a time in one thread,
 without worker processes of its own; a plan is the same on any number of processes,
 so a field planned in a batch is byte-identical to the same field planned alone.
-Start workers with ``dask worker ADDRESS --nthreads 1`` (one per core).
+Start workers with ``dask worker ADDRESS --nthreads 1`` (one per core). Before the
+first field, every connected worker plans a small generated field (:func:`warm_up`)
+to load the planner's compiled kernels; ``BatchResult.startup_s`` is the time until
+then. Fields go out larger documents first (a document grows with its robots), so
+that the longest fields do not start last. A local batch of fewer fields than
+``workers`` starts one Dask worker per field, and each field plans on
+``workers // fields`` processes, so no core stands idle (a cluster's workers,
+possibly on other machines, keep one process per field).
 
 Failure isolation: a malformed scenario, a field without a verified plan, or an
 exception while planning becomes that field's status and reason, and the batch
@@ -64,6 +71,9 @@ SUMMARY_COLUMNS = ("name", "file", "status", "n", "targets", "reached", "makespa
                    "lower_bound_s", "wall_time_s", "resumed", "reason")
 #: Seconds between progress updates while no field finishes.
 POLL_S = 0.5
+#: Robots of the small generated field each worker plans before the batch's fields,
+#: to load the compiled kernels (see :func:`warm_up`).
+WARM_UP_ROBOTS = 20
 
 
 
@@ -134,8 +144,13 @@ class BatchProgress:
 
 @dataclass(frozen=True)
 class BatchResult:
+    """fields: one outcome per scenario, in the order given; wall_time_s: the whole
+    batch, s; startup_s: the part of it spent starting the cluster and loading the
+    planner in its workers, before the first field was handed out, s."""
+
     fields: tuple[FieldOutcome, ...]
     wall_time_s: float
+    startup_s: float = 0.0
 
     @property
     def ok(self) -> bool:
@@ -246,6 +261,7 @@ def write_summary(out_dir: str | Path, result: BatchResult) -> None:
         "format": "fiberpos-batch/1", "planner_version": __version__,
         "complete": result.ok, "counts": result.counts,
         "wall_time_s": round(result.wall_time_s, 3),
+        "startup_s": round(result.startup_s, 3),
         "fields": [f.to_json() for f in result.fields]})
     buf = io.StringIO()
     writer = csv.DictWriter(buf, fieldnames=SUMMARY_COLUMNS, lineterminator="\n")
@@ -294,7 +310,7 @@ def _run_batch_in(paths: Sequence[str | Path], out: Path, settings: BatchSetting
     out.mkdir(parents=True, exist_ok=True)
     for partial in remove_partials(out):
         log.info("removed an interrupted field's temporary folder %s", partial)
-    t0 = time.perf_counter()
+    clock = _Clock(time.perf_counter())
     outcomes = {field_name(p): FieldOutcome(field_name(p), str(p)) for p in paths}
     if settings.resume:
         for p in paths:
@@ -303,13 +319,14 @@ def _run_batch_in(paths: Sequence[str | Path], out: Path, settings: BatchSetting
     todo = [p for p in paths if outcomes[field_name(p)].status == "pending"]
 
     def result() -> BatchResult:
-        return BatchResult(tuple(outcomes.values()), time.perf_counter() - t0)
+        return BatchResult(tuple(outcomes.values()), time.perf_counter() - clock.t0,
+                           clock.startup_s)
 
     write_summary(out, result())
     if todo:
         since = time.time()
         try:
-            _run_on_cluster(todo, out, settings, outcomes, result, on_progress)
+            _run_on_cluster(todo, out, settings, outcomes, result, on_progress, clock)
         finally:  # fields written but not yet collected (interrupted) count as done
             for p in todo:
                 if (outcomes[field_name(p)].status == "pending"
@@ -322,24 +339,87 @@ def _run_batch_in(paths: Sequence[str | Path], out: Path, settings: BatchSetting
     return result()
 
 
+@dataclass
+class _Clock:
+    """When the batch began (``time.perf_counter``, s) and how long its start-up took."""
+
+    t0: float
+    startup_s: float = 0.0
+
+
 def _progress(outcomes: dict[str, FieldOutcome], running: int) -> BatchProgress:
     done = sum(f.status != "pending" for f in outcomes.values())
     failed = sum(f.failed for f in outcomes.values())
     return BatchProgress(len(outcomes), done, running, failed)
 
 
+def warm_up() -> None:
+    """Load the planner and its compiled kernels in this process, by planning a small
+    generated field: what a worker's first field would otherwise pay."""
+    from ..model.generate import GenerateSettings, generate
+
+    settings = PlanSettings()
+    plan(generate(GenerateSettings("moons", WARM_UP_ROBOTS, seed=1)),
+         replace(settings, schedule=replace(settings.schedule, workers=1)))
+
+
+def _start_cluster(dd: Any, settings: BatchSettings, fields: int) -> tuple[Any, int]:
+    """The local cluster (``None`` with a scheduler) and the worker processes each
+    field's plan may use: a batch of fewer fields than ``settings.workers`` starts
+    one Dask worker per field, and each field plans on ``workers // fields``
+    processes (the Dask workers are then not daemonic, so that they may start them)."""
+    if settings.scheduler is not None:
+        return None, 1
+    workers = min(settings.workers, fields)
+    per_field = settings.workers // workers
+    config: dict[str, object] = {"distributed.worker.profile.enabled": False}
+    if per_field > 1:
+        config["distributed.worker.daemon"] = False
+    import dask
+
+    with dask.config.set(config):
+        cluster = dd.LocalCluster(n_workers=workers, threads_per_worker=1,
+                                  processes=True, dashboard_address=":0",
+                                  silence_logs=logging.ERROR)
+    return cluster, per_field
+
+
+def _warm_workers(client: Any, token: str) -> None:
+    """:func:`warm_up` on every worker connected now, side by side. A worker lost
+    meanwhile hands its warm-up to another; a failed warm-up only costs its first
+    field the time, so it is logged and the batch goes on."""
+    addresses = list(client.scheduler_info()["workers"])
+    try:
+        client.gather([client.submit(warm_up, key=f"warm-{i}-{token}", workers=[a],
+                                     allow_other_workers=True, pure=False)
+                       for i, a in enumerate(addresses)])
+    except Exception as exc:  # noqa: BLE001 - the fields themselves will tell
+        log.warning("warming the workers up failed: %s: %s", type(exc).__name__, exc)
+
+
+def _read_texts(todo: list[str | Path],
+                outcomes: dict[str, FieldOutcome]) -> dict[str, tuple[str, str]]:
+    """name -> (file, its text); a file that cannot be read becomes a malformed field."""
+    texts = {}
+    for p in todo:
+        try:
+            texts[field_name(p)] = (str(p), Path(p).read_text(encoding="utf-8"))
+        except OSError as exc:
+            outcomes[field_name(p)] = FieldOutcome(
+                field_name(p), str(p), "malformed",
+                reason=f"{p}: cannot read file: {exc.strerror or exc}")
+    return texts
+
+
 def _run_on_cluster(todo: list[str | Path], out: Path, settings: BatchSettings,
                     outcomes: dict[str, FieldOutcome], result: Callable[[], BatchResult],
-                    on_progress: Callable[[BatchProgress], None] | None) -> None:
+                    on_progress: Callable[[BatchProgress], None] | None,
+                    clock: _Clock) -> None:
     dd = _distributed()
     # Dask logs its cluster's life at INFO; show it only when the planner logs debug.
     quiet = max(logging.getLogger().getEffectiveLevel(), logging.WARNING)
     logging.getLogger("distributed").setLevel(quiet)
-    cluster = None
-    if settings.scheduler is None:
-        cluster = dd.LocalCluster(n_workers=settings.workers, threads_per_worker=1,
-                                  processes=True, dashboard_address=":0",
-                                  silence_logs=logging.ERROR)
+    cluster, per_field = _start_cluster(dd, settings, len(todo))
     try:
         client = dd.Client(settings.scheduler or cluster, set_as_default=False,
                            timeout=settings.connect_timeout_s)
@@ -349,37 +429,18 @@ def _run_on_cluster(todo: list[str | Path], out: Path, settings: BatchSettings,
         raise SettingsError("scheduler", settings.scheduler, f"cannot connect: {exc}") from exc
     token = uuid.uuid4().hex[:8]
     futures: dict = {}
-    texts: dict[str, tuple[str, str]] = {}      # name -> (file, its text)
-    for p in todo:
-        try:
-            texts[field_name(p)] = (str(p), Path(p).read_text(encoding="utf-8"))
-        except OSError as exc:
-            outcomes[field_name(p)] = FieldOutcome(
-                field_name(p), str(p), "malformed",
-                reason=f"{p}: cannot read file: {exc.strerror or exc}")
+    texts = _read_texts(todo, outcomes)
     try:
-        one = replace(settings.plan, schedule=replace(settings.plan.schedule, workers=1))
-        futures = {client.submit(plan_text, file, text, one, key=f"plan-{name}-{token}",
-                                 retries=settings.retries, pure=False): name
+        _warm_workers(client, token)
+        clock.startup_s = time.perf_counter() - clock.t0
+        each = replace(settings.plan,
+                       schedule=replace(settings.plan.schedule, workers=per_field))
+        # The larger documents (more robots) first, so that no long field starts last.
+        futures = {client.submit(plan_text, file, text, each, key=f"plan-{name}-{token}",
+                                 retries=settings.retries, pure=False,
+                                 priority=len(text)): name
                    for name, (file, text) in texts.items()}
-        ready = dd.as_completed(list(futures), loop=client.loop)
-        while not ready.is_empty():
-            for fut in ready.next_batch(block=False):
-                name = futures[fut]
-                try:
-                    planned = fut.result()
-                except Exception as exc:  # noqa: BLE001 - a lost worker, beyond retries
-                    outcomes[name] = replace(outcomes[name], status="crashed",
-                                             reason=f"{type(exc).__name__}: {exc}")
-                else:
-                    outcomes[name] = write_field(planned, *texts[name], out)
-                fut.release()
-                write_summary(out, result())
-            if on_progress is not None:
-                running = sum(len(v) for v in client.processing().values())
-                on_progress(_progress(outcomes, running))
-            if not ready.is_empty() and not ready.has_ready():
-                time.sleep(POLL_S)
+        _collect(dd, client, futures, texts, out, outcomes, result, on_progress)
     except BaseException:
         client.cancel(list(futures), force=True)
         raise
@@ -387,3 +448,28 @@ def _run_on_cluster(todo: list[str | Path], out: Path, settings: BatchSettings,
         client.close()
         if cluster is not None:
             cluster.close()
+
+
+def _collect(dd: Any, client: Any, futures: dict, texts: dict[str, tuple[str, str]],
+             out: Path, outcomes: dict[str, FieldOutcome],
+             result: Callable[[], BatchResult],
+             on_progress: Callable[[BatchProgress], None] | None) -> None:
+    """Write each field as its plan comes back, and the summary after each."""
+    ready = dd.as_completed(list(futures), loop=client.loop)
+    while not ready.is_empty():
+        for fut in ready.next_batch(block=False):
+            name = futures[fut]
+            try:
+                planned = fut.result()
+            except Exception as exc:  # noqa: BLE001 - a lost worker, beyond retries
+                outcomes[name] = replace(outcomes[name], status="crashed",
+                                         reason=f"{type(exc).__name__}: {exc}")
+            else:
+                outcomes[name] = write_field(planned, *texts[name], out)
+            fut.release()
+            write_summary(out, result())
+        if on_progress is not None:
+            running = sum(len(v) for v in client.processing().values())
+            on_progress(_progress(outcomes, running))
+        if not ready.is_empty() and not ready.has_ready():
+            time.sleep(POLL_S)

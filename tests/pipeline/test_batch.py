@@ -161,6 +161,22 @@ def test_interrupted_batch_resumes_without_redoing_fields(tmp_path):
     _no_partials(out)
 
 
+def test_a_batch_of_fewer_fields_than_workers_plans_the_same_table(tmp_path):
+    """One field on two local workers plans on both cores (one Dask worker, two
+    processes) and writes the same bytes as the field planned alone; the start-up
+    (cluster and warm-up) is a part of the batch's time, and recorded."""
+    path = _moons(tmp_path, seeds=(5,))[0]
+    out = tmp_path / "out"
+    result = run_batch([path], out, BatchSettings(workers=2))
+    assert result.ok and 0 < result.startup_s < result.wall_time_s
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["startup_s"] == round(result.startup_s, 3)
+    alone = tmp_path / "alone"
+    assert main(["plan", str(path), "--out", str(alone), "--workers", "1", "-q"]) == 0
+    assert (alone / "commands.csv").read_bytes() == \
+        (out / field_name(path) / "commands.csv").read_bytes()
+
+
 def test_batch_misuse_is_refused_before_any_work(tmp_path, capsys):
     a = tmp_path / "a" / "f.json"
     b = tmp_path / "b" / "f.json"

@@ -53,7 +53,16 @@ from .polish import (
     warped,
 )
 from .portfolio import PortfolioRun, run_portfolio
-from .result import Attempt, PlanResult, PlanStatus, Precheck, Unreached
+from .result import (
+    Attempt,
+    PlanResult,
+    PlanStatus,
+    Precheck,
+    Stage,
+    Unreached,
+    attempt_stage,
+    stages_of,
+)
 from .settings import PlanSettings
 from .strategy import PlanProblem, Strategy
 
@@ -73,7 +82,7 @@ def plan(scenario: Scenario, settings: PlanSettings | None = None,
     if scenario.positioners.disabled.any():
         return plan_around_disabled(scenario, st,
                                     lambda movable: plan(movable, st, on_stage, strategies))
-    stage = on_stage or (lambda name: None)
+    stage = StageLog(on_stage)
     stage("check")
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
@@ -88,13 +97,15 @@ def plan(scenario: Scenario, settings: PlanSettings | None = None,
     t1 = time.perf_counter()
     bound = lower_bound_s(pos, scenario.start, goal)
     timings["lower_bound"] = time.perf_counter() - t1
+    stage.done(stages_of((), timings, pre))
     problem = PlanProblem(scenario, graph, goal, bound, st)
     if start_problems:
-        run = PortfolioRun(attempts=[Attempt(
+        stage.attempts.append(Attempt(
             "none", False, float("nan"),
-            f"start poses collide ({len(start_problems)} problems)", 0.0)])
+            f"start poses collide ({len(start_problems)} problems)", 0.0))
+        run = PortfolioRun(attempts=stage.attempts)
     else:
-        run = run_portfolio(problem, stage, strategies)
+        run = run_portfolio(problem, stage, strategies, stage.attempts)
     timings.update(run.timings_s)
     best = run.best
     if best is None and run.partial is not None:   # the verified plan that reaches most
@@ -105,11 +116,40 @@ def plan(scenario: Scenario, settings: PlanSettings | None = None,
         best = _robust(problem, best, run.attempts, timings, stage)
     timings["total"] = time.perf_counter() - t0
     result = _result(scenario, st, best, unreached, bound, run.attempts, timings, simplified)
-    result = replace(result, precheck=pre)
-    for s in result.stages:
-        log.info("stage %-22s %8.3f s  makespan %s -> %s  %s", s.name, s.wall_s,
-                 _s(s.makespan_before_s), _s(s.makespan_after_s), s.detail[:120])
-    return result
+    stage.flush()
+    return replace(result, precheck=pre)
+
+
+class StageLog:
+    """The stage callback ``plan`` passes on: calls ``on_stage(name)`` as each stage
+    begins, and logs (INFO: ``plan -v``) each stage once it has ended, with its wall
+    time and the best makespan before and after it: the attempts appended to
+    :attr:`attempts` (strategies, polishing) when the next stage begins or at
+    :meth:`flush`."""
+
+    def __init__(self, on_stage: Callable[[str], None] | None) -> None:
+        self.on_stage = on_stage
+        self.attempts: list[Attempt] = []
+        self.logged = 0
+        self.best: float | None = None
+
+    def __call__(self, name: str) -> None:
+        self.flush()
+        if self.on_stage is not None:
+            self.on_stage(name)
+
+    def done(self, stages: Sequence[Stage]) -> None:
+        for s in stages:
+            log.info("stage %-22s %8.3f s  makespan %s -> %s  %s", s.name, s.wall_s,
+                     _s(s.makespan_before_s), _s(s.makespan_after_s), s.detail[:120])
+
+    def flush(self) -> None:
+        """Log the attempts not yet logged."""
+        for a in self.attempts[self.logged:]:
+            s = attempt_stage(a, self.best)
+            self.best = s.makespan_after_s
+            self.done([s])
+        self.logged = len(self.attempts)
 
 
 def _robust(problem: PlanProblem, best: Candidate, attempts: list[Attempt],

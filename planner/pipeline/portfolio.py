@@ -81,11 +81,13 @@ class PortfolioRun:
 
 
 def run_portfolio(problem: PlanProblem, on_stage: Callable[[str], None],
-                  strategies: Sequence[Strategy] | None = None) -> PortfolioRun:
+                  strategies: Sequence[Strategy] | None = None,
+                  attempts: list[Attempt] | None = None) -> PortfolioRun:
     """Run the strategies (default: those the settings name, in :func:`strategy_order`)
-    on ``problem``, verify each candidate and choose from their outcomes."""
+    on ``problem``, verify each candidate and choose from their outcomes; the
+    attempts are appended to ``attempts`` where given (the run's list is that one)."""
     st = problem.settings
-    run = PortfolioRun()
+    run = PortfolioRun(attempts=[] if attempts is None else attempts)
     staged_first = False
     if strategies is None:
         crossings = straight_crossings(problem) if large_and_unfolded(problem) else 0.0

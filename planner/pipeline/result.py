@@ -129,11 +129,19 @@ def stages_of(attempts: tuple[Attempt, ...], timings: dict[str, float],
                      "Ruckig's time-optimal single moves"))
     best: float | None = None
     for a in attempts:
-        before = best
-        if a.ok and not np.isnan(a.makespan_s):   # the shortest verified table so far
-            best = a.makespan_s if best is None else min(best, a.makespan_s)
-        out.append(Stage(a.strategy, a.wall_time_s, before, best, a.ok, a.detail))
+        stage = attempt_stage(a, best)
+        best = stage.makespan_after_s
+        out.append(stage)
     return tuple(out)
+
+
+def attempt_stage(a: Attempt, best: float | None) -> Stage:
+    """The stage of attempt ``a``, after attempts whose shortest verified table is
+    ``best`` s (None: no verified table yet)."""
+    after = best
+    if a.ok and not np.isnan(a.makespan_s):   # the shortest verified table so far
+        after = a.makespan_s if best is None else min(best, a.makespan_s)
+    return Stage(a.strategy, a.wall_time_s, best, after, a.ok, a.detail)
 
 
 @dataclass(frozen=True)

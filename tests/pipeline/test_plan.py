@@ -3,6 +3,7 @@ unreached target; the report's fields."""
 from __future__ import annotations
 
 import json
+import logging
 from dataclasses import replace
 
 import numpy as np
@@ -751,3 +752,22 @@ def test_report_carries_the_precheck_and_every_stage_in_order():
     assert last["makespan_after_s"] == pytest.approx(report["makespan_s"], abs=1e-6)
     off = plan(scenario, PlanSettings(precheck=False)).report(scenario)
     assert off["precheck"] is None and "precheck" not in [s["name"] for s in off["stages"]]
+
+
+def test_each_stage_is_logged_as_soon_as_it_ends(caplog):
+    """`plan -v` shows each stage when the next begins, not all at the end: by the time
+    the polishing begins, the strategy that made the table has been logged, and the
+    log holds the report's stages in the same order."""
+    from planner import load_scenario, plan
+    scenario = load_scenario(SCENARIOS / "swap-2.json")
+    seen: dict[str, list[str]] = {}
+
+    def logged() -> list[str]:
+        return [r.getMessage().split()[1] for r in caplog.records
+                if r.getMessage().startswith("stage ")]
+
+    with caplog.at_level(logging.INFO, logger="planner.pipeline.plan"):
+        result = plan(scenario, on_stage=lambda name: seen.setdefault(name, logged()))
+    assert "scheduled" in seen["warp"] and "warp" not in seen["warp"]
+    assert seen["check"] == []
+    assert logged() == [s.name for s in result.stages]

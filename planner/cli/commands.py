@@ -33,6 +33,7 @@ from ..optimise.catchup_qp import CatchUpSettings
 from ..pipeline.batch import BatchSettings, run_batch
 from ..pipeline.chain import starting_from, to_fold
 from ..pipeline.late_starts import LateStartSettings
+from ..pipeline.night import plan_night, write_night
 from ..pipeline.plan import plan
 from ..pipeline.result import PlanStatus, write_plan
 from ..pipeline.rollout import rollout_problem
@@ -284,6 +285,34 @@ def cmd_batch(args: argparse.Namespace) -> int:
     return EXIT_OK if result.ok else EXIT_INFEASIBLE
 
 
+def cmd_night(args: argparse.Namespace) -> int:
+    scenarios = [load_scenario(path) for path in args.scenarios]
+    out = claim_output(args.out, args.force)
+    compile_notice(args)
+    with stage_progress(enabled=not (args.quiet or args.json)) as on_stage:
+        night = plan_night(scenarios, plan_settings(args), compare=not args.no_compare,
+                           on_stage=on_stage)
+    write_night(night, out, args.scenarios, force=args.force)
+    if args.json:
+        _emit_json(night.to_json())
+    elif not args.quiet:
+        for leg in night.legs:
+            saved = "" if leg.saved_s is None else (
+                f", through the fold {sum(leg.via_fold_s or ()):.2f} s: saved "
+                f"{leg.saved_s:.2f} s")
+            print(f"{leg.name}: {leg.result.status.value}, makespan "
+                  f"{leg.result.makespan_s:.2f} s{saved}")
+        print(f"{len(night.legs)} of {night.fields} fields planned, motion "
+              f"{night.motion_s:.2f} s, saved {night.saved_s:.2f} s -> {out}")
+    if not night.planned:
+        left = night.fields - len(night.legs) + 1
+        print(f"planner: {night.legs[-1].name}: no verified plan; the night ends before it "
+              f"({left} fields not planned)", file=sys.stderr)
+        return EXIT_NO_PLAN
+    complete = all(leg.result.status is PlanStatus.COMPLETE for leg in night.legs)
+    return EXIT_OK if complete else EXIT_INFEASIBLE
+
+
 class ExportRefused(Exception):
     """A table that may not be exported (changed since planning, or unverified)."""
 
@@ -462,6 +491,7 @@ def cmd_verify(args: argparse.Namespace) -> int:
 
 RUNNERS: dict[str, Callable[[argparse.Namespace], int]] = {
     "check": cmd_check, "rollout": cmd_rollout, "seek": cmd_seek, "plan": cmd_plan,
-    "export": cmd_export, "verify": cmd_verify, "batch": cmd_batch, "plot": cmd_plot,
+    "export": cmd_export, "verify": cmd_verify, "batch": cmd_batch, "night": cmd_night,
+    "plot": cmd_plot,
     "animate": cmd_animate, "generate": cmd_generate,
 }

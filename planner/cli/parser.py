@@ -36,6 +36,10 @@ EXIT_CODES: dict[str, dict[int, str]] = {
                   "nothing written"},
     "verify": {0: "verified", 1: "violations (listed)"},
     "batch": {0: "every field complete and verified", 1: "some are not (the summary says why)"},
+    "night": {0: "every field planned complete and verified: the folder is written",
+              1: "every field verified, some incomplete: the folder is written",
+              3: "a field has no verified plan: the night ends before it; the folder holds "
+                 "the fields planned before it"},
     "plot": {0: "the image is written"},
     "animate": {0: "the animation is written"},
     "generate": {0: "the scenario is written"},
@@ -211,6 +215,23 @@ def build_parser(runners: dict[str, Runner]) -> argparse.ArgumentParser:
     b.add_argument("--retries", type=flags.nonneg_int, default=BatchSettings.retries,
                    help="re-runs of a field whose worker was lost")
     _plan_flags(b)
+
+    n = command("night", "plan fields one after another, each from the last one's end",
+                scenario=False, json_what="night.json",
+                description="Plan the SCENARIOs in order: the first from its own start, each "
+                "next one from where the last plan ended (as `plan NEXT --from`), so the "
+                "night runs target to target without folding in between; and, unless "
+                "--no-compare, each against the way through the fold (the last field's end "
+                "back to the fold, then out to this field's targets). Every field's plan "
+                "goes to DIR/NN-<file stem>/ as `planner plan` writes it (from the second on "
+                "with the scenario as planned), and DIR/night.json lists each field's "
+                "makespan and the time saved against the fold.")
+    n.add_argument("scenarios", nargs="+", metavar="SCENARIO",
+                   help="scenario files (JSON) of the same positioners, in observing order")
+    _out(n, "output folder")
+    n.add_argument("--no-compare", action="store_true",
+                   help="do not plan the way through the fold (faster; no time saved)")
+    _plan_flags(n)
 
     po = command("plot", "draw the field, or a plan's end poses (PNG, SVG, PDF)",
                  "Draw the focal plane: bases, patrol discs, start poses (grey), end poses as "

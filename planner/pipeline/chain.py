@@ -39,16 +39,23 @@ def starting_from(scenario: Scenario, table: CommandTable, where: str) -> Scenar
     return replace(scenario, start=np.clip(start, rng[:, :, 0], rng[:, :, 1]))
 
 
-def to_fold(scenario: Scenario) -> Scenario:
-    """``scenario`` with every movable positioner's target its fold pose (beta at
-    ``fold_beta``; alpha at ``fold_alpha``, or held where the model parks at any
-    alpha), given as an explicit pose; disabled positioners keep none."""
+def fold_poses(scenario: Scenario) -> tuple[np.ndarray, np.ndarray]:
+    """The movable rows (M,) and their fold poses (M, 2) deg: beta at ``fold_beta``;
+    alpha at ``fold_alpha``, or held at its start where the model parks at any alpha."""
     pos = scenario.positioners
     rows = np.flatnonzero(~pos.disabled)
     fold = scenario.start[rows].copy()
     fold[:, 1] = pos.fold_beta[rows]
     parks = ~np.isnan(pos.fold_alpha[rows])
     fold[parks, 0] = pos.fold_alpha[rows][parks]
+    return rows, fold
+
+
+def to_fold(scenario: Scenario) -> Scenario:
+    """``scenario`` with every movable positioner's target its fold pose
+    (:func:`fold_poses`), given as an explicit pose; disabled positioners keep none."""
+    pos = scenario.positioners
+    rows, fold = fold_poses(scenario)
     _, tip = forward_kinematics(pos.subset(rows), fold)
     targets = Targets(index=rows, xy=tip, priority=np.ones(len(rows)), pose=fold)
     return replace(scenario, targets=targets, name=f"{scenario.name}-to-fold")

@@ -41,6 +41,8 @@ _PUBLIC = {
     "NeighbourGraph": "model.neighbours", "neighbour_graph": "model.neighbours",
     "PlanResult": "pipeline.result", "PlanSettings": "pipeline.settings",
     "PlanStatus": "pipeline.result", "plan": "pipeline.plan", "write_plan": "pipeline.result",
+    "NightResult": "pipeline.night", "plan_night": "pipeline.night",
+    "write_night": "pipeline.night",
     "PortfolioSettings": "pipeline.settings", "WindowSettings": "pipeline.settings",
     "Strategy": "pipeline.strategy", "Outcome": "pipeline.strategy",
     "OutcomeStatus": "pipeline.strategy", "PlanProblem": "pipeline.strategy",
@@ -65,7 +67,8 @@ _ALIASES = {"export": ("io.formats", "export_table")}
 __all__ = [
     "BatchResult", "BatchSettings", "CatchUpSettings", "CheckResult", "CommandTable",
     "CompletenessResult", "Fiducials", "FieldOutcome", "FieldParameters", "FieldSettings",
-    "GenerateSettings", "JaegerSettings", "NeighbourGraph", "Outcome", "OutcomeStatus",
+    "GenerateSettings", "JaegerSettings", "NeighbourGraph", "NightResult", "Outcome",
+    "OutcomeStatus",
     "OutputError",
     "PRESETS", "PlanProblem", "PlanResult", "PlanSettings", "PlanStatus", "PlannerError",
     "PlotSettings", "PortfolioSettings", "Positioners", "Problem",
@@ -76,10 +79,10 @@ __all__ = [
     "WindowSettings", "__version__", "animate_plan", "check", "export",
     "export_table", "for_jaeger", "forward_kinematics", "generate", "inverse_kinematics",
     "load_scenario",
-    "neighbour_graph", "plan", "plot_field", "predict", "read_commands", "read_jaeger",
-    "rollout",
+    "neighbour_graph", "plan", "plan_night", "plot_field", "predict", "read_commands",
+    "read_jaeger", "rollout",
     "run_batch", "schedule", "seek", "simplify", "tip_jacobian", "verify", "write_commands",
-    "write_plan", "write_scenario",
+    "write_night", "write_plan", "write_scenario",
 ]
 
 

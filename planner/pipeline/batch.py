@@ -11,8 +11,9 @@ complete, and rewrites ``out_dir/summary.csv`` and ``summary.json`` (atomically)
 every time a field finishes.
 
 Worker model: each Dask worker process plans one field at a time in one thread,
-without worker processes of its own; a plan is the same on any number of processes,
-so a field planned in a batch is byte-identical to the same field planned alone.
+without worker processes of its own (but for the case below); a plan is the same on
+any number of processes, so a field planned in a batch is byte-identical to the same
+field planned alone.
 Start workers with ``dask worker ADDRESS --nthreads 1`` (one per core). Before the
 first field, every connected worker plans a small generated field (:func:`warm_up`)
 to load the planner's compiled kernels; ``BatchResult.startup_s`` is the time until

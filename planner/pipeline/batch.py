@@ -11,17 +11,17 @@ complete, and rewrites ``out_dir/summary.csv`` and ``summary.json`` (atomically)
 every time a field finishes.
 
 Worker model: each Dask worker process plans one field at a time in one thread,
-without worker processes of its own (but for the case below); a plan is the same on
+without worker processes of its own (but on a local cluster, below); a plan is the same on
 any number of processes, so a field planned in a batch is byte-identical to the same
 field planned alone.
 Start workers with ``dask worker ADDRESS --nthreads 1`` (one per core). Before the
 first field, every connected worker plans a small generated field (:func:`warm_up`)
 to load the planner's compiled kernels; ``BatchResult.startup_s`` is the time until
 then. Fields go out larger documents first (a document grows with its robots), so
-that the longest fields do not start last. A local batch of fewer fields than
-``workers`` starts one Dask worker per field, and each field plans on
-``workers // fields`` processes, so no core stands idle (a cluster's workers,
-possibly on other machines, keep one process per field).
+that the longest fields do not start last. On a local cluster every field's plan may
+use all ``workers`` cores: the running fields share them, and the last one left
+running takes the cores the others freed, so no core stands idle at the end of a
+batch (a cluster's workers, possibly on other machines, keep one process per field).
 
 Failure isolation: a malformed scenario, a field without a verified plan, or an
 exception while planning becomes that field's status and reason, and the batch
@@ -366,13 +366,15 @@ def warm_up() -> None:
 
 def _start_cluster(dd: Any, settings: BatchSettings, fields: int) -> tuple[Any, int]:
     """The local cluster (``None`` with a scheduler) and the worker processes each
-    field's plan may use: a batch of fewer fields than ``settings.workers`` starts
-    one Dask worker per field, and each field plans on ``workers // fields``
-    processes (the Dask workers are then not daemonic, so that they may start them)."""
+    field's plan may use: one Dask worker per field up to ``settings.workers``, and
+    every field's plan may use all ``settings.workers`` cores (the Dask workers are
+    then not daemonic, so that they may start processes): while several fields run
+    the system shares the cores among them, and the last field left running uses
+    the cores the others have freed."""
     if settings.scheduler is not None:
         return None, 1
     workers = min(settings.workers, fields)
-    per_field = settings.workers // workers
+    per_field = settings.workers
     config: dict[str, object] = {"distributed.worker.profile.enabled": False}
     if per_field > 1:
         config["distributed.worker.daemon"] = False

@@ -31,6 +31,14 @@ from planner.optimise.mintime import MinTimeSettings
 ROOT = Path(__file__).resolve().parent.parent
 
 
+def direct_move(scenario, goal: np.ndarray):
+    """The direct move to ``goal`` (N, 2) deg as a table: every positioner on its
+    straight joint-space line under one common time scaling (``direct``'s motion)."""
+    times, q = synchronous_segment(scenario.positioners, scenario.start, goal,
+                                   TimingSettings())
+    return table_from_grid(scenario.positioners.ids, times, q)
+
+
 def clusters(preset: str, k: int, per: int, max_seeds: int = 400):
     """The first ``per`` interlocked clusters of ``k`` positioners of ``preset``."""
     found = []
@@ -39,10 +47,7 @@ def clusters(preset: str, k: int, per: int, max_seeds: int = 400):
         checked = check(s)
         if not checked.feasible:
             continue
-        times, q = synchronous_segment(s.positioners, s.start, checked.end_pose,
-                                       TimingSettings())
-        straight = table_from_grid(s.positioners.ids, times, q)
-        if not verify(s, straight).ok:
+        if not verify(s, direct_move(s, checked.end_pose)).ok:
             found.append((seed, s))
             if len(found) == per:
                 break

@@ -28,13 +28,12 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+from bench_clusters import direct_move  # noqa: E402
 from provenance import provenance  # noqa: E402
 
 import planner  # noqa: E402
 from planner.feasibility.check import check  # noqa: E402
 from planner.feasibility.completeness import predict  # noqa: E402
-from planner.io.export import table_from_grid  # noqa: E402
-from planner.model.motion import synchronous_segment  # noqa: E402
 from planner.model.neighbours import neighbour_graph  # noqa: E402
 from planner.verification import verify  # noqa: E402
 
@@ -48,10 +47,7 @@ GENERATED = tuple((preset, n, start) for preset in ("moons", "sdss5", "desi", "p
 
 def colliding(scenario: planner.Scenario, goal: np.ndarray) -> set[int]:
     """Ids of the positioners that collide in the direct move to ``goal`` (N, 2) deg."""
-    pos = scenario.positioners
-    settings = planner.PlanSettings()
-    times, q = synchronous_segment(pos, scenario.start, goal, settings.timing)
-    result = verify(scenario, table_from_grid(pos.ids, times, q), settings.verify)
+    result = verify(scenario, direct_move(scenario, goal))
     ids: set[int] = set()
     for v in result.violations:
         if v.kind in ("collision", "fiducial_collision"):

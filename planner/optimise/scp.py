@@ -151,8 +151,9 @@ def refine_group_once(pos: Positioners, graph: NeighbourGraph, q: np.ndarray, gr
         p_all = sp.block_diag([p_mat, sp.csc_matrix((n_c, n_c))]).tocsc()
         lin = np.concatenate([c_base - 2 * st.warm_weight * x_warm,
                               np.full(n_c, st.slack_penalty)])
+        eps = st.eps if worst >= -st.stall_depth_mm else max(st.eps, st.deep_eps)
         x, status = solve_group(p_all, lin, a_mat, lo, hi, np.concatenate([x_cur, np.zeros(n_c)]),
-                           st.eps)
+                                eps)
         if x is None:
             log.debug("group of %d: QP %d ended with status %r", g, it, status)
             return best_q, it, best_worst >= 0, best_worst

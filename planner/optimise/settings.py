@@ -13,7 +13,10 @@ class RefineSettings:
     """margin_mm: clearance demanded beyond the buffers; near_mm: pairs closer than
     this (clearance) are constrained; trust_deg: per-iteration trust region;
     step_max_deg: joint motion allowed between knots; iterations per group;
-    warm_weight: weight of the pull towards the warm start; eps: OSQP's tolerance.
+    warm_weight: weight of the pull towards the warm start; eps: OSQP's tolerance;
+    deep_eps: OSQP's tolerance for a QP linearised where the group is still deeper
+    than stall_depth_mm in collision (its linearisation is far from the true
+    clearance there, and the next QP corrects the step).
 
     slack_penalty: linear penalty per mm of violated linearised clearance of the
     slacks that keep every QP feasible. In a hasty window refinement, a group that
@@ -42,6 +45,7 @@ class RefineSettings:
     iterations: int = 30
     warm_weight: float = 1e-3
     eps: float = 1e-4
+    deep_eps: float = 1e-2
     slack_penalty: float = 1e3
     stall_patience: int = 6
     stall_gain_mm: float = 0.01
@@ -57,7 +61,7 @@ class RefineSettings:
     smooth_step_slack: float = 1.25
 
     def __post_init__(self) -> None:
-        for name in ("margin_mm", "near_mm", "trust_deg", "step_max_deg", "eps"):
+        for name in ("margin_mm", "near_mm", "trust_deg", "step_max_deg", "eps", "deep_eps"):
             if not getattr(self, name) > 0:
                 raise SettingsError(name, getattr(self, name), "must be > 0")
         if min(self.stall_patience, self.wide_deep_patience, self.narrow_deep_patience) < 1 \

@@ -10,6 +10,7 @@ from hypothesis import strategies as st
 
 from planner import check, load_scenario
 from planner.io.export import table_from_grid
+from planner.model.errors import SettingsError
 from planner.model.neighbours import neighbour_graph
 from planner.optimise.clearance import clearances, exact_rows_below
 from planner.optimise.refine import knot_times, refine, refine_windows, window_groups
@@ -23,16 +24,18 @@ from planner.verification import verify
 from planner.workers import Workers
 
 
-def test_refinement_uncrosses_the_swap_case():
+@pytest.mark.parametrize("deep_eps", [RefineSettings().deep_eps, RefineSettings().eps])
+def test_refinement_uncrosses_the_swap_case(deep_eps):
     """The straight joint-space swap drives the two arms through each other; SCP
-    bends it into a verified, collision-free motion."""
+    bends it into a verified, collision-free motion, whether its QPs linearised deep
+    in collision are solved loosely (the default) or as tightly as the rest."""
     s = load_scenario(SCENARIOS / "swap-2.json")
     g = neighbour_graph(s.positioners)
     goal, _ = resolve_goals(s, check(s, g), g)
     k = np.linspace(0, 1, 40)[:, None, None]
     warm = s.start[None] + k * (goal - s.start)[None]
     assert clearances(s.positioners, warm, g.pairs).min() < 0  # the warm start collides
-    r = refine(s.positioners, g, warm)
+    r = refine(s.positioners, g, warm, RefineSettings(deep_eps=deep_eps))
     assert r.min_clearance_mm >= 0 and r.iterations >= 1
     np.testing.assert_array_equal(r.q[0], s.start)
     np.testing.assert_allclose(r.q[-1], goal, atol=1e-9)
@@ -40,6 +43,12 @@ def test_refinement_uncrosses_the_swap_case():
     result = verify(s, table)
     assert result.ok, result.violations[:3]
     assert result.reached.all()
+
+
+@pytest.mark.parametrize("field", ["eps", "deep_eps"])
+def test_a_tolerance_that_is_not_positive_is_refused(field):
+    with pytest.raises(SettingsError, match=field):
+        RefineSettings(**{field: 0.0})
 
 
 def test_knot_times_meet_the_limits_and_beat_uniform_scaling():

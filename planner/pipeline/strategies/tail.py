@@ -6,9 +6,11 @@ from dataclasses import replace
 
 import numpy as np
 
+from ...io.export import table_from_grid
 from ...model.neighbours import NeighbourGraph, neighbour_graph
 from ...model.scenario import Positioners, Scenario
 from ...optimise.refine import knot_times
+from ...verification import verify
 from ...workers import Workers, run_all
 from ..goals import unreached_rows
 from ..settings import PlanSettings
@@ -65,7 +67,10 @@ def tail_from(scenario: Scenario, graph: NeighbourGraph, st: PlanSettings, end: 
               goal: np.ndarray, short: np.ndarray, hops: int) -> tuple[Grid | None, str]:
     """The shortest clear tail (or None) from ``end`` (N, 2) deg of rows ``short`` and
     ``hops`` of neighbours, of the three warm starts of :func:`tail`, refined side by
-    side in ``st.schedule.workers`` processes; and its detail."""
+    side in ``st.schedule.workers`` processes; and its detail. The refinement sees
+    clearances at knots and midpoints only; a tail is kept only where the verifier
+    finds it clear all along its motion, so that a shorter tail that grazes a
+    neighbour between knots does not displace a longer one that is clear."""
     pos = scenario.positioners
     rows = short
     for _ in range(hops):
@@ -88,6 +93,17 @@ def tail_from(scenario: Scenario, graph: NeighbourGraph, st: PlanSettings, end: 
         detail += f"; from the {label} warm start: {more}"
         if refined is not None:
             detail += f" ({refined[0][-1]:.2f} s)"
-            if best is None or refined[0][-1] < best[0][-1]:
+            if not clear_all_along(scenario, end, refined):
+                detail += ", not clear between its knots"
+            elif best is None or refined[0][-1] < best[0][-1]:
                 best = refined
     return best, detail
+
+
+def clear_all_along(scenario: Scenario, end: np.ndarray, grid: Grid) -> bool:
+    """Whether the verifier finds no collision (with a neighbour or a fiducial) in the
+    motion of ``grid`` from ``end`` (N, 2) deg, the whole field as the grid moves it."""
+    times, q = grid
+    checked = verify(replace(scenario, start=end), table_from_grid(scenario.positioners.ids,
+                                                                   times, q))
+    return not any(v.kind in ("collision", "fiducial_collision") for v in checked.violations)

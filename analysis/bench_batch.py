@@ -45,6 +45,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--workers", nargs="+", type=int, default=[1, 2])
     ap.add_argument("--reps", type=int, default=3,
                     help="rounds of (fields alone, each batch), to take medians over")
+    ap.add_argument("--cores-per-field", type=int, default=None,
+                    help="BatchSettings.cores_per_field (default: all the workers' cores)")
     ap.add_argument("--out", default=str(ROOT / "analysis/results/bench_batch.md"))
     args = ap.parse_args(argv)
     totals: list[float] = []
@@ -64,14 +66,16 @@ def main(argv: list[str] | None = None) -> int:
             for w in args.workers:
                 t0 = time.perf_counter()
                 result = planner.run_batch(paths, Path(tmp) / f"out-{w}-{rep}",
-                                           planner.BatchSettings(workers=w))
+                                           planner.BatchSettings(
+                    workers=w, cores_per_field=args.cores_per_field))
                 runs[w].append((time.perf_counter() - t0, result.startup_s, result.ok))
             print(rep, totals[-1], {w: r[-1] for w, r in runs.items()}, flush=True)
     total, top = statistics.median(totals), statistics.median(longest)
     lines = [provenance("bench_batch.py", sys.argv[1:] if argv is None else argv),
              "# Batch throughput", "",
              f"{args.fields} generated MOONS fields of {args.n} robots, {args.start} starts, "
-             f"on a local Dask cluster of W worker processes. Medians of {args.reps} "
+             "on a local Dask cluster of W worker processes, each field's plan on "
+             f"{args.cores_per_field or 'W'} process(es). Medians of {args.reps} "
              "rounds, each round planning the fields alone on one process one after "
              f"another (sum: {total:.1f} s; rounds {min(totals):.1f}-{max(totals):.1f} s), "
              "then each batch. Start-up: starting the cluster and warming its workers up "

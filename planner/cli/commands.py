@@ -269,7 +269,8 @@ def cmd_plan(args: argparse.Namespace) -> int:
 def cmd_batch(args: argparse.Namespace) -> int:
     settings = BatchSettings(plan=plan_settings(args), workers=args.workers,
                              scheduler=args.scheduler, resume=args.resume,
-                             force=args.force, retries=args.retries)
+                             force=args.force, retries=args.retries,
+                             cores_per_field=args.cores_per_field)
     with batch_progress(enabled=not (args.quiet or args.json)) as on_progress:
         result = run_batch(args.scenarios, args.out, settings, on_progress)
     if args.json:

@@ -86,7 +86,9 @@ class BatchSettings:
     outputs exist (else an existing non-empty output folder is refused); force: replace
     an existing output folder as a whole, once the new batch is done; retries: re-runs
     of a field whose worker was lost; connect_timeout_s: how long to wait for an
-    existing scheduler, s."""
+    existing scheduler, s; cores_per_field: worker processes each field's plan may
+    use (None: all ``workers`` on a local cluster, one with ``scheduler``). The plans
+    are the same bytes with any value; only the batch's speed changes."""
 
     plan: PlanSettings = field(default_factory=PlanSettings)
     workers: int = 2
@@ -95,10 +97,13 @@ class BatchSettings:
     force: bool = False
     retries: int = 2
     connect_timeout_s: float = 10.0
+    cores_per_field: int | None = None
 
     def __post_init__(self) -> None:
         if self.workers < 1:
             raise SettingsError("workers", self.workers, "must be at least 1")
+        if self.cores_per_field is not None and self.cores_per_field < 1:
+            raise SettingsError("cores_per_field", self.cores_per_field, "must be at least 1")
         if self.retries < 0:
             raise SettingsError("retries", self.retries, "must be at least 0")
 
@@ -372,9 +377,9 @@ def _start_cluster(dd: Any, settings: BatchSettings, fields: int) -> tuple[Any, 
     the system shares the cores among them, and the last field left running uses
     the cores the others have freed."""
     if settings.scheduler is not None:
-        return None, 1
+        return None, settings.cores_per_field or 1
     workers = min(settings.workers, fields)
-    per_field = settings.workers
+    per_field = settings.cores_per_field or settings.workers
     config: dict[str, object] = {"distributed.worker.profile.enabled": False}
     if per_field > 1:
         config["distributed.worker.daemon"] = False

@@ -184,6 +184,8 @@ def test_batch_misuse_is_refused_before_any_work(tmp_path, capsys):
         run_batch([a, b], tmp_path / "out")
     with pytest.raises(SettingsError, match="workers"):
         BatchSettings(workers=0)
+    with pytest.raises(SettingsError, match="cores_per_field"):
+        BatchSettings(cores_per_field=0)
     assert main(["batch", str(a), "--out", str(tmp_path / "o"), "--workers", "3",
                  "--scheduler", "tcp://x:1"]) == 2
     assert "not allowed with argument" in capsys.readouterr().err

@@ -45,7 +45,7 @@ class RefineSettings:
     iterations: int = 30
     warm_weight: float = 1e-3
     eps: float = 1e-4
-    deep_eps: float = 1e-2
+    deep_eps: float = 3e-2
     slack_penalty: float = 1e3
     stall_patience: int = 6
     stall_gain_mm: float = 0.01

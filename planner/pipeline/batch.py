@@ -22,6 +22,8 @@ that the longest fields do not start last. On a local cluster every field's plan
 use all ``workers`` cores: the running fields share them, and the last one left
 running takes the cores the others freed, so no core stands idle at the end of a
 batch (a cluster's workers, possibly on other machines, keep one process per field).
+``settings.cores_per_field`` sets that count either way (a worker started with room
+for more processes than its one thread: ``--cores-per-field N``).
 
 Failure isolation: a malformed scenario, a field without a verified plan, or an
 exception while planning becomes that field's status and reason, and the batch

@@ -374,10 +374,10 @@ def warm_up() -> None:
 def _start_cluster(dd: Any, settings: BatchSettings, fields: int) -> tuple[Any, int]:
     """The local cluster (``None`` with a scheduler) and the worker processes each
     field's plan may use: one Dask worker per field up to ``settings.workers``, and
-    every field's plan may use all ``settings.workers`` cores (the Dask workers are
-    then not daemonic, so that they may start processes): while several fields run
-    the system shares the cores among them, and the last field left running uses
-    the cores the others have freed."""
+    every field's plan may use ``settings.cores_per_field`` processes, by default all
+    ``settings.workers`` cores (the Dask workers are then not daemonic, so that they
+    may start processes): while several fields run the system shares the cores among
+    them, and the last field left running uses the cores the others have freed."""
     if settings.scheduler is not None:
         return None, settings.cores_per_field or 1
     workers = min(settings.workers, fields)

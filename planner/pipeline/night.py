@@ -116,7 +116,6 @@ def plan_night(scenarios: Sequence[Scenario], settings: PlanSettings | None = No
         result = run(scenario, scenario.name)
         via = None
         if compare and prev is not None and result.table is not None:
-            assert prev.result.table is not None
             home = run(to_fold(scenario), f"{scenario.name} through the fold")
             out = run(from_fold(scenario), f"{scenario.name} from the fold")
             if home.table is not None and out.table is not None:

@@ -10,7 +10,7 @@ from ...io.export import table_from_grid
 from ...model.neighbours import NeighbourGraph, neighbour_graph
 from ...model.scenario import Positioners, Scenario
 from ...optimise.refine import knot_times
-from ...verification import verify
+from ...verification import VerifySettings, verify
 from ...workers import Workers, run_all
 from ..goals import unreached_rows
 from ..settings import PlanSettings
@@ -93,17 +93,19 @@ def tail_from(scenario: Scenario, graph: NeighbourGraph, st: PlanSettings, end: 
         detail += f"; from the {label} warm start: {more}"
         if refined is not None:
             detail += f" ({refined[0][-1]:.2f} s)"
-            if not clear_all_along(scenario, end, refined):
+            if not clear_all_along(scenario, end, refined, st.verify):
                 detail += ", not clear between its knots"
             elif best is None or refined[0][-1] < best[0][-1]:
                 best = refined
     return best, detail
 
 
-def clear_all_along(scenario: Scenario, end: np.ndarray, grid: Grid) -> bool:
-    """Whether the verifier finds no collision (with a neighbour or a fiducial) in the
-    motion of ``grid`` from ``end`` (N, 2) deg, the whole field as the grid moves it."""
+def clear_all_along(scenario: Scenario, end: np.ndarray, grid: Grid,
+                    settings: VerifySettings) -> bool:
+    """Whether the verifier (with the plan's ``settings``) finds no collision, with a
+    neighbour or a fiducial, in the motion of ``grid`` from ``end`` (N, 2) deg, the
+    whole field as the grid moves it."""
     times, q = grid
-    checked = verify(replace(scenario, start=end), table_from_grid(scenario.positioners.ids,
-                                                                   times, q))
+    checked = verify(replace(scenario, start=end),
+                     table_from_grid(scenario.positioners.ids, times, q), settings)
     return not any(v.kind in ("collision", "fiducial_collision") for v in checked.violations)

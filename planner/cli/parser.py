@@ -211,9 +211,9 @@ def build_parser(runners: dict[str, Runner]) -> argparse.ArgumentParser:
     where.add_argument("--workers", type=flags.positive_int, default=BatchSettings.workers,
                        help="worker processes of the local cluster")
     b.add_argument("--cores-per-field", type=flags.positive_int, default=None, metavar="N",
-                   help="worker processes each field's plan may use (default: all of "
-                   "--workers on a local cluster, 1 with --scheduler); the plans are the "
-                   "same with any N")
+                   help="worker processes each field's plan may use (default: on a local "
+                   "cluster all the cores, taken as other fields free them; 1 with "
+                   "--scheduler); the plans are the same with any N")
     b.add_argument("--resume", action="store_true",
                    help="keep the fields whose verified outputs already exist in DIR")
     b.add_argument("--retries", type=flags.nonneg_int, default=BatchSettings.retries,

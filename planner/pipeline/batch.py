@@ -10,20 +10,24 @@ exactly as ``planner plan`` writes them, the folder renamed into place only once
 complete, and rewrites ``out_dir/summary.csv`` and ``summary.json`` (atomically)
 every time a field finishes.
 
-Worker model: each Dask worker process plans one field at a time in one thread,
-without worker processes of its own (but on a local cluster, below); a plan is the same on
-any number of processes, so a field planned in a batch is byte-identical to the same
-field planned alone.
+Worker model: each Dask worker process plans one field at a time in one thread; a
+plan is the same on any number of processes, so a field planned in a batch is
+byte-identical to the same field planned alone.
 Start workers with ``dask worker ADDRESS --nthreads 1`` (one per core). Before the
 first field, every connected worker plans a small generated field (:func:`warm_up`)
 to load the planner's compiled kernels; ``BatchResult.startup_s`` is the time until
 then. Fields go out larger documents first (a document grows with its robots), so
-that the longest fields do not start last. On a local cluster every field's plan may
-use all ``workers`` cores: the running fields share them, and the last one left
-running takes the cores the others freed, so no core stands idle at the end of a
-batch (a cluster's workers, possibly on other machines, keep one process per field).
-``settings.cores_per_field`` sets that count either way (a worker started with room
-for more processes than its one thread: ``--cores-per-field N``).
+that the longest fields do not start last. On a local cluster the machine's cores
+are shared through a job server (:class:`~planner.workers.JobServer`, named to the
+workers in ``FIBERPOS_JOBSERVER``): while every worker has a field, each field's plan
+runs in its own process; once fewer fields are left than cores, the client gives the
+idle workers' cores to the job server, and the plans still running start worker
+processes on them (up to ``settings.cores_per_field``, by default all the cores), so
+no core stands idle at the end of a batch. The local workers are also spawned without
+Dask's ``MALLOC_TRIM_THRESHOLD_``, under which every large array is mapped and unmapped
+anew (a plan then spends about an eighth of its time in the kernel). A cluster's
+workers, possibly on other machines, keep one process per field unless
+``settings.cores_per_field`` (``--cores-per-field N``) gives them more.
 
 Failure isolation: a malformed scenario, a field without a verified plan, or an
 exception while planning becomes that field's status and reason, and the batch
@@ -41,6 +45,7 @@ import csv
 import io
 import json
 import logging
+import tempfile
 import time
 import traceback
 import uuid
@@ -60,6 +65,7 @@ from ..io.atomic import (
 from ..io.scenario_file import scenario_from_text
 from ..model.errors import DependencyError, PlannerError, ScenarioError, SettingsError
 from ..version import __version__
+from ..workers import JOBSERVER_ENV, JobServer, available_cores
 from .plan import plan
 from .result import PlanResult, write_plan
 from .settings import PlanSettings
@@ -73,7 +79,7 @@ FAILED = ("malformed", "no_plan", "crashed", "error")
 SUMMARY_COLUMNS = ("name", "file", "status", "n", "targets", "reached", "makespan_s",
                    "lower_bound_s", "wall_time_s", "resumed", "reason")
 #: Seconds between progress updates while no field finishes.
-POLL_S = 0.5
+POLL_S = 0.1
 #: Robots of the small generated field each worker plans before the batch's fields,
 #: to load the compiled kernels (see :func:`warm_up`).
 WARM_UP_ROBOTS = 20
@@ -89,7 +95,8 @@ class BatchSettings:
     an existing output folder as a whole, once the new batch is done; retries: re-runs
     of a field whose worker was lost; connect_timeout_s: how long to wait for an
     existing scheduler, s; cores_per_field: worker processes each field's plan may
-    use (None: all ``workers`` on a local cluster, one with ``scheduler``). The plans
+    use (None: on a local cluster all the machine's cores, as the other fields free
+    them; one with ``scheduler``). The plans
     are the same bytes with any value; only the batch's speed changes."""
 
     plan: PlanSettings = field(default_factory=PlanSettings)
@@ -371,18 +378,44 @@ def warm_up() -> None:
          replace(settings, schedule=replace(settings.schedule, workers=1)))
 
 
-def _start_cluster(dd: Any, settings: BatchSettings, fields: int) -> tuple[Any, int]:
-    """The local cluster (``None`` with a scheduler) and the worker processes each
-    field's plan may use: one Dask worker per field up to ``settings.workers``, and
-    every field's plan may use ``settings.cores_per_field`` processes, by default all
-    ``settings.workers`` cores (the Dask workers are then not daemonic, so that they
-    may start processes): while several fields run the system shares the cores among
-    them, and the last field left running uses the cores the others have freed."""
+@dataclass
+class _Cores:
+    """A local cluster's job server and the cores given to it so far: the machine's
+    cores less one for each field running (see :class:`~planner.workers.JobServer`)."""
+
+    server: JobServer | None
+    cores: int
+    workers: int
+    given: int = 0
+
+    def fields_left(self, left: int) -> None:
+        """``left`` fields are not done: the cores of the workers idle from now on
+        go to the fields still running."""
+        free = max(0, self.cores - min(self.workers, left))
+        if self.server is not None and free > self.given:
+            self.server.give(free - self.given)
+            self.given = free
+
+
+def _start_cluster(dd: Any, settings: BatchSettings, fields: int,
+                   folder: Path) -> tuple[Any, int, _Cores]:
+    """The local cluster (``None`` with a scheduler), the worker processes each
+    field's plan may use, and the cores they share. With a scheduler: one process
+    per field unless ``settings.cores_per_field``. On a local cluster: one Dask worker
+    per field up to ``settings.workers``, and a job server in ``folder`` holding the
+    machine's cores less one per running field, from which every field's plan may
+    take up to ``settings.cores_per_field`` (default: all the cores) less one; the
+    Dask workers are then not daemonic, so that they may start processes. So while
+    there are more fields than workers each field's plan runs in its own process,
+    and the last ones left running take the cores the others have freed."""
     if settings.scheduler is not None:
-        return None, settings.cores_per_field or 1
+        return None, settings.cores_per_field or 1, _Cores(None, 0, 0)
     workers = min(settings.workers, fields)
-    per_field = settings.cores_per_field or settings.workers
-    config: dict[str, object] = {"distributed.worker.profile.enabled": False}
+    cores = max(available_cores(), workers)
+    per_field = settings.cores_per_field or cores
+    server = JobServer.create(folder, tokens=0)
+    config: dict[str, object] = {"distributed.worker.profile.enabled": False,
+                                 "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None}
     if per_field > 1:
         config["distributed.worker.daemon"] = False
     import dask
@@ -390,8 +423,9 @@ def _start_cluster(dd: Any, settings: BatchSettings, fields: int) -> tuple[Any, 
     with dask.config.set(config):
         cluster = dd.LocalCluster(n_workers=workers, threads_per_worker=1,
                                   processes=True, dashboard_address=":0",
-                                  silence_logs=logging.ERROR)
-    return cluster, per_field
+                                  silence_logs=logging.ERROR,
+                                  env={JOBSERVER_ENV: server.path})
+    return cluster, per_field, _Cores(server, cores, workers)
 
 
 def _warm_workers(client: Any, token: str) -> None:
@@ -429,20 +463,39 @@ def _run_on_cluster(todo: list[str | Path], out: Path, settings: BatchSettings,
     # Dask logs its cluster's life at INFO; show it only when the planner logs debug.
     quiet = max(logging.getLogger().getEffectiveLevel(), logging.WARNING)
     logging.getLogger("distributed").setLevel(quiet)
-    cluster, per_field = _start_cluster(dd, settings, len(todo))
-    try:
-        client = dd.Client(settings.scheduler or cluster, set_as_default=False,
-                           timeout=settings.connect_timeout_s)
-    except OSError as exc:
-        if cluster is not None:
-            cluster.close()
-        raise SettingsError("scheduler", settings.scheduler, f"cannot connect: {exc}") from exc
+    with tempfile.TemporaryDirectory(prefix="fiberpos-batch-") as folder:
+        cluster, per_field, cores = _start_cluster(dd, settings, len(todo), Path(folder))
+        try:
+            client = dd.Client(settings.scheduler or cluster, set_as_default=False,
+                               timeout=settings.connect_timeout_s)
+        except OSError as exc:
+            if cluster is not None:
+                cluster.close()
+            if cores.server is not None:
+                cores.server.close()
+            raise SettingsError("scheduler", settings.scheduler,
+                                f"cannot connect: {exc}") from exc
+        try:
+            _plan_on(dd, client, cluster, todo, out, settings, per_field, cores, outcomes,
+                     result, on_progress, clock)
+        finally:
+            if cores.server is not None:
+                cores.server.close()
+
+
+def _plan_on(dd: Any, client: Any, cluster: Any, todo: list[str | Path], out: Path,
+             settings: BatchSettings, per_field: int, cores: _Cores,
+             outcomes: dict[str, FieldOutcome], result: Callable[[], BatchResult],
+             on_progress: Callable[[BatchProgress], None] | None, clock: _Clock) -> None:
+    """Warm the workers up, submit the fields, collect them; then close the client
+    (and the local cluster)."""
     token = uuid.uuid4().hex[:8]
     futures: dict = {}
     texts = _read_texts(todo, outcomes)
     try:
         _warm_workers(client, token)
         clock.startup_s = time.perf_counter() - clock.t0
+        cores.fields_left(len(texts))
         each = replace(settings.plan,
                        schedule=replace(settings.plan.schedule, workers=per_field))
         # The larger documents (more robots) first, so that no long field starts last.
@@ -450,7 +503,7 @@ def _run_on_cluster(todo: list[str | Path], out: Path, settings: BatchSettings,
                                  retries=settings.retries, pure=False,
                                  priority=len(text)): name
                    for name, (file, text) in texts.items()}
-        _collect(dd, client, futures, texts, out, outcomes, result, on_progress)
+        _collect(dd, client, futures, texts, out, outcomes, result, on_progress, cores)
     except BaseException:
         client.cancel(list(futures), force=True)
         raise
@@ -463,11 +516,15 @@ def _run_on_cluster(todo: list[str | Path], out: Path, settings: BatchSettings,
 def _collect(dd: Any, client: Any, futures: dict, texts: dict[str, tuple[str, str]],
              out: Path, outcomes: dict[str, FieldOutcome],
              result: Callable[[], BatchResult],
-             on_progress: Callable[[BatchProgress], None] | None) -> None:
-    """Write each field as its plan comes back, and the summary after each."""
+             on_progress: Callable[[BatchProgress], None] | None, cores: _Cores) -> None:
+    """Write each field as its plan comes back, and the summary after each; the
+    cores of workers left without a field go to the fields still running."""
     ready = dd.as_completed(list(futures), loop=client.loop)
+    left = len(futures)
     while not ready.is_empty():
         for fut in ready.next_batch(block=False):
+            left -= 1
+            cores.fields_left(left)
             name = futures[fut]
             try:
                 planned = fut.result()

@@ -74,13 +74,17 @@ def main(argv: list[str] | None = None) -> int:
     lines = [provenance("bench_batch.py", sys.argv[1:] if argv is None else argv),
              "# Batch throughput", "",
              f"{args.fields} generated MOONS fields of {args.n} robots, {args.start} starts, "
-             "on a local Dask cluster of W worker processes, each field's plan on "
-             f"{args.cores_per_field or 'W'} process(es). Medians of {args.reps} "
+             "on a local Dask cluster of W worker processes, each field's plan "
+             + (f"on {args.cores_per_field} process(es)" if args.cores_per_field else
+                "in one process while every worker has a field, the last ones left "
+                "running taking the idle workers' cores (the batch's job server)")
+             + f". Medians of {args.reps} "
              "rounds, each round planning the fields alone on one process one after "
              f"another (sum: {total:.1f} s; rounds {min(totals):.1f}-{max(totals):.1f} s), "
              "then each batch. Start-up: starting the cluster and warming its workers up "
              "(loading the compiled kernels), before the first field is handed out. "
-             "Ratio: (batch wall - start-up) / (sum alone / W). No order of the fields "
+             "Ratio: (batch wall - start-up) / (sum alone / W), each round's batch "
+             "against the same round's sum (median, and the rounds' range). No order of the fields "
              "can finish before the longest field alone "
              f"({top:.1f} s): the last column is the ratio to max(sum / W, longest).", "",
              "| W | batch wall s | start-up s | sum alone / W s | ratio | with start-up "
@@ -90,8 +94,10 @@ def main(argv: list[str] | None = None) -> int:
         wall = statistics.median(x[0] for x in r)
         startup = statistics.median(x[1] for x in r)
         ideal = total / w
+        ratios = [(x[0] - x[1]) / (t / w) for x, t in zip(r, totals)]
         lines.append(f"| {w} | {wall:.1f} | {startup:.1f} | {ideal:.1f} | "
-                     f"{(wall - startup) / ideal:.2f} | {wall / ideal:.2f} | "
+                     f"{statistics.median(ratios):.2f} ({min(ratios):.2f}-{max(ratios):.2f}) "
+                     f"| {wall / ideal:.2f} | "
                      f"{all(x[2] for x in r)} | {(wall - startup) / max(ideal, top):.2f} |")
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text("\n".join(lines) + "\n", encoding="utf-8")

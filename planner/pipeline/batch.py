@@ -41,16 +41,18 @@ nothing else in the planner imports it.
 """
 from __future__ import annotations
 
+import contextlib
 import csv
 import io
 import json
 import logging
+import os
 import tempfile
 import time
 import traceback
 import uuid
 from collections import Counter
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -368,14 +370,21 @@ def _progress(outcomes: dict[str, FieldOutcome], running: int) -> BatchProgress:
     return BatchProgress(len(outcomes), done, running, failed)
 
 
-def warm_up() -> None:
+#: The glibc setting Dask's nanny gives the workers it spawns, under which every large
+#: array is mapped and unmapped anew: a plan then takes about 15 % longer.
+TRIM_ENV = "MALLOC_TRIM_THRESHOLD_"
+
+
+def warm_up() -> str | None:
     """Load the planner and its compiled kernels in this process, by planning a small
-    generated field: what a worker's first field would otherwise pay."""
+    generated field: what a worker's first field would otherwise pay. Returns this
+    process's ``MALLOC_TRIM_THRESHOLD_``, if set (see :data:`TRIM_ENV`)."""
     from ..model.generate import GenerateSettings, generate
 
     settings = PlanSettings()
     plan(generate(GenerateSettings("moons", WARM_UP_ROBOTS, seed=1)),
          replace(settings, schedule=replace(settings.schedule, workers=1)))
+    return os.environ.get(TRIM_ENV)
 
 
 @dataclass
@@ -415,12 +424,12 @@ def _start_cluster(dd: Any, settings: BatchSettings, fields: int,
     per_field = settings.cores_per_field or cores
     server = JobServer.create(folder, tokens=0)
     config: dict[str, object] = {"distributed.worker.profile.enabled": False,
-                                 "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None}
+                                 f"distributed.nanny.pre-spawn-environ.{TRIM_ENV}": None}
     if per_field > 1:
         config["distributed.worker.daemon"] = False
     import dask
 
-    with dask.config.set(config):
+    with dask.config.set(config), _unset_env(TRIM_ENV):
         cluster = dd.LocalCluster(n_workers=workers, threads_per_worker=1,
                                   processes=True, dashboard_address=":0",
                                   silence_logs=logging.ERROR,
@@ -428,17 +437,39 @@ def _start_cluster(dd: Any, settings: BatchSettings, fields: int,
     return cluster, per_field, _Cores(server, cores, workers)
 
 
+@contextlib.contextmanager
+def _unset_env(name: str) -> Iterator[None]:
+    """``name`` out of this process's environment meanwhile (and so out of the
+    processes it spawns): Dask's nanny puts its pre-spawn settings into the client's
+    environment, where the next cluster's workers would inherit them."""
+    before = os.environ.pop(name, None)
+    try:
+        yield
+    finally:
+        if before is not None:
+            os.environ[name] = before
+
+
 def _warm_workers(client: Any, token: str) -> None:
     """:func:`warm_up` on every worker connected now, side by side. A worker lost
     meanwhile hands its warm-up to another; a failed warm-up only costs its first
-    field the time, so it is logged and the batch goes on."""
+    field the time, so it is logged and the batch goes on. Workers spawned with
+    Dask's ``MALLOC_TRIM_THRESHOLD_`` are named in a warning."""
     addresses = list(client.scheduler_info()["workers"])
     try:
-        client.gather([client.submit(warm_up, key=f"warm-{i}-{token}", workers=[a],
-                                     allow_other_workers=True, pure=False)
-                       for i, a in enumerate(addresses)])
+        trims = client.gather([client.submit(warm_up, key=f"warm-{i}-{token}", workers=[a],
+                                             allow_other_workers=True, pure=False)
+                               for i, a in enumerate(addresses)])
     except Exception as exc:  # noqa: BLE001 - the fields themselves will tell
         log.warning("warming the workers up failed: %s: %s", type(exc).__name__, exc)
+        return
+    slowed = [f"{a} ({TRIM_ENV}={t})" for a, t in zip(addresses, trims) if t is not None]
+    if slowed:
+        log.warning("%d of %d workers run with glibc's %s set (Dask's nanny sets it), "
+                    "under which plans take about 15 %% longer: %s; start them with "
+                    "--no-nanny, or set distributed.nanny.pre-spawn-environ.%s to null "
+                    "in their Dask configuration", len(slowed), len(addresses), TRIM_ENV,
+                    ", ".join(slowed[:3]) + (", ..." if len(slowed) > 3 else ""), TRIM_ENV)
 
 
 def _read_texts(todo: list[str | Path],

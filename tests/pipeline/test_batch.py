@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import logging
 import os
 import signal
 import subprocess
@@ -161,14 +162,17 @@ def test_interrupted_batch_resumes_without_redoing_fields(tmp_path):
     _no_partials(out)
 
 
-def test_a_batch_of_fewer_fields_than_workers_plans_the_same_table(tmp_path):
+def test_a_batch_of_fewer_fields_than_workers_plans_the_same_table(tmp_path, caplog):
     """One field on two local workers plans on both cores (one Dask worker, two
     processes) and writes the same bytes as the field planned alone; the start-up
-    (cluster and warm-up) is a part of the batch's time, and recorded."""
+    (cluster and warm-up) is a part of the batch's time, and recorded. The local
+    workers run without Dask's MALLOC_TRIM_THRESHOLD_ (no warning of it)."""
     path = _moons(tmp_path, seeds=(5,))[0]
     out = tmp_path / "out"
-    result = run_batch([path], out, BatchSettings(workers=2))
+    with caplog.at_level(logging.WARNING):
+        result = run_batch([path], out, BatchSettings(workers=2))
     assert result.ok and 0 < result.startup_s < result.wall_time_s
+    assert "MALLOC_TRIM_THRESHOLD_" not in caplog.text
     summary = json.loads((out / "summary.json").read_text())
     assert summary["startup_s"] == round(result.startup_s, 3)
     alone = tmp_path / "alone"
@@ -240,11 +244,13 @@ def external_cluster(tmp_path):
                 proc.kill()
 
 
-def test_an_external_cluster_returns_plans_that_the_client_writes(external_cluster, tmp_path):
+def test_an_external_cluster_returns_plans_that_the_client_writes(external_cluster, tmp_path,
+                                                                 caplog):
     """Workers started elsewhere plan and hand back; the client writes complete,
     verified folders (nothing appears in the workers' directory); a worker killed
     mid-field loses nothing; a resumed batch keeps what was done; a field's table is
-    byte-identical to the same field planned alone."""
+    byte-identical to the same field planned alone. The workers' nannies set
+    MALLOC_TRIM_THRESHOLD_, which the batch warns of, naming the setting to change."""
     address, client, where = external_cluster
     paths = _moons(tmp_path, n=80)
     out = tmp_path / "out"
@@ -252,11 +258,13 @@ def test_an_external_cluster_returns_plans_that_the_client_writes(external_clust
     box: dict = {}
     runner = threading.Thread(target=lambda: box.update(result=run_batch(
         paths, out, BatchSettings(scheduler=address))))
+    caplog.set_level(logging.WARNING)
     runner.start()
     time.sleep(1.0)
     os.kill(pids[0], signal.SIGKILL)        # a worker dies, probably mid-field
     runner.join(240)
     result = box["result"]
+    assert "pre-spawn-environ.MALLOC_TRIM_THRESHOLD_ to null" in caplog.text
     assert result.ok, [(f.name, f.status, f.reason) for f in result.fields]
     for p in paths:
         _assert_verified(out, p)

@@ -2,7 +2,6 @@
 job server through which the plans of several processes share one machine's cores."""
 from __future__ import annotations
 
-import errno
 import math
 import multiprocessing
 import os
@@ -95,10 +94,8 @@ class JobServer:
             return 0
         try:
             return len(os.read(fd, most))
-        except OSError as exc:
-            if exc.errno in (errno.EAGAIN, errno.EWOULDBLOCK):
-                return 0
-            raise
+        except BlockingIOError:         # empty: every core is in use
+            return 0
         finally:
             os.close(fd)
 
@@ -132,7 +129,8 @@ class Workers:
         self.executor: ProcessPoolExecutor | None = None
 
     def size(self) -> int:
-        """The processes the pool has, or would start now."""
+        """The processes the pool has, or would start now: while it has not started,
+        this takes what free cores the job server has (up to ``count`` less one)."""
         if self.executor is None and self.jobserver is not None:
             self.taken += self.jobserver.take(self.count - 1 - self.taken)
         return self.count if self.jobserver is None else 1 + self.taken

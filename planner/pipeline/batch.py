@@ -497,16 +497,14 @@ def _run_on_cluster(todo: list[str | Path], out: Path, settings: BatchSettings,
     with tempfile.TemporaryDirectory(prefix="fiberpos-batch-") as folder:
         cluster, per_field, cores = _start_cluster(dd, settings, len(todo), Path(folder))
         try:
-            client = dd.Client(settings.scheduler or cluster, set_as_default=False,
-                               timeout=settings.connect_timeout_s)
-        except OSError as exc:
-            if cluster is not None:
-                cluster.close()
-            if cores.server is not None:
-                cores.server.close()
-            raise SettingsError("scheduler", settings.scheduler,
-                                f"cannot connect: {exc}") from exc
-        try:
+            try:
+                client = dd.Client(settings.scheduler or cluster, set_as_default=False,
+                                   timeout=settings.connect_timeout_s)
+            except OSError as exc:
+                if cluster is not None:
+                    cluster.close()
+                raise SettingsError("scheduler", settings.scheduler,
+                                    f"cannot connect: {exc}") from exc
             _plan_on(dd, client, cluster, todo, out, settings, per_field, cores, outcomes,
                      result, on_progress, clock)
         finally:

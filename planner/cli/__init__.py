@@ -71,15 +71,17 @@ def main(argv: Sequence[str] | None = None) -> int:
         except KeyboardInterrupt:
             print("planner: interrupted (SIGINT); nothing written", file=sys.stderr)
             return 130
-        except SystemError:
-            # A compiled kernel interrupted by the signal reports it as a SystemError.
+        except BrokenPipeError:  # output piped into e.g. `head`: stop quietly
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+            return 0
+        except Exception:
+            # After a signal, whatever it interrupted may report it in its own way: a
+            # compiled kernel as a SystemError, an import in a class body (its
+            # ``__set_name__``) as a RuntimeError. It is still an interrupt.
             if guard.received is None:
                 raise
             print(f"planner: interrupted ({guard.name()}); nothing written", file=sys.stderr)
             return guard.exit_code()
-        except BrokenPipeError:  # output piped into e.g. `head`: stop quietly
-            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
-            return 0
 
 
 def _signal_name(signum: int) -> str:

@@ -2,9 +2,10 @@
 
 While a command runs, SIGINT and SIGTERM raise :class:`InterruptedByUser` in the main
 thread, so every ``finally`` and every atomic writer cleans up (no partial output is
-left). A compiled kernel that is interrupted can surface the signal as a
-``SystemError`` instead; :class:`SignalGuard` remembers that a signal came, so the CLI
-still reports an interrupt. A second signal during the clean-up is ignored.
+left). Code that is interrupted can surface the signal as another exception (a
+compiled kernel as ``SystemError``, an import in a class body as ``RuntimeError``);
+:class:`SignalGuard` remembers that a signal came, so the CLI still reports an
+interrupt. A second signal during the clean-up is ignored.
 """
 from __future__ import annotations
 

@@ -40,3 +40,23 @@ def test_a_signal_stops_the_plan_cleanly(tmp_path, sig, code, after_s):
     assert len(lines) == 1 and "interrupted" in lines[0], err
     assert not out.exists()
     assert not list(tmp_path.glob(".*")), "a partial output was left"
+
+
+def test_a_signal_inside_a_class_body_is_remembered():
+    """Python wraps an exception raised in ``__set_name__`` in a RuntimeError (as when
+    the signal comes while a module defining a dataclass is imported); the guard still
+    knows that a signal came, so the CLI reports an interrupt, not a traceback."""
+    import os
+
+    from planner.cli.interrupts import SignalGuard
+
+    class Interrupting:
+        def __set_name__(self, owner, name):
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(0.5)             # the handler runs here
+
+    with SignalGuard() as guard, pytest.raises(RuntimeError) as caught:
+        type("Defined", (), {"field": Interrupting()})
+    assert guard.received == signal.SIGINT
+    assert guard.exit_code() == 130
+    assert type(caught.value.__cause__).__name__ == "InterruptedByUser"

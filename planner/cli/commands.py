@@ -201,6 +201,16 @@ def cmd_seek(args: argparse.Namespace) -> int:
     return EXIT_OK if result.complete else EXIT_INFEASIBLE
 
 
+def _around(report: dict[str, object]) -> str:
+    """``; around the fixed obstacles B s, xR`` where that bound is the larger."""
+    static, straight = report["static_bound_s"], report["lower_bound_s"]
+    if not isinstance(static, float) or not isinstance(straight, float) \
+            or static <= straight + 1e-6:
+        return ""
+    return (f"; around the fixed obstacles {static:.2f} s, "
+            f"{_ratio(report['makespan_over_static_bound'])}")
+
+
 def _ratio(value: object) -> str:
     return "-" if value is None else f"x{value}"
 
@@ -254,7 +264,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
         print(f"{scenario.name}: {result.status.value} ({result.strategy}), "
               f"{report['reached']}/{report['targets']} targets, makespan "
               f"{report['makespan_s']:.2f} s (bound {report['lower_bound_s']:.2f} s, "
-              f"{_ratio(report['makespan_over_bound'])}), min clearance "
+              f"{_ratio(report['makespan_over_bound'])}{_around(report)}), min clearance "
               f"{report['min_clearance_mm']:.3f} mm, {result.timings_s['total']:.2f} s -> {out}")
         if result.simplified is not None:
             s = result.simplified

@@ -7,7 +7,10 @@ Stages, each timed in the result:
    target; :func:`planner.pipeline.goals.resolve_goals`), then the completeness
    equation over the whole field (:class:`Precheck`: which neighbourhoods the potential
    field's equilibrium leaves short, reported in ``report.json``);
-2. **lower bound**: Ruckig's time-optimal single moves;
+2. **lower bound**: Ruckig's time-optimal single moves, and where fiducials or
+   disabled arms force a move off its straight line, the least time around them
+   (:func:`planner.feasibility.static_reach.static_move_times`): the larger sets
+   the deadlines;
 3. **strategies** (:mod:`planner.pipeline.portfolio`): each candidate table is
    verified independently; ``direct`` (straight moves), ``scheduled`` and its
    variants (a space-time schedule refined in time windows), ``staged`` (retract,
@@ -34,8 +37,11 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import replace
 
+import numpy as np
+
 from ..feasibility.check import CheckResult, check
 from ..feasibility.completeness import predict
+from ..feasibility.static_reach import static_move_times
 from ..model.motion import lower_bound_s
 from ..model.neighbours import NeighbourGraph, neighbour_graph
 from ..model.scenario import Scenario
@@ -96,9 +102,11 @@ def plan(scenario: Scenario, settings: PlanSettings | None = None,
     pre = _precheck(scenario, checked, graph, stage) if st.precheck else None
     t1 = time.perf_counter()
     bound = lower_bound_s(pos, scenario.start, goal)
+    around = static_move_times(scenario, goal, bound)
+    static = max(bound, float(around.max(initial=0.0)))
     timings["lower_bound"] = time.perf_counter() - t1
     stage.done(stages_of((), timings, pre))
-    problem = PlanProblem(scenario, graph, goal, bound, st)
+    problem = PlanProblem(scenario, graph, goal, static, st)
     if start_problems:
         stage.attempts.append(Attempt(
             "none", False, float("nan"),
@@ -117,7 +125,8 @@ def plan(scenario: Scenario, settings: PlanSettings | None = None,
     timings["total"] = time.perf_counter() - t0
     result = _result(scenario, st, best, unreached, bound, run.attempts, timings, simplified)
     stage.flush()
-    return replace(result, precheck=pre)
+    return replace(result, precheck=pre,
+                   static_bound_s=_reached_bound(best, scenario, goal, around))
 
 
 class StageLog:
@@ -168,6 +177,17 @@ def _robust(problem: PlanProblem, best: Candidate, attempts: list[Attempt],
     attempts.append(Attempt("late-starts", True, robust.table.makespan_s, robust.detail,
                             timings["late_starts"]))
     return Candidate(robust.table, robust.verification, best.strategy)
+
+
+def _reached_bound(best: Candidate | None, scenario: Scenario, goal: np.ndarray,
+                   around: np.ndarray) -> float | None:
+    """The bound around the fixed obstacles of the moves the table makes: ``around``
+    (N,) s over the rows it brings to their goals (N, 2) deg (None: no table)."""
+    if best is None:
+        return None
+    ends = best.table.end_pose(scenario.positioners.ids)
+    at_goal = np.abs(ends - goal).max(axis=1) <= 1e-6
+    return float(around[at_goal].max(initial=0.0))
 
 
 def _s(x: float | None) -> str:

@@ -148,7 +148,10 @@ def attempt_stage(a: Attempt, best: float | None) -> Stage:
 class PlanResult:
     """What ``plan`` returns: the status, the verified table (None with NO_PLAN) and
     its verification, the strategy that made it, the unreached targets, the lower
-    bound (s), every attempt, the stages' wall times (s) and the settings used."""
+    bound (s: the slowest straight single move at the motors' limits), every attempt,
+    the stages' wall times (s) and the settings used; ``static_bound_s``: the bound
+    counting the detours that fiducials and disabled arms force (None: not computed),
+    which the planner's deadlines use."""
 
     status: PlanStatus
     table: CommandTable | None
@@ -162,6 +165,13 @@ class PlanResult:
     settings: PlanSettings
     simplified: SimplifyResult | None = None
     precheck: Precheck | None = None
+    static_bound_s: float | None = None
+
+    @property
+    def bound_s(self) -> float:
+        """The best lower bound (s) known: ``static_bound_s`` where the fixed things
+        force a move off its straight line for longer than ``lower_bound_s``."""
+        return max(self.lower_bound_s, self.static_bound_s or 0.0)
 
     @property
     def stages(self) -> tuple[Stage, ...]:
@@ -188,6 +198,9 @@ class PlanResult:
             "lower_bound_s": round(self.lower_bound_s, 6),
             "makespan_over_bound": (None if np.isnan(mk) or self.lower_bound_s <= 0
                                     else round(mk / self.lower_bound_s, 4)),
+            "static_bound_s": round(self.bound_s, 6),
+            "makespan_over_static_bound": (None if np.isnan(mk) or self.bound_s <= 0
+                                           else round(mk / self.bound_s, 4)),
             "min_clearance_mm": None if ver is None else round(ver.min_clearance_mm, 6),
             "knots": None if self.table is None else int(self.table.knot_counts.sum()),
             "verification": None if ver is None else ver.to_json(limit=20),

@@ -35,9 +35,10 @@ def one(label: str, settings: GenerateSettings) -> tuple[str, bool, float, float
     reached = scenario.targets.m - len(result.unreached)
     no_path = sum(u.reason is UnreachedReason.NO_PATH for u in result.unreached)
     ratio = result.makespan_s / result.lower_bound_s
+    around = result.makespan_s / result.bound_s
     row = (f"| {label} | {settings.n} | {settings.seed} | {reached}/{scenario.targets.m} | "
            f"{len(result.unreached) - no_path} | {no_path} | "
-           f"{'yes' if ok else 'NO'} | {ratio:.3f} | {wall:.1f} | "
+           f"{'yes' if ok else 'NO'} | {ratio:.3f} | {around:.3f} | {wall:.1f} | "
            f"{1000 * wall / settings.n:.1f} | {result.strategy} |")
     return row, ok and no_path == 0, ratio, 1000 * wall / settings.n
 
@@ -69,7 +70,9 @@ def main(argv: list[str] | None = None) -> int:
              "Wall: `plan` with the default settings, 2 cores, kernels compiled.", "",
              "infeasible: targets that no plan can reach (`check`: outside the reach or "
              "ranges, or an end pose on a fiducial or a higher-priority target); no path: "
-             "feasible targets the plan does not reach.", "",
+             "feasible targets the plan does not reach. Bound: the slowest straight "
+             "single move at the motors' limits; around: the bound counting the detours "
+             "that fiducials force (`static_bound_s`; the same where none is forced).", "",
              f"Every feasible target reached and verified: {complete} of {len(rows)}; "
              "makespan / bound "
              f"{min(ratios):.3f}-{max(ratios):.3f}, {sum(r <= 1.2 for r in ratios)} of "
@@ -77,8 +80,8 @@ def main(argv: list[str] | None = None) -> int:
              f"{max(per_k):.1f} s, {sum(r <= 20 for r in per_k)} of {len(per_k)} at most "
              "20 s.", "",
              "| field | n | seed | reached | infeasible | no path | verified | "
-             "makespan / bound | wall s | s per 1,000 | strategy |",
-             "|---|---|---|---|---|---|---|---|---|---|---|", *rows]
+             "makespan / bound | makespan / around | wall s | s per 1,000 | strategy |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|", *rows]
     args.out.write_text("\n".join(lines) + "\n", encoding="utf-8")
     return 0
 

@@ -54,8 +54,9 @@ class CheckResult:
     """Outcome of :func:`check`.
 
     end_pose (N, 2) deg: the chosen end pose (start pose where a positioner has no
-    target or its target is unreachable); branch (N,) IK branch used (-1: none,
-    0 or 1 as in :class:`~planner.geometry.IKSolution`); reachable (N,) bool,
+    target, its target is unreachable, or its end pose hits a fiducial); branch (N,)
+    IK branch used (-1: none, 0 or 1 as in :class:`~planner.geometry.IKSolution`);
+    reachable (N,) bool,
     True for positioners without target; problems sorted by kind then id.
     """
 
@@ -95,7 +96,19 @@ def check(scenario: Scenario, graph: NeighbourGraph | None = None) -> CheckResul
     # Unreachable targets are already reported; their end pose is the start pose.
     end, branch = _choose_branches(scenario, graph, end, branch)
     problems += _cut_off(scenario, end, branch, reachable)
-    problems += _pose_problems(scenario, graph, end, "end")
+    end_problems = _pose_problems(scenario, graph, end, "end")
+    home = {p.positioner for p in end_problems if p.kind == "fiducial_collision"}
+    if home:
+        # An arm whose end pose hits a fiducial stays at its start: its neighbours'
+        # branches are chosen, and their end poses checked, against that.
+        rows = np.flatnonzero(np.isin(scenario.positioners.ids, list(home)))
+        end, branch = end.copy(), branch.copy()
+        end[rows], branch[rows] = scenario.start[rows], -1
+        end, branch = _choose_branches(scenario, graph, end, branch)
+        end_problems = [p for p in end_problems if p.kind == "fiducial_collision"] + [
+            p for p in _pose_problems(scenario, graph, end, "end")
+            if p.kind != "fiducial_collision" and p.positioner not in home]
+    problems += end_problems
     order = {k: n for n, k in enumerate(KINDS)}
     problems.sort(key=lambda p: (order[p.kind], p.positioner))
     return CheckResult(name=scenario.name, n_positioners=scenario.n,

@@ -20,13 +20,15 @@ class NeighbourGraph:
     """pairs (P, 2) int positioner rows with ``i < j``, sorted;
     fiducial_pairs (K, 2) int ``[positioner row, fiducial row]``;
     indptr (N + 1,), indices (2 P,): CSR adjacency (neighbour rows of row i
-    are ``indices[indptr[i]:indptr[i + 1]]``)."""
+    are ``indices[indptr[i]:indptr[i + 1]]``); fiducials: those the fiducial rows
+    index (None: none given)."""
 
     n: int
     pairs: np.ndarray
     fiducial_pairs: np.ndarray
     indptr: np.ndarray
     indices: np.ndarray
+    fiducials: Fiducials | None = None
 
     def neighbours(self, i: int) -> np.ndarray:
         """Rows of the neighbours of positioner row ``i``."""
@@ -52,7 +54,7 @@ class NeighbourGraph:
         fid_pairs = np.column_stack([fid, self.fiducial_pairs[:, 1]])[fid >= 0]
         indptr, indices = _csr(len(rows), pairs)
         return NeighbourGraph(n=len(rows), pairs=pairs, fiducial_pairs=fid_pairs,
-                              indptr=indptr, indices=indices), keep
+                              indptr=indptr, indices=indices, fiducials=self.fiducials), keep
 
     @property
     def degree(self) -> np.ndarray:
@@ -80,7 +82,7 @@ def neighbour_graph(pos: Positioners, fiducials: Fiducials | None = None,
     fid_pairs = _fiducial_pairs(pos, tree, reach, fiducials)
     indptr, indices = _csr(pos.n, pairs)
     return NeighbourGraph(n=pos.n, pairs=pairs, fiducial_pairs=fid_pairs,
-                          indptr=indptr, indices=indices)
+                          indptr=indptr, indices=indices, fiducials=fiducials)
 
 
 def _fiducial_pairs(pos: Positioners, tree: cKDTree, reach: np.ndarray,

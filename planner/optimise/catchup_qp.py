@@ -18,8 +18,8 @@ from .clearance import EXACT_BELOW_MM, clearances, exact_rows_below, needed_clea
 from .scp import (
     SECOND,
     STEP,
-    clearance_rows,
     difference_rows,
+    group_rows,
     group_setup,
     solve_with_duals,
 )
@@ -277,13 +277,12 @@ def solve_catch_up(pos: Positioners, graph: NeighbourGraph, problem: CatchUpProb
     # first QP makes it (and every iterate after it) keep them.
     best, best_worst, gained, qps, y_fixed, failed = q, -np.inf, 0, 0, None, False
     while qps < settings.iterations:
-        c_rows, c_lo, worst = clearance_rows(pos, q, su.pairs, su.need, su.local, st,
-                                              su.n_var, always=qps == 0)
+        c_rows, c_lo, worst = group_rows(pos, q, su, st, always=qps == 0)
         if qps and worst > best_worst + st.stall_gain_mm:
             gained = qps
         if qps and worst > best_worst:
             best, best_worst = q, worst
-        if c_rows is None:
+        if c_rows is None or c_lo is None:
             return CatchUpSolve(q, True, qps, worst, group[:0])
         if qps - gained >= settings.patience:
             break
@@ -301,7 +300,7 @@ def solve_catch_up(pos: Positioners, graph: NeighbourGraph, problem: CatchUpProb
         for a, r in enumerate(group):   # OSQP keeps the rest to its tolerance only
             q[problem.until[a]:, r] = q[-1, r]
     else:
-        _, _, worst = clearance_rows(pos, q, su.pairs, su.need, su.local, st, su.n_var)
+        _, _, worst = group_rows(pos, q, su, st)
         if worst > best_worst:
             best, best_worst = q, worst
     if not np.isfinite(best_worst):     # no QP: (the first failed)

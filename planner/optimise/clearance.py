@@ -24,10 +24,12 @@ def clearances(pos: Positioners, q: np.ndarray, pairs: np.ndarray,
     """(2K - 1, P) capsule clearances at the knots and the midpoints between them:
     exact below ``exact_below`` mm, elsewhere a lower bound of at least that.
     Computed in chunks of samples, for the positioners of ``pairs`` only."""
+    n_h = 2 * len(q) - 1
+    if not len(pairs):
+        return np.empty((n_h, 0))
     rows, local = np.unique(pairs, return_inverse=True)
     local = local.reshape(pairs.shape)
     sub = pos.subset(rows)
-    n_h = 2 * len(q) - 1
     out = np.empty((n_h, len(pairs)))
     chunk = max(1, CHUNK_ELEMENTS // max(len(pairs), len(rows), 1))
     for h0 in range(0, n_h, chunk):

@@ -11,9 +11,15 @@ import numpy as np
 import osqp
 import scipy.sparse as sp
 
-from ..model.geometry import capsule_distance_gradient, forward_kinematics, pair_clearance
+from ..model.geometry import (
+    capsule_distance_gradient,
+    elbow_jacobian,
+    forward_kinematics,
+    pair_clearance,
+    tip_jacobian,
+)
 from ..model.neighbours import NeighbourGraph
-from ..model.scenario import Positioners
+from ..model.scenario import Fiducials, Positioners
 from .clearance import needed_clearance, sample_poses
 from .settings import RefineSettings
 
@@ -77,6 +83,18 @@ class Group(NamedTuple):
     rng: np.ndarray
     lo_rng: np.ndarray
     hi_rng: np.ndarray
+    fiducials: FiducialTerms | None = None
+
+
+class FiducialTerms(NamedTuple):
+    """The fiducials near a group: ``fiducials`` themselves, ``pairs`` (F, 2)
+    ``[positioner row, fiducial row]`` and ``need`` (F,) mm beyond buffer plus radius:
+    the margin, or what the pair has at the first or last knot where that is less (a
+    pose the plan is given)."""
+
+    fiducials: Fiducials
+    pairs: np.ndarray
+    need: np.ndarray
 
 
 def group_setup(pos: Positioners, graph: NeighbourGraph, q: np.ndarray, group: np.ndarray,
@@ -90,7 +108,98 @@ def group_setup(pos: Positioners, graph: NeighbourGraph, q: np.ndarray, group: n
     return Group({int(r): a for a, r in enumerate(group)}, in_group, pairs,
                   needed_clearance(pos, q, pairs, st.margin_mm), interior * g * 2, p_mat, c_base,
                   q[1:-1, group].reshape(-1), rng, np.tile(rng[:, :, 0].reshape(-1), interior),
-                  np.tile(rng[:, :, 1].reshape(-1), interior))
+                  np.tile(rng[:, :, 1].reshape(-1), interior),
+                  _fiducial_terms(pos, graph, q, in_group, st.margin_mm))
+
+
+def _fiducial_terms(pos: Positioners, graph: NeighbourGraph, q: np.ndarray,
+                    in_group: np.ndarray, margin: float) -> FiducialTerms | None:
+    if graph.fiducials is None or not len(graph.fiducial_pairs):
+        return None
+    pairs = graph.fiducial_pairs[in_group[graph.fiducial_pairs[:, 0]]]
+    if not len(pairs):
+        return None
+    ends = _fiducial_clearance(pos, graph.fiducials, q[[0, -1]], pairs)[0][[0, 2]]
+    return FiducialTerms(graph.fiducials, pairs, np.clip(ends.min(axis=0), 0.0, margin))
+
+
+def _fiducial_clearance(pos: Positioners, fid: Fiducials, q: np.ndarray, pairs: np.ndarray
+                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """At the samples (knots and midpoints) of q (K, N, 2) deg: each fiducial pair's
+    clearance (H, F) mm, the closest point's place along the beta arm (H, F), the unit
+    normal from the fiducial to it (H, F, 2), and the poses (H, F, 2) deg."""
+    rows = pairs[:, 0]
+    poses = sample_poses(q, np.arange(2 * len(q) - 1), rows)
+    elbow, tip = forward_kinematics(pos.subset(rows), poses)
+    centre = fid.xy[pairs[:, 1]][None]
+    arm = tip - elbow
+    length2 = np.maximum((arm * arm).sum(axis=-1), 1e-12)
+    at = np.clip(((centre - elbow) * arm).sum(axis=-1) / length2, 0.0, 1.0)
+    gap = elbow + at[..., None] * arm - centre
+    dist = np.linalg.norm(gap, axis=-1)
+    away = pos.base[rows][None] - centre
+    normal = np.where(dist[..., None] > 1e-12, gap / np.maximum(dist, 1e-12)[..., None],
+                      away / np.maximum(np.linalg.norm(away, axis=-1), 1e-12)[..., None])
+    clear = dist - pos.buffer[rows][None] - fid.radius[pairs[:, 1]][None]
+    return clear, at, normal, poses
+
+
+def fiducial_rows(pos: Positioners, terms: FiducialTerms, q: np.ndarray, local: dict,
+                  st: RefineSettings, n_var: int, always: bool = False
+                  ) -> tuple[sp.csc_matrix | None, np.ndarray | None, float]:
+    """Linearised rows keeping the group's beta arms off the fiducials of ``terms``
+    (clearance >= need) at knots and midpoints where they come within ``near_mm``,
+    their lower bounds, and the worst clearance (mm); rows None when every clearance
+    already meets half its need (unless ``always``)."""
+    clear, at, normal, poses = _fiducial_clearance(pos, terms.fiducials, q, terms.pairs)
+    worst = float(clear.min(initial=np.inf))
+    if not always and float((clear - 0.5 * terms.need[None]).min(initial=np.inf)) >= 0:
+        return None, None, worst
+    h, p = np.nonzero(clear < st.near_mm)
+    rows = terms.pairs[p, 0]
+    sub = pos.subset(rows)
+    jac = ((1 - at[h, p])[:, None, None] * elbow_jacobian(sub, poses[h, p])
+           + at[h, p][:, None, None] * tip_jacobian(sub, poses[h, p]))
+    grad = np.einsum("pk,pkj->pj", normal[h, p], jac)
+    dist = clear[h, p] + pos.buffer[rows] + terms.fiducials.radius[terms.pairs[p, 1]]
+    matrix, const, kept = _linearised(q, h, [(rows, grad)], dist, local, pos.n, n_var)
+    lo = (pos.buffer[rows[kept]] + terms.fiducials.radius[terms.pairs[p[kept], 1]]
+          + terms.need[p[kept]] - const[kept])
+    return matrix, lo, worst
+
+
+def _linearised(q: np.ndarray, h: np.ndarray, terms: list[tuple[np.ndarray, np.ndarray]],
+                dist: np.ndarray, local: dict, n: int, n_var: int
+                ) -> tuple[sp.csc_matrix, np.ndarray, np.ndarray]:
+    """Rows ``dist + sum grad . (x - q)`` over the samples ``h`` (M,) (knot h // 2, or
+    the midpoint after it), each term (rows (M,), grad (M, 2) mm/deg) moving one arm:
+    the matrix over the group's variables (only samples with a free term), the
+    constant part (M,) mm and the samples kept."""
+    k_count = q.shape[0]
+    k, mid = h // 2, (h % 2).astype(bool)
+    g = len(local)
+    member = np.full(n, -1)
+    member[list(local)] = list(local.values())
+    const = dist.copy()
+    cols, vals, owner = [], [], []
+    w = np.where(mid, 0.5, 1.0)
+    for row, grad in terms:
+        a = member[row]
+        for step in (0, 1):               # knot k, and k + 1 for a midpoint
+            kk = k + step
+            ok = (a >= 0) & (kk >= 1) & (kk <= k_count - 2) & (mid if step else True)
+            for jj in range(2):
+                g_val = w * grad[:, jj]
+                const -= np.where(ok, g_val * q[kk.clip(0, k_count - 1), row, jj], 0.0)
+                cols.append((((kk - 1) * g + a) * 2 + jj)[ok])
+                vals.append(g_val[ok])
+                owner.append(np.flatnonzero(ok))
+    owner_all = np.concatenate(owner)
+    kept = np.unique(owner_all)                           # samples with a free term
+    row_of = np.searchsorted(kept, owner_all)
+    matrix = sp.csc_matrix((np.concatenate(vals), (row_of, np.concatenate(cols))),
+                           shape=(len(kept), n_var))
+    return matrix, const, kept
 
 
 def refine_group_once(pos: Positioners, graph: NeighbourGraph, q: np.ndarray, group: np.ndarray,
@@ -107,7 +216,7 @@ def refine_group_once(pos: Positioners, graph: NeighbourGraph, q: np.ndarray, gr
     g = len(group)
     interior = k_count - 2
     su = group_setup(pos, graph, q, group, st)
-    local, pairs, need, n_var = su.local, su.pairs, su.need, su.n_var
+    n_var = su.n_var
     p_mat, c_base, x_warm, rng = su.p_mat, su.c_base, su.x_warm, su.rng
     lo_rng, hi_rng = su.lo_rng, su.hi_rng
     if hold > 1:  # the knots next to the fixed ends are held too
@@ -123,7 +232,7 @@ def refine_group_once(pos: Positioners, graph: NeighbourGraph, q: np.ndarray, gr
     gained = 0          # the last QP after which the worst clearance rose enough
     for it in range(1, st.iterations + 1):
         x_cur = q[1:-1, group].reshape(-1)
-        c_rows, c_lo, worst = clearance_rows(pos, q, pairs, need, local, st, n_var)
+        c_rows, c_lo, worst = group_rows(pos, q, su, st)
         if worst > best_worst + st.stall_gain_mm or best_worst < -st.stall_depth_mm:
             gained = it - 1
         if worst > best_worst:
@@ -161,12 +270,35 @@ def refine_group_once(pos: Positioners, graph: NeighbourGraph, q: np.ndarray, gr
         # OSQP meets bounds only to its tolerance: clip into the joint ranges.
         q[1:-1, group] = np.clip(x[:n_var].reshape(interior, g, 2),
                                  rng[None, :, :, 0], rng[None, :, :, 1])
-    rows, _, worst = clearance_rows(pos, q, pairs, need, local, st, n_var)
+    rows, _, worst = group_rows(pos, q, su, st)
     if rows is None:
         return q, st.iterations, True, worst
     if worst > best_worst:
         best_q, best_worst = q, worst
     return best_q, st.iterations, best_worst >= 0, best_worst
+
+
+def group_rows(pos: Positioners, q: np.ndarray, su: Group, st: RefineSettings,
+               always: bool = False) -> tuple[sp.csc_matrix | None, np.ndarray | None, float]:
+    """The group's linearised rows: its pairs' clearances (:func:`clearance_rows`) and
+    its fiducials' (:func:`fiducial_rows`), their lower bounds, and the worst true
+    clearance (mm); rows None when every clearance meets half its need (unless
+    ``always``)."""
+    rows, lo, worst = clearance_rows(pos, q, su.pairs, su.need, su.local, st, su.n_var,
+                                     always)
+    if su.fiducials is None:
+        return rows, lo, worst
+    f_rows, f_lo, f_worst = fiducial_rows(pos, su.fiducials, q, su.local, st, su.n_var,
+                                          always)
+    worst = min(worst, f_worst)
+    if f_rows is None or f_lo is None:
+        if rows is None:
+            return None, None, worst
+        return rows, lo, worst
+    if rows is None or lo is None:       # the pairs meet their needs: constrain them still
+        rows, lo, _ = clearance_rows(pos, q, su.pairs, su.need, su.local, st, su.n_var,
+                                     always=True)
+    return sp.vstack([rows, f_rows]).tocsc(), np.concatenate([lo, f_lo]), worst
 
 
 def smoothness_matrix(k_count: int, g: int, qg: np.ndarray, w: float
@@ -225,6 +357,9 @@ def clearance_rows(pos: Positioners, q: np.ndarray, pairs: np.ndarray, need: np.
     (Clearances are exact below near_mm; gradients are taken for the near
     samples only.)"""
     k_count = q.shape[0]
+    if not len(pairs):
+        return ((sp.csc_matrix((0, n_var)), np.zeros(0), np.inf) if always
+                else (None, None, np.inf))
     rows_used, pl = np.unique(pairs, return_inverse=True)
     pl = pl.reshape(pairs.shape)
     sub = pos.subset(rows_used)
@@ -238,30 +373,9 @@ def clearance_rows(pos: Positioners, q: np.ndarray, pairs: np.ndarray, need: np.
     i, j = pairs[p, 0], pairs[p, 1]
     dist, dr_i, dr_j = capsule_distance_gradient(sub, qq[h, pl[p, 0]], qq[h, pl[p, 1]],
                                                  pl[p, 0], pl[p, 1])
-    k, mid = h // 2, (h % 2).astype(bool)
-    g = len(local)
-    member = np.full(pos.n, -1)
-    member[list(local)] = list(local.values())
-    const = dist.copy()
-    cols, vals, owner = [], [], []
-    w = np.where(mid, 0.5, 1.0)
-    for row, grad in ((i, dr_i), (j, dr_j)):
-        a = member[row]
-        for step in (0, 1):               # knot k, and k + 1 for a midpoint
-            kk = k + step
-            ok = (a >= 0) & (kk >= 1) & (kk <= k_count - 2) & (mid if step else True)
-            for jj in range(2):
-                g_val = w * grad[:, jj]
-                const -= np.where(ok, g_val * q[kk.clip(0, k_count - 1), row, jj], 0.0)
-                cols.append((((kk - 1) * g + a) * 2 + jj)[ok])
-                vals.append(g_val[ok])
-                owner.append(np.flatnonzero(ok))
-    owner_all = np.concatenate(owner)
-    kept = np.unique(owner_all)                           # samples with a free term
-    row_of = np.searchsorted(kept, owner_all)
+    matrix, const, kept = _linearised(q, h, [(i, dr_i), (j, dr_j)], dist, local, pos.n, n_var)
     lo = pos.buffer[i[kept]] + pos.buffer[j[kept]] + need[p[kept]] - const[kept]
-    return (sp.csc_matrix((np.concatenate(vals), (row_of, np.concatenate(cols))),
-                          shape=(len(kept), n_var)), lo, worst)
+    return matrix, lo, worst
 
 
 def solve_group(p_all: sp.csc_matrix, lin: np.ndarray, a_mat: sp.csc_matrix, lo: np.ndarray,

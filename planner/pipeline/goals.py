@@ -26,6 +26,11 @@ def resolve_goals(scenario: Scenario, checked: CheckResult,
         if p.kind in ("unreachable", "disabled"):
             unreached[p.positioner] = Unreached(p.positioner, UnreachedReason(p.kind), p.detail)
             goal[row[p.positioner]] = scenario.start[row[p.positioner]]
+        elif p.kind == "fiducial_collision" and p.phase == "end":
+            goal[row[p.positioner]] = scenario.start[row[p.positioner]]
+            unreached[p.positioner] = Unreached(p.positioner, UnreachedReason.END_COLLISION,
+                                                p.detail)
+    # Whoever stays at its start is an obstacle there: the pair loop below sees it.
     priority = np.full(scenario.n, -1.0)
     priority[scenario.targets.index] = scenario.targets.priority
     for _ in range(scenario.n):
@@ -39,15 +44,12 @@ def resolve_goals(scenario: Scenario, checked: CheckResult,
         other = i if loser == j else j
         if np.allclose(goal[loser], scenario.start[loser]):
             loser, other = other, loser  # it is already home: the other one yields
+        why = (" at its start, where it stays" if np.allclose(goal[other], scenario.start[other])
+               else "'s (higher priority)")
         goal[loser] = scenario.start[loser]
         unreached[int(ids[loser])] = Unreached(int(ids[loser]), UnreachedReason.END_COLLISION,
                                                f"end pose collides with positioner "
-                                               f"{int(ids[other])}'s (higher priority)")
-    for p in checked.problems:
-        if p.kind == "fiducial_collision" and p.phase == "end":
-            goal[row[p.positioner]] = scenario.start[row[p.positioner]]
-            unreached[p.positioner] = Unreached(p.positioner, UnreachedReason.END_COLLISION,
-                                                p.detail)
+                                               f"{int(ids[other])}{why}")
     has_target = set(int(ids[k]) for k in scenario.targets.index)
     return goal, sorted((u for u in unreached.values() if u.positioner in has_target),
                         key=lambda u: u.positioner)

@@ -26,8 +26,8 @@ from ..optimise.scp import (
     SECOND,
     STEP,
     Group,
-    clearance_rows,
     difference_rows,
+    group_rows,
     group_setup,
     solve_group,
 )
@@ -204,8 +204,9 @@ def _penalised_qp(pos: Positioners, q: np.ndarray, group: np.ndarray, su: Group,
     objective of :func:`refine`. Returns the solution, or None where OSQP fails."""
     n_var, n_e = su.n_var, len(e_lo)
     x_cur = q[1:-1, group].reshape(-1)
-    c_rows, c_lo, _ = clearance_rows(pos, q, su.pairs, su.need, su.local, st, n_var,
-                                      always=True)
+    c_rows, c_lo, _ = group_rows(pos, q, su, st, always=True)
+    if c_rows is None or c_lo is None:      # (not with ``always``: rows, if none near)
+        return None
     n_c = c_rows.shape[0]
     eye_c = sp.identity(n_c, format="csc")
     z = sp.csc_matrix

@@ -61,3 +61,16 @@ def test_a_fold_outside_the_range_is_rejected(bad, message):
     doc["positioners"][1]["fold_beta"] = bad
     with pytest.raises(ScenarioError, match=message):
         scenario_from_json(doc, file="f.json")
+
+
+@pytest.mark.slow
+def test_a_robot_whose_searched_motions_all_meet_a_fiducial_gets_home_by_a_tail():
+    """Varied SDSS-V as built, 500 robots, seed 1: every motion the schedule finds for
+    positioner 293 meets a fiducial; the tail (whose refinement keeps clear of the
+    fiducials, on knots made denser where a tail grazes one between them) brings it
+    home. Only the target no path reaches is left."""
+    scenario = generate(GenerateSettings(preset="sdss5-wok", n=500, seed=1, vary=0.05,
+                                         fiducials=60))
+    result = plan(scenario)
+    assert result.table is not None and verify(scenario, result.table).ok
+    assert [(u.positioner, u.reason.value) for u in result.unreached] == [(366, "unreachable")]

@@ -14,7 +14,7 @@ from ...io.export import CommandTable, table_from_grid
 from ...search.settings import ScheduleSettings
 from ..settings import WindowTry
 from ..strategy import PlanProblem, Strategy
-from .tail import held_where_they_end, tail
+from .tail import tail
 from .windows import Grid, GridRequest, Restart, schedule_grid
 
 
@@ -38,9 +38,8 @@ def scheduled_once(problem: PlanProblem, settings: ScheduleSettings, tail_rest: 
     if out.grid is None:
         return None, out.detail
     grid, detail = out.grid, out.detail
-    if len(out.resting):
-        times, q, more = tail(scenario, problem.graph, st, grid,
-                              held_where_they_end(problem.goal, grid, out.stuck))
+    if len(out.resting) or len(out.stuck):
+        times, q, more = tail(scenario, problem.graph, st, grid, problem.goal)
         grid, detail = (times, q), f"{detail}; {more}"
     return table_from_grid(scenario.positioners.ids, *grid), detail
 

@@ -19,7 +19,7 @@ from ...workers import Workers
 from ..goals import clear_ends, unreached_rows
 from ..settings import PlanSettings, WindowTry
 from ..strategy import PlanProblem, Strategy
-from .tail import held_where_they_end, joined, tail
+from .tail import joined, tail
 from .windows import Grid, GridOutcome, GridRequest, schedule_grid
 
 
@@ -64,8 +64,9 @@ def retract(scenario: Scenario, graph: NeighbourGraph, st: PlanSettings, fold: n
     backwards, then a tail that folds those it leaves on their starts (with
     ``tail_workers``, if given, instead of ``st.schedule.workers``). Its grid, detail,
     the rows still unfolded at its end (resting on their starts throughout), and of
-    those the ones stuck (every motion found for them meets a fiducial: no tail is
-    tried for them). (Runs in a worker process beside the extend.)"""
+    those the ones stuck (every motion the search found for them meets a fiducial;
+    the tail, whose refinement keeps clear of fiducials, tries them too). (Runs in a
+    worker process beside the extend.)"""
     out = phase(scenario, graph, st, fold, scenario.start, scenario.start, retract=True)
     if out.grid is None:      # (a phase with somewhere to rest always has a grid)
         raise RuntimeError("retract phase without a grid")
@@ -75,8 +76,7 @@ def retract(scenario: Scenario, graph: NeighbourGraph, st: PlanSettings, fold: n
     if len(unfolded):
         tail_st = st if tail_workers is None else replace(
             st, schedule=replace(st.schedule, workers=tail_workers))
-        times, q, more = tail(scenario, graph, tail_st, (times, q),
-                              held_where_they_end(fold, (times, q), out.stuck),
+        times, q, more = tail(scenario, graph, tail_st, (times, q), fold,
                               "their folded poses")
         detail += f"; retract {more}"
     unfolded = unreached_rows(q[-1], fold)
@@ -128,8 +128,7 @@ class Staged(Strategy):
         times, q = joined(pos, (t_a, q_a), (t_b, q_b), st.timing.limit_margin)
         sums = f"retract {t_a[-1]:.2f} s + extend {t_b[-1]:.2f} s"
         stuck = np.union1d(stuck, extended.stuck)
-        times, q, more = tail(scenario, graph, st, (times, q),
-                              held_where_they_end(problem.goal, (times, q), stuck))
+        times, q, more = tail(scenario, graph, st, (times, q), problem.goal)
         if more:
             notes.append(more)
             sums += f" + tail {times[-1] - t_a[-1] - t_b[-1]:.2f} s"

@@ -29,16 +29,6 @@ def joined(pos: Positioners, first: Grid, second: Grid, margin: float) -> Grid:
     return knot_times(pos, q, margin, h0=np.diff(times)), q
 
 
-def held_where_they_end(goal: np.ndarray, grid: Grid, rows: np.ndarray) -> np.ndarray:
-    """``goal`` (N, 2) deg with ``rows`` held where ``grid`` ends them (no tail for
-    them: positioners whose every motion meets a fiducial)."""
-    if not len(rows):
-        return goal
-    goal = goal.copy()
-    goal[rows] = grid[1][-1][rows]
-    return goal
-
-
 def tail(scenario: Scenario, graph: NeighbourGraph, st: PlanSettings, grid: Grid,
          goal: np.ndarray, aim: str = "their goals") -> tuple[np.ndarray, np.ndarray, str]:
     """Grid followed, where it leaves positioners short of ``goal`` (N, 2) deg, by a
@@ -55,8 +45,13 @@ def tail(scenario: Scenario, graph: NeighbourGraph, st: PlanSettings, grid: Grid
     detail = f"tail for {len(short)} positioners short of {aim}"
     hops = st.portfolio.tail_hops
     for more_hops in (hops, hops + 1):
-        best, more = tail_from(scenario, graph, st, q[-1], goal, short, more_hops)
+        best, more, grazed = tail_from(scenario, graph, st, q[-1], goal, short, more_hops)
         detail += more
+        if best is None and grazed:    # clear at its knots only: again, knots twice as dense
+            denser = replace(st, portfolio=replace(
+                st.portfolio, warm_step_deg=0.5 * st.portfolio.warm_step_deg))
+            best, more, _ = tail_from(scenario, graph, denser, q[-1], goal, short, more_hops)
+            detail += f"; knots twice as dense{more}"
         if best is not None:
             times, q = joined(scenario.positioners, (times, q), best, st.timing.limit_margin)
             return times, q, detail
@@ -64,13 +59,15 @@ def tail(scenario: Scenario, graph: NeighbourGraph, st: PlanSettings, grid: Grid
 
 
 def tail_from(scenario: Scenario, graph: NeighbourGraph, st: PlanSettings, end: np.ndarray,
-              goal: np.ndarray, short: np.ndarray, hops: int) -> tuple[Grid | None, str]:
+              goal: np.ndarray, short: np.ndarray, hops: int
+              ) -> tuple[Grid | None, str, bool]:
     """The shortest clear tail (or None) from ``end`` (N, 2) deg of rows ``short`` and
     ``hops`` of neighbours, of the three warm starts of :func:`tail`, refined side by
-    side in ``st.schedule.workers`` processes; and its detail. The refinement sees
-    clearances at knots and midpoints only; a tail is kept only where the verifier
-    finds it clear all along its motion, so that a shorter tail that grazes a
-    neighbour between knots does not displace a longer one that is clear."""
+    side in ``st.schedule.workers`` processes; its detail; and whether a refined tail
+    was clear at its knots but not between them. The refinement sees clearances at
+    knots and midpoints only; a tail is kept only where the verifier finds it clear
+    all along its motion, so that a shorter tail that grazes a neighbour between
+    knots does not displace a longer one that is clear."""
     pos = scenario.positioners
     rows = short
     for _ in range(hops):
@@ -88,16 +85,17 @@ def tail_from(scenario: Scenario, graph: NeighbourGraph, st: PlanSettings, end: 
         calls.append((pos, graph, scenario.fiducials, q0, st))
     with Workers(st.schedule.workers) as pool:     # independent: side by side
         outcomes = run_all(pool, refine_grid, calls)
-    best = None
+    best, grazed = None, False
     for (label, _), (refined, more) in zip(starts, outcomes, strict=True):
         detail += f"; from the {label} warm start: {more}"
         if refined is not None:
             detail += f" ({refined[0][-1]:.2f} s)"
             if not clear_all_along(scenario, end, refined, st.verify):
                 detail += ", not clear between its knots"
+                grazed = True
             elif best is None or refined[0][-1] < best[0][-1]:
                 best = refined
-    return best, detail
+    return best, detail, grazed
 
 
 def clear_all_along(scenario: Scenario, end: np.ndarray, grid: Grid,

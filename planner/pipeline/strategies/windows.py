@@ -59,8 +59,9 @@ class GridOutcome:
     """A request's grid (None where refinement left collisions and nothing rests), its
     detail, the search it came from, the rows left resting on ``rest`` (a tail may
     bring them home), and the rows ``stuck``: kept where the phase starts them
-    because every motion found for them meets a fiducial (no tail is tried: they
-    are left short of their goals, and the plan says so)."""
+    because every motion the search found for them meets a fiducial (a tail, whose
+    refinement keeps clear of fiducials, may still bring them home; else the plan
+    leaves them short of their goals, and says so)."""
 
     grid: Grid | None
     detail: str

@@ -10,6 +10,8 @@ fractions :attr:`MinTimeSettings.steps` of the way, each warm-started from the l
 verified solution squeezed uniformly to the new time (IPOPT restores the limits the
 squeeze breaks), as long as the whole table verifies and ends sooner: a continuation
 in the end time, which IPOPT follows more surely than a cold start near the bound.
+Where, after a success, other positioners end the plan last, the group is chosen
+again and the continuation goes on with it (the tries are shared).
 """
 from __future__ import annotations
 
@@ -55,8 +57,8 @@ class MinTimeSettings:
 @dataclass(frozen=True)
 class MinTimeResult:
     """table: the verified table (the given one where nothing shorter verified);
-    verification (None where unchanged); rows: the group; tries: a line per end time
-    tried; solves: IPOPT solves; wall_time_s."""
+    verification (None where unchanged); rows: every group solved; tries: a line per
+    end time tried; solves: IPOPT solves; wall_time_s."""
 
     table: CommandTable
     verification: VerifyResult | None
@@ -73,29 +75,44 @@ def min_time(scenario: Scenario, graph: NeighbourGraph, table: CommandTable,
     minimum time, where that verifies (see the module docstring)."""
     t0 = time.perf_counter()
     pos = scenario.positioners
-    finish = finish_times(table, pos.amax)
-    rows = _group(scenario, graph, table, finish, settings)
-    last = table.q_deg[table.offsets[1:] - 1]
-    single = float(min_durations(pos.subset(rows), scenario.start[rows], last[rows]).max())
-    now = min(float(finish[rows].max()), table.makespan_s)
+    rows, ends = _next_group(scenario, graph, table, settings)
+    groups = [rows]
     tries: list[str] = []
-    solves, best, checked_best = 0, table, None
-    ends = [single + f * (now - single) for f in sorted(settings.steps, reverse=True)]
-    while ends and len(tries) < settings.tries:
+    solves, attempts, best, checked_best = 0, 0, table, None
+    while ends and attempts < settings.tries:
         end_s = ends.pop(0)
         current = min(float(finish_times(best, pos.amax)[rows].max()), best.makespan_s)
         if end_s >= current - 1e-3:
             continue
         cand, checked, line, used = _attempt(scenario, graph, best, rows, end_s, settings,
                                              catch, verify_settings)
-        solves += used
+        solves, attempts = solves + used, attempts + 1
         tries.append(line)
         if cand is None:       # halfway back towards where the group ends now
             ends = [0.5 * (end_s + current)]
             continue
         best, checked_best = cand, checked
-    return MinTimeResult(best, checked_best, rows, tuple(tries), solves,
-                         time.perf_counter() - t0)
+        regroup, more = _next_group(scenario, graph, best, settings)
+        if not np.array_equal(regroup, rows):    # others end it last now: go on with them
+            rows, ends = regroup, more
+            groups.append(rows)
+            tries.append(f"then IPOPT on {rows.tolist()}")
+    return MinTimeResult(best, checked_best, np.unique(np.concatenate(groups)), tuple(tries),
+                         solves, time.perf_counter() - t0)
+
+
+def _next_group(scenario: Scenario, graph: NeighbourGraph, table: CommandTable,
+                settings: MinTimeSettings) -> tuple[np.ndarray, list[float]]:
+    """The group that ends ``table`` last (:func:`_group`) and the end times (s) to try
+    for it, from the latest down: the fractions ``steps`` of the way from its slowest
+    single move to where it ends now."""
+    pos = scenario.positioners
+    finish = finish_times(table, pos.amax)
+    rows = _group(scenario, graph, table, finish, settings)
+    last = table.q_deg[table.offsets[1:] - 1]
+    single = float(min_durations(pos.subset(rows), scenario.start[rows], last[rows]).max())
+    now = min(float(finish[rows].max()), table.makespan_s)
+    return rows, [single + f * (now - single) for f in sorted(settings.steps, reverse=True)]
 
 
 def _attempt(scenario: Scenario, graph: NeighbourGraph, table: CommandTable, rows: np.ndarray,

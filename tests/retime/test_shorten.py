@@ -175,7 +175,10 @@ def test_plan_keeps_the_shortened_retiming():
         return one_at_a_time(scenario, goal, lambda i, here, to: [
             here + [90.0, 0.0], here, to]), "swing first"
     swing = [strategy_from("direct", swing_first)]
-    st = replace(PlanSettings(), strategies=("direct",))
+    from planner.optimise.mintime import MinTimeSettings
+    # (the minimum-time stage, which comes after the retiming, is left out of both)
+    st = replace(PlanSettings(), strategies=("direct",),
+                 min_time=MinTimeSettings(active=False))
     own = plan(s, replace(st, shorten=ShortenSettings(active=False)), strategies=swing)
     short = plan(s, st, strategies=swing)
     record = next(a for a in short.attempts if a.strategy == "warp")

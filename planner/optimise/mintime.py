@@ -10,8 +10,9 @@ fractions :attr:`MinTimeSettings.steps` of the way, each warm-started from the l
 verified solution squeezed uniformly to the new time (IPOPT restores the limits the
 squeeze breaks), as long as the whole table verifies and ends sooner: a continuation
 in the end time, which IPOPT follows more surely than a cold start near the bound.
-Where, after a success, other positioners end the plan last, the group is chosen
-again and the continuation goes on with it (the tries are shared).
+Where a positioner outside the group ends the plan last (after a success, or a
+solution that verifies but ends the plan no sooner), the group is chosen again and
+the continuation goes on with it (the tries are shared).
 """
 from __future__ import annotations
 
@@ -88,17 +89,25 @@ def min_time(scenario: Scenario, graph: NeighbourGraph, table: CommandTable,
                                              catch, verify_settings)
         solves, attempts = solves + used, attempts + 1
         tries.append(line)
-        if cand is None:       # halfway back towards where the group ends now
-            ends = [0.5 * (end_s + current)]
-            continue
-        best, checked_best = cand, checked
+        if cand is not None:
+            best, checked_best = cand, checked
         regroup, more = _next_group(scenario, graph, best, settings)
-        if not np.array_equal(regroup, rows):    # others end it last now: go on with them
-            rows, ends = regroup, more
+        if _others_end_it(best, rows, pos.amax) and not np.array_equal(regroup, rows):
+            rows, ends = regroup, more     # go on with those that end the plan now
             groups.append(rows)
             tries.append(f"then IPOPT on {rows.tolist()}")
+        elif cand is None:     # halfway back towards where the group ends now
+            ends = [0.5 * (end_s + current)]
     return MinTimeResult(best, checked_best, np.unique(np.concatenate(groups)), tuple(tries),
                          solves, time.perf_counter() - t0)
+
+
+def _others_end_it(table: CommandTable, rows: np.ndarray, amax: np.ndarray) -> bool:
+    """Whether a positioner outside ``rows`` is among those that end ``table`` last."""
+    finish = finish_times(table, amax)
+    outside = np.ones(len(finish), dtype=bool)
+    outside[rows] = False
+    return float(finish[outside].max(initial=0.0)) >= float(finish.max()) - 1e-3
 
 
 def _next_group(scenario: Scenario, graph: NeighbourGraph, table: CommandTable,
@@ -120,8 +129,8 @@ def _attempt(scenario: Scenario, graph: NeighbourGraph, table: CommandTable, row
              verify_settings: VerifySettings | None
              ) -> tuple[CommandTable | None, VerifyResult | None, str, int]:
     """The group ``rows`` of ``table`` solved to end by ``end_s``: the whole table
-    where it verifies and ends sooner (else None), its verification, a line, the
-    IPOPT solves."""
+    where it verifies and ends sooner (else None), its verification (None where
+    IPOPT found nothing to verify), a line, the IPOPT solves."""
     pos = scenario.positioners
     problem = _problem(scenario, graph, table, rows, end_s, settings)
     out = solve_catch_up_nlp(pos, graph, problem, catch, settings.nlp)
@@ -133,7 +142,7 @@ def _attempt(scenario: Scenario, graph: NeighbourGraph, table: CommandTable, row
     checked = verify(scenario, cand, verify_settings)
     if not checked.ok or cand.makespan_s >= table.makespan_s - 1e-3:
         why = "not shorter" if checked.ok else f"{len(checked.violations)} violations"
-        return None, None, f"by {end_s:.2f} s: {why}", out.qps
+        return None, checked, f"by {end_s:.2f} s: {why}", out.qps
     return (cand, checked, f"by {end_s:.2f} s: verified, {table.makespan_s:.2f} -> "
             f"{cand.makespan_s:.2f} s", out.qps)
 

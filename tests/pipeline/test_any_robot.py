@@ -74,3 +74,16 @@ def test_a_robot_whose_searched_motions_all_meet_a_fiducial_gets_home_by_a_tail(
     result = plan(scenario)
     assert result.table is not None and verify(scenario, result.table).ok
     assert [(u.positioner, u.reason.value) for u in result.unreached] == [(366, "unreachable")]
+
+
+@pytest.mark.slow
+def test_min_time_goes_on_with_the_positioners_that_end_the_plan_now():
+    """SDSS-V as built, 1,000 robots, seed 1: after the first minimum-time success a
+    positioner outside the group ends the plan; the group is chosen again, and the
+    plan ends within 1.20x of the bound."""
+    scenario = generate(GenerateSettings(preset="sdss5-wok", n=1000, seed=1, fiducials=60))
+    result = plan(scenario)
+    assert result.table is not None and verify(scenario, result.table).ok
+    detail = next(a.detail for a in result.attempts if a.strategy == "min-time")
+    assert "then IPOPT on" in detail
+    assert result.makespan_s <= 1.20 * result.bound_s

@@ -83,22 +83,32 @@ def main(argv: list[str] | None = None) -> int:
              f"another (sum: {total:.1f} s; rounds {min(totals):.1f}-{max(totals):.1f} s), "
              "then each batch. Start-up: starting the cluster and warming its workers up "
              "(loading the compiled kernels), before the first field is handed out. "
-             "Ratio: (batch wall - start-up) / (sum alone / W), each round's batch "
-             "against the same round's sum (median, and the rounds' range). No order of the fields "
-             "can finish before the longest field alone "
-             f"({top:.1f} s): the last column is the ratio to max(sum / W, longest).", "",
+             "Every ratio is a round's batch against the same round's fields alone, "
+             "given as the median over the rounds and their range. Ratio: (batch wall - "
+             "start-up) / (sum alone / W); with start-up: batch wall / (sum alone / W). "
+             "No order of the fields can finish before the longest field alone "
+             f"(median {top:.1f} s), hence the ratio to max(sum / W, longest); within "
+             "1.25x: the rounds whose batch, start-up aside, took at most 1.25 x sum / W.",
+             "",
              "| W | batch wall s | start-up s | sum alone / W s | ratio | with start-up "
-             "| all complete | ratio to max(sum / W, longest) |",
-             "|---|---|---|---|---|---|---|---|"]
+             "| ratio to max(sum / W, longest) | within 1.25x | all complete |",
+             "|---|---|---|---|---|---|---|---|---|"]
+
+    def spread(values: list[float]) -> str:
+        return (f"{statistics.median(values):.2f} "
+                f"({min(values):.2f}-{max(values):.2f})")
+
     for w, r in runs.items():
         wall = statistics.median(x[0] for x in r)
         startup = statistics.median(x[1] for x in r)
-        ideal = total / w
-        ratios = [(x[0] - x[1]) / (t / w) for x, t in zip(r, totals)]
-        lines.append(f"| {w} | {wall:.1f} | {startup:.1f} | {ideal:.1f} | "
-                     f"{statistics.median(ratios):.2f} ({min(ratios):.2f}-{max(ratios):.2f}) "
-                     f"| {wall / ideal:.2f} | "
-                     f"{all(x[2] for x in r)} | {(wall - startup) / max(ideal, top):.2f} |")
+        rounds = list(zip(r, totals, longest, strict=True))
+        ratios = [(x[0] - x[1]) / (t / w) for x, t, _ in rounds]
+        with_startup = [x[0] / (t / w) for x, t, _ in rounds]
+        to_longest = [(x[0] - x[1]) / max(t / w, top_r) for x, t, top_r in rounds]
+        within = sum(q <= 1.25 for q in ratios)
+        lines.append(f"| {w} | {wall:.1f} | {startup:.1f} | {total / w:.1f} | "
+                     f"{spread(ratios)} | {spread(with_startup)} | {spread(to_longest)} | "
+                     f"{within} of {len(ratios)} | {all(x[2] for x in r)} |")
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text("\n".join(lines) + "\n", encoding="utf-8")
     return 0

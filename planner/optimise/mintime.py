@@ -91,8 +91,9 @@ def min_time(scenario: Scenario, graph: NeighbourGraph, table: CommandTable,
         tries.append(line)
         if cand is not None:
             best, checked_best = cand, checked
-        regroup, more = _next_group(scenario, graph, best, settings)
-        if _others_end_it(best, rows, pos.amax) and not np.array_equal(regroup, rows):
+        regroup, more = (_next_group(scenario, graph, best, settings)
+                         if _others_end_it(best, rows, pos.amax) else (rows, []))
+        if not np.array_equal(regroup, rows):
             rows, ends = regroup, more     # go on with those that end the plan now
             groups.append(rows)
             tries.append(f"then IPOPT on {rows.tolist()}")

@@ -16,6 +16,7 @@ from ..model.geometry import (
     elbow_jacobian,
     forward_kinematics,
     pair_clearance,
+    segment_closest,
     tip_jacobian,
 )
 from ..model.neighbours import NeighbourGraph
@@ -132,11 +133,8 @@ def _fiducial_clearance(pos: Positioners, fid: Fiducials, q: np.ndarray, pairs: 
     poses = sample_poses(q, np.arange(2 * len(q) - 1), rows)
     elbow, tip = forward_kinematics(pos.subset(rows), poses)
     centre = fid.xy[pairs[:, 1]][None]
-    arm = tip - elbow
-    length2 = np.maximum((arm * arm).sum(axis=-1), 1e-12)
-    at = np.clip(((centre - elbow) * arm).sum(axis=-1) / length2, 0.0, 1.0)
-    gap = elbow + at[..., None] * arm - centre
-    dist = np.linalg.norm(gap, axis=-1)
+    dist, at, _ = segment_closest(elbow, tip, centre, centre)    # a fiducial: a point
+    gap = elbow + at[..., None] * (tip - elbow) - centre
     away = pos.base[rows][None] - centre
     normal = np.where(dist[..., None] > 1e-12, gap / np.maximum(dist, 1e-12)[..., None],
                       away / np.maximum(np.linalg.norm(away, axis=-1), 1e-12)[..., None])
@@ -284,20 +282,16 @@ def group_rows(pos: Positioners, q: np.ndarray, su: Group, st: RefineSettings,
     its fiducials' (:func:`fiducial_rows`), their lower bounds, and the worst true
     clearance (mm); rows None when every clearance meets half its need (unless
     ``always``)."""
-    rows, lo, worst = clearance_rows(pos, q, su.pairs, su.need, su.local, st, su.n_var,
-                                     always)
     if su.fiducials is None:
-        return rows, lo, worst
+        return clearance_rows(pos, q, su.pairs, su.need, su.local, st, su.n_var, always)
     f_rows, f_lo, f_worst = fiducial_rows(pos, su.fiducials, q, su.local, st, su.n_var,
                                           always)
+    # Where the fiducials need rows, the pairs keep theirs too, met or not.
+    rows, lo, worst = clearance_rows(pos, q, su.pairs, su.need, su.local, st, su.n_var,
+                                     always or f_rows is not None)
     worst = min(worst, f_worst)
-    if f_rows is None or f_lo is None:
-        if rows is None:
-            return None, None, worst
+    if f_rows is None or f_lo is None or rows is None or lo is None:
         return rows, lo, worst
-    if rows is None or lo is None:       # the pairs meet their needs: constrain them still
-        rows, lo, _ = clearance_rows(pos, q, su.pairs, su.need, su.local, st, su.n_var,
-                                     always=True)
     return sp.vstack([rows, f_rows]).tocsc(), np.concatenate([lo, f_lo]), worst
 
 

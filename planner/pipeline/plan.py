@@ -126,7 +126,7 @@ def plan(scenario: Scenario, settings: PlanSettings | None = None,
     result = _result(scenario, st, best, unreached, bound, run.attempts, timings, simplified)
     stage.flush()
     return replace(result, precheck=pre,
-                   static_bound_s=_reached_bound(best, scenario, goal, around))
+                   static_bound_s=_reached_bound(best, scenario, goal, bound, around))
 
 
 class StageLog:
@@ -180,14 +180,15 @@ def _robust(problem: PlanProblem, best: Candidate, attempts: list[Attempt],
 
 
 def _reached_bound(best: Candidate | None, scenario: Scenario, goal: np.ndarray,
-                   around: np.ndarray) -> float | None:
-    """The bound around the fixed obstacles of the moves the table makes: ``around``
-    (N,) s over the rows it brings to their goals (N, 2) deg (None: no table)."""
+                   bound: float, around: np.ndarray) -> float | None:
+    """The bound (s) of the moves the table makes: the straight ``bound``, or the
+    largest of ``around`` (N,) s over the rows it brings to their goals (N, 2) deg
+    where that is larger (None: no table)."""
     if best is None:
         return None
     ends = best.table.end_pose(scenario.positioners.ids)
     at_goal = np.abs(ends - goal).max(axis=1) <= 1e-6
-    return float(around[at_goal].max(initial=0.0))
+    return max(bound, float(around[at_goal].max(initial=0.0)))
 
 
 def _s(x: float | None) -> str:

@@ -190,8 +190,8 @@ def test_the_retract_folds_what_its_phase_leaves_on_the_starts(monkeypatch):
         rested.append(int(out.resting[0]))
         return out
     monkeypatch.setattr(staged_module, "phase", phase)
-    (times, q), detail, unfolded, _ = staged_module.retract(scenario, graph, PlanSettings(),
-                                                            fold)
+    (times, q), detail, unfolded = staged_module.retract(scenario, graph, PlanSettings(),
+                                                         fold)
     assert len(rested) == 1 and not len(unfolded)
     assert "retract tail for 1 positioners short of their folded poses" in detail
     assert np.allclose(q[0], scenario.start) and np.allclose(q[-1], fold)

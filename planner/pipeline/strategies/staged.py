@@ -59,14 +59,12 @@ def phase(scenario: Scenario, graph: NeighbourGraph, st: PlanSettings, start: np
 
 
 def retract(scenario: Scenario, graph: NeighbourGraph, st: PlanSettings, fold: np.ndarray,
-            tail_workers: int | None = None) -> tuple[Grid, str, np.ndarray, np.ndarray]:
+            tail_workers: int | None = None) -> tuple[Grid, str, np.ndarray]:
     """``staged``'s retract: the phase from ``fold`` (N, 2) deg to the start played
     backwards, then a tail that folds those it leaves on their starts (with
-    ``tail_workers``, if given, instead of ``st.schedule.workers``). Its grid, detail,
-    the rows still unfolded at its end (resting on their starts throughout), and of
-    those the ones stuck (every motion the search found for them meets a fiducial;
-    the tail, whose refinement keeps clear of fiducials, tries them too). (Runs in a
-    worker process beside the extend.)"""
+    ``tail_workers``, if given, instead of ``st.schedule.workers``). Its grid, detail
+    and the rows still unfolded at its end (resting on their starts throughout).
+    (Runs in a worker process beside the extend.)"""
     out = phase(scenario, graph, st, fold, scenario.start, scenario.start, retract=True)
     if out.grid is None:      # (a phase with somewhere to rest always has a grid)
         raise RuntimeError("retract phase without a grid")
@@ -80,7 +78,7 @@ def retract(scenario: Scenario, graph: NeighbourGraph, st: PlanSettings, fold: n
                               "their folded poses")
         detail += f"; retract {more}"
     unfolded = unreached_rows(q[-1], fold)
-    return (times, q), detail, unfolded, out.stuck
+    return (times, q), detail, unfolded
 
 
 class Staged(Strategy):
@@ -106,9 +104,9 @@ class Staged(Strategy):
                 alone = replace(st, schedule=replace(st.schedule, workers=1))
                 job = pool.submit(retract, scenario, graph, alone, fold, st.schedule.workers)
                 extended = phase(scenario, graph, st, fold, goal, fold)
-                (t_a, q_a), r_detail, unfolded, stuck = job.result()
+                (t_a, q_a), r_detail, unfolded = job.result()
             else:
-                (t_a, q_a), r_detail, unfolded, stuck = retract(scenario, graph, st, fold)
+                (t_a, q_a), r_detail, unfolded = retract(scenario, graph, st, fold)
                 extended = phase(scenario, graph, st, fold, goal, fold)
         notes = [f"retract: {r_detail}"]
         if len(unfolded):       # they stay on their starts: the extend starts them there
@@ -127,7 +125,6 @@ class Staged(Strategy):
         notes.append(f"extend: {extended.detail}")
         times, q = joined(pos, (t_a, q_a), (t_b, q_b), st.timing.limit_margin)
         sums = f"retract {t_a[-1]:.2f} s + extend {t_b[-1]:.2f} s"
-        stuck = np.union1d(stuck, extended.stuck)
         times, q, more = tail(scenario, graph, st, (times, q), problem.goal)
         if more:
             notes.append(more)
